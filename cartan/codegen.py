@@ -1,0 +1,212 @@
+"""Layer 4: print a derived :class:`~cartan.solver.Frame` as numpy and torch modules.
+
+sympy's printers are subclassed (never string-patched) and every function body goes through
+common-subexpression elimination; the jinja2 templates in ``templates/`` only lay out the
+strings prepared here. Output is deterministic: no timestamps, no absolute paths.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import jinja2
+import sympy as sp
+from sympy.printing.numpy import NumPyPrinter
+from sympy.printing.pytorch import TorchPrinter
+
+from . import __version__
+from .solver import Frame, delta_symbol, singular_text
+from .spec import law_symbols
+
+TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
+BACKENDS = ("numpy", "torch")
+
+
+class _PowMixin:
+    """Readable powers: x**2, 1/x, sqrt(x), 1/sqrt(x) instead of pow() calls or float exponents."""
+
+    def _print_Pow(self, expr, rational=False):
+        base, exp = expr.base, expr.exp
+        if exp == sp.Rational(1, 2):
+            return f"{self._sqrt}({self._print(base)})"
+        if exp == -sp.Rational(1, 2):
+            return f"1/{self._sqrt}({self._print(base)})"
+        if exp.is_Integer and exp < 0:
+            inner = sp.Pow(base, -exp, evaluate=False) if exp != -1 else base
+            return f"1/{self.parenthesize(inner, sp.printing.precedence.PRECEDENCE['Pow'])}"
+        if exp.is_Integer:
+            return f"{self.parenthesize(base, sp.printing.precedence.PRECEDENCE['Pow'])}**{int(exp)}"
+        return super()._print_Pow(expr, rational=rational)
+
+
+class NumpyCodePrinter(_PowMixin, NumPyPrinter):
+    _sqrt = "numpy.sqrt"
+
+
+class TorchCodePrinter(_PowMixin, TorchPrinter):
+    _sqrt = "torch.sqrt"
+
+
+PRINTERS = {"numpy": NumpyCodePrinter, "torch": TorchCodePrinter}
+
+
+@dataclass
+class Function:
+    """One generated function, as strings for the template."""
+
+    name: str
+    args: tuple
+    summary: str
+    shapes: str
+    unpack: list  # (local name, argument, index)
+    lines: list  # (local name, printed expression)
+    returns: list  # per output: a printed expression (str), or printed entries to stack (list)
+
+
+def _printer(backend):
+    return PRINTERS[backend]({"fully_qualified_modules": True, "allow_unknown_functions": False})
+
+
+def _function(backend, name, args, summary, shapes, inputs, outputs):
+    """Print one function: ``inputs`` is [(arg, symbols)], ``outputs`` is [(kind, exprs)]."""
+    printer = _printer(backend)
+    flat = [e for kind, exprs in outputs if kind != "passthrough" for e in exprs]
+    temps = sp.numbered_symbols("_t")
+    replacements, reduced = sp.cse(flat, symbols=temps, order="canonical") if flat else ([], [])
+    used = set()
+    for _, e in replacements:
+        used |= e.free_symbols
+    for e in reduced:
+        used |= e.free_symbols
+    unpack = [(s.name, arg, i) for arg, syms in inputs for i, s in enumerate(syms) if s in used]
+    lines = [(str(t), printer.doprint(e)) for t, e in replacements]
+    ref = unpack[0] if unpack else None
+    returns = []
+    k = 0
+    for kind, exprs in outputs:
+        if kind == "passthrough":  # an identity output returns its input unchanged
+            returns.append(exprs)
+            continue
+        chunk = reduced[k:k + len(exprs)]
+        k += len(exprs)
+        if not chunk:  # a zero-dimensional output, e.g. rho of a pure translation
+            returns.append(f"{inputs[0][0]}[..., :0]")
+            continue
+        entries = []
+        for e in chunk:
+            if e.free_symbols:
+                entries.append(printer.doprint(e))
+            else:
+                base = f"{ref[1]}[..., {ref[2]}]" if ref else f"{inputs[0][0]}[..., 0]"
+                entries.append(f"{backend}.full_like({base}, {printer.doprint(sp.Float(e) if not e.is_Integer else e)})")
+        returns.append(entries)
+    return Function(name, args, summary, shapes, unpack, lines, returns)
+
+
+def _tuple_text(exprs):
+    return "(" + ", ".join(sp.sstr(e) for e in exprs) + ("," if len(exprs) == 1 else "") + ")"
+
+
+def module_context(frame: Frame, spec_path: str) -> dict:
+    """Everything the templates need, as plain strings and lists."""
+    s = frame.system
+    x, u, params = s.state, s.control, tuple(p.symbol for p in s.params)
+    n, m, r, k = len(x), len(u), len(params), len(frame.reduced)
+    g1, g2 = law_symbols(s.params)
+    to_params = frame.coords_as_params()
+    phi = tuple(sp.expand(e.xreplace(to_params)) for e in frame.phi)
+    inv_sub = dict(zip([c for cs in frame.coords for c in cs], frame.inverse_coords))
+    phi_inv = tuple(sp.expand(e.xreplace(inv_sub)) for e in frame.phi)
+    psi = tuple(sp.expand(e.xreplace(to_params)) for e in frame.psi)
+    deltas = tuple(delta_symbol(v) for v in x)
+    identity_control = tuple(frame.canonical_control) == tuple(u)
+    spec = {
+        "gamma": ("state", [("state", x)], [("out", frame.gamma)],
+                  "Moving frame: the group element that moves ``state`` onto the cross-section.",
+                  f"state (..., {n}) -> group (..., {r})"),
+        "gamma_inv": ("state", [("state", x)], [("out", frame.gamma_inv)],
+                      "Group inverse of the moving frame: moves the canonical point back to ``state``.",
+                      f"state (..., {n}) -> group (..., {r})"),
+        "rho": ("state", [("state", x)], [("out", frame.rho)],
+                "Invariant reduced coordinates rho(x) = phi^b_{gamma(x)}(x).",
+                f"state (..., {n}) -> reduced (..., {k})"),
+        "phi": ("group, state", [("group", params), ("state", x)], [("out", phi)],
+                "The group action on states, phi_g(x).",
+                f"group (..., {r}), state (..., {n}) -> state (..., {n}); batch shapes broadcast"),
+        "phi_inv": ("group, state", [("group", params), ("state", x)], [("out", phi_inv)],
+                    "The action of the inverse element, phi_{g^-1}(x).",
+                    f"group (..., {r}), state (..., {n}) -> state (..., {n}); batch shapes broadcast"),
+        "psi": ("group, control", [("group", params), ("control", u)],
+                [("passthrough", "control")] if all(a == b for a, b in zip(psi, u)) else [("out", psi)],
+                "The group action on controls, psi_g(u).",
+                f"group (..., {r}), control (..., {m}) -> control (..., {m})"),
+        "compose": ("group1, group2", [("group1", g1), ("group2", g2)], [("out", frame.law)],
+                    "The group law g1 * g2, with phi_{g1 g2} = phi_{g1} o phi_{g2}.",
+                    f"group1 (..., {r}), group2 (..., {r}) -> group (..., {r})"),
+        "inverse": ("group", [("group", params)], [("out", frame.inverse)],
+                    "The group inverse g^-1.", f"group (..., {r}) -> group (..., {r})"),
+        "canonicalize": ("state, control", [("state", x), ("control", u)],
+                         [("out", frame.rho),
+                          ("passthrough", "control") if identity_control else ("out", frame.canonical_control)],
+                         "The network's input: (rho(x), psi_{gamma(x)}(u)).",
+                         f"state (..., {n}), control (..., {m}) -> (reduced (..., {k}), control (..., {m}))"),
+        "reconstruct": ("state, delta_bar", [("state", x), ("delta_bar", deltas)], [("out", frame.reconstruct)],
+                        "The paper's Delta F: phi_{gamma(x)}^-1(delta_bar + phi_{gamma(x)}(x)) - x.",
+                        f"state (..., {n}), delta_bar (..., {n}) -> delta (..., {n})"),
+        "reduce_delta": ("state, delta", [("state", x), ("delta", deltas)], [("out", frame.reduce_delta)],
+                         "Inverse of ``reconstruct``: phi_{gamma(x)}(x + delta) - phi_{gamma(x)}(x).",
+                         f"state (..., {n}), delta (..., {n}) -> delta_bar (..., {n})"),
+    }
+    per_backend = {}
+    for backend in BACKENDS:
+        per_backend[backend] = [
+            _function(backend, name, args, summary, shapes, inputs, outputs)
+            for name, (args, inputs, outputs, summary, shapes) in spec.items()
+        ]
+    kinds = {"real": "real", "angle": "angle, radians", "positive": "positive"}
+    doc = {
+        "title": f"{s.name}: {s.description}".strip(),
+        "reference": s.reference,
+        "shapes": [
+            ("state", n, ", ".join(s.state_names)),
+            ("control", m, ", ".join(s.control_names) or "(none)"),
+            ("group", r, ", ".join(f"{p.name} ({kinds[p.kind]})" for p in s.params)),
+            ("reduced", k, ", ".join(frame.reduced_names) or "(none)"),
+        ],
+        "group_name": s.group_name,
+        "cross_section": ", ".join(f"{v.name} = {sp.sstr(c)}" for v, c in s.normalize.items()),
+        "where": [sp.sstr(w) + " > 0" for w in s.where],
+        "formulas": [("gamma(x)", _tuple_text(frame.gamma)), ("gamma(x)^-1", _tuple_text(frame.gamma_inv)),
+                     ("rho(x)", _tuple_text(frame.rho)), ("g1 * g2", _tuple_text(frame.law) + f"  [{frame.law_source}]")],
+        "singular": [singular_text(c) for c in frame.singular] or ["(none)"],
+        "domain": [sp.sstr(d) + " > 0" for d in frame.domain],
+        "invariance": frame.invariance,
+    }
+    return {
+        "version": __version__, "spec_path": spec_path, "doc": doc,
+        "names": {
+            "STATE_NAMES": s.state_names, "CONTROL_NAMES": s.control_names, "PARAM_NAMES": s.param_names,
+            "PARAM_KINDS": frame.param_kinds, "REDUCED_NAMES": frame.reduced_names,
+        },
+        "functions": per_backend,
+    }
+
+
+def _environment() -> jinja2.Environment:
+    return jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(TEMPLATES)), undefined=jinja2.StrictUndefined,
+        keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True, autoescape=False,
+    )
+
+
+def render(frame: Frame, spec_path: str, backends=BACKENDS) -> dict[str, str]:
+    """Return {file name: source} for the requested backends."""
+    ctx = module_context(frame, spec_path)
+    env = _environment()
+    out = {}
+    for backend in backends:
+        template = env.get_template(f"module_{backend}.py.j2")
+        text = template.render({**ctx, "backend": backend, "functions": ctx["functions"][backend]})
+        out[f"{frame.system.stem}_{backend}.py"] = text
+    return out

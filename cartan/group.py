@@ -1,0 +1,379 @@
+"""Layer 2: the symbolic group and its action, in solver coordinates.
+
+A group element is held as *coordinates*: one symbol per real or positive parameter and a pair
+(c, s) = (cos, sin) per angle. The action becomes polynomial in them, which is what lets the
+solvers return closed forms. This layer checks the group-action axioms, and derives the
+composition law and the inverse when the spec does not state them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import sympy as sp
+
+from .algebra import Ideal, NoSolution, Sampler, Unknown, angle_expression, evaluate, real_values, solve_system
+from .errors import Collector
+from .spec import IDENTITY, System, law_symbols
+
+
+@dataclass(frozen=True)
+class Element:
+    """A group element as parameter values (angles in radians) and as coordinates."""
+
+    params: tuple  # one expression per parameter
+    coords: dict  # coordinate symbol -> expression
+
+
+def coordinate_symbols(params, tag=""):
+    """Solver coordinates of parameters: (p,) for real/positive, (c_p, s_p) for angles."""
+    out = []
+    for p in params:
+        if p.kind == "angle":
+            out.append((sp.Symbol(f"c_{p.name}{tag}", real=True), sp.Symbol(f"s_{p.name}{tag}", real=True)))
+        else:
+            out.append((sp.Symbol(f"{p.name}{tag}", positive=True) if p.kind == "positive"
+                        else sp.Symbol(f"{p.name}{tag}", real=True),))
+    return tuple(out)
+
+
+class GroupModel:
+    """The group of a :class:`System` with its action in coordinates, and the axioms checked."""
+
+    def __init__(self, system: System, rng: np.random.Generator):
+        self.system = system
+        self.params = system.params
+        self.coords = coordinate_symbols(self.params)
+        self.flat = tuple(s for cs in self.coords for s in cs)
+        self.circles = tuple(cs[0] ** 2 + cs[1] ** 2 - 1 for cs in self.coords if len(cs) == 2)
+        c = system.collector()
+        self.phi = tuple(self._to_coords(e, self.params, self.coords, c, ("action", "state", x.name))
+                         for e, x in zip(system.action_state, system.state))
+        self.psi = tuple(self._to_coords(e, self.params, self.coords, c, ("action", "control", u.name))
+                         for e, u in zip(system.action_control, system.control))
+        c.raise_if_any()
+        self.identity = Element(tuple(sp.Integer(IDENTITY[p.kind]) for p in self.params),
+                                self.coords_of([sp.Integer(IDENTITY[p.kind]) for p in self.params]))
+        self.state_ideal = Ideal(system.constraints, system.state)
+        self.state_sampler = Sampler(system.state, system.constraints)
+        self.rng = rng
+        self._check_identity()
+        self.law_source = "spec" if system.law is not None else "derived"
+        self.law = self._law_from_spec() if system.law is not None else self._derive_law()
+        self._check_composition()
+        self.inverse = self._derive_inverse()
+
+    # ----------------------------------------------------------------- coordinates
+
+    @staticmethod
+    def _to_coords(expr, params, coords, c: Collector, path):
+        """Rewrite cos/sin of angle parameters as their coordinates; refuse other uses."""
+        expr = sp.expand_trig(sp.expand(expr))
+        rep = {}
+        for p, cs in zip(params, coords):
+            if p.kind == "angle":
+                rep[sp.cos(p.symbol)] = cs[0]
+                rep[sp.sin(p.symbol)] = cs[1]
+            else:
+                rep[p.symbol] = cs[0]
+        out = sp.expand(expr.xreplace(rep))
+        bad = [p.name for p in params if p.kind == "angle" and out.has(p.symbol)]
+        if bad:
+            c.add(path, f"angle parameter(s) {', '.join(bad)} must appear only inside cos() and sin() "
+                        f"(as in a rotation), found {sp.sstr(expr)}")
+        return out
+
+    def coords_of(self, values) -> dict:
+        """Coordinates of the element with these parameter values."""
+        out = {}
+        for v, cs in zip(values, self.coords):
+            if len(cs) == 2:
+                out[cs[0]], out[cs[1]] = sp.cos(v), sp.sin(v)
+            else:
+                out[cs[0]] = v
+        return out
+
+    def params_of(self, coords: dict, angle_syms=(), simplify=lambda e: e) -> tuple:
+        """Parameter values (angles via atan2 or a recognised sum) of coordinates."""
+        out = []
+        for cs in self.coords:
+            if len(cs) == 2:
+                out.append(angle_expression(coords[cs[0]], coords[cs[1]], angle_syms, simplify))
+            else:
+                out.append(coords[cs[0]])
+        return tuple(out)
+
+    def act(self, coords: dict, state_values: dict | None = None):
+        """phi_g(x) with g given by coordinates (and x optionally substituted)."""
+        sub = {**coords, **(state_values or {})}
+        return tuple(sp.expand(e.xreplace(sub)) for e in self.phi)
+
+    def act_control(self, coords: dict, control_values: dict | None = None):
+        sub = {**coords, **(control_values or {})}
+        return tuple(sp.expand(e.xreplace(sub)) for e in self.psi)
+
+    # ----------------------------------------------------------------- random elements
+
+    def sample_params(self, rng, n) -> np.ndarray:
+        cols = []
+        for p in self.params:
+            if p.kind == "angle":
+                cols.append(rng.uniform(-np.pi, np.pi, n))
+            elif p.kind == "positive":
+                cols.append(np.exp(rng.uniform(-1.0, 1.0, n)))
+            else:
+                cols.append(rng.normal(scale=2.0, size=n))
+        return np.stack(cols, axis=1) if cols else np.zeros((n, 0))
+
+    def coords_numeric(self, values: np.ndarray) -> np.ndarray:
+        cols = []
+        for k, cs in enumerate(self.coords):
+            if len(cs) == 2:
+                cols += [np.cos(values[:, k]), np.sin(values[:, k])]
+            else:
+                cols.append(values[:, k])
+        return np.stack(cols, axis=1)
+
+    # ----------------------------------------------------------------- axioms
+
+    def _check_identity(self):
+        c = self.system.collector()
+        moved = self.act(self.identity.coords)
+        for x, image in zip(self.system.state, moved):
+            if not self.state_ideal.is_zero(image - x):
+                c.add(("action", "state", x.name), f"the action at the identity "
+                      f"({self._identity_text()}) is not the identity: {x.name} becomes {sp.sstr(image)}; "
+                      f"expected {x.name} (a group action must satisfy phi_e(x) = x)")
+        for u, image in zip(self.system.control, self.act_control(self.identity.coords)):
+            if sp.expand(image - u) != 0:
+                c.add(("action", "control", u.name), f"the action at the identity ({self._identity_text()}) "
+                      f"is not the identity: {u.name} becomes {sp.sstr(image)}")
+        c.raise_if_any()
+
+    def _identity_text(self):
+        return ", ".join(f"{p.name}={IDENTITY[p.kind]}" for p in self.params)
+
+    def _law_from_spec(self):
+        """The spec's law as coordinates of g1*g2 in terms of the coordinates of g1, g2."""
+        g1, g2 = law_symbols(self.params)
+        k1, k2 = coordinate_symbols(self.params, "_1"), coordinate_symbols(self.params, "_2")
+        c = self.system.collector()
+        # Parameters of g1, g2 in the law -> coordinates (cos/sin of angles -> c, s).
+        sub = {}
+        for p, a, b, ca, cb in zip(self.params, g1, g2, k1, k2):
+            if p.kind != "angle":
+                sub[a], sub[b] = ca[0], cb[0]
+        out = {}
+        for p, expr, cs in zip(self.params, self.system.law, self.coords):
+            expr = expr.xreplace(sub)
+            if p.kind == "angle":
+                pair = (sp.cos(expr), sp.sin(expr))
+            else:
+                pair = (expr,)
+            for sym, value in zip(cs, pair):
+                value = sp.expand(sp.expand_trig(value))
+                trig = {}
+                for q, a, b, ca, cb in zip(self.params, g1, g2, k1, k2):
+                    if q.kind == "angle":
+                        trig.update({sp.cos(a): ca[0], sp.sin(a): ca[1], sp.cos(b): cb[0], sp.sin(b): cb[1]})
+                value = sp.expand(value.xreplace(trig))
+                leftover = [s.name for s in (set(g1) | set(g2)) if value.has(s)]
+                if leftover:
+                    c.add(("group", "law", p.name), f"angle parameter(s) {', '.join(sorted(leftover))} must appear "
+                          f"in the law as sums (theta_1 + theta_2) or inside cos() and sin()")
+                out[sym] = value
+        c.raise_if_any()
+        return Law(self, out, k1, k2)
+
+    def _derive_law(self):
+        """Solve phi_h = phi_{g1} o phi_{g2} for h (coefficient matching in the state)."""
+        k1, k2 = coordinate_symbols(self.params, "_1"), coordinate_symbols(self.params, "_2")
+        c1 = dict(zip(self.flat, (s for cs in k1 for s in cs)))
+        c2 = dict(zip(self.flat, (s for cs in k2 for s in cs)))
+        inner = self.act(c2)
+        outer = self.act(c1, dict(zip(self.system.state, inner)))
+        inner_u = self.act_control(c2)
+        outer_u = self.act_control(c1, dict(zip(self.system.control, inner_u)))
+        eqs = self._coefficient_equations(self.phi, outer, self.system.state)
+        eqs += self._coefficient_equations(self.psi, outer_u, self.system.control)
+        known = tuple(s for cs in k1 + k2 for s in cs)
+        sols = self._solve_elements(eqs, known)
+        if sols is None:
+            self._refuse("the composition phi_{g1}(phi_{g2}(x)) is not phi_h(x) for any h", None)
+        return Law(self, sols, k1, k2)
+
+    def _derive_inverse(self):
+        """Solve phi_h(phi_g(x)) = x for h."""
+        kg = coordinate_symbols(self.params, "_g")
+        cg = dict(zip(self.flat, (s for cs in kg for s in cs)))
+        moved = self.act(cg)
+        back = self.act({}, dict(zip(self.system.state, moved)))
+        eqs = self._coefficient_equations(back, self.system.state, self.system.state)
+        moved_u = self.act_control(cg)
+        back_u = self.act_control({}, dict(zip(self.system.control, moved_u)))
+        eqs += self._coefficient_equations(back_u, self.system.control, self.system.control)
+        sols = self._solve_elements(eqs, tuple(s for cs in kg for s in cs))
+        if sols is None:
+            self._refuse("phi_g has no inverse of the form phi_h", None)
+        return Inverse(self, sols, kg)
+
+    @staticmethod
+    def _coefficient_equations(lhs, rhs, variables):
+        eqs = []
+        for a, b in zip(lhs, rhs):
+            num = sp.numer(sp.together(sp.expand(a - b)))
+            try:
+                eqs += sp.Poly(num, *variables).coeffs() if variables else [num]
+            except sp.PolynomialError:
+                raise NoSolution("the action is not polynomial in the state; state group.law explicitly") from None
+        return [e for e in eqs if e != 0]
+
+    def _solve_elements(self, eqs, known):
+        """Solve for the coordinates of h given known coordinates (circles as constraints)."""
+        known_circles = [known[i] ** 2 + known[i + 1] ** 2 - 1 for i in range(len(known))
+                         if known[i].name.startswith("c_") and i + 1 < len(known) and known[i + 1].name.startswith("s_")
+                         and known[i].name[2:] == known[i + 1].name[2:]]
+        unknowns = [Unknown(cs) for cs in self.coords if len(cs) == 1] + [Unknown(cs) for cs in self.coords if len(cs) == 2]
+        sampler = _CoordinateSampler(known)
+        try:
+            branches = solve_system(eqs, unknowns, known, known_circles, sampler, self.rng)
+        except NoSolution:
+            return None
+        positive = [cs[0] for p, cs in zip(self.params, self.coords) if p.kind == "positive"]
+        if positive:
+            pts = sampler(self.rng, 64)
+            keep = []
+            for b in branches:
+                vals = real_values(evaluate([b[s] for s in positive], known, pts))
+                if np.all(vals > 0):
+                    keep.append(b)
+            branches = keep
+        return branches[0] if len(branches) == 1 else None
+
+    def _check_composition(self):
+        """phi_{g1}(phi_{g2}(x)) = phi_{g1*g2}(x): symbolically, else numerically with a counterexample."""
+        g1 = self.law.left
+        g2 = self.law.right
+        c1 = dict(zip(self.flat, (s for cs in g1 for s in cs)))
+        c2 = dict(zip(self.flat, (s for cs in g2 for s in cs)))
+        lhs = self.act(c1, dict(zip(self.system.state, self.act(c2))))
+        rhs = self.act(self.law.coords)
+        known = tuple(s for cs in g1 + g2 for s in cs)
+        ideal = Ideal(list(self.system.constraints) + _circles(g1 + g2), tuple(self.system.state) + known)
+        if all(ideal.is_zero(a - b) for a, b in zip(lhs, rhs)):
+            return
+        # Inconclusive or false: look for a counterexample numerically.
+        rng = self.rng
+        xs = self.state_sampler(rng, 200)
+        n = len(xs)
+        p1, p2 = self.sample_params(rng, n), self.sample_params(rng, n)
+        pts = np.concatenate([xs, self.coords_numeric(p1), self.coords_numeric(p2)], axis=1)
+        syms = tuple(self.system.state) + known
+        diff = real_values(evaluate([a - b for a, b in zip(lhs, rhs)], syms, pts))
+        err = np.nanmax(np.abs(diff), axis=1)
+        worst = int(np.nanargmax(err))
+        if err[worst] > 1e-8:
+            self._refuse("the action is not a group action under its composition law "
+                         f"({'as given in group.law' if self.law_source == 'spec' else 'as derived'})",
+                         (xs[worst], p1[worst], p2[worst], lhs, rhs, syms, pts[worst]))
+
+    def _refuse(self, what, example):
+        c = self.system.collector()
+        msg = what
+        if example is not None:
+            x, p1, p2, lhs, rhs, syms, pt = example
+            a = real_values(evaluate(list(lhs), syms, pt[None]))[0]
+            b = real_values(evaluate(list(rhs), syms, pt[None]))[0]
+            names = self.system.param_names
+            fmt = lambda v: "(" + ", ".join(f"{t:.4g}" for t in v) + ")"
+            msg += (f". Counterexample: x = {fmt(x)}, g1 = {fmt(p1)}, g2 = {fmt(p2)} "
+                    f"(parameters {', '.join(names)}): phi_g1(phi_g2(x)) = {fmt(a)} but phi_(g1*g2)(x) = {fmt(b)}")
+            if self.law_source == "spec":
+                msg += ". Fix group.law, or omit it and let cartan derive the law"
+        c.add(("group", "law") if self.law_source == "spec" else ("action", "state"), msg)
+        c.raise_if_any()
+
+
+def _circles(coord_groups):
+    return [cs[0] ** 2 + cs[1] ** 2 - 1 for cs in coord_groups if len(cs) == 2]
+
+
+class _CoordinateSampler:
+    """Random group coordinates: angles as (cos, sin) on the circle, others Gaussian (positive: exp)."""
+
+    def __init__(self, symbols):
+        self.symbols = symbols
+
+    def __call__(self, rng, n):
+        cols = []
+        i = 0
+        syms = self.symbols
+        while i < len(syms):
+            s = syms[i]
+            if s.name.startswith("c_") and i + 1 < len(syms) and syms[i + 1].name == "s_" + s.name[2:]:
+                t = rng.uniform(-np.pi, np.pi, n)
+                cols += [np.cos(t), np.sin(t)]
+                i += 2
+                continue
+            cols.append(np.exp(rng.uniform(-1, 1, n)) if s.is_positive else rng.normal(scale=2.0, size=n))
+            i += 1
+        return np.stack(cols, axis=1)
+
+
+class Law:
+    """g1 * g2 in coordinates, with parameter-form expressions for people."""
+
+    def __init__(self, model: GroupModel, coords: dict, left, right):
+        self.model = model
+        self.coords = coords  # model coordinate symbol -> expression in left/right coordinates
+        self.left, self.right = left, right
+
+    def apply(self, a: dict, b: dict) -> dict:
+        """Coordinates of a*b given coordinate values of a and b (dicts keyed by model coordinates)."""
+        sub = {}
+        for cs, l_cs, r_cs in zip(self.model.coords, self.left, self.right):
+            for s, ls, rs in zip(cs, l_cs, r_cs):
+                sub[ls], sub[rs] = a[s], b[s]
+        return {k: sp.expand(v.xreplace(sub)) for k, v in self.coords.items()}
+
+    def param_exprs(self):
+        """g1*g2 in the spec's parameters with suffixes _1, _2 (angles recognised as sums)."""
+        g1, g2 = law_symbols(self.model.params)
+        back = {}
+        for p, a, b, la, lb in zip(self.model.params, g1, g2, self.left, self.right):
+            if p.kind == "angle":
+                back.update({la[0]: sp.cos(a), la[1]: sp.sin(a), lb[0]: sp.cos(b), lb[1]: sp.sin(b)})
+            else:
+                back.update({la[0]: a, lb[0]: b})
+        values = {k: v.xreplace(back) for k, v in self.coords.items()}
+        angles = [s for p, a, b in zip(self.model.params, g1, g2) if p.kind == "angle" for s in (a, b)]
+        return self.model.params_of(values, angles)
+
+
+class Inverse:
+    """g^-1 in coordinates."""
+
+    def __init__(self, model: GroupModel, coords: dict, of):
+        self.model = model
+        self.coords = coords
+        self.of = of
+
+    def apply(self, a: dict) -> dict:
+        sub = {}
+        for cs, o_cs in zip(self.model.coords, self.of):
+            for s, os_ in zip(cs, o_cs):
+                sub[os_] = a[s]
+        return {k: sp.expand(v.xreplace(sub)) for k, v in self.coords.items()}
+
+    def param_exprs(self):
+        back = {}
+        angles = []
+        for p, o in zip(self.model.params, self.of):
+            if p.kind == "angle":
+                back.update({o[0]: sp.cos(p.symbol), o[1]: sp.sin(p.symbol)})
+                angles.append(p.symbol)
+            else:
+                back[o[0]] = p.symbol
+        values = {k: v.xreplace(back) for k, v in self.coords.items()}
+        return self.model.params_of(values, angles)

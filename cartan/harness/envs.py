@@ -1,0 +1,328 @@
+"""Environment adapters for the dynamics-learning harness.
+
+Each adapter wraps one gymnasium environment behind the small interface the data layer needs:
+
+* ``name``, ``env_id``, ``state_names``, ``control_names``, ``action_low``, ``action_high``;
+* ``make(seed)`` builds the underlying environment (and seeds it when a seed is given);
+* ``reset(seed) -> x`` starts an episode and returns the state as a float64 vector;
+* ``step(u) -> (x_next, terminated, truncated)`` applies one control vector;
+* ``config`` is a JSON-serialisable dict recorded next to the data;
+* ``info`` holds extra facts about the last step (e.g. ``is_success``).
+
+Registered adapters: ``parking`` (highway-env ``parking-v0`` with two controlled cars, state laid
+out as in the paper: car1, car2, goal1, goal2, six numbers each) and ``reacher`` / ``reacher_v5``
+(gymnasium MuJoCo ``Reacher-v4`` with 11 dims, the paper's layout, and ``Reacher-v5`` with 10).
+
+The parking adapter has a numpy fast path: highway-env computes its ``KinematicsGoal``
+observation through pandas four times per step, which dominates the run time. With
+``fast=True`` (the default) the adapter advances the simulator itself (the same two calls
+``AbstractEnv.step`` makes: advance the clock, ``_simulate``) and computes the observation, the
+termination and the truncation with numpy from the controlled vehicles and their goals. The
+numbers are the same as the official ones (see ``tests/test_harness_data.py``); ``fast=False``
+uses the official ``env.step``.
+"""
+
+from __future__ import annotations
+
+import copy
+import warnings
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+
+__all__ = [
+    "EnvAdapter",
+    "ParkingAdapter",
+    "ReacherAdapter",
+    "ENVS",
+    "env_names",
+    "make_env",
+    "PARKING_SCALES",
+    "parking_observation",
+]
+
+# --------------------------------------------------------------------------------------------
+# Common interface
+# --------------------------------------------------------------------------------------------
+
+
+class EnvAdapter:
+    """Base class: a gymnasium environment seen as ``x_next = F(x, u)`` with episode flags."""
+
+    name: str = ""
+    env_id: str = ""
+    state_names: tuple[str, ...] = ()
+    control_names: tuple[str, ...] = ()
+
+    def __init__(self) -> None:
+        self.env: gym.Env | None = None
+        self.info: dict = {}
+        m = len(self.control_names)
+        self.action_low = -np.ones(m)
+        self.action_high = np.ones(m)
+
+    @property
+    def state_dim(self) -> int:
+        """Length of the state vector ``x``."""
+        return len(self.state_names)
+
+    @property
+    def control_dim(self) -> int:
+        """Length of the control vector ``u``."""
+        return len(self.control_names)
+
+    @property
+    def config(self) -> dict:
+        """JSON-serialisable description of how the environment is built."""
+        return {"env_id": self.env_id}
+
+    def make(self, seed: int | None = None) -> gym.Env:
+        """Build (or rebuild) the underlying environment; seed it when ``seed`` is given."""
+        if self.env is not None:
+            self.env.close()
+        self.env = self._build()
+        if seed is not None:
+            self.env.reset(seed=int(seed))
+        return self.env
+
+    def _build(self) -> gym.Env:
+        raise NotImplementedError
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Start an episode (seeded when ``seed`` is given) and return the initial state."""
+        raise NotImplementedError
+
+    def step(self, u: np.ndarray) -> tuple[np.ndarray, bool, bool]:
+        """Apply control ``u`` and return ``(x_next, terminated, truncated)``."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release the underlying environment."""
+        if self.env is not None:
+            self.env.close()
+            self.env = None
+
+    def _check_control(self, u: np.ndarray) -> np.ndarray:
+        u = np.asarray(u, dtype=np.float64)
+        if u.shape != (self.control_dim,):
+            raise ValueError(
+                f"{self.name}: control must have shape ({self.control_dim},), got {u.shape}"
+            )
+        return u
+
+    def _require_env(self) -> gym.Env:
+        if self.env is None:
+            self.make()
+        return self.env
+
+
+# --------------------------------------------------------------------------------------------
+# highway-env parking with two controlled cars
+# --------------------------------------------------------------------------------------------
+
+PARKING_FEATURES = ("x", "y", "vx", "vy", "cos_h", "sin_h")
+"""Features of highway-env's KinematicsGoal observation, in order."""
+
+PARKING_SCALES = np.array([100.0, 100.0, 5.0, 5.0, 1.0, 1.0])
+"""highway-env divides each KinematicsGoal feature by these (its ``normalize`` flag is ignored)."""
+
+PARKING_COMPONENTS = ("y", "z", "v_y", "v_z", "h_y", "h_z")
+"""The paper's names for the six features of one car or goal: position, velocity, heading."""
+
+PARKING_BLOCKS = ("car1", "car2", "goal1", "goal2")
+
+PARKING_CONFIG = {
+    "controlled_vehicles": 2,
+    "observation": {
+        "type": "MultiAgentObservation",
+        "observation_config": {
+            "type": "KinematicsGoal",
+            "features": list(PARKING_FEATURES),
+            "scales": PARKING_SCALES.tolist(),
+        },
+    },
+    "action": {
+        "type": "MultiAgentAction",
+        "action_config": {"type": "ContinuousAction"},
+    },
+}
+
+
+def parking_observation(core) -> np.ndarray:
+    """The 24-dim parking state computed with numpy from a highway-env ``ParkingEnv``.
+
+    ``core`` is the unwrapped environment. The layout is [car1, car2, goal1, goal2], each
+    block ``(x, y, vx, vy, cos_h, sin_h) / PARKING_SCALES``, exactly what highway-env's
+    ``MultiAgentObservation`` of ``KinematicsGoal`` gives as ``observation`` (cars) and
+    ``desired_goal`` (goals), without going through pandas.
+    """
+    blocks = []
+    for vehicle in core.controlled_vehicles:
+        pos, vel, direction = vehicle.position, vehicle.velocity, vehicle.direction
+        blocks.append([pos[0], pos[1], vel[0], vel[1], direction[0], direction[1]])
+    for vehicle in core.controlled_vehicles:
+        goal = vehicle.goal
+        # highway-env's RoadObject.to_dict reports zero velocity for a landmark.
+        blocks.append(
+            [goal.position[0], goal.position[1], 0.0, 0.0, np.cos(goal.heading), np.sin(goal.heading)]
+        )
+    return (np.array(blocks, dtype=np.float64) / PARKING_SCALES).reshape(-1)
+
+
+class ParkingAdapter(EnvAdapter):
+    """highway-env ``parking-v0`` with two controlled cars and the paper's 24-dim state.
+
+    State: [car1 (6), car2 (6), goal1 (6), goal2 (6)], each block
+    ``(y, z, v_y, v_z, h_y, h_z)`` = position / 100, velocity / 5, (cos, sin) of heading.
+    Control: [car1 acceleration, car1 steering, car2 acceleration, car2 steering] in [-1, 1].
+    Episodes end (``terminated``) when any car crashes or when car 1 reaches its goal (the
+    environment's built-in success test looks at car 1 only); they are truncated after the
+    configured duration (100 s = 500 steps).
+    """
+
+    name = "parking"
+    env_id = "parking-v0"
+    state_names = tuple(f"{b}_{c}" for b in PARKING_BLOCKS for c in PARKING_COMPONENTS)
+    control_names = (
+        "car1_acceleration",
+        "car1_steering",
+        "car2_acceleration",
+        "car2_steering",
+    )
+
+    def __init__(self, fast: bool = True) -> None:
+        super().__init__()
+        self.fast = bool(fast)
+
+    @property
+    def config(self) -> dict:
+        return {"env_id": self.env_id, "config": copy.deepcopy(PARKING_CONFIG), "fast_observation": self.fast}
+
+    def _build(self) -> gym.Env:
+        import highway_env  # noqa: F401  (registers parking-v0)
+
+        return gym.make(self.env_id, config=copy.deepcopy(PARKING_CONFIG), render_mode=None)
+
+    @property
+    def core(self):
+        """The unwrapped highway-env ``ParkingEnv``."""
+        return self._require_env().unwrapped
+
+    @staticmethod
+    def official_state(obs: tuple) -> np.ndarray:
+        """The 24-dim state from highway-env's own multi-agent observation tuple."""
+        cars = [np.asarray(o["observation"], dtype=np.float64) for o in obs]
+        goals = [np.asarray(o["desired_goal"], dtype=np.float64) for o in obs]
+        return np.concatenate(cars + goals)
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        env = self._require_env()
+        obs, _ = env.reset(seed=None if seed is None else int(seed))
+        self.info = {}
+        if self.fast:
+            return parking_observation(env.unwrapped)
+        return self.official_state(obs)
+
+    def step(self, u: np.ndarray) -> tuple[np.ndarray, bool, bool]:
+        u = self._check_control(u)
+        action = (u[0:2].copy(), u[2:4].copy())
+        env = self._require_env()
+        if not self.fast:
+            obs, _, terminated, truncated, info = env.step(action)
+            self.info = {"is_success": tuple(bool(s) for s in info["is_success"]),
+                         "crashed": tuple(bool(v.crashed) for v in env.unwrapped.controlled_vehicles)}
+            return self.official_state(obs), bool(terminated), bool(truncated)
+
+        core = env.unwrapped
+        # The same clock update and simulation AbstractEnv.step performs, without its
+        # (pandas-based) observation, reward and info computations.
+        core.time += 1 / core.config["policy_frequency"]
+        core._simulate(action)
+        x = parking_observation(core)
+        cars = x[:12].reshape(2, 6)
+        goals = x[12:].reshape(2, 6)
+        success = tuple(bool(core._is_success(cars[k], goals[k])) for k in range(2))
+        crashed = tuple(bool(v.crashed) for v in core.controlled_vehicles)
+        # ParkingEnv._is_terminated: any controlled car crashed, or its parking observation
+        # (which observes car 1 only) reports success.
+        terminated = any(crashed) or success[0]
+        truncated = bool(core._is_truncated())
+        self.info = {"is_success": success, "crashed": crashed}
+        return x, terminated, truncated
+
+
+# --------------------------------------------------------------------------------------------
+# gymnasium MuJoCo Reacher
+# --------------------------------------------------------------------------------------------
+
+
+class ReacherAdapter(EnvAdapter):
+    """gymnasium MuJoCo Reacher; the state is the environment's observation vector.
+
+    ``Reacher-v4`` (11 dims, the paper's layout): cos q1, cos q2, sin q1, sin q2, target x, y,
+    qvel1, qvel2, fingertip - target x, y, z (z is always 0). ``Reacher-v5`` drops the z entry.
+    Control: the two joint torques in [-1, 1]. Episodes are truncated after 50 steps.
+    """
+
+    name = "reacher"
+    env_id = "Reacher-v4"
+    state_names = tuple(f"x{i}" for i in range(1, 12))
+    control_names = ("u1", "u2")
+
+    @property
+    def config(self) -> dict:
+        return {"env_id": self.env_id, "max_episode_steps": 50}
+
+    def _build(self) -> gym.Env:
+        with warnings.catch_warnings():
+            # Only the "Reacher-v4 is out of date" notice: v4 is the paper's layout on purpose.
+            warnings.filterwarnings("ignore", message=r".*Reacher-v4 is out of date.*")
+            return gym.make(self.env_id)
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        env = self._require_env()
+        obs, _ = env.reset(seed=None if seed is None else int(seed))
+        self.info = {}
+        return np.asarray(obs, dtype=np.float64).copy()
+
+    def step(self, u: np.ndarray) -> tuple[np.ndarray, bool, bool]:
+        u = self._check_control(u)
+        obs, _, terminated, truncated, info = self._require_env().step(u)
+        self.info = {"reward_dist": float(info.get("reward_dist", np.nan))}
+        return np.asarray(obs, dtype=np.float64).copy(), bool(terminated), bool(truncated)
+
+
+class ReacherV5Adapter(ReacherAdapter):
+    """gymnasium MuJoCo ``Reacher-v5``: the v4 layout without the constant z entry (10 dims)."""
+
+    name = "reacher_v5"
+    env_id = "Reacher-v5"
+    state_names = tuple(f"x{i}" for i in range(1, 11))
+
+
+# --------------------------------------------------------------------------------------------
+# Registry
+# --------------------------------------------------------------------------------------------
+
+ENVS: dict[str, Callable[..., EnvAdapter]] = {
+    "parking": ParkingAdapter,
+    "reacher": ReacherAdapter,
+    "reacher_v5": ReacherV5Adapter,
+}
+
+
+def env_names() -> tuple[str, ...]:
+    """Names of the registered environment adapters."""
+    return tuple(ENVS)
+
+
+def make_env(name: str, **kwargs) -> EnvAdapter:
+    """A fresh adapter for the registered environment ``name`` (not yet built)."""
+    try:
+        factory = ENVS[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown environment {name!r}; valid environments: {', '.join(ENVS)}"
+        ) from None
+    return factory(**kwargs)

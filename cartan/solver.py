@@ -1,0 +1,417 @@
+"""Layer 3: solve the cross-section equations for the moving frame and derive what follows.
+
+For a system with group G acting by phi, the frame gamma(x) solves phi^a_{gamma(x)}(x) = c
+(the normalized components moved to their constants). From it: gamma^-1, the invariant map
+rho(x) = phi^b_{gamma(x)}(x), the canonical control psi_{gamma(x)}(u), and the paper's Delta F
+reconstruction. Composite specs are solved block by block (a spec used by several blocks is
+solved once) and assembled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import sympy as sp
+
+from .algebra import Ideal, NoSolution, Unknown, evaluate, ops, real_values, solve_system
+from .errors import Collector
+from .group import GroupModel
+from .spec import System, law_symbols
+
+
+def delta_symbol(x: sp.Symbol) -> sp.Symbol:
+    return sp.Symbol(f"delta_{x.name}", real=True)
+
+
+@dataclass
+class Frame:
+    """Everything derived for one system, as sympy expressions in its own symbols.
+
+    Angles of group elements are in radians (``atan2`` of the solved cos/sin coordinates);
+    ``*_coords`` hold the same elements in solver coordinates (cos/sin pairs), which the
+    generated code uses directly to avoid atan2/cos/sin round trips.
+    """
+
+    system: System
+    param_kinds: tuple
+    coords: tuple  # per parameter: (p,) or (c_p, s_p)
+    phi: tuple  # in state and coordinate symbols
+    psi: tuple  # in control and coordinate symbols
+    law: tuple  # g1*g2 in law_symbols (parameter form)
+    inverse: tuple  # g^-1 in parameter symbols
+    inverse_coords: tuple  # coordinates of g^-1 in terms of the coordinates of g (parameter form)
+    equations: tuple  # the cross-section equations solved, in parameter form
+    gamma: tuple
+    gamma_coords: tuple
+    gamma_inv: tuple
+    gamma_inv_coords: tuple
+    rho: tuple
+    reduced: tuple  # state symbols that rho's components correspond to
+    canonical_control: tuple
+    reconstruct: tuple  # in state and delta symbols
+    reduce_delta: tuple
+    singular: tuple  # where gamma is undefined: tuples of expressions vanishing together
+    domain: tuple  # expressions that must be > 0 for gamma to exist (positivity, where-conditions)
+    invariance: str  # which check held: "symbolic" or "numerical (...)"
+    law_source: str  # "spec" or "derived"
+    branches: int  # solution branches found before the conditions picked one
+    clusters: tuple = field(default_factory=tuple)  # names of independently solved parts
+
+    @property
+    def reduced_names(self):
+        return tuple(s.name for s in self.reduced)
+
+    def coords_as_params(self):
+        """Map solver coordinates to cos/sin of the parameters (for printing phi(group, state))."""
+        out = {}
+        for p, cs in zip(self.system.params, self.coords):
+            if len(cs) == 2:
+                out[cs[0]], out[cs[1]] = sp.cos(p.symbol), sp.sin(p.symbol)
+            else:
+                out[cs[0]] = p.symbol
+        return out
+
+
+# --------------------------------------------------------------------------- one cluster
+
+def solve_frame(system: System, rng: np.random.Generator) -> Frame:
+    """Derive the frame of an atomic system (one group acting on all of its state)."""
+    if system.blocks:
+        return _solve_composite(system, rng)
+    group = GroupModel(system, rng)
+    c = system.collector()
+    norm = system.normalize
+    eqs = [group.phi[system.state.index(x)] - v for x, v in norm.items()]
+    unknowns = ([Unknown(cs) for cs in group.coords if len(cs) == 1]
+                + [Unknown(cs) for cs in group.coords if len(cs) == 2])
+    eq_text = "; ".join(f"{x.name}' = {sp.sstr(v)}" for x, v in norm.items())
+    try:
+        branches = solve_system(eqs, unknowns, system.state, system.constraints, group.state_sampler, rng)
+    except NoSolution as exc:
+        c.add(("cross_section", "normalize"), f"the cross-section equations ({eq_text}) have no solution: {exc}; "
+              f"expected exactly one group element moving a generic state onto the cross-section")
+        c.raise_if_any()
+    n_branches = len(branches)
+    chosen, domain = _pick_branch(system, group, branches, c, eq_text)
+    gamma_c = {k: group.state_ideal.simplify(v) for k, v in chosen.items()}
+    moved = group.act(gamma_c)
+    idx_reduced = [i for i, x in enumerate(system.state) if x not in norm]
+    reduced = tuple(system.state[i] for i in idx_reduced)
+    rho = tuple(group.state_ideal.simplify(moved[i]) for i in idx_reduced)
+    gi_c = {k: group.state_ideal.simplify(v) for k, v in group.inverse.apply(gamma_c).items()}
+    gamma = group.params_of(gamma_c, simplify=group.state_ideal.simplify)
+    gamma_inv = group.params_of(gi_c, simplify=group.state_ideal.simplify)
+    canon_u = tuple(group.state_ideal.simplify(e) for e in group.act_control(gamma_c))
+    # The canonical point phi_{gamma(x)}(x): constants where normalized, rho elsewhere.
+    canon = {}
+    for i, x in enumerate(system.state):
+        canon[x] = norm[x] if x in norm else rho[idx_reduced.index(i)]
+    deltas = {x: delta_symbol(x) for x in system.state}
+    back = group.act(gi_c, {x: deltas[x] + canon[x] for x in system.state})
+    reconstruct = tuple(group.state_ideal.simplify(b - x) for b, x in zip(back, system.state))
+    fwd = group.act(gamma_c, {x: x + deltas[x] for x in system.state})
+    reduce_delta = tuple(group.state_ideal.simplify(f - canon[x]) for f, x in zip(fwd, system.state))
+    frame = Frame(
+        system=system, param_kinds=tuple(p.kind for p in system.params), coords=group.coords,
+        phi=group.phi, psi=group.psi, law=group.law.param_exprs(), inverse=group.inverse.param_exprs(),
+        inverse_coords=tuple(_inverse_coords(group)),
+        equations=tuple(sp.Eq(system.action_state[system.state.index(x)], v) for x, v in norm.items()),
+        gamma=gamma, gamma_coords=tuple(gamma_c[s] for cs in group.coords for s in cs),
+        gamma_inv=gamma_inv, gamma_inv_coords=tuple(gi_c[s] for cs in group.coords for s in cs),
+        rho=rho, reduced=reduced, canonical_control=canon_u, reconstruct=reconstruct, reduce_delta=reduce_delta,
+        singular=tuple(_singular_set(group, gamma_c, [rho, tuple(gi_c.values())])), domain=tuple(domain),
+        invariance="", law_source=group.law_source, branches=n_branches, clusters=(system.name,),
+    )
+    frame.invariance = _check_invariance(frame, group, rng)
+    return frame
+
+
+def _inverse_coords(group: GroupModel):
+    """Coordinates of g^-1 in terms of the parameters of g (cos/sin for angles)."""
+    back = {}
+    for p, cs in zip(group.params, group.coords):
+        if len(cs) == 2:
+            back[cs[0]], back[cs[1]] = sp.cos(p.symbol), sp.sin(p.symbol)
+        else:
+            back[cs[0]] = p.symbol
+    inv = group.inverse.apply({s: s for s in group.flat})
+    return [sp.expand(inv[s].xreplace(back)) for cs in group.coords for s in cs]
+
+
+def _pick_branch(system: System, group: GroupModel, branches, c: Collector, eq_text):
+    """Keep the branch that satisfies positivity of positive parameters and the where-conditions."""
+    conds = []
+    for p, cs in zip(system.params, group.coords):
+        if p.kind == "positive":
+            conds.append(("positive", cs[0], f"{p.name} > 0"))
+    for k, w in enumerate(system.where):
+        conds.append(("where", w, f"where[{k}]"))
+    if not conds:
+        if len(branches) > 1:
+            c.add(("cross_section",), f"the cross-section equations ({eq_text}) have {len(branches)} solutions; "
+                  f"expected one. Add a condition under cross_section.where (e.g. a normalized component > 0) "
+                  f"to pick a branch. Solutions: " + " | ".join(_branch_text(group, b) for b in branches))
+            c.raise_if_any()
+        return branches[0], []
+    pts = group.state_sampler(group.rng, 400)
+    masks, exprs_per_branch = [], []
+    for b in branches:
+        moved = group.act(b)
+        values = []
+        for kind, e, _ in conds:
+            values.append(b[e] if kind == "positive" else e.xreplace(dict(zip(system.state, moved))))
+        exprs_per_branch.append(values)
+        v = real_values(evaluate(values, system.state, pts))
+        masks.append(np.all(v > 1e-12, axis=1))
+    masks = np.array(masks)
+    covered = masks.any(axis=0)
+    if not covered.any():
+        c.add(("cross_section", "where"), f"no solution of the cross-section equations ({eq_text}) satisfies the "
+              f"conditions ({', '.join(t for _, _, t in conds)}) at any sampled state")
+        c.raise_if_any()
+    full = [k for k in range(len(branches)) if masks[k][covered].all()]
+    if len(full) == 1:
+        k = full[0]
+        return branches[k], [sp.simplify(e) for e in exprs_per_branch[k]]
+    if not full:
+        c.add(("cross_section", "where"), f"the conditions ({', '.join(t for _, _, t in conds)}) pick different "
+              f"solutions of ({eq_text}) in different regions; expected conditions that hold for one branch "
+              f"wherever any holds")
+    else:
+        c.add(("cross_section", "where"), f"{len(full)} solutions of ({eq_text}) satisfy the conditions; expected "
+              f"one. Solutions: " + " | ".join(_branch_text(group, branches[k]) for k in full))
+    c.raise_if_any()
+
+
+def _branch_text(group, b):
+    return ", ".join(f"{p.name} = {sp.sstr(v)}" for p, v in zip(group.params, group.params_of(b)))
+
+
+def _singular_set(group: GroupModel, gamma_c: dict, others) -> list[tuple]:
+    """Where gamma (or what is derived from it) is undefined: zero denominators, atan2(0, 0).
+
+    Each entry is a tuple of expressions that vanish together there.
+    """
+    out = []
+
+    def add(conds):
+        conds = tuple(_tidy_sign(e) for e in conds)
+        if conds not in out:
+            out.append(conds)
+
+    for cs in group.coords:
+        if len(cs) == 2:
+            cn, cd = sp.fraction(sp.cancel(gamma_c[cs[0]]))
+            sn, sd = sp.fraction(sp.cancel(gamma_c[cs[1]]))
+            parts = [p for p in (cn, sn) if not p.is_number] if cd == sd else []
+            if len(parts) == 2:
+                add(parts)
+    exprs = list(gamma_c.values()) + [e for group_ in others for e in group_]
+    for e in exprs:
+        _, den = sp.fraction(sp.cancel(sp.together(e)))
+        if den.is_number:
+            continue
+        for base, _mult in sp.factor_list(den)[1]:
+            if isinstance(base, sp.Pow) and base.exp.is_Rational and base.exp > 0:
+                base = base.base
+            if not base.is_number:
+                add((base,))
+    return out
+
+
+def _tidy_sign(e):
+    # -h_z = 0 reads better as h_z = 0.
+    return -e if e.could_extract_minus_sign() else e
+
+
+def singular_text(conds) -> str:
+    return " and ".join(f"{sp.sstr(e)} = 0" for e in conds)
+
+
+def _check_invariance(frame: Frame, group: GroupModel, rng) -> str:
+    """rho(phi_g(x)) = rho(x): symbolically modulo the constraints, else numerically."""
+    system = frame.system
+    moved = dict(zip(system.state, group.phi))
+    ideal = Ideal(list(system.constraints) + list(group.circles), tuple(system.state) + group.flat)
+    diffs = [sp.expand(r.xreplace(moved)) - r for r in frame.rho]
+    pending = [d for d in diffs if not ideal.is_zero(d)]
+    if not pending:
+        return "symbolic"
+    xs = sample_states(frame, rng, 300)
+    params = group.sample_params(rng, len(xs))
+    pts = np.concatenate([xs, group.coords_numeric(params)], axis=1)
+    vals = real_values(evaluate(pending, tuple(system.state) + group.flat, pts))
+    ref = real_values(evaluate(list(frame.rho), system.state, xs))
+    scale = 1 + np.nanmax(np.abs(ref)) if ref.size else 1
+    err = float(np.nanmax(np.abs(vals))) if vals.size else 0.0
+    if not np.isfinite(vals).all() or err > 1e-8 * scale:
+        c = system.collector()
+        c.add(("cross_section",), f"rho is not invariant: rho(phi_g(x)) differs from rho(x) by up to {err:.3g} "
+              f"at sampled states (internal error or a non-unique frame)")
+        c.raise_if_any()
+    return f"numerical ({len(xs)} random states and group elements, max |error| {err:.1e}); symbolic simplification was inconclusive"
+
+
+# --------------------------------------------------------------------------- sampling
+
+def sample_states(frame: Frame, rng: np.random.Generator, n: int) -> np.ndarray:
+    """Random states on the constraint set, inside the frame's domain, away from the singular set."""
+    system = frame.system
+    group_sampler = _state_sampler(frame)
+    checks = list(frame.gamma_coords) + list(frame.rho) + list(frame.gamma_inv_coords)
+    out = []
+    tries = 0
+    while sum(len(o) for o in out) < n and tries < 50:
+        tries += 1
+        xs = group_sampler(rng, max(2 * n, 64))
+        if not len(xs):
+            continue
+        ok = np.ones(len(xs), dtype=bool)
+        if frame.domain:
+            d = real_values(evaluate(list(frame.domain), system.state, xs))
+            ok &= np.all(d > 1e-3, axis=1)
+        v = real_values(evaluate(checks, system.state, xs))
+        ok &= np.all(np.isfinite(v), axis=1) & np.all(np.abs(v) < 1e6, axis=1)
+        out.append(xs[ok])
+    xs = np.concatenate(out) if out else np.zeros((0, len(system.state)))
+    return xs[:n]
+
+
+def _state_sampler(frame: Frame):
+    from .algebra import Sampler
+
+    cache = frame.__dict__.setdefault("_sampler", None)
+    if cache is None:
+        cache = Sampler(frame.system.state, frame.system.constraints)
+        frame.__dict__["_sampler"] = cache
+    return cache
+
+
+# --------------------------------------------------------------------------- composites
+
+def _solve_composite(system: System, rng) -> Frame:
+    """Solve each independently acted-on part on its own and assemble the product frame."""
+    cache: dict[str, Frame] = {}
+    parts = []
+    for lead in system.blocks:
+        if lead.leader is not None:
+            continue
+        members = [lead] + [b for b in system.blocks if b.leader == lead.name]
+        if len(members) == 1:
+            key = str(lead.system.file)
+            if key not in cache:
+                cache[key] = solve_frame(lead.system, rng)
+            parts.append(_rename(cache[key], lead.rename, lead.name))
+        else:
+            parts.append(solve_frame(_cluster_system(system, members), rng))
+    return _assemble(system, parts)
+
+
+def _cluster_system(system: System, members) -> System:
+    states = [s for b in members for s in (b.rename[x] for x in b.system.state)]
+    controls = [s for b in members for s in (b.rename[u] for u in b.system.control)]
+    params = [p for p in system.params if p.symbol in {b.rename.get(q.symbol) for q in members[0].system.params}]
+    si = [system.state.index(s) for s in states]
+    ui = [system.control.index(u) for u in controls]
+    law = None
+    if system.law is not None:
+        law = tuple(system.law[system.params.index(p)] for p in params)
+    sset = set(states)
+    return replace(
+        system, name="+".join(b.name for b in members), state=tuple(states), control=tuple(controls),
+        params=tuple(params), constraints=tuple(e for e in system.constraints if e.free_symbols <= sset),
+        action_state=tuple(system.action_state[i] for i in si), action_control=tuple(system.action_control[i] for i in ui),
+        law=law, normalize={s: v for s, v in system.normalize.items() if s in sset},
+        where=tuple(w for w in system.where if w.free_symbols <= sset), blocks=(),
+    )
+
+
+def _rename(frame: Frame, rename: dict, prefix: str) -> Frame:
+    """The frame of a block: every symbol renamed <block>_<name>."""
+    ren = dict(rename)
+    sys_ = frame.system
+    for x in sys_.state:
+        ren[delta_symbol(x)] = delta_symbol(ren[x])
+    for p in sys_.params:
+        new = ren[p.symbol]
+        for a, b in zip(law_symbols([p])[0] + law_symbols([p])[1],
+                        law_symbols([_param_like(p, new)])[0] + law_symbols([_param_like(p, new)])[1]):
+            ren[a] = b
+    for p, cs in zip(sys_.params, frame.coords):
+        for s in cs:
+            ren[s] = sp.Symbol(s.name.replace(p.name, ren[p.symbol].name, 1), **s.assumptions0)
+    r = lambda t: tuple(sp.sympify(e).xreplace(ren) for e in t)
+    new_params = tuple(_param_like(p, ren[p.symbol]) for p in sys_.params)
+    new_system = replace(sys_, state=r(sys_.state), control=r(sys_.control), params=new_params, blocks=())
+    return replace(
+        frame, system=new_system, coords=tuple(r(cs) for cs in frame.coords), phi=r(frame.phi), psi=r(frame.psi),
+        law=r(frame.law), inverse=r(frame.inverse), inverse_coords=r(frame.inverse_coords),
+        equations=r(frame.equations), gamma=r(frame.gamma), gamma_coords=r(frame.gamma_coords),
+        gamma_inv=r(frame.gamma_inv), gamma_inv_coords=r(frame.gamma_inv_coords), rho=r(frame.rho),
+        reduced=r(frame.reduced), canonical_control=r(frame.canonical_control), reconstruct=r(frame.reconstruct),
+        reduce_delta=r(frame.reduce_delta), singular=tuple(r(t) for t in frame.singular),
+        domain=r(frame.domain), clusters=(prefix,),
+    )
+
+
+def _param_like(p, symbol):
+    from .spec import Param
+
+    return Param(symbol.name, p.kind, symbol)
+
+
+def _assemble(system: System, parts) -> Frame:
+    """Concatenate the parts' frames in the composite's state, control and parameter order."""
+    def by(key_syms, part_attr, part_keys):
+        table = {}
+        for f in parts:
+            table.update(zip(part_keys(f), getattr(f, part_attr)))
+        return tuple(table[k] for k in key_syms)
+
+    state_of = lambda f: f.system.state
+    params = [p.symbol for p in system.params]
+    param_of = lambda f: [p.symbol for p in f.system.params]
+    coord_of = lambda f: [s for cs in f.coords for s in cs]
+    coords_order = []
+    coords = []
+    for p in system.params:
+        for f in parts:
+            if p.symbol in param_of(f):
+                cs = f.coords[param_of(f).index(p.symbol)]
+                coords.append(cs)
+                coords_order += list(cs)
+    reduced = [x for x in system.state if any(x in f.reduced for f in parts)]
+    law_out = []
+    g1, g2 = law_symbols(system.params)
+    for p in system.params:
+        for f in parts:
+            if p.symbol in param_of(f):
+                law_out.append(f.law[param_of(f).index(p.symbol)])
+    return Frame(
+        system=system, param_kinds=tuple(p.kind for p in system.params), coords=tuple(coords),
+        phi=by(system.state, "phi", state_of), psi=by(system.control, "psi", lambda f: f.system.control),
+        law=tuple(law_out), inverse=by(params, "inverse", param_of),
+        inverse_coords=by(coords_order, "inverse_coords", coord_of),
+        equations=tuple(e for f in parts for e in f.equations),
+        gamma=by(params, "gamma", param_of), gamma_coords=by(coords_order, "gamma_coords", coord_of),
+        gamma_inv=by(params, "gamma_inv", param_of), gamma_inv_coords=by(coords_order, "gamma_inv_coords", coord_of),
+        rho=by(reduced, "rho", lambda f: f.reduced), reduced=tuple(reduced),
+        canonical_control=by(system.control, "canonical_control", lambda f: f.system.control),
+        reconstruct=by(system.state, "reconstruct", state_of), reduce_delta=by(system.state, "reduce_delta", state_of),
+        singular=tuple(t for f in parts for t in f.singular), domain=tuple(d for f in parts for d in f.domain),
+        invariance=_combined_invariance(parts), law_source=_combined(parts, "law_source"),
+        branches=max(f.branches for f in parts), clusters=tuple(n for f in parts for n in f.clusters),
+    )
+
+
+def _combined(parts, attr):
+    values = sorted({getattr(f, attr) for f in parts})
+    return values[0] if len(values) == 1 else "/".join(values)
+
+
+def _combined_invariance(parts):
+    kinds = {f.invariance.split(" ")[0] for f in parts}
+    if kinds == {"symbolic"}:
+        return "symbolic"
+    return "; ".join(f"{f.clusters[0]}: {f.invariance}" for f in parts)

@@ -1,0 +1,458 @@
+"""Layer 1: read a YAML spec into a :class:`System` (symbols and sympy expressions).
+
+Nothing here solves anything. The YAML is composed node by node so that every key keeps its
+line number for error messages; all problems found in one file are reported together.
+See ``docs/spec.md`` for the format.
+"""
+
+from __future__ import annotations
+
+import keyword
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import sympy as sp
+import yaml
+
+from .errors import Collector, Problem, SpecError
+from .expressions import CONSTANTS, FUNCTIONS, ExpressionError, parse_condition, parse_equation, parse_expression
+
+KINDS = ("real", "angle", "positive")
+IDENTITY = {"real": 0, "angle": 0, "positive": 1}
+# Argument and module names of the generated code; spec names must not shadow them.
+RESERVED = {"state", "control", "group", "group1", "group2", "delta", "delta_bar", "numpy", "torch", "out"}
+_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+
+TOP_KEYS = {"name", "description", "reference", "state", "control", "constraints", "group", "action",
+            "cross_section", "blocks"}
+ATOMIC_REQUIRED = ("name", "description", "state", "group", "action", "cross_section")
+COMPOSITE_REQUIRED = ("name", "description", "blocks")
+GROUP_KEYS = {"name", "params", "law"}
+ACTION_KEYS = {"state", "control"}
+SECTION_KEYS = {"normalize", "where"}
+BLOCK_KEYS = {"name", "spec", "group"}
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    kind: str
+    symbol: sp.Symbol
+
+
+def param_symbol(name: str, kind: str) -> sp.Symbol:
+    return sp.Symbol(name, positive=True) if kind == "positive" else sp.Symbol(name, real=True)
+
+
+def state_symbol(name: str) -> sp.Symbol:
+    return sp.Symbol(name, real=True)
+
+
+def law_symbols(params) -> tuple[tuple[sp.Symbol, ...], tuple[sp.Symbol, ...]]:
+    """The symbols p_1 (of g1) and p_2 (of g2) that a composition law is written in."""
+    return tuple(tuple(param_symbol(f"{p.name}_{k}", p.kind) for p in params) for k in (1, 2))
+
+
+@dataclass
+class Block:
+    """One block of a composite spec: a sub-system renamed with a prefix."""
+
+    name: str
+    system: "System"
+    leader: str | None  # the block whose group moves this one; None: its own group
+    rename: dict  # sub-system symbol -> composite symbol
+    own_params: tuple = ()  # the composite's Params that act on this block
+
+
+@dataclass
+class System:
+    """A parsed spec: everything a person declared, as sympy objects, nothing derived."""
+
+    file: str
+    stem: str
+    name: str
+    description: str
+    reference: str
+    group_name: str
+    state: tuple
+    control: tuple
+    params: tuple  # of Param
+    constraints: tuple  # expressions equal to zero
+    action_state: tuple  # phi_g(x), one expression per state component
+    action_control: tuple  # psi_g(u)
+    law: tuple | None  # g1 * g2 in law_symbols(params), or None to derive it
+    normalize: dict  # state symbol -> constant, in state order
+    where: tuple  # expressions that must be > 0 on the normalized state
+    lines: dict = field(default_factory=dict)
+    blocks: tuple = ()  # of Block, for composite specs
+
+    @property
+    def state_names(self):
+        return tuple(s.name for s in self.state)
+
+    @property
+    def control_names(self):
+        return tuple(s.name for s in self.control)
+
+    @property
+    def param_names(self):
+        return tuple(p.name for p in self.params)
+
+    def collector(self) -> Collector:
+        return Collector(self.file, self.lines)
+
+
+# --------------------------------------------------------------------------- YAML with lines
+
+def _read_yaml(path: Path, shown: str):
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SpecError([Problem(shown, "", "file not found; expected a YAML spec file")]) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SpecError([Problem(shown, "", f"cannot read the file ({exc}); expected a UTF-8 YAML file")]) from None
+    loader = yaml.SafeLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            raise SpecError([Problem(shown, "", "the file is empty; expected a mapping of spec keys")])
+        lines: dict[tuple, int] = {}
+        data = _construct(loader, node, (), lines)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
+        line = mark.line + 1 if mark is not None else None
+        what = getattr(exc, "problem", None) or str(exc)
+        raise SpecError([Problem(shown, "", f"invalid YAML: {what}", line)]) from None
+    finally:
+        loader.dispose()
+    return data, lines
+
+
+def _construct(loader, node, path, lines):
+    lines[path] = node.start_mark.line + 1
+    if isinstance(node, yaml.MappingNode):
+        out = {}
+        for key_node, value_node in node.value:
+            key = loader.construct_object(key_node, deep=True)
+            key = str(key)
+            out[key] = _construct(loader, value_node, path + (key,), lines)
+            lines[path + (key,)] = key_node.start_mark.line + 1
+        return out
+    if isinstance(node, yaml.SequenceNode):
+        return [_construct(loader, item, path + (i,), lines) for i, item in enumerate(node.value)]
+    return loader.construct_object(node, deep=True)
+
+
+# --------------------------------------------------------------------------- validation helpers
+
+def _check_keys(c: Collector, data: dict, path: tuple, allowed: set, required=()):
+    for key in data:
+        if key not in allowed:
+            c.add(path + (key,), f"unknown key {key!r}; expected one of: {', '.join(sorted(allowed))}")
+    for key in required:
+        if key not in data:
+            where = ".".join(path) or "the top level"
+            c.add(path, f"missing key {key!r} in {where}")
+
+
+def _text(c: Collector, data: dict, key: str, default=None) -> str:
+    value = data.get(key, default)
+    if value is None:
+        return ""
+    if not isinstance(value, (str, int, float)):
+        c.add((key,), f"expected text, got {type(value).__name__}")
+        return ""
+    return str(value).strip()
+
+
+def _names(c: Collector, value, path: tuple, what: str, taken: dict) -> list[str]:
+    if value is None:
+        return []
+    if not isinstance(value, list):
+        c.add(path, f"expected a list of {what} names, got {type(value).__name__}")
+        return []
+    out = []
+    for i, name in enumerate(value):
+        if _valid_name(c, name, path + (i,), what, taken):
+            out.append(name)
+    return out
+
+
+def _valid_name(c: Collector, name, path, what, taken) -> bool:
+    if not isinstance(name, str) or not _NAME.match(name):
+        c.add(path, f"{name!r} is not a valid {what} name; expected a Python identifier starting with a letter")
+        return False
+    if keyword.iskeyword(name) or name in FUNCTIONS or name in CONSTANTS or name in RESERVED:
+        c.add(path, f"{name!r} is a reserved word (Python keyword, function, constant or generated-code argument); rename it")
+        return False
+    if name in taken:
+        c.add(path, f"{name!r} is already used as a {taken[name]} name; names must be distinct")
+        return False
+    taken[name] = what
+    return True
+
+
+def _expr(c: Collector, text, symbols, path, parser=parse_expression):
+    try:
+        return parser(text, symbols)
+    except ExpressionError as exc:
+        c.add(path, str(exc))
+    except (TypeError, ValueError, ZeroDivisionError) as exc:  # sympy refusing e.g. 1/0
+        c.add(path, f"cannot build the expression {text!r}: {exc}")
+    return None
+
+
+def _mapping(c: Collector, value, path, what) -> dict:
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        c.add(path, f"expected a mapping of {what}, got {type(value).__name__}")
+        return {}
+    return value
+
+
+def _component_map(c: Collector, value: dict, path, names: list[str], what: str, complete: bool):
+    """Check that a mapping's keys are exactly (or a subset of) the given component names."""
+    for key in value:
+        if key not in names:
+            c.add(path + (key,), f"{key!r} is not a {what} component; expected one of: {', '.join(names)}")
+    if complete:
+        missing = [n for n in names if n not in value]
+        if missing:
+            c.add(path, f"missing {what} component(s) {', '.join(missing)}: every {what} component needs an "
+                        f"expression (write the name itself for a component the group does not move)")
+
+
+# --------------------------------------------------------------------------- loading
+
+def load(path: str | os.PathLike, _stack: tuple = ()) -> System:
+    """Read and validate one spec file (atomic or composite). Raises SpecError."""
+    path = Path(path)
+    shown = _shown_path(path)
+    data, lines = _read_yaml(path, shown)
+    c = Collector(shown, lines)
+    if not isinstance(data, dict):
+        c.add((), f"the document is a {type(data).__name__}; expected a mapping with keys "
+                   f"{', '.join(ATOMIC_REQUIRED)}")
+        c.raise_if_any()
+    if "blocks" in data:
+        return _load_composite(path, shown, data, lines, c, _stack)
+    return _load_atomic(path, shown, data, lines, c)
+
+
+def _shown_path(path: Path) -> str:
+    """The path as people should see it: relative to the working directory when inside it."""
+    try:
+        rel = os.path.relpath(path)
+    except ValueError:
+        return path.name
+    return path.name if rel.startswith("..") else rel.replace(os.sep, "/")
+
+
+def _load_atomic(path: Path, shown: str, data: dict, lines: dict, c: Collector) -> System:
+    _check_keys(c, data, (), TOP_KEYS - {"blocks"}, ATOMIC_REQUIRED)
+    taken: dict[str, str] = {}
+    state_names = _names(c, data.get("state"), ("state",), "state", taken)
+    if "state" in data and not state_names and isinstance(data.get("state"), list):
+        c.add(("state",), "the state is empty; expected at least one component")
+    control_names = _names(c, data.get("control"), ("control",), "control", taken)
+    state = tuple(state_symbol(n) for n in state_names)
+    control = tuple(state_symbol(n) for n in control_names)
+    xsyms = {s.name: s for s in state}
+    usyms = {s.name: s for s in control}
+
+    constraints = []
+    raw = data.get("constraints") or []
+    if not isinstance(raw, list):
+        c.add(("constraints",), "expected a list of equations like 'h_y**2 + h_z**2 = 1'")
+        raw = []
+    for i, text in enumerate(raw):
+        e = _expr(c, text, xsyms, ("constraints", i), parse_equation)
+        if e is not None:
+            constraints.append(e)
+
+    group = _mapping(c, data.get("group"), ("group",), "group keys")
+    _check_keys(c, group, ("group",), GROUP_KEYS, ("params",) if "group" in data else ())
+    params = []
+    raw_params = group.get("params")
+    if raw_params is not None and not isinstance(raw_params, list):
+        c.add(("group", "params"), "expected a list of {name, kind} entries")
+        raw_params = []
+    for i, entry in enumerate(raw_params or []):
+        p = ("group", "params", i)
+        if isinstance(entry, dict):
+            _check_keys(c, entry, p, {"name", "kind"}, ("name", "kind"))
+            name, kind = entry.get("name"), entry.get("kind")
+        else:
+            c.add(p, "expected a mapping {name: ..., kind: real|angle|positive}")
+            continue
+        if kind is not None and kind not in KINDS:
+            c.add(p + ("kind",), f"unknown parameter kind {kind!r}; expected one of: {', '.join(KINDS)}")
+            continue
+        if name is not None and kind is not None and _valid_name(c, name, p + ("name",), "group parameter", taken):
+            params.append(Param(name, kind, param_symbol(name, kind)))
+    if "group" in data and not params and not c.problems:
+        c.add(("group", "params"), "the group has no parameters; expected at least one")
+    psyms = {p.name: p.symbol for p in params}
+
+    action = _mapping(c, data.get("action"), ("action",), "action keys")
+    _check_keys(c, action, ("action",), ACTION_KEYS, ("state",) if "action" in data else ())
+    astate = _mapping(c, action.get("state"), ("action", "state"), "state components to expressions")
+    _component_map(c, astate, ("action", "state"), state_names, "state", complete="state" in action)
+    syms = {**xsyms, **psyms}
+    action_state = [_expr(c, astate.get(n), syms, ("action", "state", n)) if n in astate else None
+                    for n in state_names]
+    acontrol = _mapping(c, action.get("control"), ("action", "control"), "control components to expressions")
+    if acontrol:
+        _component_map(c, acontrol, ("action", "control"), control_names, "control", complete=True)
+    usyms_all = {**usyms, **psyms}
+    action_control = [(_expr(c, acontrol[n], usyms_all, ("action", "control", n)) if n in acontrol else usyms[n])
+                      for n in control_names]
+
+    law = None
+    if "law" in group:
+        law_map = _mapping(c, group["law"], ("group", "law"), "parameters to expressions")
+        g1, g2 = law_symbols(params)
+        lsyms = {s.name: s for s in g1 + g2}
+        _component_map(c, law_map, ("group", "law"), [p.name for p in params], "group parameter", complete=True)
+        law = [_expr(c, law_map.get(p.name), lsyms, ("group", "law", p.name)) if p.name in law_map else None
+               for p in params]
+
+    section = _mapping(c, data.get("cross_section"), ("cross_section",), "cross-section keys")
+    _check_keys(c, section, ("cross_section",), SECTION_KEYS, ("normalize",) if "cross_section" in data else ())
+    norm_raw = _mapping(c, section.get("normalize"), ("cross_section", "normalize"), "state components to numbers")
+    _component_map(c, norm_raw, ("cross_section", "normalize"), state_names, "state", complete=False)
+    normalize = {}
+    for s in state:
+        if s.name in norm_raw:
+            value = _expr(c, norm_raw[s.name], {}, ("cross_section", "normalize", s.name))
+            if value is not None and not value.is_real:
+                c.add(("cross_section", "normalize", s.name), f"expected a real number, got {norm_raw[s.name]!r}")
+            elif value is not None:
+                normalize[s] = value
+    where = []
+    raw_where = section.get("where") or []
+    if not isinstance(raw_where, list):
+        c.add(("cross_section", "where"), "expected a list of conditions like 'x2 > 0'")
+        raw_where = []
+    for i, text in enumerate(raw_where):
+        e = _expr(c, text, xsyms, ("cross_section", "where", i), parse_condition)
+        if e is not None:
+            where.append(e)
+
+    if params and norm_raw and len(norm_raw) < len(params) and not c.problems:
+        c.add(("cross_section", "normalize"),
+              f"normalizes {len(norm_raw)} component(s) but the group has {len(params)} parameters; "
+              f"expected at least {len(params)} so that the frame is unique")
+    c.raise_if_any()
+    return System(
+        file=shown, stem=path.stem, name=_text(c, data, "name"), description=_text(c, data, "description"),
+        reference=_text(c, data, "reference"), group_name=str(group.get("name", "") or ""),
+        state=state, control=control, params=tuple(params), constraints=tuple(constraints),
+        action_state=tuple(action_state), action_control=tuple(action_control),
+        law=None if law is None else tuple(law), normalize=normalize, where=tuple(where), lines=lines,
+    )
+
+
+def _load_composite(path: Path, shown: str, data: dict, lines: dict, c: Collector, stack: tuple) -> System:
+    _check_keys(c, data, (), {"name", "description", "reference", "blocks"}, COMPOSITE_REQUIRED)
+    raw = data.get("blocks")
+    if not isinstance(raw, list) or not raw:
+        c.add(("blocks",), "expected a non-empty list of {name, spec[, group]} entries")
+        c.raise_if_any()
+    blocks: list[Block] = []
+    names: dict[str, str] = {}
+    resolved = path.resolve()
+    for i, entry in enumerate(raw):
+        p = ("blocks", i)
+        if not isinstance(entry, dict):
+            c.add(p, "expected a mapping {name: ..., spec: other.yaml}")
+            continue
+        _check_keys(c, entry, p, BLOCK_KEYS, ("name", "spec"))
+        name, spec = entry.get("name"), entry.get("spec")
+        if name is None or spec is None or not _valid_name(c, name, p + ("name",), "block", names):
+            continue
+        leader = entry.get("group")
+        if leader is not None and leader not in {b.name for b in blocks}:
+            c.add(p + ("group",), f"{leader!r} is not an earlier block; expected the name of a block listed above")
+            continue
+        sub_path = (path.parent / str(spec))
+        if sub_path.resolve() in stack + (resolved,):
+            c.add(p + ("spec",), f"{spec!r} includes itself (a cycle of blocks)")
+            continue
+        try:
+            sub = load(sub_path, stack + (resolved,))
+        except SpecError as exc:
+            # The block's own file is named in each problem; say where it was included from.
+            c.add(p + ("spec",), f"block {name!r} ({spec}) is not a valid spec:")
+            c.problems.extend(exc.problems)
+            continue
+        if leader is not None:
+            lead = next(b for b in blocks if b.name == leader)
+            if lead.leader is not None:
+                c.add(p + ("group",), f"{leader!r} is itself moved by {lead.leader!r}; name {lead.leader!r} instead")
+                continue
+            if tuple(q.kind for q in lead.system.params) != tuple(q.kind for q in sub.params):
+                c.add(p + ("group",), f"the group of {spec} (kinds {[q.kind for q in sub.params]}) is not the group "
+                                      f"of block {leader!r} (kinds {[q.kind for q in lead.system.params]})")
+                continue
+        blocks.append(Block(name, sub, leader, {}))
+    c.raise_if_any()
+    return _merge(path, shown, data, lines, c, blocks)
+
+
+def _merge(path, shown, data, lines, c, blocks) -> System:
+    state, control, params, constraints, a_state, a_control = [], [], [], [], [], []
+    law: list | None = []
+    normalize, where = {}, []
+    by_name = {}
+    for b in blocks:
+        sub = b.system
+        ren = {}
+        for s in sub.state + sub.control:
+            ren[s] = state_symbol(f"{b.name}_{s.name}")
+        if b.leader is None:
+            own = tuple(Param(f"{b.name}_{q.name}", q.kind, param_symbol(f"{b.name}_{q.name}", q.kind))
+                        for q in sub.params)
+            params.extend(own)
+        else:
+            own = by_name[b.leader].own_params
+        for q, new in zip(sub.params, own):
+            ren[q.symbol] = new.symbol
+        b.rename = ren
+        b.own_params = own
+        by_name[b.name] = b
+        state.extend(ren[s] for s in sub.state)
+        control.extend(ren[s] for s in sub.control)
+        constraints.extend(e.xreplace(ren) for e in sub.constraints)
+        a_state.extend(e.xreplace(ren) for e in sub.action_state)
+        a_control.extend(e.xreplace(ren) for e in sub.action_control)
+        if b.leader is None:
+            normalize.update({ren[s]: v for s, v in sub.normalize.items()})
+            where.extend(e.xreplace(ren) for e in sub.where)
+    # Laws: product of the leaders' laws, each renamed (None as soon as one must be derived).
+    g1, g2 = law_symbols(params)
+    law_map = {}
+    for b in blocks:
+        if b.leader is not None:
+            continue
+        if b.system.law is None:
+            law = None
+            break
+        s1, s2 = law_symbols(b.system.params)
+        own = [params.index(q) for q in b.own_params]
+        sub_ren = {**{a: g1[k] for a, k in zip(s1, own)}, **{a: g2[k] for a, k in zip(s2, own)}}
+        law_map.update({params[k].symbol: e.xreplace(sub_ren) for k, e in zip(own, b.system.law)})
+    if law is not None:
+        law = [law_map[p.symbol] for p in params]
+    return System(
+        file=shown, stem=path.stem, name=_text(c, data, "name"), description=_text(c, data, "description"),
+        reference=_text(c, data, "reference"),
+        group_name=" x ".join(b.system.group_name or b.system.name for b in blocks if b.leader is None),
+        state=tuple(state), control=tuple(control), params=tuple(params), constraints=tuple(constraints),
+        action_state=tuple(a_state), action_control=tuple(a_control), law=None if law is None else tuple(law),
+        normalize={s: normalize[s] for s in state if s in normalize}, where=tuple(where), lines=lines,
+        blocks=tuple(blocks),
+    )
