@@ -178,7 +178,8 @@ class GroupModel:
                     if q.kind == "angle":
                         trig.update({sp.cos(a): ca[0], sp.sin(a): ca[1], sp.cos(b): cb[0], sp.sin(b): cb[1]})
                 value = sp.expand(value.xreplace(trig))
-                leftover = [s.name for s in (set(g1) | set(g2)) if value.has(s)]
+                angle_syms = [a for q, a1, a2 in zip(self.params, g1, g2) if q.kind == "angle" for a in (a1, a2)]
+                leftover = [s.name for s in angle_syms if value.has(s)]
                 if leftover:
                     c.add(("group", "law", p.name), f"angle parameter(s) {', '.join(sorted(leftover))} must appear "
                           f"in the law as sums (theta_1 + theta_2) or inside cos() and sin()")

@@ -311,7 +311,7 @@ def _solve_composite(system: System, rng) -> Frame:
 def _cluster_system(system: System, members) -> System:
     states = [s for b in members for s in (b.rename[x] for x in b.system.state)]
     controls = [s for b in members for s in (b.rename[u] for u in b.system.control)]
-    params = [p for p in system.params if p.symbol in {b.rename.get(q.symbol) for q in members[0].system.params}]
+    params = [p for p in system.params if p.symbol in {members[0].rename.get(q.symbol) for q in members[0].system.params}]
     si = [system.state.index(s) for s in states]
     ui = [system.control.index(u) for u in controls]
     law = None
