@@ -176,6 +176,10 @@ def solve_system(equations, unknowns, knowns, known_constraints, sampler, rng, m
         unknown = unknowns[k]
         later_unsolved = set(s for u in unknowns[:k] for s in u.symbols)
         relevant = [b for b in basis if (b.free_symbols & set(unknown.symbols)) and not (b.free_symbols & later_unsolved)]
+        undetermined = [str(s) for s in unknown.symbols if not any(b.has(s) for b in relevant)]
+        if undetermined and not (unknown.is_pair and len(undetermined) < 2):
+            raise NoSolution(f"{', '.join(undetermined)} is not determined by the equations (infinitely many "
+                             f"solutions: normalize components that this parameter moves)")
         new = []
         for sol in branches:
             elems = [known_ideal.simplify(sp.expand(b.xreplace(sol))) for b in relevant]

@@ -13,7 +13,7 @@ from pathlib import Path
 import jinja2
 import sympy as sp
 from sympy.printing.numpy import NumPyPrinter
-from sympy.printing.pytorch import TorchPrinter
+from sympy.printing.pytorch import TorchPrinter  # imports torch; needed for the torch backend anyway
 
 from . import __version__
 from .solver import Frame, delta_symbol, singular_text

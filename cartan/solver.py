@@ -89,8 +89,8 @@ def solve_frame(system: System, rng: np.random.Generator) -> Frame:
     try:
         branches = solve_system(eqs, unknowns, system.state, system.constraints, group.state_sampler, rng)
     except NoSolution as exc:
-        c.add(("cross_section", "normalize"), f"the cross-section equations ({eq_text}) have no solution: {exc}; "
-              f"expected exactly one group element moving a generic state onto the cross-section")
+        c.add(("cross_section", "normalize"), f"the cross-section equations ({eq_text}) have no unique solution: "
+              f"{exc}; expected exactly one group element moving a generic state onto the cross-section")
         c.raise_if_any()
     n_branches = len(branches)
     chosen, domain = _pick_branch(system, group, branches, c, eq_text)
