@@ -13,7 +13,6 @@ from pathlib import Path
 import jinja2
 import sympy as sp
 from sympy.printing.numpy import NumPyPrinter
-from sympy.printing.pytorch import TorchPrinter  # imports torch; needed for the torch backend anyway
 
 from . import __version__
 from .solver import Frame, delta_symbol, singular_text
@@ -44,11 +43,17 @@ class NumpyCodePrinter(_PowMixin, NumPyPrinter):
     _sqrt = "numpy.sqrt"
 
 
-class TorchCodePrinter(_PowMixin, TorchPrinter):
-    _sqrt = "torch.sqrt"
+def _torch_printer_class():
+    # sympy.printing.pytorch imports torch (over a second): only when the torch backend is asked for.
+    from sympy.printing.pytorch import TorchPrinter
+
+    class TorchCodePrinter(_PowMixin, TorchPrinter):
+        _sqrt = "torch.sqrt"
+
+    return TorchCodePrinter
 
 
-PRINTERS = {"numpy": NumpyCodePrinter, "torch": TorchCodePrinter}
+PRINTERS = {"numpy": lambda: NumpyCodePrinter, "torch": _torch_printer_class}
 
 
 @dataclass
@@ -65,12 +70,12 @@ class Function:
 
 
 def _printer(backend):
-    return PRINTERS[backend]({"fully_qualified_modules": True, "allow_unknown_functions": False})
+    return PRINTERS[backend]()({"fully_qualified_modules": True, "allow_unknown_functions": False})
 
 
 def _function(backend, name, args, summary, shapes, inputs, outputs):
     """Print one function: ``inputs`` is [(arg, symbols)], ``outputs`` is [(kind, exprs)]."""
-    printer = _printer(backend)
+    printer = _printer(backend)  # a fresh printer per function: printers keep state between calls
     flat = [e for kind, exprs in outputs if kind != "passthrough" for e in exprs]
     temps = sp.numbered_symbols("_t")
     replacements, reduced = sp.cse(flat, symbols=temps, order="canonical") if flat else ([], [])
@@ -108,7 +113,7 @@ def _tuple_text(exprs):
     return "(" + ", ".join(sp.sstr(e) for e in exprs) + ("," if len(exprs) == 1 else "") + ")"
 
 
-def module_context(frame: Frame, spec_path: str) -> dict:
+def module_context(frame: Frame, spec_path: str, backends=BACKENDS) -> dict:
     """Everything the templates need, as plain strings and lists."""
     s = frame.system
     x, u, params = s.state, s.control, tuple(p.symbol for p in s.params)
@@ -159,7 +164,7 @@ def module_context(frame: Frame, spec_path: str) -> dict:
                          f"state (..., {n}), delta (..., {n}) -> delta_bar (..., {n})"),
     }
     per_backend = {}
-    for backend in BACKENDS:
+    for backend in backends:
         per_backend[backend] = [
             _function(backend, name, args, summary, shapes, inputs, outputs)
             for name, (args, inputs, outputs, summary, shapes) in spec.items()
@@ -202,7 +207,7 @@ def _environment() -> jinja2.Environment:
 
 def render(frame: Frame, spec_path: str, backends=BACKENDS) -> dict[str, str]:
     """Return {file name: source} for the requested backends."""
-    ctx = module_context(frame, spec_path)
+    ctx = module_context(frame, spec_path, backends)
     env = _environment()
     out = {}
     for backend in backends:

@@ -173,7 +173,7 @@ def _pick_branch(system: System, group: GroupModel, branches, c: Collector, eq_t
     full = [k for k in range(len(branches)) if masks[k][covered].all()]
     if len(full) == 1:
         k = full[0]
-        return branches[k], [sp.simplify(e) for e in exprs_per_branch[k]]
+        return branches[k], [_positivity_form(e) for e in exprs_per_branch[k]]
     if not full:
         c.add(("cross_section", "where"), f"the conditions ({', '.join(t for _, _, t in conds)}) pick different "
               f"solutions of ({eq_text}) in different regions; expected conditions that hold for one branch "
@@ -182,6 +182,20 @@ def _pick_branch(system: System, group: GroupModel, branches, c: Collector, eq_t
         c.add(("cross_section", "where"), f"{len(full)} solutions of ({eq_text}) satisfy the conditions; expected "
               f"one. Solutions: " + " | ".join(_branch_text(group, branches[k]) for k in full))
     c.raise_if_any()
+
+
+def _positivity_form(e):
+    """A simpler expression with the same sign: 1/a -> a, sqrt(a) -> a, positive factors dropped."""
+    e = sp.simplify(e)
+    while True:
+        if isinstance(e, sp.Pow) and (e.exp == -1 or e.exp == sp.Rational(1, 2)):
+            e = e.base
+            continue
+        coeff, rest = e.as_coeff_Mul()
+        if coeff.is_positive and coeff != 1:
+            e = rest
+            continue
+        return e
 
 
 def _branch_text(group, b):

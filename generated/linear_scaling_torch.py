@@ -24,7 +24,7 @@ g1 * g2      = (lam_1*lam_2,)  [derived]
 Singular set (gamma undefined):
     x1 = 0
 Domain (gamma exists only where):
-    1/x1 > 0
+    x1 > 0
 Invariance of rho checked at derive time: symbolic.
 """
 

@@ -26,7 +26,7 @@ Singular set (gamma undefined):
     x1 - x2 = 0 and y1 - y2 = 0
     x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 = 0
 Domain (gamma exists only where):
-    sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2) > 0
+    x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 > 0
 Invariance of rho checked at derive time: numerical (300 random states and group elements, max |error| 1.2e-15); symbolic simplification was inconclusive.
 """
 
