@@ -66,7 +66,7 @@ class Function:
     shapes: str
     unpack: list  # (local name, argument, index)
     lines: list  # (local name, printed expression)
-    returns: list  # per output: a printed expression (str), or printed entries to stack (list)
+    returns: list  # per output: a printed expression (str), or {entries, args} to stack
 
 
 def _printer(backend):
@@ -87,25 +87,30 @@ def _function(backend, name, args, summary, shapes, inputs, outputs):
     unpack = [(s.name, arg, i) for arg, syms in inputs for i, s in enumerate(syms) if s in used]
     lines = [(str(t), printer.doprint(e)) for t, e in replacements]
     ref = unpack[0] if unpack else None
+    arg_names = [arg for arg, _ in inputs]
     returns = []
     k = 0
     for kind, exprs in outputs:
-        if kind == "passthrough":  # an identity output returns its input unchanged
-            returns.append(exprs)
+        if kind == "passthrough":  # an identity output: its input, broadcast to the joint batch shape
+            others = [a for a in arg_names if a != exprs]
+            returns.append(f"_broadcast({', '.join([exprs] + others)})" if others else exprs)
             continue
         chunk = reduced[k:k + len(exprs)]
         k += len(exprs)
         if not chunk:  # a zero-dimensional output, e.g. rho of a pure translation
-            returns.append(f"{inputs[0][0]}[..., :0]")
+            zero = f"{arg_names[0]}[..., :0]"
+            returns.append(f"_broadcast({', '.join([zero] + arg_names[1:])})" if len(arg_names) > 1 else zero)
             continue
         entries = []
         for e in chunk:
             if e.free_symbols:
                 entries.append(printer.doprint(e))
             else:
-                base = f"{ref[1]}[..., {ref[2]}]" if ref else f"{inputs[0][0]}[..., 0]"
+                base = f"{ref[1]}[..., {ref[2]}]" if ref else f"{arg_names[0]}[..., 0]"
                 entries.append(f"{backend}.full_like({base}, {printer.doprint(sp.Float(e) if not e.is_Integer else e)})")
-        returns.append(entries)
+        # With one argument every entry already has its batch shape; with several, broadcast
+        # against all of them (an entry may not depend on every argument).
+        returns.append({"entries": entries, "args": "".join(f", {a}" for a in arg_names) if len(arg_names) > 1 else ""})
     return Function(name, args, summary, shapes, unpack, lines, returns)
 
 

@@ -36,9 +36,18 @@ PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ("v_y", "v_z")
 
 
-def _stack(entries):
-    """Stack computed entries along a new last axis, broadcasting their batch shapes."""
-    return numpy.stack(numpy.broadcast_arrays(*entries), axis=-1)
+def _stack(entries, *args):
+    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
+    if not args:
+        return numpy.stack(entries, axis=-1)
+    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
+    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+
+
+def _broadcast(value, *args):
+    """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
+    shape = numpy.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
 def gamma(state):
@@ -111,7 +120,7 @@ def phi(group, state):
         _t0*v_z + _t1*v_y,
         _t0*h_y - _t1*h_z,
         _t0*h_z + _t1*h_y,
-    ])
+    ], group, state)
 
 
 def phi_inv(group, state):
@@ -137,7 +146,7 @@ def phi_inv(group, state):
         _t0*v_z - _t1*v_y,
         _t0*h_y + _t1*h_z,
         _t0*h_z - _t1*h_y,
-    ])
+    ], group, state)
 
 
 def psi(group, control):
@@ -145,7 +154,7 @@ def psi(group, control):
 
     group (..., 3), control (..., 2) -> control (..., 2)
     """
-    return control
+    return _broadcast(control, group)
 
 
 def compose(group1, group2):
@@ -165,7 +174,7 @@ def compose(group1, group2):
         _t0*ty_2 - _t1*tz_2 + ty_1,
         _t0*tz_2 + _t1*ty_2 + tz_1,
         theta_1 + theta_2,
-    ])
+    ], group1, group2)
 
 
 def inverse(group):
@@ -198,8 +207,8 @@ def canonicalize(state, control):
         _stack([
             h_y*v_y + h_z*v_z,
             h_y*v_z - h_z*v_y,
-        ]),
-        control,
+        ], state, control),
+        _broadcast(control, state),
     )
 
 
@@ -223,7 +232,7 @@ def reconstruct(state, delta_bar):
         delta_v_y*h_z + delta_v_z*h_y,
         delta_h_y*h_y - delta_h_z*h_z,
         delta_h_y*h_z + delta_h_z*h_y,
-    ])
+    ], state, delta_bar)
 
 
 def reduce_delta(state, delta):
@@ -246,4 +255,4 @@ def reduce_delta(state, delta):
         -delta_v_y*h_z + delta_v_z*h_y,
         delta_h_y*h_y + delta_h_z*h_z,
         -delta_h_y*h_z + delta_h_z*h_y,
-    ])
+    ], state, delta)

@@ -36,12 +36,21 @@ PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ("v_y", "v_z")
 
 
-def _stack(entries):
-    """Stack computed entries along a new last axis, broadcasting their batch shapes.
+def _stack(entries, *args):
+    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
 
     Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
     """
-    return torch.stack(torch.broadcast_tensors(*entries), dim=-1)
+    if not args:
+        return torch.stack(entries, dim=-1)
+    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
+    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+
+
+def _broadcast(value, *args):
+    """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
+    shape = torch.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
 def gamma(state):
@@ -114,7 +123,7 @@ def phi(group, state):
         _t0*v_z + _t1*v_y,
         _t0*h_y - _t1*h_z,
         _t0*h_z + _t1*h_y,
-    ])
+    ], group, state)
 
 
 def phi_inv(group, state):
@@ -140,7 +149,7 @@ def phi_inv(group, state):
         _t0*v_z - _t1*v_y,
         _t0*h_y + _t1*h_z,
         _t0*h_z - _t1*h_y,
-    ])
+    ], group, state)
 
 
 def psi(group, control):
@@ -148,7 +157,7 @@ def psi(group, control):
 
     group (..., 3), control (..., 2) -> control (..., 2)
     """
-    return control
+    return _broadcast(control, group)
 
 
 def compose(group1, group2):
@@ -168,7 +177,7 @@ def compose(group1, group2):
         _t0*ty_2 - _t1*tz_2 + ty_1,
         _t0*tz_2 + _t1*ty_2 + tz_1,
         theta_1 + theta_2,
-    ])
+    ], group1, group2)
 
 
 def inverse(group):
@@ -201,8 +210,8 @@ def canonicalize(state, control):
         _stack([
             h_y*v_y + h_z*v_z,
             h_y*v_z - h_z*v_y,
-        ]),
-        control,
+        ], state, control),
+        _broadcast(control, state),
     )
 
 
@@ -226,7 +235,7 @@ def reconstruct(state, delta_bar):
         delta_v_y*h_z + delta_v_z*h_y,
         delta_h_y*h_y - delta_h_z*h_z,
         delta_h_y*h_z + delta_h_z*h_y,
-    ])
+    ], state, delta_bar)
 
 
 def reduce_delta(state, delta):
@@ -249,4 +258,4 @@ def reduce_delta(state, delta):
         -delta_v_y*h_z + delta_v_z*h_y,
         delta_h_y*h_y + delta_h_z*h_z,
         -delta_h_y*h_z + delta_h_z*h_y,
-    ])
+    ], state, delta)

@@ -37,9 +37,18 @@ PARAM_KINDS = ("real",)
 REDUCED_NAMES = ("x_dot", "theta", "theta_dot")
 
 
-def _stack(entries):
-    """Stack computed entries along a new last axis, broadcasting their batch shapes."""
-    return numpy.stack(numpy.broadcast_arrays(*entries), axis=-1)
+def _stack(entries, *args):
+    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
+    if not args:
+        return numpy.stack(entries, axis=-1)
+    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
+    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+
+
+def _broadcast(value, *args):
+    """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
+    shape = numpy.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
 def gamma(state):
@@ -94,7 +103,7 @@ def phi(group, state):
         x_dot,
         theta,
         theta_dot,
-    ])
+    ], group, state)
 
 
 def phi_inv(group, state):
@@ -112,7 +121,7 @@ def phi_inv(group, state):
         x_dot,
         theta,
         theta_dot,
-    ])
+    ], group, state)
 
 
 def psi(group, control):
@@ -120,7 +129,7 @@ def psi(group, control):
 
     group (..., 1), control (..., 1) -> control (..., 1)
     """
-    return control
+    return _broadcast(control, group)
 
 
 def compose(group1, group2):
@@ -132,7 +141,7 @@ def compose(group1, group2):
     shift_2 = group2[..., 0]
     return _stack([
         shift_1 + shift_2,
-    ])
+    ], group1, group2)
 
 
 def inverse(group):
@@ -159,8 +168,8 @@ def canonicalize(state, control):
             x_dot,
             theta,
             theta_dot,
-        ]),
-        control,
+        ], state, control),
+        _broadcast(control, state),
     )
 
 
@@ -178,7 +187,7 @@ def reconstruct(state, delta_bar):
         delta_x_dot,
         delta_theta,
         delta_theta_dot,
-    ])
+    ], state, delta_bar)
 
 
 def reduce_delta(state, delta):
@@ -195,4 +204,4 @@ def reduce_delta(state, delta):
         delta_x_dot,
         delta_theta,
         delta_theta_dot,
-    ])
+    ], state, delta)

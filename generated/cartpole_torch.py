@@ -37,12 +37,21 @@ PARAM_KINDS = ("real",)
 REDUCED_NAMES = ("x_dot", "theta", "theta_dot")
 
 
-def _stack(entries):
-    """Stack computed entries along a new last axis, broadcasting their batch shapes.
+def _stack(entries, *args):
+    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
 
     Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
     """
-    return torch.stack(torch.broadcast_tensors(*entries), dim=-1)
+    if not args:
+        return torch.stack(entries, dim=-1)
+    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
+    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+
+
+def _broadcast(value, *args):
+    """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
+    shape = torch.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
 def gamma(state):
@@ -97,7 +106,7 @@ def phi(group, state):
         x_dot,
         theta,
         theta_dot,
-    ])
+    ], group, state)
 
 
 def phi_inv(group, state):
@@ -115,7 +124,7 @@ def phi_inv(group, state):
         x_dot,
         theta,
         theta_dot,
-    ])
+    ], group, state)
 
 
 def psi(group, control):
@@ -123,7 +132,7 @@ def psi(group, control):
 
     group (..., 1), control (..., 1) -> control (..., 1)
     """
-    return control
+    return _broadcast(control, group)
 
 
 def compose(group1, group2):
@@ -135,7 +144,7 @@ def compose(group1, group2):
     shift_2 = group2[..., 0]
     return _stack([
         shift_1 + shift_2,
-    ])
+    ], group1, group2)
 
 
 def inverse(group):
@@ -162,8 +171,8 @@ def canonicalize(state, control):
             x_dot,
             theta,
             theta_dot,
-        ]),
-        control,
+        ], state, control),
+        _broadcast(control, state),
     )
 
 
@@ -181,7 +190,7 @@ def reconstruct(state, delta_bar):
         delta_x_dot,
         delta_theta,
         delta_theta_dot,
-    ])
+    ], state, delta_bar)
 
 
 def reduce_delta(state, delta):
@@ -198,4 +207,4 @@ def reduce_delta(state, delta):
         delta_x_dot,
         delta_theta,
         delta_theta_dot,
-    ])
+    ], state, delta)

@@ -34,9 +34,18 @@ PARAM_KINDS = ("real", "real", "real", "real", "real", "real")
 REDUCED_NAMES = ()
 
 
-def _stack(entries):
-    """Stack computed entries along a new last axis, broadcasting their batch shapes."""
-    return numpy.stack(numpy.broadcast_arrays(*entries), axis=-1)
+def _stack(entries, *args):
+    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
+    if not args:
+        return numpy.stack(entries, axis=-1)
+    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
+    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+
+
+def _broadcast(value, *args):
+    """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
+    shape = numpy.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
 def gamma(state):
@@ -113,7 +122,7 @@ def phi(group, state):
         d4 + v_z,
         d5 + h_y,
         d6 + h_z,
-    ])
+    ], group, state)
 
 
 def phi_inv(group, state):
@@ -140,7 +149,7 @@ def phi_inv(group, state):
         -d4 + v_z,
         -d5 + h_y,
         -d6 + h_z,
-    ])
+    ], group, state)
 
 
 def psi(group, control):
@@ -148,7 +157,7 @@ def psi(group, control):
 
     group (..., 6), control (..., 0) -> control (..., 0)
     """
-    return control
+    return _broadcast(control, group)
 
 
 def compose(group1, group2):
@@ -175,7 +184,7 @@ def compose(group1, group2):
         d4_1 + d4_2,
         d5_1 + d5_2,
         d6_1 + d6_2,
-    ])
+    ], group1, group2)
 
 
 def inverse(group):
@@ -205,8 +214,8 @@ def canonicalize(state, control):
     state (..., 6), control (..., 0) -> (reduced (..., 0), control (..., 0))
     """
     return (
-        state[..., :0],
-        control,
+        _broadcast(state[..., :0], control),
+        _broadcast(control, state),
     )
 
 
@@ -228,7 +237,7 @@ def reconstruct(state, delta_bar):
         delta_v_z,
         delta_h_y,
         delta_h_z,
-    ])
+    ], state, delta_bar)
 
 
 def reduce_delta(state, delta):
@@ -249,4 +258,4 @@ def reduce_delta(state, delta):
         delta_v_z,
         delta_h_y,
         delta_h_z,
-    ])
+    ], state, delta)

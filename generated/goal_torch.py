@@ -34,12 +34,21 @@ PARAM_KINDS = ("real", "real", "real", "real", "real", "real")
 REDUCED_NAMES = ()
 
 
-def _stack(entries):
-    """Stack computed entries along a new last axis, broadcasting their batch shapes.
+def _stack(entries, *args):
+    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
 
     Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
     """
-    return torch.stack(torch.broadcast_tensors(*entries), dim=-1)
+    if not args:
+        return torch.stack(entries, dim=-1)
+    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
+    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+
+
+def _broadcast(value, *args):
+    """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
+    shape = torch.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
 def gamma(state):
@@ -116,7 +125,7 @@ def phi(group, state):
         d4 + v_z,
         d5 + h_y,
         d6 + h_z,
-    ])
+    ], group, state)
 
 
 def phi_inv(group, state):
@@ -143,7 +152,7 @@ def phi_inv(group, state):
         -d4 + v_z,
         -d5 + h_y,
         -d6 + h_z,
-    ])
+    ], group, state)
 
 
 def psi(group, control):
@@ -151,7 +160,7 @@ def psi(group, control):
 
     group (..., 6), control (..., 0) -> control (..., 0)
     """
-    return control
+    return _broadcast(control, group)
 
 
 def compose(group1, group2):
@@ -178,7 +187,7 @@ def compose(group1, group2):
         d4_1 + d4_2,
         d5_1 + d5_2,
         d6_1 + d6_2,
-    ])
+    ], group1, group2)
 
 
 def inverse(group):
@@ -208,8 +217,8 @@ def canonicalize(state, control):
     state (..., 6), control (..., 0) -> (reduced (..., 0), control (..., 0))
     """
     return (
-        state[..., :0],
-        control,
+        _broadcast(state[..., :0], control),
+        _broadcast(control, state),
     )
 
 
@@ -231,7 +240,7 @@ def reconstruct(state, delta_bar):
         delta_v_z,
         delta_h_y,
         delta_h_z,
-    ])
+    ], state, delta_bar)
 
 
 def reduce_delta(state, delta):
@@ -252,4 +261,4 @@ def reduce_delta(state, delta):
         delta_v_z,
         delta_h_y,
         delta_h_z,
-    ])
+    ], state, delta)

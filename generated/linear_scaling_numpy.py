@@ -37,9 +37,18 @@ PARAM_KINDS = ("positive",)
 REDUCED_NAMES = ("x2",)
 
 
-def _stack(entries):
-    """Stack computed entries along a new last axis, broadcasting their batch shapes."""
-    return numpy.stack(numpy.broadcast_arrays(*entries), axis=-1)
+def _stack(entries, *args):
+    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
+    if not args:
+        return numpy.stack(entries, axis=-1)
+    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
+    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+
+
+def _broadcast(value, *args):
+    """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
+    shape = numpy.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
 def gamma(state):
@@ -87,7 +96,7 @@ def phi(group, state):
     return _stack([
         lam*x1,
         lam*x2,
-    ])
+    ], group, state)
 
 
 def phi_inv(group, state):
@@ -102,7 +111,7 @@ def phi_inv(group, state):
     return _stack([
         _t0*x1,
         _t0*x2,
-    ])
+    ], group, state)
 
 
 def psi(group, control):
@@ -114,7 +123,7 @@ def psi(group, control):
     u1 = control[..., 0]
     return _stack([
         lam*u1,
-    ])
+    ], group, control)
 
 
 def compose(group1, group2):
@@ -126,7 +135,7 @@ def compose(group1, group2):
     lam_2 = group2[..., 0]
     return _stack([
         lam_1*lam_2,
-    ])
+    ], group1, group2)
 
 
 def inverse(group):
@@ -152,10 +161,10 @@ def canonicalize(state, control):
     return (
         _stack([
             _t0*x2,
-        ]),
+        ], state, control),
         _stack([
             _t0*u1,
-        ]),
+        ], state, control),
     )
 
 
@@ -170,7 +179,7 @@ def reconstruct(state, delta_bar):
     return _stack([
         delta_x1*x1,
         delta_x2*x1,
-    ])
+    ], state, delta_bar)
 
 
 def reduce_delta(state, delta):
@@ -185,4 +194,4 @@ def reduce_delta(state, delta):
     return _stack([
         _t0*delta_x1,
         _t0*delta_x2,
-    ])
+    ], state, delta)

@@ -37,12 +37,21 @@ PARAM_KINDS = ("positive",)
 REDUCED_NAMES = ("x2",)
 
 
-def _stack(entries):
-    """Stack computed entries along a new last axis, broadcasting their batch shapes.
+def _stack(entries, *args):
+    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
 
     Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
     """
-    return torch.stack(torch.broadcast_tensors(*entries), dim=-1)
+    if not args:
+        return torch.stack(entries, dim=-1)
+    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
+    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+
+
+def _broadcast(value, *args):
+    """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
+    shape = torch.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
 def gamma(state):
@@ -90,7 +99,7 @@ def phi(group, state):
     return _stack([
         lam*x1,
         lam*x2,
-    ])
+    ], group, state)
 
 
 def phi_inv(group, state):
@@ -105,7 +114,7 @@ def phi_inv(group, state):
     return _stack([
         _t0*x1,
         _t0*x2,
-    ])
+    ], group, state)
 
 
 def psi(group, control):
@@ -117,7 +126,7 @@ def psi(group, control):
     u1 = control[..., 0]
     return _stack([
         lam*u1,
-    ])
+    ], group, control)
 
 
 def compose(group1, group2):
@@ -129,7 +138,7 @@ def compose(group1, group2):
     lam_2 = group2[..., 0]
     return _stack([
         lam_1*lam_2,
-    ])
+    ], group1, group2)
 
 
 def inverse(group):
@@ -155,10 +164,10 @@ def canonicalize(state, control):
     return (
         _stack([
             _t0*x2,
-        ]),
+        ], state, control),
         _stack([
             _t0*u1,
-        ]),
+        ], state, control),
     )
 
 
@@ -173,7 +182,7 @@ def reconstruct(state, delta_bar):
     return _stack([
         delta_x1*x1,
         delta_x2*x1,
-    ])
+    ], state, delta_bar)
 
 
 def reduce_delta(state, delta):
@@ -188,4 +197,4 @@ def reduce_delta(state, delta):
     return _stack([
         _t0*delta_x1,
         _t0*delta_x2,
-    ])
+    ], state, delta)

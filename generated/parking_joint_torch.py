@@ -36,12 +36,21 @@ PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ("car1_v_y", "car1_v_z", "car2_y", "car2_z", "car2_v_y", "car2_v_z", "car2_h_y", "car2_h_z", "goal1_y", "goal1_z", "goal1_v_y", "goal1_v_z", "goal1_h_y", "goal1_h_z", "goal2_y", "goal2_z", "goal2_v_y", "goal2_v_z", "goal2_h_y", "goal2_h_z")
 
 
-def _stack(entries):
-    """Stack computed entries along a new last axis, broadcasting their batch shapes.
+def _stack(entries, *args):
+    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
 
     Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
     """
-    return torch.stack(torch.broadcast_tensors(*entries), dim=-1)
+    if not args:
+        return torch.stack(entries, dim=-1)
+    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
+    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+
+
+def _broadcast(value, *args):
+    """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
+    shape = torch.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
 def gamma(state):
@@ -190,7 +199,7 @@ def phi(group, state):
         _t0*goal2_v_z + _t1*goal2_v_y,
         _t0*goal2_h_y - _t1*goal2_h_z,
         _t0*goal2_h_z + _t1*goal2_h_y,
-    ])
+    ], group, state)
 
 
 def phi_inv(group, state):
@@ -254,7 +263,7 @@ def phi_inv(group, state):
         _t0*goal2_v_z - _t1*goal2_v_y,
         _t0*goal2_h_y + _t1*goal2_h_z,
         _t0*goal2_h_z - _t1*goal2_h_y,
-    ])
+    ], group, state)
 
 
 def psi(group, control):
@@ -262,7 +271,7 @@ def psi(group, control):
 
     group (..., 3), control (..., 4) -> control (..., 4)
     """
-    return control
+    return _broadcast(control, group)
 
 
 def compose(group1, group2):
@@ -282,7 +291,7 @@ def compose(group1, group2):
         _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1,
         _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1,
         car1_theta_1 + car1_theta_2,
-    ])
+    ], group1, group2)
 
 
 def inverse(group):
@@ -355,8 +364,8 @@ def canonicalize(state, control):
             car1_h_y*goal2_v_z - car1_h_z*goal2_v_y,
             car1_h_y*goal2_h_y + car1_h_z*goal2_h_z,
             car1_h_y*goal2_h_z - car1_h_z*goal2_h_y,
-        ]),
-        control,
+        ], state, control),
+        _broadcast(control, state),
     )
 
 
@@ -416,7 +425,7 @@ def reconstruct(state, delta_bar):
         car1_h_y*delta_goal2_v_z + car1_h_z*delta_goal2_v_y,
         car1_h_y*delta_goal2_h_y - car1_h_z*delta_goal2_h_z,
         car1_h_y*delta_goal2_h_z + car1_h_z*delta_goal2_h_y,
-    ])
+    ], state, delta_bar)
 
 
 def reduce_delta(state, delta):
@@ -475,4 +484,4 @@ def reduce_delta(state, delta):
         car1_h_y*delta_goal2_v_z - car1_h_z*delta_goal2_v_y,
         car1_h_y*delta_goal2_h_y + car1_h_z*delta_goal2_h_z,
         car1_h_y*delta_goal2_h_z - car1_h_z*delta_goal2_h_y,
-    ])
+    ], state, delta)

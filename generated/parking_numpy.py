@@ -36,9 +36,18 @@ PARAM_KINDS = ("real", "real", "angle", "real", "real", "angle", "real", "real",
 REDUCED_NAMES = ("car1_v_y", "car1_v_z", "car2_v_y", "car2_v_z")
 
 
-def _stack(entries):
-    """Stack computed entries along a new last axis, broadcasting their batch shapes."""
-    return numpy.stack(numpy.broadcast_arrays(*entries), axis=-1)
+def _stack(entries, *args):
+    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
+    if not args:
+        return numpy.stack(entries, axis=-1)
+    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
+    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+
+
+def _broadcast(value, *args):
+    """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
+    shape = numpy.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
 def gamma(state):
@@ -232,7 +241,7 @@ def phi(group, state):
         goal2_d4 + goal2_v_z,
         goal2_d5 + goal2_h_y,
         goal2_d6 + goal2_h_z,
-    ])
+    ], group, state)
 
 
 def phi_inv(group, state):
@@ -311,7 +320,7 @@ def phi_inv(group, state):
         -goal2_d4 + goal2_v_z,
         -goal2_d5 + goal2_h_y,
         -goal2_d6 + goal2_h_z,
-    ])
+    ], group, state)
 
 
 def psi(group, control):
@@ -319,7 +328,7 @@ def psi(group, control):
 
     group (..., 18), control (..., 4) -> control (..., 4)
     """
-    return control
+    return _broadcast(control, group)
 
 
 def compose(group1, group2):
@@ -386,7 +395,7 @@ def compose(group1, group2):
         goal2_d4_1 + goal2_d4_2,
         goal2_d5_1 + goal2_d5_2,
         goal2_d6_1 + goal2_d6_2,
-    ])
+    ], group1, group2)
 
 
 def inverse(group):
@@ -457,8 +466,8 @@ def canonicalize(state, control):
             car1_h_y*car1_v_z - car1_h_z*car1_v_y,
             car2_h_y*car2_v_y + car2_h_z*car2_v_z,
             car2_h_y*car2_v_z - car2_h_z*car2_v_y,
-        ]),
-        control,
+        ], state, control),
+        _broadcast(control, state),
     )
 
 
@@ -520,7 +529,7 @@ def reconstruct(state, delta_bar):
         delta_goal2_v_z,
         delta_goal2_h_y,
         delta_goal2_h_z,
-    ])
+    ], state, delta_bar)
 
 
 def reduce_delta(state, delta):
@@ -581,4 +590,4 @@ def reduce_delta(state, delta):
         delta_goal2_v_z,
         delta_goal2_h_y,
         delta_goal2_h_z,
-    ])
+    ], state, delta)

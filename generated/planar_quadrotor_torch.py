@@ -37,12 +37,21 @@ PARAM_KINDS = ("real", "real")
 REDUCED_NAMES = ("theta", "vx", "vz", "omega")
 
 
-def _stack(entries):
-    """Stack computed entries along a new last axis, broadcasting their batch shapes.
+def _stack(entries, *args):
+    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
 
     Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
     """
-    return torch.stack(torch.broadcast_tensors(*entries), dim=-1)
+    if not args:
+        return torch.stack(entries, dim=-1)
+    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
+    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+
+
+def _broadcast(value, *args):
+    """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
+    shape = torch.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
 def gamma(state):
@@ -108,7 +117,7 @@ def phi(group, state):
         vx,
         vz,
         omega,
-    ])
+    ], group, state)
 
 
 def phi_inv(group, state):
@@ -131,7 +140,7 @@ def phi_inv(group, state):
         vx,
         vz,
         omega,
-    ])
+    ], group, state)
 
 
 def psi(group, control):
@@ -139,7 +148,7 @@ def psi(group, control):
 
     group (..., 2), control (..., 2) -> control (..., 2)
     """
-    return control
+    return _broadcast(control, group)
 
 
 def compose(group1, group2):
@@ -154,7 +163,7 @@ def compose(group1, group2):
     return _stack([
         tx_1 + tx_2,
         tz_1 + tz_2,
-    ])
+    ], group1, group2)
 
 
 def inverse(group):
@@ -185,8 +194,8 @@ def canonicalize(state, control):
             vx,
             vz,
             omega,
-        ]),
-        control,
+        ], state, control),
+        _broadcast(control, state),
     )
 
 
@@ -208,7 +217,7 @@ def reconstruct(state, delta_bar):
         delta_vx,
         delta_vz,
         delta_omega,
-    ])
+    ], state, delta_bar)
 
 
 def reduce_delta(state, delta):
@@ -229,4 +238,4 @@ def reduce_delta(state, delta):
         delta_vx,
         delta_vz,
         delta_omega,
-    ])
+    ], state, delta)

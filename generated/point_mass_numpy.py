@@ -34,9 +34,18 @@ PARAM_KINDS = ("real", "real")
 REDUCED_NAMES = ("vx", "vy")
 
 
-def _stack(entries):
-    """Stack computed entries along a new last axis, broadcasting their batch shapes."""
-    return numpy.stack(numpy.broadcast_arrays(*entries), axis=-1)
+def _stack(entries, *args):
+    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
+    if not args:
+        return numpy.stack(entries, axis=-1)
+    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
+    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+
+
+def _broadcast(value, *args):
+    """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
+    shape = numpy.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
 def gamma(state):
@@ -94,7 +103,7 @@ def phi(group, state):
         ty + y,
         vx,
         vy,
-    ])
+    ], group, state)
 
 
 def phi_inv(group, state):
@@ -113,7 +122,7 @@ def phi_inv(group, state):
         -ty + y,
         vx,
         vy,
-    ])
+    ], group, state)
 
 
 def psi(group, control):
@@ -121,7 +130,7 @@ def psi(group, control):
 
     group (..., 2), control (..., 2) -> control (..., 2)
     """
-    return control
+    return _broadcast(control, group)
 
 
 def compose(group1, group2):
@@ -136,7 +145,7 @@ def compose(group1, group2):
     return _stack([
         tx_1 + tx_2,
         ty_1 + ty_2,
-    ])
+    ], group1, group2)
 
 
 def inverse(group):
@@ -163,8 +172,8 @@ def canonicalize(state, control):
         _stack([
             vx,
             vy,
-        ]),
-        control,
+        ], state, control),
+        _broadcast(control, state),
     )
 
 
@@ -182,7 +191,7 @@ def reconstruct(state, delta_bar):
         delta_y,
         delta_vx,
         delta_vy,
-    ])
+    ], state, delta_bar)
 
 
 def reduce_delta(state, delta):
@@ -199,4 +208,4 @@ def reduce_delta(state, delta):
         delta_y,
         delta_vx,
         delta_vy,
-    ])
+    ], state, delta)

@@ -34,12 +34,21 @@ PARAM_KINDS = ("real", "real")
 REDUCED_NAMES = ("vx", "vy")
 
 
-def _stack(entries):
-    """Stack computed entries along a new last axis, broadcasting their batch shapes.
+def _stack(entries, *args):
+    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
 
     Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
     """
-    return torch.stack(torch.broadcast_tensors(*entries), dim=-1)
+    if not args:
+        return torch.stack(entries, dim=-1)
+    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
+    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+
+
+def _broadcast(value, *args):
+    """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
+    shape = torch.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
 def gamma(state):
@@ -97,7 +106,7 @@ def phi(group, state):
         ty + y,
         vx,
         vy,
-    ])
+    ], group, state)
 
 
 def phi_inv(group, state):
@@ -116,7 +125,7 @@ def phi_inv(group, state):
         -ty + y,
         vx,
         vy,
-    ])
+    ], group, state)
 
 
 def psi(group, control):
@@ -124,7 +133,7 @@ def psi(group, control):
 
     group (..., 2), control (..., 2) -> control (..., 2)
     """
-    return control
+    return _broadcast(control, group)
 
 
 def compose(group1, group2):
@@ -139,7 +148,7 @@ def compose(group1, group2):
     return _stack([
         tx_1 + tx_2,
         ty_1 + ty_2,
-    ])
+    ], group1, group2)
 
 
 def inverse(group):
@@ -166,8 +175,8 @@ def canonicalize(state, control):
         _stack([
             vx,
             vy,
-        ]),
-        control,
+        ], state, control),
+        _broadcast(control, state),
     )
 
 
@@ -185,7 +194,7 @@ def reconstruct(state, delta_bar):
         delta_y,
         delta_vx,
         delta_vy,
-    ])
+    ], state, delta_bar)
 
 
 def reduce_delta(state, delta):
@@ -202,4 +211,4 @@ def reduce_delta(state, delta):
         delta_y,
         delta_vx,
         delta_vy,
-    ])
+    ], state, delta)

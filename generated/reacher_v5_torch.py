@@ -35,12 +35,21 @@ PARAM_KINDS = ("angle", "real", "real")
 REDUCED_NAMES = ("x2", "x4", "x7", "x8", "x9", "x10")
 
 
-def _stack(entries):
-    """Stack computed entries along a new last axis, broadcasting their batch shapes.
+def _stack(entries, *args):
+    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
 
     Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
     """
-    return torch.stack(torch.broadcast_tensors(*entries), dim=-1)
+    if not args:
+        return torch.stack(entries, dim=-1)
+    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
+    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+
+
+def _broadcast(value, *args):
+    """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
+    shape = torch.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
 def gamma(state):
@@ -133,7 +142,7 @@ def phi(group, state):
         x8,
         _t0*x9 - _t1*x10 - _t2,
         _t0*x10 + _t1*x9 - _t3,
-    ])
+    ], group, state)
 
 
 def phi_inv(group, state):
@@ -171,7 +180,7 @@ def phi_inv(group, state):
         x8,
         _t0*x9 + _t1*x10 + _t4,
         _t0*x10 - _t1*x9 + _t5,
-    ])
+    ], group, state)
 
 
 def psi(group, control):
@@ -179,7 +188,7 @@ def psi(group, control):
 
     group (..., 3), control (..., 2) -> control (..., 2)
     """
-    return control
+    return _broadcast(control, group)
 
 
 def compose(group1, group2):
@@ -199,7 +208,7 @@ def compose(group1, group2):
         theta_1 + theta_2,
         _t0*d1_1 + _t1*d2_1 + d1_2,
         _t0*d2_1 - _t1*d1_1 + d2_2,
-    ])
+    ], group1, group2)
 
 
 def inverse(group):
@@ -242,8 +251,8 @@ def canonicalize(state, control):
             x8,
             x1*x5 + x1*x9 + x10*x3 + x3*x6,
             x1*x10 + x1*x6 - x3*x5 - x3*x9,
-        ]),
-        control,
+        ], state, control),
+        _broadcast(control, state),
     )
 
 
@@ -275,7 +284,7 @@ def reconstruct(state, delta_bar):
         delta_x8,
         -delta_x10*x3 + delta_x9*x1,
         delta_x10*x1 + delta_x9*x3,
-    ])
+    ], state, delta_bar)
 
 
 def reduce_delta(state, delta):
@@ -306,4 +315,4 @@ def reduce_delta(state, delta):
         delta_x8,
         delta_x10*x3 + delta_x9*x1,
         delta_x10*x1 - delta_x9*x3,
-    ])
+    ], state, delta)

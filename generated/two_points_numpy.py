@@ -39,9 +39,18 @@ PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ("x2",)
 
 
-def _stack(entries):
-    """Stack computed entries along a new last axis, broadcasting their batch shapes."""
-    return numpy.stack(numpy.broadcast_arrays(*entries), axis=-1)
+def _stack(entries, *args):
+    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
+    if not args:
+        return numpy.stack(entries, axis=-1)
+    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
+    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+
+
+def _broadcast(value, *args):
+    """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
+    shape = numpy.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
 def gamma(state):
@@ -113,7 +122,7 @@ def phi(group, state):
         _t0*y1 + _t1*x1 + ty,
         _t0*x2 - _t1*y2 + tx,
         _t0*y2 + _t1*x2 + ty,
-    ])
+    ], group, state)
 
 
 def phi_inv(group, state):
@@ -137,7 +146,7 @@ def phi_inv(group, state):
         _t0*y1 - _t1*x1 + _t3,
         _t0*x2 + _t1*y2 - _t2,
         _t0*y2 - _t1*x2 + _t3,
-    ])
+    ], group, state)
 
 
 def psi(group, control):
@@ -145,7 +154,7 @@ def psi(group, control):
 
     group (..., 3), control (..., 0) -> control (..., 0)
     """
-    return control
+    return _broadcast(control, group)
 
 
 def compose(group1, group2):
@@ -165,7 +174,7 @@ def compose(group1, group2):
         _t0*tx_2 - _t1*ty_2 + tx_1,
         _t0*ty_2 + _t1*tx_2 + ty_1,
         theta_1 + theta_2,
-    ])
+    ], group1, group2)
 
 
 def inverse(group):
@@ -197,8 +206,8 @@ def canonicalize(state, control):
     return (
         _stack([
             numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2),
-        ]),
-        control,
+        ], state, control),
+        _broadcast(control, state),
     )
 
 
@@ -221,7 +230,7 @@ def reconstruct(state, delta_bar):
         _t0*(-delta_x1*y1 + delta_x1*y2 - delta_y1*x1 + delta_y1*x2),
         _t0*(-delta_x2*x1 + delta_x2*x2 + delta_y2*y1 - delta_y2*y2),
         _t0*(-delta_x2*y1 + delta_x2*y2 - delta_y2*x1 + delta_y2*x2),
-    ])
+    ], state, delta_bar)
 
 
 def reduce_delta(state, delta):
@@ -243,4 +252,4 @@ def reduce_delta(state, delta):
         _t0*(delta_x1*y1 - delta_x1*y2 - delta_y1*x1 + delta_y1*x2),
         _t0*(-delta_x2*x1 + delta_x2*x2 - delta_y2*y1 + delta_y2*y2),
         _t0*(delta_x2*y1 - delta_x2*y2 - delta_y2*x1 + delta_y2*x2),
-    ])
+    ], state, delta)

@@ -39,12 +39,21 @@ PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ("x2",)
 
 
-def _stack(entries):
-    """Stack computed entries along a new last axis, broadcasting their batch shapes.
+def _stack(entries, *args):
+    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
 
     Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
     """
-    return torch.stack(torch.broadcast_tensors(*entries), dim=-1)
+    if not args:
+        return torch.stack(entries, dim=-1)
+    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
+    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+
+
+def _broadcast(value, *args):
+    """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
+    shape = torch.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
 def gamma(state):
@@ -116,7 +125,7 @@ def phi(group, state):
         _t0*y1 + _t1*x1 + ty,
         _t0*x2 - _t1*y2 + tx,
         _t0*y2 + _t1*x2 + ty,
-    ])
+    ], group, state)
 
 
 def phi_inv(group, state):
@@ -140,7 +149,7 @@ def phi_inv(group, state):
         _t0*y1 - _t1*x1 + _t3,
         _t0*x2 + _t1*y2 - _t2,
         _t0*y2 - _t1*x2 + _t3,
-    ])
+    ], group, state)
 
 
 def psi(group, control):
@@ -148,7 +157,7 @@ def psi(group, control):
 
     group (..., 3), control (..., 0) -> control (..., 0)
     """
-    return control
+    return _broadcast(control, group)
 
 
 def compose(group1, group2):
@@ -168,7 +177,7 @@ def compose(group1, group2):
         _t0*tx_2 - _t1*ty_2 + tx_1,
         _t0*ty_2 + _t1*tx_2 + ty_1,
         theta_1 + theta_2,
-    ])
+    ], group1, group2)
 
 
 def inverse(group):
@@ -200,8 +209,8 @@ def canonicalize(state, control):
     return (
         _stack([
             torch.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2),
-        ]),
-        control,
+        ], state, control),
+        _broadcast(control, state),
     )
 
 
@@ -224,7 +233,7 @@ def reconstruct(state, delta_bar):
         _t0*(-delta_x1*y1 + delta_x1*y2 - delta_y1*x1 + delta_y1*x2),
         _t0*(-delta_x2*x1 + delta_x2*x2 + delta_y2*y1 - delta_y2*y2),
         _t0*(-delta_x2*y1 + delta_x2*y2 - delta_y2*x1 + delta_y2*x2),
-    ])
+    ], state, delta_bar)
 
 
 def reduce_delta(state, delta):
@@ -246,4 +255,4 @@ def reduce_delta(state, delta):
         _t0*(delta_x1*y1 - delta_x1*y2 - delta_y1*x1 + delta_y1*x2),
         _t0*(-delta_x2*x1 + delta_x2*x2 - delta_y2*y1 + delta_y2*y2),
         _t0*(delta_x2*y1 - delta_x2*y2 - delta_y2*x1 + delta_y2*x2),
-    ])
+    ], state, delta)

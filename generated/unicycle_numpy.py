@@ -36,9 +36,18 @@ PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ()
 
 
-def _stack(entries):
-    """Stack computed entries along a new last axis, broadcasting their batch shapes."""
-    return numpy.stack(numpy.broadcast_arrays(*entries), axis=-1)
+def _stack(entries, *args):
+    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
+    if not args:
+        return numpy.stack(entries, axis=-1)
+    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
+    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+
+
+def _broadcast(value, *args):
+    """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
+    shape = numpy.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
 def gamma(state):
@@ -100,7 +109,7 @@ def phi(group, state):
         _t0*y + _t1*x + ty,
         _t0*c - _t1*s,
         _t0*s + _t1*c,
-    ])
+    ], group, state)
 
 
 def phi_inv(group, state):
@@ -122,7 +131,7 @@ def phi_inv(group, state):
         -_t0*ty + _t0*y + _t1*tx - _t1*x,
         _t0*c + _t1*s,
         _t0*s - _t1*c,
-    ])
+    ], group, state)
 
 
 def psi(group, control):
@@ -130,7 +139,7 @@ def psi(group, control):
 
     group (..., 3), control (..., 2) -> control (..., 2)
     """
-    return control
+    return _broadcast(control, group)
 
 
 def compose(group1, group2):
@@ -150,7 +159,7 @@ def compose(group1, group2):
         _t0*tx_2 - _t1*ty_2 + tx_1,
         _t0*ty_2 + _t1*tx_2 + ty_1,
         theta_1 + theta_2,
-    ])
+    ], group1, group2)
 
 
 def inverse(group):
@@ -176,8 +185,8 @@ def canonicalize(state, control):
     state (..., 4), control (..., 2) -> (reduced (..., 0), control (..., 2))
     """
     return (
-        state[..., :0],
-        control,
+        _broadcast(state[..., :0], control),
+        _broadcast(control, state),
     )
 
 
@@ -197,7 +206,7 @@ def reconstruct(state, delta_bar):
         c*delta_y + delta_x*s,
         c*delta_c - delta_s*s,
         c*delta_s + delta_c*s,
-    ])
+    ], state, delta_bar)
 
 
 def reduce_delta(state, delta):
@@ -216,4 +225,4 @@ def reduce_delta(state, delta):
         c*delta_y - delta_x*s,
         c*delta_c + delta_s*s,
         c*delta_s - delta_c*s,
-    ])
+    ], state, delta)

@@ -36,12 +36,21 @@ PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ()
 
 
-def _stack(entries):
-    """Stack computed entries along a new last axis, broadcasting their batch shapes.
+def _stack(entries, *args):
+    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
 
     Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
     """
-    return torch.stack(torch.broadcast_tensors(*entries), dim=-1)
+    if not args:
+        return torch.stack(entries, dim=-1)
+    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
+    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+
+
+def _broadcast(value, *args):
+    """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
+    shape = torch.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
 def gamma(state):
@@ -103,7 +112,7 @@ def phi(group, state):
         _t0*y + _t1*x + ty,
         _t0*c - _t1*s,
         _t0*s + _t1*c,
-    ])
+    ], group, state)
 
 
 def phi_inv(group, state):
@@ -125,7 +134,7 @@ def phi_inv(group, state):
         -_t0*ty + _t0*y + _t1*tx - _t1*x,
         _t0*c + _t1*s,
         _t0*s - _t1*c,
-    ])
+    ], group, state)
 
 
 def psi(group, control):
@@ -133,7 +142,7 @@ def psi(group, control):
 
     group (..., 3), control (..., 2) -> control (..., 2)
     """
-    return control
+    return _broadcast(control, group)
 
 
 def compose(group1, group2):
@@ -153,7 +162,7 @@ def compose(group1, group2):
         _t0*tx_2 - _t1*ty_2 + tx_1,
         _t0*ty_2 + _t1*tx_2 + ty_1,
         theta_1 + theta_2,
-    ])
+    ], group1, group2)
 
 
 def inverse(group):
@@ -179,8 +188,8 @@ def canonicalize(state, control):
     state (..., 4), control (..., 2) -> (reduced (..., 0), control (..., 2))
     """
     return (
-        state[..., :0],
-        control,
+        _broadcast(state[..., :0], control),
+        _broadcast(control, state),
     )
 
 
@@ -200,7 +209,7 @@ def reconstruct(state, delta_bar):
         c*delta_y + delta_x*s,
         c*delta_c - delta_s*s,
         c*delta_s + delta_c*s,
-    ])
+    ], state, delta_bar)
 
 
 def reduce_delta(state, delta):
@@ -219,4 +228,4 @@ def reduce_delta(state, delta):
         c*delta_y - delta_x*s,
         c*delta_c + delta_s*s,
         c*delta_s - delta_c*s,
-    ])
+    ], state, delta)
