@@ -12,8 +12,7 @@ import numpy as np
 import sympy as sp
 
 from . import codegen, solver, spec
-from .errors import CartanError, Problem, SpecError
-from .group import GroupModel
+from .errors import CartanError, SpecError
 
 
 @dataclass
@@ -148,4 +147,4 @@ def write(derivations, out_dir: str | os.PathLike, backends=codegen.BACKENDS) ->
     return written
 
 
-__all__ = ["Derivation", "derive", "write", "SpecError", "Problem", "GroupModel"]
+__all__ = ["Derivation", "derive", "write", "SpecError"]

@@ -10,7 +10,6 @@ import os
 import tempfile
 from pathlib import Path
 
-import sympy as sp
 from sympy.printing.latex import LatexPrinter
 
 from .solver import singular_text

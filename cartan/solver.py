@@ -14,10 +14,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import sympy as sp
 
-from .algebra import Ideal, NoSolution, Unknown, evaluate, ops, real_values, solve_system
+from .algebra import Ideal, NoSolution, Sampler, Unknown, evaluate, real_values, solve_system
 from .errors import Collector
-from .group import GroupModel
-from .spec import System, law_symbols
+from .group import GroupModel, coordinate_symbols
+from .spec import Param, System, law_symbols
 
 
 def delta_symbol(x: sp.Symbol) -> sp.Symbol:
@@ -272,13 +272,13 @@ def _check_invariance(frame: Frame, group: GroupModel, rng) -> str:
 def sample_states(frame: Frame, rng: np.random.Generator, n: int) -> np.ndarray:
     """Random states on the constraint set, inside the frame's domain, away from the singular set."""
     system = frame.system
-    group_sampler = _state_sampler(frame)
+    sampler = _state_sampler(frame)
     checks = list(frame.gamma_coords) + list(frame.rho) + list(frame.gamma_inv_coords)
     out = []
     tries = 0
     while sum(len(o) for o in out) < n and tries < 50:
         tries += 1
-        xs = group_sampler(rng, max(2 * n, 64))
+        xs = sampler(rng, max(2 * n, 64))
         if not len(xs):
             continue
         ok = np.ones(len(xs), dtype=bool)
@@ -292,14 +292,11 @@ def sample_states(frame: Frame, rng: np.random.Generator, n: int) -> np.ndarray:
     return xs[:n]
 
 
-def _state_sampler(frame: Frame):
-    from .algebra import Sampler
-
-    cache = frame.__dict__.setdefault("_sampler", None)
-    if cache is None:
-        cache = Sampler(frame.system.state, frame.system.constraints)
-        frame.__dict__["_sampler"] = cache
-    return cache
+def _state_sampler(frame: Frame) -> Sampler:
+    """The constraint-set sampler of a frame's system, built once (lambdifying costs ~10 ms)."""
+    if getattr(frame, "_sampler", None) is None:
+        frame._sampler = Sampler(frame.system.state, frame.system.constraints)
+    return frame._sampler
 
 
 # --------------------------------------------------------------------------- composites
@@ -342,21 +339,20 @@ def _cluster_system(system: System, members) -> System:
 
 
 def _rename(frame: Frame, rename: dict, prefix: str) -> Frame:
-    """The frame of a block: every symbol renamed <block>_<name>."""
-    ren = dict(rename)
+    """The frame of a block: every symbol renamed <block>_<name> (states, parameters, their
+    solver coordinates, law symbols and delta symbols alike)."""
     sys_ = frame.system
-    for x in sys_.state:
-        ren[delta_symbol(x)] = delta_symbol(ren[x])
-    for p in sys_.params:
-        new = ren[p.symbol]
-        for a, b in zip(law_symbols([p])[0] + law_symbols([p])[1],
-                        law_symbols([_param_like(p, new)])[0] + law_symbols([_param_like(p, new)])[1]):
-            ren[a] = b
-    for p, cs in zip(sys_.params, frame.coords):
-        for s in cs:
-            ren[s] = sp.Symbol(s.name.replace(p.name, ren[p.symbol].name, 1), **s.assumptions0)
-    r = lambda t: tuple(sp.sympify(e).xreplace(ren) for e in t)
-    new_params = tuple(_param_like(p, ren[p.symbol]) for p in sys_.params)
+    new_params = tuple(Param(rename[p.symbol].name, p.kind, rename[p.symbol]) for p in sys_.params)
+    ren = dict(rename)
+    ren.update({delta_symbol(x): delta_symbol(rename[x]) for x in sys_.state})
+    for old, new in zip(law_symbols(sys_.params), law_symbols(new_params)):
+        ren.update(zip(old, new))
+    for old, new in zip(frame.coords, coordinate_symbols(new_params)):
+        ren.update(zip(old, new))
+
+    def r(exprs):
+        return tuple(sp.sympify(e).xreplace(ren) for e in exprs)
+
     new_system = replace(sys_, state=r(sys_.state), control=r(sys_.control), params=new_params, blocks=())
     return replace(
         frame, system=new_system, coords=tuple(r(cs) for cs in frame.coords), phi=r(frame.phi), psi=r(frame.psi),
@@ -367,12 +363,6 @@ def _rename(frame: Frame, rename: dict, prefix: str) -> Frame:
         reduce_delta=r(frame.reduce_delta), singular=tuple(r(t) for t in frame.singular),
         domain=r(frame.domain), clusters=(prefix,),
     )
-
-
-def _param_like(p, symbol):
-    from .spec import Param
-
-    return Param(symbol.name, p.kind, symbol)
 
 
 def _assemble(system: System, parts) -> Frame:
