@@ -35,6 +35,7 @@ __all__ = [
     "EnvAdapter",
     "ParkingAdapter",
     "ReacherAdapter",
+    "ReacherV5Adapter",
     "ENVS",
     "env_names",
     "make_env",
@@ -197,7 +198,11 @@ class ParkingAdapter(EnvAdapter):
 
     @property
     def config(self) -> dict:
-        return {"env_id": self.env_id, "config": copy.deepcopy(PARKING_CONFIG), "fast_observation": self.fast}
+        return {
+            "env_id": self.env_id,
+            "config": copy.deepcopy(PARKING_CONFIG),
+            "fast_observation": self.fast,
+        }
 
     def _build(self) -> gym.Env:
         import highway_env  # noqa: F401  (registers parking-v0)
@@ -235,6 +240,8 @@ class ParkingAdapter(EnvAdapter):
             return self.official_state(obs), bool(terminated), bool(truncated)
 
         core = env.unwrapped
+        if core.road is None or not core.controlled_vehicles:
+            raise RuntimeError("parking: call reset() before step()")
         # The same clock update and simulation AbstractEnv.step performs, without its
         # (pandas-based) observation, reward and info computations.
         core.time += 1 / core.config["policy_frequency"]

@@ -93,17 +93,22 @@ class ParkingGoalPolicy(Policy):
     For each car, with its goal spot at ``g`` and the spot's heading ``hg``:
 
     * The car aims at a "carrot" on the spot's approach line (the line through ``g`` along
-      ``hg``): ``lookahead`` metres beyond the car's projection on that line, but never past
-      the spot, and further back while the car is far from the line, so that it lines up
-      before it enters.
-    * Steering is pure pursuit: the curvature ``2 sin(alpha) / distance`` toward the carrot,
-      converted to a steering angle through the bicycle model (``beta = arctan(tan(delta)/2)``,
-      curvature ``= sin(beta) / (L/2)``).
-    * The target speed is proportional to the distance to the spot (capped at ``max_speed``),
-      so the car slows down and stops in the spot; the acceleration is proportional to the
-      speed error.
-    * The cars yield: a car brakes when the other car is close and ahead of it (car 2 always
-      yields to car 1 first, which breaks deadlocks).
+      ``hg``): ``lookahead`` metres beyond the car's projection on that line, but held back
+      by ``approach_slope`` metres per metre of lateral offset (and never behind the lot's
+      centre line), so that the car lines up with the spot before it enters, and at most 3 m
+      past the spot's centre, so that it stays aligned while it drives in.
+    * Steering is pure pursuit: the curvature ``2 sin(alpha) / min(distance, lookahead)``
+      toward the carrot (full lock when the carrot is behind), converted to a steering angle
+      through the bicycle model (``beta = arctan(tan(delta)/2)``, curvature
+      ``= sin(beta) / (L/2)``).
+    * The target speed is proportional to what is left of the approach (capped at
+      ``max_speed``), so the car slows down and stops in the spot; past the spot's centre it
+      creeps back. The acceleration is proportional to the speed error.
+    * Recovery: a car that is in its spot but more than 30 degrees off the spot's heading
+      backs out while turning toward it; a car about to hit a wall backs up.
+    * The cars yield: a car brakes when a constant-velocity prediction over the next two
+      seconds brings the other car, ahead of it, within 5 m (car 1) or 7 m (car 2, which
+      thus gives way first and breaks deadlocks).
     * Gaussian noise of standard deviation ``noise`` is added to every action component,
       and the result is clipped to [-1, 1].
     """
@@ -118,6 +123,7 @@ class ParkingGoalPolicy(Policy):
         max_speed: float = 4.0,
         speed_gain: float = 0.5,
         accel_gain: float = 1.5,
+        approach_slope: float = 2.0,
     ) -> None:
         super().__init__(env)
         if env.name != "parking":
@@ -127,6 +133,7 @@ class ParkingGoalPolicy(Policy):
         self.max_speed = float(max_speed)
         self.speed_gain = float(speed_gain)
         self.accel_gain = float(accel_gain)
+        self.approach_slope = float(approach_slope)
 
     @property
     def config(self) -> dict:
@@ -137,6 +144,7 @@ class ParkingGoalPolicy(Policy):
             "max_speed": self.max_speed,
             "speed_gain": self.speed_gain,
             "accel_gain": self.accel_gain,
+            "approach_slope": self.approach_slope,
         }
 
     @staticmethod
@@ -150,20 +158,21 @@ class ParkingGoalPolicy(Policy):
         """Noise-free (acceleration, steering) action of car ``k`` (0 or 1)."""
         pos, speed, heading = self._unscale(x[6 * k : 6 * k + 6])
         goal, _, goal_heading = self._unscale(x[12 + 6 * k : 18 + 6 * k])
-        other, _, _ = self._unscale(x[6 * (1 - k) : 6 * (1 - k) + 6])
 
         # Coordinates in the spot's frame: along the approach line and across it.
         normal = np.array([-goal_heading[1], goal_heading[0]])
         rel = pos - goal
         along, lateral = float(rel @ goal_heading), float(rel @ normal)
-        carrot_along = min(along + self.lookahead, 0.0, -0.5 * abs(lateral))
+        carrot_along = min(along + self.lookahead, max(3.0 - self.approach_slope * abs(lateral), -14.0))
         carrot = goal + carrot_along * goal_heading
 
         # Pure pursuit toward the carrot.
         to_carrot = carrot - pos
-        dist = max(float(np.hypot(*to_carrot)), 1e-6)
+        dist = float(np.hypot(*to_carrot))
         alpha = _wrap(np.arctan2(to_carrot[1], to_carrot[0]) - np.arctan2(heading[1], heading[0]))
-        if abs(alpha) < np.pi / 2:
+        if dist < 1.5:  # at the spot: hold the wheels straight
+            curvature = 0.0
+        elif abs(alpha) < np.pi / 2:
             # (a far carrot is treated as if it were at `lookahead`, to turn toward it early)
             curvature = 2.0 * np.sin(alpha) / min(dist, self.lookahead)
         else:  # carrot behind the car: turn as hard as possible toward it
@@ -171,14 +180,34 @@ class ParkingGoalPolicy(Policy):
         beta = np.arcsin(np.clip(curvature * _CAR_LENGTH / 2, -1.0, 1.0))
         steering = np.arctan(2.0 * np.tan(beta)) / _MAX_STEERING
 
-        # Speed: slow down near the spot; brake for the other car when it is close ahead.
-        remaining = max(-along, 0.0) + abs(lateral)
-        target_speed = min(self.max_speed, self.speed_gain * remaining)
-        to_other = other - pos
-        gap = float(np.hypot(*to_other))
-        ahead = float(to_other @ heading) > 0.3 * gap
-        if ahead and (gap < 6.0 if k == 0 else gap < 9.0):
+        # Speed: proportional to what is left of the approach, so the car slows down and stops
+        # in the spot; past the spot's centre it creeps back.
+        if along < 0:
+            remaining = -along + abs(lateral)
+            target_speed = min(self.max_speed, self.speed_gain * remaining)
+        else:
+            remaining = abs(lateral)
+            target_speed = -min(1.0, self.speed_gain * along)
+
+        # Yield: brake when the other car would come close within the next two seconds
+        # (constant-velocity prediction); car 2 keeps the larger margin, which breaks ties.
+        other = x[6 * (1 - k) : 6 * (1 - k) + 6] * PARKING_SCALES
+        t = np.linspace(0.0, 2.0, 9)[:, None]
+        own_path = pos + t * speed * heading
+        other_path = other[0:2] + t * other[2:4]
+        closest = float(np.min(np.hypot(*(other_path - own_path).T)))
+        ahead = float((other[0:2] - pos) @ heading) * np.sign(speed or 1.0) > 0
+        if ahead and closest < (5.0 if k == 0 else 7.0):
             target_speed = 0.0
+
+        # Retry: in the spot but badly aligned, back out while turning toward the spot's heading
+        # (reversing flips the sign of the steering's effect on the heading).
+        heading_error = _wrap(
+            np.arctan2(heading[1], heading[0]) - np.arctan2(goal_heading[1], goal_heading[0])
+        )
+        if along > -2.5 and abs(lateral) < 2.5 and abs(heading_error) > np.radians(30):
+            target_speed = -1.5
+            steering = float(np.clip(2.0 * heading_error, -1.0, 1.0))
 
         # Walls: if the point a few metres ahead is outside the free area (and the car is not
         # finishing its own spot), back up while turning toward the carrot.
@@ -215,7 +244,7 @@ class ReacherGoalPolicy(Policy):
 
     name = "goal"
 
-    def __init__(self, env: EnvAdapter, noise: float = 0.2, kp: float = 20.0, kd: float = 0.3) -> None:
+    def __init__(self, env: EnvAdapter, noise: float = 0.2, kp: float = 50.0, kd: float = 0.1) -> None:
         super().__init__(env)
         if env.name not in ("reacher", "reacher_v5"):
             raise ValueError(f"ReacherGoalPolicy needs a reacher environment, got {env.name!r}")

@@ -1,0 +1,403 @@
+"""Transition data sets: collection, storage, loading and splitting.
+
+A data set is a static table of transitions ``(x, u, x_next)`` gathered by running a behaviour
+policy (:mod:`cartan.harness.policies`) in an environment adapter (:mod:`cartan.harness.envs`).
+It is stored as one ``.npz`` file (format ``cartan-transitions``, version 1) with the arrays
+
+* ``x`` (N, n) float64, ``u`` (N, m) float64, ``x_next`` (N, n) float64,
+* ``episode`` (N,) int64 (episode id, 0, 1, 2, ... in collection order),
+* ``terminated`` (N,) bool, ``truncated`` (N,) bool (the environment's flags for that step),
+* ``meta``: a 0-d string array holding JSON with ``format``, ``version``, ``env``, ``env_id``,
+  ``env_config``, ``policy``, ``policy_config``, ``seed``, ``transitions``, ``state_names``,
+  ``control_names``, ``episodes`` and ``versions`` (of the simulator packages).
+
+Within an episode ``x_next[i] == x[i + 1]``; at an episode's end ``x_next`` is the true final
+state the environment returned (never a placeholder). The last episode is cut when N
+transitions are reached, so its last row may have both flags False.
+
+Reproducibility: episode ``e`` of a collection with seed ``s`` draws everything (its reset
+seed, then every policy action) from its own generator, seeded by
+``SeedSequence(s, spawn_key=(e,))``. The same seed therefore gives identical arrays, whether the
+episodes are run in one process or spread over several (``workers``).
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import json
+import multiprocessing
+import os
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from cartan.harness.envs import ENVS, make_env
+from cartan.harness.policies import POLICIES, make_policy
+
+__all__ = [
+    "FORMAT",
+    "VERSION",
+    "DataError",
+    "Dataset",
+    "episode_generator",
+    "run_episode",
+    "collect",
+    "load",
+    "split_by_episode",
+]
+
+FORMAT = "cartan-transitions"
+VERSION = 1
+
+_ARRAYS = ("x", "u", "x_next", "episode", "terminated", "truncated")
+_META_KEYS = (
+    "format",
+    "version",
+    "env",
+    "env_id",
+    "env_config",
+    "policy",
+    "seed",
+    "transitions",
+    "state_names",
+    "control_names",
+    "episodes",
+)
+
+
+class DataError(ValueError):
+    """A data file is missing something, has the wrong format, version or shapes."""
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """A loaded transition data set (see the module docstring for the arrays)."""
+
+    x: np.ndarray
+    u: np.ndarray
+    x_next: np.ndarray
+    episode: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    meta: dict = field(default_factory=dict)
+    path: str | None = None
+
+    def __len__(self) -> int:
+        return int(self.x.shape[0])
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return tuple(self.meta["state_names"])
+
+    @property
+    def control_names(self) -> tuple[str, ...]:
+        return tuple(self.meta["control_names"])
+
+    @property
+    def n_episodes(self) -> int:
+        return int(self.meta["episodes"])
+
+
+# --------------------------------------------------------------------------------------------
+# Collection
+# --------------------------------------------------------------------------------------------
+
+
+def episode_generator(seed: int, episode: int) -> np.random.Generator:
+    """The random generator of episode ``episode`` in a collection seeded with ``seed``."""
+    sequence = np.random.SeedSequence(int(seed), spawn_key=(int(episode),))
+    return np.random.Generator(np.random.PCG64(sequence))
+
+
+def run_episode(env, policy, seed: int, episode: int, max_steps: int | None = None) -> dict:
+    """Run one episode and return its arrays (``x``, ``u``, ``x_next``, flags).
+
+    The episode's generator (:func:`episode_generator`) first draws the reset seed, then is
+    handed to the policy for every action. ``max_steps`` cuts the episode short.
+    """
+    rng = episode_generator(seed, episode)
+    x = env.reset(seed=int(rng.integers(0, 2**31 - 1)))
+    policy.reset(rng)
+    xs, us, xns, terms, truncs = [], [], [], [], []
+    while max_steps is None or len(xs) < max_steps:
+        u = np.asarray(policy(x, rng), dtype=np.float64)
+        x_next, terminated, truncated = env.step(u)
+        xs.append(x)
+        us.append(u)
+        xns.append(x_next)
+        terms.append(terminated)
+        truncs.append(truncated)
+        if terminated or truncated:
+            break
+        x = x_next
+    n, m = env.state_dim, env.control_dim
+    return {
+        "x": np.asarray(xs, dtype=np.float64).reshape(-1, n),
+        "u": np.asarray(us, dtype=np.float64).reshape(-1, m),
+        "x_next": np.asarray(xns, dtype=np.float64).reshape(-1, n),
+        "terminated": np.asarray(terms, dtype=bool),
+        "truncated": np.asarray(truncs, dtype=bool),
+    }
+
+
+# Per-process state of a collection worker (environment and policy are built once per process).
+_WORKER: dict = {}
+
+
+def _worker_init(env_name: str, env_options: dict, policy_name: str, policy_options: dict) -> None:
+    # An initializer that raises makes multiprocessing.Pool restart workers forever; keep the
+    # error and raise it from the first task instead, where the parent sees it.
+    try:
+        env = make_env(env_name, **env_options)
+        env.make()
+        _WORKER["env"] = env
+        _WORKER["policy"] = make_policy(policy_name, env, **policy_options)
+    except Exception as exc:  # noqa: BLE001
+        _WORKER["error"] = exc
+
+
+def _worker_episode(args: tuple[int, int]) -> dict:
+    if "error" in _WORKER:
+        raise RuntimeError(f"collection worker failed to start: {_WORKER['error']!r}")
+    seed, episode = args
+    return run_episode(_WORKER["env"], _WORKER["policy"], seed, episode)
+
+
+def _pool_context():
+    """Process start method for workers: fork where available (no re-import of ``__main__``,
+    so scripts without a ``__main__`` guard work), else spawn."""
+    methods = multiprocessing.get_all_start_methods()
+    return multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+
+
+def _check_names(env_name: str, policy_name: str) -> None:
+    if env_name not in ENVS:
+        raise ValueError(f"unknown environment {env_name!r}; valid environments: {', '.join(ENVS)}")
+    if policy_name not in POLICIES:
+        raise ValueError(f"unknown policy {policy_name!r}; valid policies: {', '.join(POLICIES)}")
+
+
+def _versions() -> dict:
+    out = {}
+    for package in ("gymnasium", "highway-env", "mujoco", "numpy"):
+        try:
+            out[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def collect(
+    env_name: str,
+    transitions: int,
+    policy: str,
+    seed: int,
+    path: str | os.PathLike,
+    progress: bool = True,
+    workers: int = 1,
+    env_options: dict | None = None,
+    policy_options: dict | None = None,
+) -> Path:
+    """Collect ``transitions`` transitions and write them to ``path`` (an ``.npz`` file).
+
+    Runs episodes of environment ``env_name`` under policy ``policy`` until ``transitions``
+    transitions are gathered (the last episode is cut there), showing a progress bar with
+    the rate in transitions/s unless ``progress`` is False. ``workers > 1`` runs episodes in
+    that many processes; the data are the same as with one. ``env_options`` and
+    ``policy_options`` are passed to the adapter and policy constructors (e.g.
+    ``{"fast": False}`` for parking's official observation, ``{"noise": 0.1}``).
+
+    The file is written atomically (temporary file, then ``os.replace``). Returns its path.
+    Raises ``ValueError`` for an unknown environment or policy, or a bad count.
+    """
+    _check_names(env_name, policy)
+    transitions = int(transitions)
+    if transitions < 1:
+        raise ValueError(f"transitions must be a positive integer, got {transitions}")
+    workers = int(workers)
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+    seed = int(seed)
+    env_options = dict(env_options or {})
+    policy_options = dict(policy_options or {})
+
+    env = make_env(env_name, **env_options)
+    pol = make_policy(policy, env, **policy_options)
+    chunks: list[dict] = []
+    total = 0
+
+    with contextlib.ExitStack() as stack:
+        stack.callback(env.close)
+        pool = None
+        if workers > 1:
+            # Start the workers before the progress bar (and its monitor thread) exists.
+            pool = stack.enter_context(_pool_context().Pool(
+                workers, initializer=_worker_init,
+                initargs=(env_name, env_options, policy, policy_options),
+            ))
+        else:
+            env.make()
+        bar = stack.enter_context(tqdm(
+            total=transitions, unit=" transitions", disable=not progress,
+            desc=f"{env_name}/{policy}", dynamic_ncols=True,
+        ))
+
+        def take(chunk: dict) -> None:
+            nonlocal total
+            keep = min(len(chunk["x"]), transitions - total)
+            chunk = {k: v[:keep] for k, v in chunk.items()}
+            chunk["episode"] = np.full(keep, len(chunks), dtype=np.int64)
+            chunks.append(chunk)
+            total += keep
+            bar.update(keep)
+
+        if pool is None:
+            while total < transitions:
+                take(run_episode(env, pol, seed, len(chunks), max_steps=transitions - total))
+        else:
+            # A sliding window of episodes in flight, consumed in episode order.
+            pending: collections.deque = collections.deque()
+            next_episode = 0
+            while total < transitions:
+                while len(pending) < 2 * workers:
+                    pending.append(pool.apply_async(_worker_episode, ((seed, next_episode),)))
+                    next_episode += 1
+                take(pending.popleft().get())
+
+    arrays = {k: np.concatenate([c[k] for c in chunks]) for k in _ARRAYS}
+    meta = {
+        "format": FORMAT,
+        "version": VERSION,
+        "env": env_name,
+        "env_id": env.env_id,
+        "env_config": env.config,
+        "policy": policy,
+        "policy_config": pol.config,
+        "seed": seed,
+        "transitions": transitions,
+        "state_names": list(env.state_names),
+        "control_names": list(env.control_names),
+        "episodes": len(chunks),
+        "versions": _versions(),
+    }
+    return _write(Path(path), arrays, meta)
+
+
+def _write(path: Path, arrays: dict, meta: dict) -> Path:
+    """Write arrays and meta to ``path`` atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            np.savez(f, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# Loading
+# --------------------------------------------------------------------------------------------
+
+
+def load(path: str | os.PathLike) -> Dataset:
+    """Load and validate a transition file written by :func:`collect`.
+
+    Raises ``DataError`` (naming the file and what was expected) when the file is not a
+    ``cartan-transitions`` file of a supported version, or when arrays are missing or have
+    the wrong dtype or shape; ``FileNotFoundError`` when there is no file.
+    """
+    path = Path(path)
+
+    def fail(message: str) -> DataError:
+        return DataError(f"{path}: {message}")
+
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            contents = {k: npz[k] for k in npz.files}
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # not a zip / npz, truncated file, pickled object arrays ...
+        raise fail(f"not a readable .npz file ({exc})") from exc
+
+    if "meta" not in contents:
+        raise fail("no 'meta' array; expected a cartan-transitions file")
+    try:
+        meta = json.loads(str(contents["meta"][()]))
+    except (ValueError, TypeError) as exc:
+        raise fail(f"'meta' is not a JSON string ({exc})") from exc
+    if not isinstance(meta, dict):
+        raise fail("'meta' must hold a JSON object")
+    if meta.get("format") != FORMAT:
+        raise fail(f"format is {meta.get('format')!r}, expected {FORMAT!r}")
+    if meta.get("version") != VERSION:
+        raise fail(f"format version is {meta.get('version')!r}, expected {VERSION} "
+                   f"(this cartan reads version {VERSION} only)")
+    missing_meta = [k for k in _META_KEYS if k not in meta]
+    if missing_meta:
+        raise fail(f"meta lacks {', '.join(missing_meta)}")
+    missing = [k for k in _ARRAYS if k not in contents]
+    if missing:
+        raise fail(f"missing arrays {', '.join(missing)}; expected {', '.join(_ARRAYS)}")
+
+    n, m = len(meta["state_names"]), len(meta["control_names"])
+    N = meta["transitions"]
+    expected = {
+        "x": ((N, n), np.float64),
+        "u": ((N, m), np.float64),
+        "x_next": ((N, n), np.float64),
+        "episode": ((N,), np.int64),
+        "terminated": ((N,), np.bool_),
+        "truncated": ((N,), np.bool_),
+    }
+    for name, (shape, dtype) in expected.items():
+        a = contents[name]
+        if a.shape != shape:
+            raise fail(f"array {name!r} has shape {a.shape}, expected {shape} (N={N} transitions, "
+                       f"{n} states, {m} controls)")
+        if a.dtype != dtype:
+            raise fail(f"array {name!r} has dtype {a.dtype}, expected {np.dtype(dtype)}")
+    for name in ("x", "u", "x_next"):
+        if not np.all(np.isfinite(contents[name])):
+            raise fail(f"array {name!r} holds non-finite values")
+    episodes = int(np.unique(contents["episode"]).size)
+    if episodes != meta["episodes"]:
+        raise fail(f"meta says {meta['episodes']} episodes, the 'episode' array holds {episodes}")
+
+    return Dataset(meta=meta, path=str(path), **{k: contents[k] for k in _ARRAYS})
+
+
+# --------------------------------------------------------------------------------------------
+# Splitting
+# --------------------------------------------------------------------------------------------
+
+
+def split_by_episode(
+    dataset: Dataset | np.ndarray, test_fraction: float, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Split transition indices into train and test sets by whole episodes.
+
+    ``dataset`` is a :class:`Dataset` or its ``episode`` array. ``round(test_fraction *
+    episodes)`` episodes (at least one, and at least one left for training) chosen by a
+    generator seeded with ``seed`` go to the test set. Returns sorted int64 index arrays
+    ``(train_idx, test_idx)``; no episode appears in both.
+    """
+    episode = dataset.episode if isinstance(dataset, Dataset) else np.asarray(dataset)
+    if not 0.0 < float(test_fraction) < 1.0:
+        raise ValueError(f"test_fraction must be strictly between 0 and 1, got {test_fraction}")
+    ids = np.unique(episode)
+    if ids.size < 2:
+        raise ValueError(f"need at least 2 episodes to split by episode, got {ids.size}")
+    n_test = int(np.clip(round(float(test_fraction) * ids.size), 1, ids.size - 1))
+    rng = np.random.default_rng(int(seed))
+    test_ids = rng.permutation(ids)[:n_test]
+    is_test = np.isin(episode, test_ids)
+    return np.flatnonzero(~is_test).astype(np.int64), np.flatnonzero(is_test).astype(np.int64)

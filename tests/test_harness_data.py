@@ -1,0 +1,287 @@
+"""Tests of the harness data layer on the real simulators (highway-env parking, MuJoCo Reacher)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from cartan.harness.data import (DataError, collect, episode_generator, load, run_episode,
+                                 split_by_episode)
+from cartan.harness.envs import PARKING_SCALES, ParkingAdapter, make_env, parking_observation
+from cartan.harness.policies import make_policy
+
+ARRAYS = ("x", "u", "x_next", "episode", "terminated", "truncated")
+
+PARKING_NAMES = [f"{b}_{c}" for b in ("car1", "car2", "goal1", "goal2")
+                 for c in ("y", "z", "v_y", "v_z", "h_y", "h_z")]
+PARKING_CONTROLS = ["car1_acceleration", "car1_steering", "car2_acceleration", "car2_steering"]
+
+
+@pytest.fixture(scope="module")
+def parking_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("data") / "parking.npz"
+    return collect("parking", 300, "goal", seed=3, path=path, progress=False)
+
+
+@pytest.fixture(scope="module")
+def reacher_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("data") / "reacher.npz"
+    return collect("reacher", 300, "goal", seed=3, path=path, progress=False)
+
+
+def _replay(env_name: str, dataset, episode: int, **env_options) -> np.ndarray:
+    """Re-run one stored episode's controls from its reset seed; return the states stepped to."""
+    env = make_env(env_name, **env_options)
+    rows = np.flatnonzero(dataset.episode == episode)
+    rng = episode_generator(dataset.meta["seed"], episode)
+    x0 = env.reset(seed=int(rng.integers(0, 2**31 - 1)))
+    np.testing.assert_array_equal(x0, dataset.x[rows[0]])
+    out = np.array([env.step(u)[0] for u in dataset.u[rows]])
+    env.close()
+    return out
+
+
+def _check_structure(d, n, m):
+    N = len(d)
+    assert d.x.shape == (N, n) and d.x_next.shape == (N, n) and d.u.shape == (N, m)
+    assert d.x.dtype == d.u.dtype == d.x_next.dtype == np.float64
+    assert d.episode.dtype == np.int64
+    assert d.terminated.dtype == d.truncated.dtype == np.bool_
+    for a in (d.x, d.u, d.x_next):
+        assert np.all(np.isfinite(a))
+    assert np.all(np.abs(d.u) <= 1.0)
+    # Episode ids run 0, 1, 2, ... in order.
+    assert d.episode[0] == 0 and np.all(np.diff(d.episode) >= 0) and np.all(np.diff(d.episode) <= 1)
+    assert d.meta["episodes"] == d.episode[-1] + 1
+    # Inside an episode the next row starts where this one ended.
+    same = d.episode[1:] == d.episode[:-1]
+    np.testing.assert_array_equal(d.x_next[:-1][same], d.x[1:][same])
+    # Episode flags only at episode ends.
+    ends = np.flatnonzero(d.episode[1:] != d.episode[:-1])
+    done = d.terminated | d.truncated
+    assert np.all(done[ends]) and not np.any(done[:-1][same])
+    # Final states are real states, not zero-filled.
+    assert np.all(np.any(d.x_next[ends] != 0.0, axis=1))
+
+
+# ------------------------------------------------------------------------------ environments
+
+
+def test_parking_fast_observation_equals_highway_env():
+    """The numpy state and flags equal highway-env's own, step by step, over several episodes."""
+    fast, official = ParkingAdapter(fast=True), ParkingAdapter(fast=False)
+    policy = make_policy("goal", fast)
+    rng = np.random.default_rng(0)
+    steps = episodes = terminations = 0
+    while steps < 300:
+        seed = int(rng.integers(1000))
+        xf, xo = fast.reset(seed), official.reset(seed)
+        np.testing.assert_allclose(xf, xo, rtol=0, atol=1e-12)
+        episodes += 1
+        while True:
+            # Mix goal-seeking and random actions so that crashes and successes both occur.
+            u = policy(xf, rng) if rng.random() < 0.7 else rng.uniform(-1, 1, 4)
+            xf, tf, rf = fast.step(u)
+            xo, to, ro = official.step(u)
+            # Same simulator state seen through both routes: numpy vs pandas observation.
+            official_now = ParkingAdapter.official_state(fast.core.observation_type.observe())
+            np.testing.assert_allclose(xf, official_now, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(xf, xo, rtol=0, atol=1e-12)
+            assert (tf, rf) == (to, ro)
+            assert fast.info["is_success"] == official.info["is_success"]
+            steps += 1
+            terminations += tf
+            if tf or rf:
+                break
+    assert episodes >= 3 and terminations >= 2
+
+
+def test_parking_state_layout_matches_highway_env_vehicles():
+    env = ParkingAdapter()
+    x = env.reset(seed=5)
+    core = env.core
+    car2 = core.controlled_vehicles[1]
+    np.testing.assert_allclose(x[6:8] * 100, car2.position, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(x[10:12], [np.cos(car2.heading), np.sin(car2.heading)], atol=1e-15)
+    goal1 = core.controlled_vehicles[0].goal
+    np.testing.assert_allclose(x[12:14] * 100, goal1.position, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(parking_observation(core), x)
+    assert env.state_names == tuple(PARKING_NAMES) and env.control_names == tuple(PARKING_CONTROLS)
+
+
+def test_unknown_env_and_policy_are_rejected(tmp_path):
+    with pytest.raises(ValueError, match="parking, reacher, reacher_v5"):
+        collect("cartpole", 10, "random", 0, tmp_path / "a.npz", progress=False)
+    with pytest.raises(ValueError, match="random, goal"):
+        collect("reacher", 10, "greedy", 0, tmp_path / "a.npz", progress=False)
+    assert not (tmp_path / "a.npz").exists()
+
+
+# ------------------------------------------------------------------------------ collection
+
+
+def test_parking_collection(parking_file):
+    d = load(parking_file)
+    assert len(d) == 300
+    assert list(d.state_names) == PARKING_NAMES and list(d.control_names) == PARKING_CONTROLS
+    _check_structure(d, 24, 4)
+    m = d.meta
+    assert (m["format"], m["version"]) == ("cartan-transitions", 1)
+    assert (m["env"], m["env_id"]) == ("parking", "parking-v0")
+    assert m["env_config"]["config"]["controlled_vehicles"] == 2 and m["policy"] == "goal"
+    # The goal blocks are constant within an episode; headings are unit vectors.
+    for e in np.unique(d.episode):
+        goals = d.x[d.episode == e, 12:]
+        assert np.all(goals == goals[0])
+    np.testing.assert_allclose(np.hypot(d.x[:, 4], d.x[:, 5]), 1.0, atol=1e-12)
+    # A finished episode replays exactly through highway-env's official step, its final
+    # (terminal) state included.
+    ended = np.flatnonzero(d.terminated | d.truncated)
+    assert ended.size >= 1
+    e = int(d.episode[ended[0]])
+    replay = _replay("parking", d, e, fast=False)
+    np.testing.assert_allclose(replay, d.x_next[d.episode == e], rtol=0, atol=1e-12)
+
+
+def test_reacher_collections(reacher_file, tmp_path):
+    d = load(reacher_file)
+    assert len(d) == 300 and list(d.state_names) == [f"x{i}" for i in range(1, 12)]
+    assert list(d.control_names) == ["u1", "u2"]
+    _check_structure(d, 11, 2)
+    assert d.meta["env_id"] == "Reacher-v4"
+    # 50-step episodes, truncated by the time limit; z of fingertip - target is 0.
+    assert d.meta["episodes"] == 6 and np.all(np.flatnonzero(d.truncated) == np.arange(49, 300, 50))
+    assert np.all(d.x[:, 10] == 0.0)
+    np.testing.assert_array_equal(_replay("reacher", d, 5), d.x_next[d.episode == 5])
+
+    v5 = load(collect("reacher_v5", 120, "random", seed=1, path=tmp_path / "v5.npz", progress=False))
+    _check_structure(v5, 10, 2)
+    assert list(v5.state_names) == [f"x{i}" for i in range(1, 11)] and v5.meta["env_id"] == "Reacher-v5"
+
+
+def test_same_seed_same_data_different_seed_different(tmp_path):
+    for env_name, n in (("parking", 120), ("reacher", 150)):
+        a = load(collect(env_name, n, "goal", 11, tmp_path / f"{env_name}_a.npz", progress=False))
+        b = load(collect(env_name, n, "goal", 11, tmp_path / f"{env_name}_b.npz", progress=False))
+        c = load(collect(env_name, n, "goal", 12, tmp_path / f"{env_name}_c.npz", progress=False))
+        for k in ARRAYS:
+            np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
+        assert not np.array_equal(a.x, c.x) and not np.array_equal(a.u, c.u)
+
+
+def test_workers_give_the_same_data(tmp_path):
+    one = load(collect("reacher", 220, "random", 4, tmp_path / "one.npz", progress=False))
+    two = load(collect("reacher", 220, "random", 4, tmp_path / "two.npz", progress=False, workers=2))
+    for k in ARRAYS:
+        np.testing.assert_array_equal(getattr(one, k), getattr(two, k))
+    assert one.meta == two.meta
+    # The cut last episode: 220 = 4 * 50 + 20, its last row carries no end flag.
+    assert one.meta["episodes"] == 5 and not (one.terminated[-1] or one.truncated[-1])
+
+
+# ------------------------------------------------------------------------------ loading
+
+
+def _rewrite(src, dst, meta_update=None, drop=None, replace=None):
+    with np.load(src) as npz:
+        contents = {k: npz[k] for k in npz.files}
+    meta = json.loads(str(contents["meta"][()]))
+    meta.update(meta_update or {})
+    contents["meta"] = np.array(json.dumps(meta))
+    for k in drop or ():
+        del contents[k]
+    contents.update(replace or {})
+    np.savez(dst, **contents)
+    return dst
+
+
+def test_load_rejects_bad_files(reacher_file, tmp_path):
+    bad = _rewrite(reacher_file, tmp_path / "v2.npz", {"version": 2})
+    with pytest.raises(DataError, match=r"v2\.npz.*version is 2, expected 1"):
+        load(bad)
+    with pytest.raises(DataError, match="format is 'other'"):
+        load(_rewrite(reacher_file, tmp_path / "fmt.npz", {"format": "other"}))
+    with pytest.raises(DataError, match="missing arrays x_next"):
+        load(_rewrite(reacher_file, tmp_path / "drop.npz", drop=["x_next"]))
+    d = load(reacher_file)
+    with pytest.raises(DataError, match=r"'u' has shape \(300, 3\), expected \(300, 2\)"):
+        load(_rewrite(reacher_file, tmp_path / "shape.npz", replace={"u": np.zeros((300, 3))}))
+    with pytest.raises(DataError, match="dtype"):
+        load(_rewrite(reacher_file, tmp_path / "dtype.npz",
+                      replace={"episode": d.episode.astype(np.int32)}))
+    (tmp_path / "junk.npz").write_text("not a zip")
+    with pytest.raises(DataError, match="junk.npz"):
+        load(tmp_path / "junk.npz")
+    with pytest.raises(FileNotFoundError):
+        load(tmp_path / "absent.npz")
+
+
+def test_write_is_atomic_and_leaves_no_temporary(reacher_file):
+    folder = reacher_file.parent
+    assert [p.name for p in folder.iterdir()] == [reacher_file.name]
+
+
+# ------------------------------------------------------------------------------ splitting
+
+
+def test_split_by_episode(tmp_path):
+    d = load(collect("reacher", 1000, "random", 0, tmp_path / "r.npz", progress=False))  # 20 episodes
+    train, test = split_by_episode(d, 0.25, seed=1)
+    assert train.dtype == test.dtype == np.int64
+    assert set(d.episode[train]).isdisjoint(d.episode[test])
+    np.testing.assert_array_equal(np.sort(np.concatenate([train, test])), np.arange(len(d)))
+    assert len(np.unique(d.episode[test])) == 5
+    again = split_by_episode(d, 0.25, seed=1)
+    np.testing.assert_array_equal(again[0], train)
+    np.testing.assert_array_equal(again[1], test)
+    other = split_by_episode(d, 0.25, seed=2)
+    assert not np.array_equal(other[1], test)
+    with pytest.raises(ValueError):
+        split_by_episode(d, 1.0, seed=0)
+
+
+# ------------------------------------------------------------------------------ policies
+
+
+def _final_distances(env_name, policy_name, episodes, steps, dist):
+    env = make_env(env_name)
+    policy = make_policy(policy_name, env)
+    out = []
+    for e in range(episodes):
+        ep = run_episode(env, policy, seed=100, episode=e, max_steps=steps)
+        out.append(dist(ep["x_next"][-1]))
+    env.close()
+    return np.array(out)
+
+
+def test_goal_policy_brings_car1_closer_than_random():
+    def car1_to_goal(x):
+        return float(np.hypot(*((x[0:2] - x[12:14]) * PARKING_SCALES[:2])))
+
+    goal = _final_distances("parking", "goal", 10, 40, car1_to_goal)
+    rand = _final_distances("parking", "random", 10, 40, car1_to_goal)
+    assert goal.mean() < rand.mean()
+
+
+def test_goal_policy_brings_fingertip_closer_than_random():
+    def fingertip_to_target(x):
+        return float(np.hypot(x[8], x[9]))
+
+    goal = _final_distances("reacher", "goal", 10, 50, fingertip_to_target)
+    rand = _final_distances("reacher", "random", 10, 50, fingertip_to_target)
+    assert goal.mean() < rand.mean()
+
+
+def test_policies_use_only_the_given_generator():
+    env = make_env("parking")
+    x = env.reset(seed=0)
+    for name in ("random", "goal"):
+        policy = make_policy(name, env)
+        np.random.seed(0)
+        a = policy(x, np.random.default_rng(9))
+        np.random.seed(1)
+        b = policy(x, np.random.default_rng(9))
+        np.testing.assert_array_equal(a, b)
+        assert not np.array_equal(a, policy(x, np.random.default_rng(10)))
