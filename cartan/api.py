@@ -13,6 +13,7 @@ import sympy as sp
 
 from . import codegen, solver, spec
 from .errors import CartanError, SpecError
+from .group import sample_params
 
 
 @dataclass
@@ -66,15 +67,8 @@ class Derivation:
         return solver.sample_states(self.frame, rng, n)
 
     def sample_group(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        cols = []
-        for kind in self.param_kinds:
-            if kind == "angle":
-                cols.append(rng.uniform(-np.pi, np.pi, n))
-            elif kind == "positive":
-                cols.append(np.exp(rng.uniform(-1.0, 1.0, n)))
-            else:
-                cols.append(rng.normal(scale=2.0, size=n))
-        return np.stack(cols, axis=1)
+        """Random group elements (n, r) in the spec's parameter order (angles in radians)."""
+        return sample_params(self.param_kinds, rng, n)
 
     def sample_controls(self, rng: np.random.Generator, n: int) -> np.ndarray:
         return rng.uniform(-1.0, 1.0, size=(n, len(self.control_names)))

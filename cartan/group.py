@@ -38,6 +38,20 @@ def coordinate_symbols(params, tag=""):
     return tuple(out)
 
 
+def sample_params(kinds, rng: np.random.Generator, n: int) -> np.ndarray:
+    """Random group elements (n, r): angles uniform on (-pi, pi), reals N(0, 2^2), positives
+    exp(U(-1, 1))."""
+    cols = []
+    for kind in kinds:
+        if kind == "angle":
+            cols.append(rng.uniform(-np.pi, np.pi, n))
+        elif kind == "positive":
+            cols.append(np.exp(rng.uniform(-1.0, 1.0, n)))
+        else:
+            cols.append(rng.normal(scale=2.0, size=n))
+    return np.stack(cols, axis=1) if cols else np.zeros((n, 0))
+
+
 class GroupModel:
     """The group of a :class:`System` with its action in coordinates, and the axioms checked."""
 
@@ -116,15 +130,7 @@ class GroupModel:
     # ----------------------------------------------------------------- random elements
 
     def sample_params(self, rng, n) -> np.ndarray:
-        cols = []
-        for p in self.params:
-            if p.kind == "angle":
-                cols.append(rng.uniform(-np.pi, np.pi, n))
-            elif p.kind == "positive":
-                cols.append(np.exp(rng.uniform(-1.0, 1.0, n)))
-            else:
-                cols.append(rng.normal(scale=2.0, size=n))
-        return np.stack(cols, axis=1) if cols else np.zeros((n, 0))
+        return sample_params([p.kind for p in self.params], rng, n)
 
     def coords_numeric(self, values: np.ndarray) -> np.ndarray:
         cols = []
