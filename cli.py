@@ -73,6 +73,7 @@ def main(argv=None) -> int:
     if commands is not None:
         commands.add_parsers(sub)
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # recorded in experiment reports
     if args.command is None:
         parser.print_help()
         return 2

@@ -58,60 +58,77 @@ PRINTERS = {"numpy": lambda: NumpyCodePrinter, "torch": _torch_printer_class}
 
 @dataclass
 class Function:
-    """One generated function, as strings for the template."""
+    """One generated function, as strings for the template.
+
+    A public function allocates its outputs and calls a kernel ``_<name>`` that assigns each
+    output column (``out[..., i] = ...``); the ``_blocked`` helper runs the kernel over blocks of
+    rows for large batches, so each block's columns stay in cache.
+    """
 
     name: str
-    args: tuple
+    args: str
     summary: str
     shapes: str
-    unpack: list  # (local name, argument, index)
-    lines: list  # (local name, printed expression)
-    returns: list  # per output: a printed expression (str), or {entries, args} to stack
+    body: list  # the public function's statements (the last one returns)
+    kernel_args: str  # arguments of the kernel (inputs, then outputs); "" when there is no kernel
+    unpack: list  # printed unpacking statements
+    lines: list  # (local name, printed expression): common subexpressions
+    assigns: list  # (output, column, printed expression)
 
 
 def _printer(backend):
     return PRINTERS[backend]()({"fully_qualified_modules": True, "allow_unknown_functions": False})
 
 
+def _unpack(backend, arg, syms, used):
+    """Statements binding the used components of ``arg`` to their names."""
+    if not any(sym in used for sym in syms):
+        return []
+    if backend == "torch":  # one unbind call instead of one select per column
+        names = [sym.name if sym in used else "_" for sym in syms]
+        return [f"{', '.join(names)}{',' if len(names) == 1 else ''} = {arg}.unbind(-1)"]
+    return [f"{sym.name} = {arg}[..., {i}]" for i, sym in enumerate(syms) if sym in used]
+
+
 def _function(backend, name, args, summary, shapes, inputs, outputs):
     """Print one function: ``inputs`` is [(arg, symbols)], ``outputs`` is [(kind, exprs)]."""
     printer = _printer(backend)  # a fresh printer per function: printers keep state between calls
-    flat = [e for kind, exprs in outputs if kind != "passthrough" for e in exprs]
+    arg_names = [arg for arg, _ in inputs]
+    computed = [(k, exprs) for k, (kind, exprs) in enumerate(outputs) if kind != "passthrough"]
+    flat = [e for _, exprs in computed for e in exprs]
     temps = sp.numbered_symbols("_t")
     replacements, reduced = sp.cse(flat, symbols=temps, order="canonical") if flat else ([], [])
     used = set()
-    for _, e in replacements:
+    for e in [r for _, r in replacements] + list(reduced):
         used |= e.free_symbols
-    for e in reduced:
-        used |= e.free_symbols
-    unpack = [(s.name, arg, i) for arg, syms in inputs for i, s in enumerate(syms) if s in used]
-    lines = [(str(t), printer.doprint(e)) for t, e in replacements]
-    ref = unpack[0] if unpack else None
-    arg_names = [arg for arg, _ in inputs]
-    returns = []
-    k = 0
+    out_names = ["out"] if len(computed) == 1 else [f"out{k}" for k, _ in computed]
+    assigns, pos = [], 0
+    for out, (_, exprs) in zip(out_names, computed):
+        for i, e in enumerate(reduced[pos:pos + len(exprs)]):
+            assigns.append((out, i, printer.doprint(e)))
+        pos += len(exprs)
+    # The public function's return value: kernel outputs and passed-through inputs, in order.
+    widths = ", ".join(str(len(ex)) for _, ex in computed) + ("," if len(computed) == 1 else "")
+    call = f"_blocked(_{name}, ({widths}), {', '.join(arg_names)})"
+    parts, slot = [], 0
     for kind, exprs in outputs:
-        if kind == "passthrough":  # an identity output: its input, broadcast to the joint batch shape
+        if kind == "passthrough":  # an identity output: its input at the joint batch shape
             others = [a for a in arg_names if a != exprs]
-            returns.append(f"_broadcast({', '.join([exprs] + others)})" if others else exprs)
-            continue
-        chunk = reduced[k:k + len(exprs)]
-        k += len(exprs)
-        if not chunk:  # a zero-dimensional output, e.g. rho of a pure translation
-            zero = f"{arg_names[0]}[..., :0]"
-            returns.append(f"_broadcast({', '.join([zero] + arg_names[1:])})" if len(arg_names) > 1 else zero)
-            continue
-        entries = []
-        for e in chunk:
-            if e.free_symbols:
-                entries.append(printer.doprint(e))
-            else:
-                base = f"{ref[1]}[..., {ref[2]}]" if ref else f"{arg_names[0]}[..., 0]"
-                entries.append(f"{backend}.full_like({base}, {printer.doprint(sp.Float(e) if not e.is_Integer else e)})")
-        # With one argument every entry already has its batch shape; with several, broadcast
-        # against all of them (an entry may not depend on every argument).
-        returns.append({"entries": entries, "args": "".join(f", {a}" for a in arg_names) if len(arg_names) > 1 else ""})
-    return Function(name, args, summary, shapes, unpack, lines, returns)
+            parts.append(f"_broadcast({', '.join([exprs] + others)})" if others else exprs)
+        else:
+            parts.append(f"{'outs' if len(outputs) > 1 else call}[{slot}]")
+            slot += 1
+    if len(outputs) == 1:
+        body = [f"return {parts[0]}"]
+    else:
+        body = ([f"outs = {call}"] if computed else []) + [f"return {', '.join(parts)}"]
+    return Function(
+        name=name, args=args, summary=summary, shapes=shapes, body=body,
+        kernel_args=", ".join(arg_names + out_names) if computed else "",
+        unpack=[line for arg, syms in inputs for line in _unpack(backend, arg, syms, used)],
+        lines=[(str(t), printer.doprint(e)) for t, e in replacements],
+        assigns=assigns,
+    )
 
 
 def _tuple_text(exprs):

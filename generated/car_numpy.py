@@ -36,12 +36,27 @@ PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ("v_y", "v_z")
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
-    if not args:
-        return numpy.stack(entries, axis=-1)
-    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
-    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Integer inputs give float64 outputs; float32 inputs give float32 outputs. Batches of more
+    than _BLOCK_ROWS rows whose arguments share one batch shape are processed block by block.
+    """
+    batch = numpy.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = numpy.result_type(*args, numpy.float16)  # the inputs' float type, at least float16
+    outs = tuple(numpy.empty(batch + (w,), dtype) for w in widths)
+    rows = int(numpy.prod(batch))
+    if rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.reshape(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -55,15 +70,17 @@ def gamma(state):
 
     state (..., 6) -> group (..., 3)
     """
+    return _blocked(_gamma, (3,), state)[0]
+
+
+def _gamma(state, out):
     y = state[..., 0]
     z = state[..., 1]
     h_y = state[..., 4]
     h_z = state[..., 5]
-    return _stack([
-        -h_y*y - h_z*z,
-        -h_y*z + h_z*y,
-        numpy.arctan2(-h_z, h_y),
-    ])
+    out[..., 0] = -h_y*y - h_z*z
+    out[..., 1] = -h_y*z + h_z*y
+    out[..., 2] = numpy.arctan2(-h_z, h_y)
 
 
 def gamma_inv(state):
@@ -71,15 +88,17 @@ def gamma_inv(state):
 
     state (..., 6) -> group (..., 3)
     """
+    return _blocked(_gamma_inv, (3,), state)[0]
+
+
+def _gamma_inv(state, out):
     y = state[..., 0]
     z = state[..., 1]
     h_y = state[..., 4]
     h_z = state[..., 5]
-    return _stack([
-        y,
-        z,
-        numpy.arctan2(h_z, h_y),
-    ])
+    out[..., 0] = y
+    out[..., 1] = z
+    out[..., 2] = numpy.arctan2(h_z, h_y)
 
 
 def rho(state):
@@ -87,14 +106,16 @@ def rho(state):
 
     state (..., 6) -> reduced (..., 2)
     """
+    return _blocked(_rho, (2,), state)[0]
+
+
+def _rho(state, out):
     v_y = state[..., 2]
     v_z = state[..., 3]
     h_y = state[..., 4]
     h_z = state[..., 5]
-    return _stack([
-        h_y*v_y + h_z*v_z,
-        h_y*v_z - h_z*v_y,
-    ])
+    out[..., 0] = h_y*v_y + h_z*v_z
+    out[..., 1] = h_y*v_z - h_z*v_y
 
 
 def phi(group, state):
@@ -102,6 +123,10 @@ def phi(group, state):
 
     group (..., 3), state (..., 6) -> state (..., 6); batch shapes broadcast
     """
+    return _blocked(_phi, (6,), group, state)[0]
+
+
+def _phi(group, state, out):
     ty = group[..., 0]
     tz = group[..., 1]
     theta = group[..., 2]
@@ -113,14 +138,12 @@ def phi(group, state):
     h_z = state[..., 5]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    return _stack([
-        _t0*y - _t1*z + ty,
-        _t0*z + _t1*y + tz,
-        _t0*v_y - _t1*v_z,
-        _t0*v_z + _t1*v_y,
-        _t0*h_y - _t1*h_z,
-        _t0*h_z + _t1*h_y,
-    ], group, state)
+    out[..., 0] = _t0*y - _t1*z + ty
+    out[..., 1] = _t0*z + _t1*y + tz
+    out[..., 2] = _t0*v_y - _t1*v_z
+    out[..., 3] = _t0*v_z + _t1*v_y
+    out[..., 4] = _t0*h_y - _t1*h_z
+    out[..., 5] = _t0*h_z + _t1*h_y
 
 
 def phi_inv(group, state):
@@ -128,6 +151,10 @@ def phi_inv(group, state):
 
     group (..., 3), state (..., 6) -> state (..., 6); batch shapes broadcast
     """
+    return _blocked(_phi_inv, (6,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
     ty = group[..., 0]
     tz = group[..., 1]
     theta = group[..., 2]
@@ -139,14 +166,12 @@ def phi_inv(group, state):
     h_z = state[..., 5]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    return _stack([
-        -_t0*ty + _t0*y - _t1*tz + _t1*z,
-        -_t0*tz + _t0*z + _t1*ty - _t1*y,
-        _t0*v_y + _t1*v_z,
-        _t0*v_z - _t1*v_y,
-        _t0*h_y + _t1*h_z,
-        _t0*h_z - _t1*h_y,
-    ], group, state)
+    out[..., 0] = -_t0*ty + _t0*y - _t1*tz + _t1*z
+    out[..., 1] = -_t0*tz + _t0*z + _t1*ty - _t1*y
+    out[..., 2] = _t0*v_y + _t1*v_z
+    out[..., 3] = _t0*v_z - _t1*v_y
+    out[..., 4] = _t0*h_y + _t1*h_z
+    out[..., 5] = _t0*h_z - _t1*h_y
 
 
 def psi(group, control):
@@ -162,6 +187,10 @@ def compose(group1, group2):
 
     group1 (..., 3), group2 (..., 3) -> group (..., 3)
     """
+    return _blocked(_compose, (3,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
     ty_1 = group1[..., 0]
     tz_1 = group1[..., 1]
     theta_1 = group1[..., 2]
@@ -170,11 +199,9 @@ def compose(group1, group2):
     theta_2 = group2[..., 2]
     _t0 = numpy.cos(theta_1)
     _t1 = numpy.sin(theta_1)
-    return _stack([
-        _t0*ty_2 - _t1*tz_2 + ty_1,
-        _t0*tz_2 + _t1*ty_2 + tz_1,
-        theta_1 + theta_2,
-    ], group1, group2)
+    out[..., 0] = _t0*ty_2 - _t1*tz_2 + ty_1
+    out[..., 1] = _t0*tz_2 + _t1*ty_2 + tz_1
+    out[..., 2] = theta_1 + theta_2
 
 
 def inverse(group):
@@ -182,16 +209,18 @@ def inverse(group):
 
     group (..., 3) -> group (..., 3)
     """
+    return _blocked(_inverse, (3,), group)[0]
+
+
+def _inverse(group, out):
     ty = group[..., 0]
     tz = group[..., 1]
     theta = group[..., 2]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    return _stack([
-        -_t0*ty - _t1*tz,
-        -_t0*tz + _t1*ty,
-        -theta,
-    ])
+    out[..., 0] = -_t0*ty - _t1*tz
+    out[..., 1] = -_t0*tz + _t1*ty
+    out[..., 2] = -theta
 
 
 def canonicalize(state, control):
@@ -199,17 +228,17 @@ def canonicalize(state, control):
 
     state (..., 6), control (..., 2) -> (reduced (..., 2), control (..., 2))
     """
+    outs = _blocked(_canonicalize, (2,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
     v_y = state[..., 2]
     v_z = state[..., 3]
     h_y = state[..., 4]
     h_z = state[..., 5]
-    return (
-        _stack([
-            h_y*v_y + h_z*v_z,
-            h_y*v_z - h_z*v_y,
-        ], state, control),
-        _broadcast(control, state),
-    )
+    out[..., 0] = h_y*v_y + h_z*v_z
+    out[..., 1] = h_y*v_z - h_z*v_y
 
 
 def reconstruct(state, delta_bar):
@@ -217,6 +246,10 @@ def reconstruct(state, delta_bar):
 
     state (..., 6), delta_bar (..., 6) -> delta (..., 6)
     """
+    return _blocked(_reconstruct, (6,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
     h_y = state[..., 4]
     h_z = state[..., 5]
     delta_y = delta_bar[..., 0]
@@ -225,14 +258,12 @@ def reconstruct(state, delta_bar):
     delta_v_z = delta_bar[..., 3]
     delta_h_y = delta_bar[..., 4]
     delta_h_z = delta_bar[..., 5]
-    return _stack([
-        delta_y*h_y - delta_z*h_z,
-        delta_y*h_z + delta_z*h_y,
-        delta_v_y*h_y - delta_v_z*h_z,
-        delta_v_y*h_z + delta_v_z*h_y,
-        delta_h_y*h_y - delta_h_z*h_z,
-        delta_h_y*h_z + delta_h_z*h_y,
-    ], state, delta_bar)
+    out[..., 0] = delta_y*h_y - delta_z*h_z
+    out[..., 1] = delta_y*h_z + delta_z*h_y
+    out[..., 2] = delta_v_y*h_y - delta_v_z*h_z
+    out[..., 3] = delta_v_y*h_z + delta_v_z*h_y
+    out[..., 4] = delta_h_y*h_y - delta_h_z*h_z
+    out[..., 5] = delta_h_y*h_z + delta_h_z*h_y
 
 
 def reduce_delta(state, delta):
@@ -240,6 +271,10 @@ def reduce_delta(state, delta):
 
     state (..., 6), delta (..., 6) -> delta_bar (..., 6)
     """
+    return _blocked(_reduce_delta, (6,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
     h_y = state[..., 4]
     h_z = state[..., 5]
     delta_y = delta[..., 0]
@@ -248,11 +283,9 @@ def reduce_delta(state, delta):
     delta_v_z = delta[..., 3]
     delta_h_y = delta[..., 4]
     delta_h_z = delta[..., 5]
-    return _stack([
-        delta_y*h_y + delta_z*h_z,
-        -delta_y*h_z + delta_z*h_y,
-        delta_v_y*h_y + delta_v_z*h_z,
-        -delta_v_y*h_z + delta_v_z*h_y,
-        delta_h_y*h_y + delta_h_z*h_z,
-        -delta_h_y*h_z + delta_h_z*h_y,
-    ], state, delta)
+    out[..., 0] = delta_y*h_y + delta_z*h_z
+    out[..., 1] = -delta_y*h_z + delta_z*h_y
+    out[..., 2] = delta_v_y*h_y + delta_v_z*h_z
+    out[..., 3] = -delta_v_y*h_z + delta_v_z*h_y
+    out[..., 4] = delta_h_y*h_y + delta_h_z*h_z
+    out[..., 5] = -delta_h_y*h_z + delta_h_z*h_y

@@ -36,15 +36,33 @@ PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ("v_y", "v_z")
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
 
-    Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Outputs take the promoted floating dtype and the device of the inputs, and gradients flow
+    through the column assignments. Large batches whose arguments share one batch shape and
+    need no gradient are processed block by block.
     """
-    if not args:
-        return torch.stack(entries, dim=-1)
-    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
-    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+    batch = torch.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = args[0].dtype
+    for a in args[1:]:
+        dtype = torch.promote_types(dtype, a.dtype)
+    if not dtype.is_floating_point:
+        dtype = torch.get_default_dtype()
+    outs = tuple(torch.empty(batch + (w,), dtype=dtype, device=args[0].device) for w in widths)
+    rows = batch.numel()
+    if (rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args)
+            or (torch.is_grad_enabled() and any(a.requires_grad for a in args))):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.view(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -58,15 +76,14 @@ def gamma(state):
 
     state (..., 6) -> group (..., 3)
     """
-    y = state[..., 0]
-    z = state[..., 1]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    return _stack([
-        -h_y*y - h_z*z,
-        -h_y*z + h_z*y,
-        torch.atan2(-h_z, h_y),
-    ])
+    return _blocked(_gamma, (3,), state)[0]
+
+
+def _gamma(state, out):
+    y, z, _, _, h_y, h_z = state.unbind(-1)
+    out[..., 0] = -h_y*y - h_z*z
+    out[..., 1] = -h_y*z + h_z*y
+    out[..., 2] = torch.atan2(-h_z, h_y)
 
 
 def gamma_inv(state):
@@ -74,15 +91,14 @@ def gamma_inv(state):
 
     state (..., 6) -> group (..., 3)
     """
-    y = state[..., 0]
-    z = state[..., 1]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    return _stack([
-        y,
-        z,
-        torch.atan2(h_z, h_y),
-    ])
+    return _blocked(_gamma_inv, (3,), state)[0]
+
+
+def _gamma_inv(state, out):
+    y, z, _, _, h_y, h_z = state.unbind(-1)
+    out[..., 0] = y
+    out[..., 1] = z
+    out[..., 2] = torch.atan2(h_z, h_y)
 
 
 def rho(state):
@@ -90,14 +106,13 @@ def rho(state):
 
     state (..., 6) -> reduced (..., 2)
     """
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    return _stack([
-        h_y*v_y + h_z*v_z,
-        h_y*v_z - h_z*v_y,
-    ])
+    return _blocked(_rho, (2,), state)[0]
+
+
+def _rho(state, out):
+    _, _, v_y, v_z, h_y, h_z = state.unbind(-1)
+    out[..., 0] = h_y*v_y + h_z*v_z
+    out[..., 1] = h_y*v_z - h_z*v_y
 
 
 def phi(group, state):
@@ -105,25 +120,20 @@ def phi(group, state):
 
     group (..., 3), state (..., 6) -> state (..., 6); batch shapes broadcast
     """
-    ty = group[..., 0]
-    tz = group[..., 1]
-    theta = group[..., 2]
-    y = state[..., 0]
-    z = state[..., 1]
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
+    return _blocked(_phi, (6,), group, state)[0]
+
+
+def _phi(group, state, out):
+    ty, tz, theta = group.unbind(-1)
+    y, z, v_y, v_z, h_y, h_z = state.unbind(-1)
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    return _stack([
-        _t0*y - _t1*z + ty,
-        _t0*z + _t1*y + tz,
-        _t0*v_y - _t1*v_z,
-        _t0*v_z + _t1*v_y,
-        _t0*h_y - _t1*h_z,
-        _t0*h_z + _t1*h_y,
-    ], group, state)
+    out[..., 0] = _t0*y - _t1*z + ty
+    out[..., 1] = _t0*z + _t1*y + tz
+    out[..., 2] = _t0*v_y - _t1*v_z
+    out[..., 3] = _t0*v_z + _t1*v_y
+    out[..., 4] = _t0*h_y - _t1*h_z
+    out[..., 5] = _t0*h_z + _t1*h_y
 
 
 def phi_inv(group, state):
@@ -131,25 +141,20 @@ def phi_inv(group, state):
 
     group (..., 3), state (..., 6) -> state (..., 6); batch shapes broadcast
     """
-    ty = group[..., 0]
-    tz = group[..., 1]
-    theta = group[..., 2]
-    y = state[..., 0]
-    z = state[..., 1]
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
+    return _blocked(_phi_inv, (6,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
+    ty, tz, theta = group.unbind(-1)
+    y, z, v_y, v_z, h_y, h_z = state.unbind(-1)
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    return _stack([
-        -_t0*ty + _t0*y - _t1*tz + _t1*z,
-        -_t0*tz + _t0*z + _t1*ty - _t1*y,
-        _t0*v_y + _t1*v_z,
-        _t0*v_z - _t1*v_y,
-        _t0*h_y + _t1*h_z,
-        _t0*h_z - _t1*h_y,
-    ], group, state)
+    out[..., 0] = -_t0*ty + _t0*y - _t1*tz + _t1*z
+    out[..., 1] = -_t0*tz + _t0*z + _t1*ty - _t1*y
+    out[..., 2] = _t0*v_y + _t1*v_z
+    out[..., 3] = _t0*v_z - _t1*v_y
+    out[..., 4] = _t0*h_y + _t1*h_z
+    out[..., 5] = _t0*h_z - _t1*h_y
 
 
 def psi(group, control):
@@ -165,19 +170,17 @@ def compose(group1, group2):
 
     group1 (..., 3), group2 (..., 3) -> group (..., 3)
     """
-    ty_1 = group1[..., 0]
-    tz_1 = group1[..., 1]
-    theta_1 = group1[..., 2]
-    ty_2 = group2[..., 0]
-    tz_2 = group2[..., 1]
-    theta_2 = group2[..., 2]
+    return _blocked(_compose, (3,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
+    ty_1, tz_1, theta_1 = group1.unbind(-1)
+    ty_2, tz_2, theta_2 = group2.unbind(-1)
     _t0 = torch.cos(theta_1)
     _t1 = torch.sin(theta_1)
-    return _stack([
-        _t0*ty_2 - _t1*tz_2 + ty_1,
-        _t0*tz_2 + _t1*ty_2 + tz_1,
-        theta_1 + theta_2,
-    ], group1, group2)
+    out[..., 0] = _t0*ty_2 - _t1*tz_2 + ty_1
+    out[..., 1] = _t0*tz_2 + _t1*ty_2 + tz_1
+    out[..., 2] = theta_1 + theta_2
 
 
 def inverse(group):
@@ -185,16 +188,16 @@ def inverse(group):
 
     group (..., 3) -> group (..., 3)
     """
-    ty = group[..., 0]
-    tz = group[..., 1]
-    theta = group[..., 2]
+    return _blocked(_inverse, (3,), group)[0]
+
+
+def _inverse(group, out):
+    ty, tz, theta = group.unbind(-1)
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    return _stack([
-        -_t0*ty - _t1*tz,
-        -_t0*tz + _t1*ty,
-        -theta,
-    ])
+    out[..., 0] = -_t0*ty - _t1*tz
+    out[..., 1] = -_t0*tz + _t1*ty
+    out[..., 2] = -theta
 
 
 def canonicalize(state, control):
@@ -202,17 +205,14 @@ def canonicalize(state, control):
 
     state (..., 6), control (..., 2) -> (reduced (..., 2), control (..., 2))
     """
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    return (
-        _stack([
-            h_y*v_y + h_z*v_z,
-            h_y*v_z - h_z*v_y,
-        ], state, control),
-        _broadcast(control, state),
-    )
+    outs = _blocked(_canonicalize, (2,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
+    _, _, v_y, v_z, h_y, h_z = state.unbind(-1)
+    out[..., 0] = h_y*v_y + h_z*v_z
+    out[..., 1] = h_y*v_z - h_z*v_y
 
 
 def reconstruct(state, delta_bar):
@@ -220,22 +220,18 @@ def reconstruct(state, delta_bar):
 
     state (..., 6), delta_bar (..., 6) -> delta (..., 6)
     """
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    delta_y = delta_bar[..., 0]
-    delta_z = delta_bar[..., 1]
-    delta_v_y = delta_bar[..., 2]
-    delta_v_z = delta_bar[..., 3]
-    delta_h_y = delta_bar[..., 4]
-    delta_h_z = delta_bar[..., 5]
-    return _stack([
-        delta_y*h_y - delta_z*h_z,
-        delta_y*h_z + delta_z*h_y,
-        delta_v_y*h_y - delta_v_z*h_z,
-        delta_v_y*h_z + delta_v_z*h_y,
-        delta_h_y*h_y - delta_h_z*h_z,
-        delta_h_y*h_z + delta_h_z*h_y,
-    ], state, delta_bar)
+    return _blocked(_reconstruct, (6,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
+    _, _, _, _, h_y, h_z = state.unbind(-1)
+    delta_y, delta_z, delta_v_y, delta_v_z, delta_h_y, delta_h_z = delta_bar.unbind(-1)
+    out[..., 0] = delta_y*h_y - delta_z*h_z
+    out[..., 1] = delta_y*h_z + delta_z*h_y
+    out[..., 2] = delta_v_y*h_y - delta_v_z*h_z
+    out[..., 3] = delta_v_y*h_z + delta_v_z*h_y
+    out[..., 4] = delta_h_y*h_y - delta_h_z*h_z
+    out[..., 5] = delta_h_y*h_z + delta_h_z*h_y
 
 
 def reduce_delta(state, delta):
@@ -243,19 +239,15 @@ def reduce_delta(state, delta):
 
     state (..., 6), delta (..., 6) -> delta_bar (..., 6)
     """
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    delta_y = delta[..., 0]
-    delta_z = delta[..., 1]
-    delta_v_y = delta[..., 2]
-    delta_v_z = delta[..., 3]
-    delta_h_y = delta[..., 4]
-    delta_h_z = delta[..., 5]
-    return _stack([
-        delta_y*h_y + delta_z*h_z,
-        -delta_y*h_z + delta_z*h_y,
-        delta_v_y*h_y + delta_v_z*h_z,
-        -delta_v_y*h_z + delta_v_z*h_y,
-        delta_h_y*h_y + delta_h_z*h_z,
-        -delta_h_y*h_z + delta_h_z*h_y,
-    ], state, delta)
+    return _blocked(_reduce_delta, (6,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
+    _, _, _, _, h_y, h_z = state.unbind(-1)
+    delta_y, delta_z, delta_v_y, delta_v_z, delta_h_y, delta_h_z = delta.unbind(-1)
+    out[..., 0] = delta_y*h_y + delta_z*h_z
+    out[..., 1] = -delta_y*h_z + delta_z*h_y
+    out[..., 2] = delta_v_y*h_y + delta_v_z*h_z
+    out[..., 3] = -delta_v_y*h_z + delta_v_z*h_y
+    out[..., 4] = delta_h_y*h_y + delta_h_z*h_z
+    out[..., 5] = -delta_h_y*h_z + delta_h_z*h_y

@@ -37,12 +37,27 @@ PARAM_KINDS = ("real",)
 REDUCED_NAMES = ("x_dot", "theta", "theta_dot")
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
-    if not args:
-        return numpy.stack(entries, axis=-1)
-    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
-    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Integer inputs give float64 outputs; float32 inputs give float32 outputs. Batches of more
+    than _BLOCK_ROWS rows whose arguments share one batch shape are processed block by block.
+    """
+    batch = numpy.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = numpy.result_type(*args, numpy.float16)  # the inputs' float type, at least float16
+    outs = tuple(numpy.empty(batch + (w,), dtype) for w in widths)
+    rows = int(numpy.prod(batch))
+    if rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.reshape(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -56,10 +71,12 @@ def gamma(state):
 
     state (..., 4) -> group (..., 1)
     """
+    return _blocked(_gamma, (1,), state)[0]
+
+
+def _gamma(state, out):
     x = state[..., 0]
-    return _stack([
-        -x,
-    ])
+    out[..., 0] = -x
 
 
 def gamma_inv(state):
@@ -67,10 +84,12 @@ def gamma_inv(state):
 
     state (..., 4) -> group (..., 1)
     """
+    return _blocked(_gamma_inv, (1,), state)[0]
+
+
+def _gamma_inv(state, out):
     x = state[..., 0]
-    return _stack([
-        x,
-    ])
+    out[..., 0] = x
 
 
 def rho(state):
@@ -78,14 +97,16 @@ def rho(state):
 
     state (..., 4) -> reduced (..., 3)
     """
+    return _blocked(_rho, (3,), state)[0]
+
+
+def _rho(state, out):
     x_dot = state[..., 1]
     theta = state[..., 2]
     theta_dot = state[..., 3]
-    return _stack([
-        x_dot,
-        theta,
-        theta_dot,
-    ])
+    out[..., 0] = x_dot
+    out[..., 1] = theta
+    out[..., 2] = theta_dot
 
 
 def phi(group, state):
@@ -93,17 +114,19 @@ def phi(group, state):
 
     group (..., 1), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
+    return _blocked(_phi, (4,), group, state)[0]
+
+
+def _phi(group, state, out):
     shift = group[..., 0]
     x = state[..., 0]
     x_dot = state[..., 1]
     theta = state[..., 2]
     theta_dot = state[..., 3]
-    return _stack([
-        shift + x,
-        x_dot,
-        theta,
-        theta_dot,
-    ], group, state)
+    out[..., 0] = shift + x
+    out[..., 1] = x_dot
+    out[..., 2] = theta
+    out[..., 3] = theta_dot
 
 
 def phi_inv(group, state):
@@ -111,17 +134,19 @@ def phi_inv(group, state):
 
     group (..., 1), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
+    return _blocked(_phi_inv, (4,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
     shift = group[..., 0]
     x = state[..., 0]
     x_dot = state[..., 1]
     theta = state[..., 2]
     theta_dot = state[..., 3]
-    return _stack([
-        -shift + x,
-        x_dot,
-        theta,
-        theta_dot,
-    ], group, state)
+    out[..., 0] = -shift + x
+    out[..., 1] = x_dot
+    out[..., 2] = theta
+    out[..., 3] = theta_dot
 
 
 def psi(group, control):
@@ -137,11 +162,13 @@ def compose(group1, group2):
 
     group1 (..., 1), group2 (..., 1) -> group (..., 1)
     """
+    return _blocked(_compose, (1,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
     shift_1 = group1[..., 0]
     shift_2 = group2[..., 0]
-    return _stack([
-        shift_1 + shift_2,
-    ], group1, group2)
+    out[..., 0] = shift_1 + shift_2
 
 
 def inverse(group):
@@ -149,10 +176,12 @@ def inverse(group):
 
     group (..., 1) -> group (..., 1)
     """
+    return _blocked(_inverse, (1,), group)[0]
+
+
+def _inverse(group, out):
     shift = group[..., 0]
-    return _stack([
-        -shift,
-    ])
+    out[..., 0] = -shift
 
 
 def canonicalize(state, control):
@@ -160,17 +189,17 @@ def canonicalize(state, control):
 
     state (..., 4), control (..., 1) -> (reduced (..., 3), control (..., 1))
     """
+    outs = _blocked(_canonicalize, (3,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
     x_dot = state[..., 1]
     theta = state[..., 2]
     theta_dot = state[..., 3]
-    return (
-        _stack([
-            x_dot,
-            theta,
-            theta_dot,
-        ], state, control),
-        _broadcast(control, state),
-    )
+    out[..., 0] = x_dot
+    out[..., 1] = theta
+    out[..., 2] = theta_dot
 
 
 def reconstruct(state, delta_bar):
@@ -178,16 +207,18 @@ def reconstruct(state, delta_bar):
 
     state (..., 4), delta_bar (..., 4) -> delta (..., 4)
     """
+    return _blocked(_reconstruct, (4,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
     delta_x = delta_bar[..., 0]
     delta_x_dot = delta_bar[..., 1]
     delta_theta = delta_bar[..., 2]
     delta_theta_dot = delta_bar[..., 3]
-    return _stack([
-        delta_x,
-        delta_x_dot,
-        delta_theta,
-        delta_theta_dot,
-    ], state, delta_bar)
+    out[..., 0] = delta_x
+    out[..., 1] = delta_x_dot
+    out[..., 2] = delta_theta
+    out[..., 3] = delta_theta_dot
 
 
 def reduce_delta(state, delta):
@@ -195,13 +226,15 @@ def reduce_delta(state, delta):
 
     state (..., 4), delta (..., 4) -> delta_bar (..., 4)
     """
+    return _blocked(_reduce_delta, (4,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
     delta_x = delta[..., 0]
     delta_x_dot = delta[..., 1]
     delta_theta = delta[..., 2]
     delta_theta_dot = delta[..., 3]
-    return _stack([
-        delta_x,
-        delta_x_dot,
-        delta_theta,
-        delta_theta_dot,
-    ], state, delta)
+    out[..., 0] = delta_x
+    out[..., 1] = delta_x_dot
+    out[..., 2] = delta_theta
+    out[..., 3] = delta_theta_dot

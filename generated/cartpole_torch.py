@@ -37,15 +37,33 @@ PARAM_KINDS = ("real",)
 REDUCED_NAMES = ("x_dot", "theta", "theta_dot")
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
 
-    Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Outputs take the promoted floating dtype and the device of the inputs, and gradients flow
+    through the column assignments. Large batches whose arguments share one batch shape and
+    need no gradient are processed block by block.
     """
-    if not args:
-        return torch.stack(entries, dim=-1)
-    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
-    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+    batch = torch.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = args[0].dtype
+    for a in args[1:]:
+        dtype = torch.promote_types(dtype, a.dtype)
+    if not dtype.is_floating_point:
+        dtype = torch.get_default_dtype()
+    outs = tuple(torch.empty(batch + (w,), dtype=dtype, device=args[0].device) for w in widths)
+    rows = batch.numel()
+    if (rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args)
+            or (torch.is_grad_enabled() and any(a.requires_grad for a in args))):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.view(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -59,10 +77,12 @@ def gamma(state):
 
     state (..., 4) -> group (..., 1)
     """
-    x = state[..., 0]
-    return _stack([
-        -x,
-    ])
+    return _blocked(_gamma, (1,), state)[0]
+
+
+def _gamma(state, out):
+    x, _, _, _ = state.unbind(-1)
+    out[..., 0] = -x
 
 
 def gamma_inv(state):
@@ -70,10 +90,12 @@ def gamma_inv(state):
 
     state (..., 4) -> group (..., 1)
     """
-    x = state[..., 0]
-    return _stack([
-        x,
-    ])
+    return _blocked(_gamma_inv, (1,), state)[0]
+
+
+def _gamma_inv(state, out):
+    x, _, _, _ = state.unbind(-1)
+    out[..., 0] = x
 
 
 def rho(state):
@@ -81,14 +103,14 @@ def rho(state):
 
     state (..., 4) -> reduced (..., 3)
     """
-    x_dot = state[..., 1]
-    theta = state[..., 2]
-    theta_dot = state[..., 3]
-    return _stack([
-        x_dot,
-        theta,
-        theta_dot,
-    ])
+    return _blocked(_rho, (3,), state)[0]
+
+
+def _rho(state, out):
+    _, x_dot, theta, theta_dot = state.unbind(-1)
+    out[..., 0] = x_dot
+    out[..., 1] = theta
+    out[..., 2] = theta_dot
 
 
 def phi(group, state):
@@ -96,17 +118,16 @@ def phi(group, state):
 
     group (..., 1), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
-    shift = group[..., 0]
-    x = state[..., 0]
-    x_dot = state[..., 1]
-    theta = state[..., 2]
-    theta_dot = state[..., 3]
-    return _stack([
-        shift + x,
-        x_dot,
-        theta,
-        theta_dot,
-    ], group, state)
+    return _blocked(_phi, (4,), group, state)[0]
+
+
+def _phi(group, state, out):
+    shift, = group.unbind(-1)
+    x, x_dot, theta, theta_dot = state.unbind(-1)
+    out[..., 0] = shift + x
+    out[..., 1] = x_dot
+    out[..., 2] = theta
+    out[..., 3] = theta_dot
 
 
 def phi_inv(group, state):
@@ -114,17 +135,16 @@ def phi_inv(group, state):
 
     group (..., 1), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
-    shift = group[..., 0]
-    x = state[..., 0]
-    x_dot = state[..., 1]
-    theta = state[..., 2]
-    theta_dot = state[..., 3]
-    return _stack([
-        -shift + x,
-        x_dot,
-        theta,
-        theta_dot,
-    ], group, state)
+    return _blocked(_phi_inv, (4,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
+    shift, = group.unbind(-1)
+    x, x_dot, theta, theta_dot = state.unbind(-1)
+    out[..., 0] = -shift + x
+    out[..., 1] = x_dot
+    out[..., 2] = theta
+    out[..., 3] = theta_dot
 
 
 def psi(group, control):
@@ -140,11 +160,13 @@ def compose(group1, group2):
 
     group1 (..., 1), group2 (..., 1) -> group (..., 1)
     """
-    shift_1 = group1[..., 0]
-    shift_2 = group2[..., 0]
-    return _stack([
-        shift_1 + shift_2,
-    ], group1, group2)
+    return _blocked(_compose, (1,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
+    shift_1, = group1.unbind(-1)
+    shift_2, = group2.unbind(-1)
+    out[..., 0] = shift_1 + shift_2
 
 
 def inverse(group):
@@ -152,10 +174,12 @@ def inverse(group):
 
     group (..., 1) -> group (..., 1)
     """
-    shift = group[..., 0]
-    return _stack([
-        -shift,
-    ])
+    return _blocked(_inverse, (1,), group)[0]
+
+
+def _inverse(group, out):
+    shift, = group.unbind(-1)
+    out[..., 0] = -shift
 
 
 def canonicalize(state, control):
@@ -163,17 +187,15 @@ def canonicalize(state, control):
 
     state (..., 4), control (..., 1) -> (reduced (..., 3), control (..., 1))
     """
-    x_dot = state[..., 1]
-    theta = state[..., 2]
-    theta_dot = state[..., 3]
-    return (
-        _stack([
-            x_dot,
-            theta,
-            theta_dot,
-        ], state, control),
-        _broadcast(control, state),
-    )
+    outs = _blocked(_canonicalize, (3,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
+    _, x_dot, theta, theta_dot = state.unbind(-1)
+    out[..., 0] = x_dot
+    out[..., 1] = theta
+    out[..., 2] = theta_dot
 
 
 def reconstruct(state, delta_bar):
@@ -181,16 +203,15 @@ def reconstruct(state, delta_bar):
 
     state (..., 4), delta_bar (..., 4) -> delta (..., 4)
     """
-    delta_x = delta_bar[..., 0]
-    delta_x_dot = delta_bar[..., 1]
-    delta_theta = delta_bar[..., 2]
-    delta_theta_dot = delta_bar[..., 3]
-    return _stack([
-        delta_x,
-        delta_x_dot,
-        delta_theta,
-        delta_theta_dot,
-    ], state, delta_bar)
+    return _blocked(_reconstruct, (4,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
+    delta_x, delta_x_dot, delta_theta, delta_theta_dot = delta_bar.unbind(-1)
+    out[..., 0] = delta_x
+    out[..., 1] = delta_x_dot
+    out[..., 2] = delta_theta
+    out[..., 3] = delta_theta_dot
 
 
 def reduce_delta(state, delta):
@@ -198,13 +219,12 @@ def reduce_delta(state, delta):
 
     state (..., 4), delta (..., 4) -> delta_bar (..., 4)
     """
-    delta_x = delta[..., 0]
-    delta_x_dot = delta[..., 1]
-    delta_theta = delta[..., 2]
-    delta_theta_dot = delta[..., 3]
-    return _stack([
-        delta_x,
-        delta_x_dot,
-        delta_theta,
-        delta_theta_dot,
-    ], state, delta)
+    return _blocked(_reduce_delta, (4,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
+    delta_x, delta_x_dot, delta_theta, delta_theta_dot = delta.unbind(-1)
+    out[..., 0] = delta_x
+    out[..., 1] = delta_x_dot
+    out[..., 2] = delta_theta
+    out[..., 3] = delta_theta_dot

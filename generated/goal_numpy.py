@@ -34,12 +34,27 @@ PARAM_KINDS = ("real", "real", "real", "real", "real", "real")
 REDUCED_NAMES = ()
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
-    if not args:
-        return numpy.stack(entries, axis=-1)
-    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
-    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Integer inputs give float64 outputs; float32 inputs give float32 outputs. Batches of more
+    than _BLOCK_ROWS rows whose arguments share one batch shape are processed block by block.
+    """
+    batch = numpy.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = numpy.result_type(*args, numpy.float16)  # the inputs' float type, at least float16
+    outs = tuple(numpy.empty(batch + (w,), dtype) for w in widths)
+    rows = int(numpy.prod(batch))
+    if rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.reshape(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -53,20 +68,22 @@ def gamma(state):
 
     state (..., 6) -> group (..., 6)
     """
+    return _blocked(_gamma, (6,), state)[0]
+
+
+def _gamma(state, out):
     y = state[..., 0]
     z = state[..., 1]
     v_y = state[..., 2]
     v_z = state[..., 3]
     h_y = state[..., 4]
     h_z = state[..., 5]
-    return _stack([
-        -y,
-        -z,
-        -v_y,
-        -v_z,
-        -h_y,
-        -h_z,
-    ])
+    out[..., 0] = -y
+    out[..., 1] = -z
+    out[..., 2] = -v_y
+    out[..., 3] = -v_z
+    out[..., 4] = -h_y
+    out[..., 5] = -h_z
 
 
 def gamma_inv(state):
@@ -74,20 +91,22 @@ def gamma_inv(state):
 
     state (..., 6) -> group (..., 6)
     """
+    return _blocked(_gamma_inv, (6,), state)[0]
+
+
+def _gamma_inv(state, out):
     y = state[..., 0]
     z = state[..., 1]
     v_y = state[..., 2]
     v_z = state[..., 3]
     h_y = state[..., 4]
     h_z = state[..., 5]
-    return _stack([
-        y,
-        z,
-        v_y,
-        v_z,
-        h_y,
-        h_z,
-    ])
+    out[..., 0] = y
+    out[..., 1] = z
+    out[..., 2] = v_y
+    out[..., 3] = v_z
+    out[..., 4] = h_y
+    out[..., 5] = h_z
 
 
 def rho(state):
@@ -95,7 +114,11 @@ def rho(state):
 
     state (..., 6) -> reduced (..., 0)
     """
-    return state[..., :0]
+    return _blocked(_rho, (0,), state)[0]
+
+
+def _rho(state, out):
+    pass  # zero-width output
 
 
 def phi(group, state):
@@ -103,6 +126,10 @@ def phi(group, state):
 
     group (..., 6), state (..., 6) -> state (..., 6); batch shapes broadcast
     """
+    return _blocked(_phi, (6,), group, state)[0]
+
+
+def _phi(group, state, out):
     d1 = group[..., 0]
     d2 = group[..., 1]
     d3 = group[..., 2]
@@ -115,14 +142,12 @@ def phi(group, state):
     v_z = state[..., 3]
     h_y = state[..., 4]
     h_z = state[..., 5]
-    return _stack([
-        d1 + y,
-        d2 + z,
-        d3 + v_y,
-        d4 + v_z,
-        d5 + h_y,
-        d6 + h_z,
-    ], group, state)
+    out[..., 0] = d1 + y
+    out[..., 1] = d2 + z
+    out[..., 2] = d3 + v_y
+    out[..., 3] = d4 + v_z
+    out[..., 4] = d5 + h_y
+    out[..., 5] = d6 + h_z
 
 
 def phi_inv(group, state):
@@ -130,6 +155,10 @@ def phi_inv(group, state):
 
     group (..., 6), state (..., 6) -> state (..., 6); batch shapes broadcast
     """
+    return _blocked(_phi_inv, (6,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
     d1 = group[..., 0]
     d2 = group[..., 1]
     d3 = group[..., 2]
@@ -142,14 +171,12 @@ def phi_inv(group, state):
     v_z = state[..., 3]
     h_y = state[..., 4]
     h_z = state[..., 5]
-    return _stack([
-        -d1 + y,
-        -d2 + z,
-        -d3 + v_y,
-        -d4 + v_z,
-        -d5 + h_y,
-        -d6 + h_z,
-    ], group, state)
+    out[..., 0] = -d1 + y
+    out[..., 1] = -d2 + z
+    out[..., 2] = -d3 + v_y
+    out[..., 3] = -d4 + v_z
+    out[..., 4] = -d5 + h_y
+    out[..., 5] = -d6 + h_z
 
 
 def psi(group, control):
@@ -165,6 +192,10 @@ def compose(group1, group2):
 
     group1 (..., 6), group2 (..., 6) -> group (..., 6)
     """
+    return _blocked(_compose, (6,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
     d1_1 = group1[..., 0]
     d2_1 = group1[..., 1]
     d3_1 = group1[..., 2]
@@ -177,14 +208,12 @@ def compose(group1, group2):
     d4_2 = group2[..., 3]
     d5_2 = group2[..., 4]
     d6_2 = group2[..., 5]
-    return _stack([
-        d1_1 + d1_2,
-        d2_1 + d2_2,
-        d3_1 + d3_2,
-        d4_1 + d4_2,
-        d5_1 + d5_2,
-        d6_1 + d6_2,
-    ], group1, group2)
+    out[..., 0] = d1_1 + d1_2
+    out[..., 1] = d2_1 + d2_2
+    out[..., 2] = d3_1 + d3_2
+    out[..., 3] = d4_1 + d4_2
+    out[..., 4] = d5_1 + d5_2
+    out[..., 5] = d6_1 + d6_2
 
 
 def inverse(group):
@@ -192,20 +221,22 @@ def inverse(group):
 
     group (..., 6) -> group (..., 6)
     """
+    return _blocked(_inverse, (6,), group)[0]
+
+
+def _inverse(group, out):
     d1 = group[..., 0]
     d2 = group[..., 1]
     d3 = group[..., 2]
     d4 = group[..., 3]
     d5 = group[..., 4]
     d6 = group[..., 5]
-    return _stack([
-        -d1,
-        -d2,
-        -d3,
-        -d4,
-        -d5,
-        -d6,
-    ])
+    out[..., 0] = -d1
+    out[..., 1] = -d2
+    out[..., 2] = -d3
+    out[..., 3] = -d4
+    out[..., 4] = -d5
+    out[..., 5] = -d6
 
 
 def canonicalize(state, control):
@@ -213,10 +244,12 @@ def canonicalize(state, control):
 
     state (..., 6), control (..., 0) -> (reduced (..., 0), control (..., 0))
     """
-    return (
-        _broadcast(state[..., :0], control),
-        _broadcast(control, state),
-    )
+    outs = _blocked(_canonicalize, (0,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
+    pass  # zero-width output
 
 
 def reconstruct(state, delta_bar):
@@ -224,20 +257,22 @@ def reconstruct(state, delta_bar):
 
     state (..., 6), delta_bar (..., 6) -> delta (..., 6)
     """
+    return _blocked(_reconstruct, (6,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
     delta_y = delta_bar[..., 0]
     delta_z = delta_bar[..., 1]
     delta_v_y = delta_bar[..., 2]
     delta_v_z = delta_bar[..., 3]
     delta_h_y = delta_bar[..., 4]
     delta_h_z = delta_bar[..., 5]
-    return _stack([
-        delta_y,
-        delta_z,
-        delta_v_y,
-        delta_v_z,
-        delta_h_y,
-        delta_h_z,
-    ], state, delta_bar)
+    out[..., 0] = delta_y
+    out[..., 1] = delta_z
+    out[..., 2] = delta_v_y
+    out[..., 3] = delta_v_z
+    out[..., 4] = delta_h_y
+    out[..., 5] = delta_h_z
 
 
 def reduce_delta(state, delta):
@@ -245,17 +280,19 @@ def reduce_delta(state, delta):
 
     state (..., 6), delta (..., 6) -> delta_bar (..., 6)
     """
+    return _blocked(_reduce_delta, (6,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
     delta_y = delta[..., 0]
     delta_z = delta[..., 1]
     delta_v_y = delta[..., 2]
     delta_v_z = delta[..., 3]
     delta_h_y = delta[..., 4]
     delta_h_z = delta[..., 5]
-    return _stack([
-        delta_y,
-        delta_z,
-        delta_v_y,
-        delta_v_z,
-        delta_h_y,
-        delta_h_z,
-    ], state, delta)
+    out[..., 0] = delta_y
+    out[..., 1] = delta_z
+    out[..., 2] = delta_v_y
+    out[..., 3] = delta_v_z
+    out[..., 4] = delta_h_y
+    out[..., 5] = delta_h_z

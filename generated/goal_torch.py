@@ -34,15 +34,33 @@ PARAM_KINDS = ("real", "real", "real", "real", "real", "real")
 REDUCED_NAMES = ()
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
 
-    Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Outputs take the promoted floating dtype and the device of the inputs, and gradients flow
+    through the column assignments. Large batches whose arguments share one batch shape and
+    need no gradient are processed block by block.
     """
-    if not args:
-        return torch.stack(entries, dim=-1)
-    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
-    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+    batch = torch.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = args[0].dtype
+    for a in args[1:]:
+        dtype = torch.promote_types(dtype, a.dtype)
+    if not dtype.is_floating_point:
+        dtype = torch.get_default_dtype()
+    outs = tuple(torch.empty(batch + (w,), dtype=dtype, device=args[0].device) for w in widths)
+    rows = batch.numel()
+    if (rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args)
+            or (torch.is_grad_enabled() and any(a.requires_grad for a in args))):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.view(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -56,20 +74,17 @@ def gamma(state):
 
     state (..., 6) -> group (..., 6)
     """
-    y = state[..., 0]
-    z = state[..., 1]
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    return _stack([
-        -y,
-        -z,
-        -v_y,
-        -v_z,
-        -h_y,
-        -h_z,
-    ])
+    return _blocked(_gamma, (6,), state)[0]
+
+
+def _gamma(state, out):
+    y, z, v_y, v_z, h_y, h_z = state.unbind(-1)
+    out[..., 0] = -y
+    out[..., 1] = -z
+    out[..., 2] = -v_y
+    out[..., 3] = -v_z
+    out[..., 4] = -h_y
+    out[..., 5] = -h_z
 
 
 def gamma_inv(state):
@@ -77,20 +92,17 @@ def gamma_inv(state):
 
     state (..., 6) -> group (..., 6)
     """
-    y = state[..., 0]
-    z = state[..., 1]
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    return _stack([
-        y,
-        z,
-        v_y,
-        v_z,
-        h_y,
-        h_z,
-    ])
+    return _blocked(_gamma_inv, (6,), state)[0]
+
+
+def _gamma_inv(state, out):
+    y, z, v_y, v_z, h_y, h_z = state.unbind(-1)
+    out[..., 0] = y
+    out[..., 1] = z
+    out[..., 2] = v_y
+    out[..., 3] = v_z
+    out[..., 4] = h_y
+    out[..., 5] = h_z
 
 
 def rho(state):
@@ -98,7 +110,11 @@ def rho(state):
 
     state (..., 6) -> reduced (..., 0)
     """
-    return state[..., :0]
+    return _blocked(_rho, (0,), state)[0]
+
+
+def _rho(state, out):
+    pass  # zero-width output
 
 
 def phi(group, state):
@@ -106,26 +122,18 @@ def phi(group, state):
 
     group (..., 6), state (..., 6) -> state (..., 6); batch shapes broadcast
     """
-    d1 = group[..., 0]
-    d2 = group[..., 1]
-    d3 = group[..., 2]
-    d4 = group[..., 3]
-    d5 = group[..., 4]
-    d6 = group[..., 5]
-    y = state[..., 0]
-    z = state[..., 1]
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    return _stack([
-        d1 + y,
-        d2 + z,
-        d3 + v_y,
-        d4 + v_z,
-        d5 + h_y,
-        d6 + h_z,
-    ], group, state)
+    return _blocked(_phi, (6,), group, state)[0]
+
+
+def _phi(group, state, out):
+    d1, d2, d3, d4, d5, d6 = group.unbind(-1)
+    y, z, v_y, v_z, h_y, h_z = state.unbind(-1)
+    out[..., 0] = d1 + y
+    out[..., 1] = d2 + z
+    out[..., 2] = d3 + v_y
+    out[..., 3] = d4 + v_z
+    out[..., 4] = d5 + h_y
+    out[..., 5] = d6 + h_z
 
 
 def phi_inv(group, state):
@@ -133,26 +141,18 @@ def phi_inv(group, state):
 
     group (..., 6), state (..., 6) -> state (..., 6); batch shapes broadcast
     """
-    d1 = group[..., 0]
-    d2 = group[..., 1]
-    d3 = group[..., 2]
-    d4 = group[..., 3]
-    d5 = group[..., 4]
-    d6 = group[..., 5]
-    y = state[..., 0]
-    z = state[..., 1]
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    return _stack([
-        -d1 + y,
-        -d2 + z,
-        -d3 + v_y,
-        -d4 + v_z,
-        -d5 + h_y,
-        -d6 + h_z,
-    ], group, state)
+    return _blocked(_phi_inv, (6,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
+    d1, d2, d3, d4, d5, d6 = group.unbind(-1)
+    y, z, v_y, v_z, h_y, h_z = state.unbind(-1)
+    out[..., 0] = -d1 + y
+    out[..., 1] = -d2 + z
+    out[..., 2] = -d3 + v_y
+    out[..., 3] = -d4 + v_z
+    out[..., 4] = -d5 + h_y
+    out[..., 5] = -d6 + h_z
 
 
 def psi(group, control):
@@ -168,26 +168,18 @@ def compose(group1, group2):
 
     group1 (..., 6), group2 (..., 6) -> group (..., 6)
     """
-    d1_1 = group1[..., 0]
-    d2_1 = group1[..., 1]
-    d3_1 = group1[..., 2]
-    d4_1 = group1[..., 3]
-    d5_1 = group1[..., 4]
-    d6_1 = group1[..., 5]
-    d1_2 = group2[..., 0]
-    d2_2 = group2[..., 1]
-    d3_2 = group2[..., 2]
-    d4_2 = group2[..., 3]
-    d5_2 = group2[..., 4]
-    d6_2 = group2[..., 5]
-    return _stack([
-        d1_1 + d1_2,
-        d2_1 + d2_2,
-        d3_1 + d3_2,
-        d4_1 + d4_2,
-        d5_1 + d5_2,
-        d6_1 + d6_2,
-    ], group1, group2)
+    return _blocked(_compose, (6,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
+    d1_1, d2_1, d3_1, d4_1, d5_1, d6_1 = group1.unbind(-1)
+    d1_2, d2_2, d3_2, d4_2, d5_2, d6_2 = group2.unbind(-1)
+    out[..., 0] = d1_1 + d1_2
+    out[..., 1] = d2_1 + d2_2
+    out[..., 2] = d3_1 + d3_2
+    out[..., 3] = d4_1 + d4_2
+    out[..., 4] = d5_1 + d5_2
+    out[..., 5] = d6_1 + d6_2
 
 
 def inverse(group):
@@ -195,20 +187,17 @@ def inverse(group):
 
     group (..., 6) -> group (..., 6)
     """
-    d1 = group[..., 0]
-    d2 = group[..., 1]
-    d3 = group[..., 2]
-    d4 = group[..., 3]
-    d5 = group[..., 4]
-    d6 = group[..., 5]
-    return _stack([
-        -d1,
-        -d2,
-        -d3,
-        -d4,
-        -d5,
-        -d6,
-    ])
+    return _blocked(_inverse, (6,), group)[0]
+
+
+def _inverse(group, out):
+    d1, d2, d3, d4, d5, d6 = group.unbind(-1)
+    out[..., 0] = -d1
+    out[..., 1] = -d2
+    out[..., 2] = -d3
+    out[..., 3] = -d4
+    out[..., 4] = -d5
+    out[..., 5] = -d6
 
 
 def canonicalize(state, control):
@@ -216,10 +205,12 @@ def canonicalize(state, control):
 
     state (..., 6), control (..., 0) -> (reduced (..., 0), control (..., 0))
     """
-    return (
-        _broadcast(state[..., :0], control),
-        _broadcast(control, state),
-    )
+    outs = _blocked(_canonicalize, (0,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
+    pass  # zero-width output
 
 
 def reconstruct(state, delta_bar):
@@ -227,20 +218,17 @@ def reconstruct(state, delta_bar):
 
     state (..., 6), delta_bar (..., 6) -> delta (..., 6)
     """
-    delta_y = delta_bar[..., 0]
-    delta_z = delta_bar[..., 1]
-    delta_v_y = delta_bar[..., 2]
-    delta_v_z = delta_bar[..., 3]
-    delta_h_y = delta_bar[..., 4]
-    delta_h_z = delta_bar[..., 5]
-    return _stack([
-        delta_y,
-        delta_z,
-        delta_v_y,
-        delta_v_z,
-        delta_h_y,
-        delta_h_z,
-    ], state, delta_bar)
+    return _blocked(_reconstruct, (6,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
+    delta_y, delta_z, delta_v_y, delta_v_z, delta_h_y, delta_h_z = delta_bar.unbind(-1)
+    out[..., 0] = delta_y
+    out[..., 1] = delta_z
+    out[..., 2] = delta_v_y
+    out[..., 3] = delta_v_z
+    out[..., 4] = delta_h_y
+    out[..., 5] = delta_h_z
 
 
 def reduce_delta(state, delta):
@@ -248,17 +236,14 @@ def reduce_delta(state, delta):
 
     state (..., 6), delta (..., 6) -> delta_bar (..., 6)
     """
-    delta_y = delta[..., 0]
-    delta_z = delta[..., 1]
-    delta_v_y = delta[..., 2]
-    delta_v_z = delta[..., 3]
-    delta_h_y = delta[..., 4]
-    delta_h_z = delta[..., 5]
-    return _stack([
-        delta_y,
-        delta_z,
-        delta_v_y,
-        delta_v_z,
-        delta_h_y,
-        delta_h_z,
-    ], state, delta)
+    return _blocked(_reduce_delta, (6,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
+    delta_y, delta_z, delta_v_y, delta_v_z, delta_h_y, delta_h_z = delta.unbind(-1)
+    out[..., 0] = delta_y
+    out[..., 1] = delta_z
+    out[..., 2] = delta_v_y
+    out[..., 3] = delta_v_z
+    out[..., 4] = delta_h_y
+    out[..., 5] = delta_h_z

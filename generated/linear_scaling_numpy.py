@@ -37,12 +37,27 @@ PARAM_KINDS = ("positive",)
 REDUCED_NAMES = ("x2",)
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
-    if not args:
-        return numpy.stack(entries, axis=-1)
-    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
-    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Integer inputs give float64 outputs; float32 inputs give float32 outputs. Batches of more
+    than _BLOCK_ROWS rows whose arguments share one batch shape are processed block by block.
+    """
+    batch = numpy.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = numpy.result_type(*args, numpy.float16)  # the inputs' float type, at least float16
+    outs = tuple(numpy.empty(batch + (w,), dtype) for w in widths)
+    rows = int(numpy.prod(batch))
+    if rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.reshape(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -56,10 +71,12 @@ def gamma(state):
 
     state (..., 2) -> group (..., 1)
     """
+    return _blocked(_gamma, (1,), state)[0]
+
+
+def _gamma(state, out):
     x1 = state[..., 0]
-    return _stack([
-        1/x1,
-    ])
+    out[..., 0] = 1/x1
 
 
 def gamma_inv(state):
@@ -67,10 +84,12 @@ def gamma_inv(state):
 
     state (..., 2) -> group (..., 1)
     """
+    return _blocked(_gamma_inv, (1,), state)[0]
+
+
+def _gamma_inv(state, out):
     x1 = state[..., 0]
-    return _stack([
-        x1,
-    ])
+    out[..., 0] = x1
 
 
 def rho(state):
@@ -78,11 +97,13 @@ def rho(state):
 
     state (..., 2) -> reduced (..., 1)
     """
+    return _blocked(_rho, (1,), state)[0]
+
+
+def _rho(state, out):
     x1 = state[..., 0]
     x2 = state[..., 1]
-    return _stack([
-        x2/x1,
-    ])
+    out[..., 0] = x2/x1
 
 
 def phi(group, state):
@@ -90,13 +111,15 @@ def phi(group, state):
 
     group (..., 1), state (..., 2) -> state (..., 2); batch shapes broadcast
     """
+    return _blocked(_phi, (2,), group, state)[0]
+
+
+def _phi(group, state, out):
     lam = group[..., 0]
     x1 = state[..., 0]
     x2 = state[..., 1]
-    return _stack([
-        lam*x1,
-        lam*x2,
-    ], group, state)
+    out[..., 0] = lam*x1
+    out[..., 1] = lam*x2
 
 
 def phi_inv(group, state):
@@ -104,14 +127,16 @@ def phi_inv(group, state):
 
     group (..., 1), state (..., 2) -> state (..., 2); batch shapes broadcast
     """
+    return _blocked(_phi_inv, (2,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
     lam = group[..., 0]
     x1 = state[..., 0]
     x2 = state[..., 1]
     _t0 = 1/lam
-    return _stack([
-        _t0*x1,
-        _t0*x2,
-    ], group, state)
+    out[..., 0] = _t0*x1
+    out[..., 1] = _t0*x2
 
 
 def psi(group, control):
@@ -119,11 +144,13 @@ def psi(group, control):
 
     group (..., 1), control (..., 1) -> control (..., 1)
     """
+    return _blocked(_psi, (1,), group, control)[0]
+
+
+def _psi(group, control, out):
     lam = group[..., 0]
     u1 = control[..., 0]
-    return _stack([
-        lam*u1,
-    ], group, control)
+    out[..., 0] = lam*u1
 
 
 def compose(group1, group2):
@@ -131,11 +158,13 @@ def compose(group1, group2):
 
     group1 (..., 1), group2 (..., 1) -> group (..., 1)
     """
+    return _blocked(_compose, (1,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
     lam_1 = group1[..., 0]
     lam_2 = group2[..., 0]
-    return _stack([
-        lam_1*lam_2,
-    ], group1, group2)
+    out[..., 0] = lam_1*lam_2
 
 
 def inverse(group):
@@ -143,10 +172,12 @@ def inverse(group):
 
     group (..., 1) -> group (..., 1)
     """
+    return _blocked(_inverse, (1,), group)[0]
+
+
+def _inverse(group, out):
     lam = group[..., 0]
-    return _stack([
-        1/lam,
-    ])
+    out[..., 0] = 1/lam
 
 
 def canonicalize(state, control):
@@ -154,18 +185,17 @@ def canonicalize(state, control):
 
     state (..., 2), control (..., 1) -> (reduced (..., 1), control (..., 1))
     """
+    outs = _blocked(_canonicalize, (1, 1), state, control)
+    return outs[0], outs[1]
+
+
+def _canonicalize(state, control, out0, out1):
     x1 = state[..., 0]
     x2 = state[..., 1]
     u1 = control[..., 0]
     _t0 = 1/x1
-    return (
-        _stack([
-            _t0*x2,
-        ], state, control),
-        _stack([
-            _t0*u1,
-        ], state, control),
-    )
+    out0[..., 0] = _t0*x2
+    out1[..., 0] = _t0*u1
 
 
 def reconstruct(state, delta_bar):
@@ -173,13 +203,15 @@ def reconstruct(state, delta_bar):
 
     state (..., 2), delta_bar (..., 2) -> delta (..., 2)
     """
+    return _blocked(_reconstruct, (2,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
     x1 = state[..., 0]
     delta_x1 = delta_bar[..., 0]
     delta_x2 = delta_bar[..., 1]
-    return _stack([
-        delta_x1*x1,
-        delta_x2*x1,
-    ], state, delta_bar)
+    out[..., 0] = delta_x1*x1
+    out[..., 1] = delta_x2*x1
 
 
 def reduce_delta(state, delta):
@@ -187,11 +219,13 @@ def reduce_delta(state, delta):
 
     state (..., 2), delta (..., 2) -> delta_bar (..., 2)
     """
+    return _blocked(_reduce_delta, (2,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
     x1 = state[..., 0]
     delta_x1 = delta[..., 0]
     delta_x2 = delta[..., 1]
     _t0 = 1/x1
-    return _stack([
-        _t0*delta_x1,
-        _t0*delta_x2,
-    ], state, delta)
+    out[..., 0] = _t0*delta_x1
+    out[..., 1] = _t0*delta_x2

@@ -37,15 +37,33 @@ PARAM_KINDS = ("positive",)
 REDUCED_NAMES = ("x2",)
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
 
-    Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Outputs take the promoted floating dtype and the device of the inputs, and gradients flow
+    through the column assignments. Large batches whose arguments share one batch shape and
+    need no gradient are processed block by block.
     """
-    if not args:
-        return torch.stack(entries, dim=-1)
-    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
-    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+    batch = torch.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = args[0].dtype
+    for a in args[1:]:
+        dtype = torch.promote_types(dtype, a.dtype)
+    if not dtype.is_floating_point:
+        dtype = torch.get_default_dtype()
+    outs = tuple(torch.empty(batch + (w,), dtype=dtype, device=args[0].device) for w in widths)
+    rows = batch.numel()
+    if (rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args)
+            or (torch.is_grad_enabled() and any(a.requires_grad for a in args))):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.view(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -59,10 +77,12 @@ def gamma(state):
 
     state (..., 2) -> group (..., 1)
     """
-    x1 = state[..., 0]
-    return _stack([
-        1/x1,
-    ])
+    return _blocked(_gamma, (1,), state)[0]
+
+
+def _gamma(state, out):
+    x1, _ = state.unbind(-1)
+    out[..., 0] = 1/x1
 
 
 def gamma_inv(state):
@@ -70,10 +90,12 @@ def gamma_inv(state):
 
     state (..., 2) -> group (..., 1)
     """
-    x1 = state[..., 0]
-    return _stack([
-        x1,
-    ])
+    return _blocked(_gamma_inv, (1,), state)[0]
+
+
+def _gamma_inv(state, out):
+    x1, _ = state.unbind(-1)
+    out[..., 0] = x1
 
 
 def rho(state):
@@ -81,11 +103,12 @@ def rho(state):
 
     state (..., 2) -> reduced (..., 1)
     """
-    x1 = state[..., 0]
-    x2 = state[..., 1]
-    return _stack([
-        x2/x1,
-    ])
+    return _blocked(_rho, (1,), state)[0]
+
+
+def _rho(state, out):
+    x1, x2 = state.unbind(-1)
+    out[..., 0] = x2/x1
 
 
 def phi(group, state):
@@ -93,13 +116,14 @@ def phi(group, state):
 
     group (..., 1), state (..., 2) -> state (..., 2); batch shapes broadcast
     """
-    lam = group[..., 0]
-    x1 = state[..., 0]
-    x2 = state[..., 1]
-    return _stack([
-        lam*x1,
-        lam*x2,
-    ], group, state)
+    return _blocked(_phi, (2,), group, state)[0]
+
+
+def _phi(group, state, out):
+    lam, = group.unbind(-1)
+    x1, x2 = state.unbind(-1)
+    out[..., 0] = lam*x1
+    out[..., 1] = lam*x2
 
 
 def phi_inv(group, state):
@@ -107,14 +131,15 @@ def phi_inv(group, state):
 
     group (..., 1), state (..., 2) -> state (..., 2); batch shapes broadcast
     """
-    lam = group[..., 0]
-    x1 = state[..., 0]
-    x2 = state[..., 1]
+    return _blocked(_phi_inv, (2,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
+    lam, = group.unbind(-1)
+    x1, x2 = state.unbind(-1)
     _t0 = 1/lam
-    return _stack([
-        _t0*x1,
-        _t0*x2,
-    ], group, state)
+    out[..., 0] = _t0*x1
+    out[..., 1] = _t0*x2
 
 
 def psi(group, control):
@@ -122,11 +147,13 @@ def psi(group, control):
 
     group (..., 1), control (..., 1) -> control (..., 1)
     """
-    lam = group[..., 0]
-    u1 = control[..., 0]
-    return _stack([
-        lam*u1,
-    ], group, control)
+    return _blocked(_psi, (1,), group, control)[0]
+
+
+def _psi(group, control, out):
+    lam, = group.unbind(-1)
+    u1, = control.unbind(-1)
+    out[..., 0] = lam*u1
 
 
 def compose(group1, group2):
@@ -134,11 +161,13 @@ def compose(group1, group2):
 
     group1 (..., 1), group2 (..., 1) -> group (..., 1)
     """
-    lam_1 = group1[..., 0]
-    lam_2 = group2[..., 0]
-    return _stack([
-        lam_1*lam_2,
-    ], group1, group2)
+    return _blocked(_compose, (1,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
+    lam_1, = group1.unbind(-1)
+    lam_2, = group2.unbind(-1)
+    out[..., 0] = lam_1*lam_2
 
 
 def inverse(group):
@@ -146,10 +175,12 @@ def inverse(group):
 
     group (..., 1) -> group (..., 1)
     """
-    lam = group[..., 0]
-    return _stack([
-        1/lam,
-    ])
+    return _blocked(_inverse, (1,), group)[0]
+
+
+def _inverse(group, out):
+    lam, = group.unbind(-1)
+    out[..., 0] = 1/lam
 
 
 def canonicalize(state, control):
@@ -157,18 +188,16 @@ def canonicalize(state, control):
 
     state (..., 2), control (..., 1) -> (reduced (..., 1), control (..., 1))
     """
-    x1 = state[..., 0]
-    x2 = state[..., 1]
-    u1 = control[..., 0]
+    outs = _blocked(_canonicalize, (1, 1), state, control)
+    return outs[0], outs[1]
+
+
+def _canonicalize(state, control, out0, out1):
+    x1, x2 = state.unbind(-1)
+    u1, = control.unbind(-1)
     _t0 = 1/x1
-    return (
-        _stack([
-            _t0*x2,
-        ], state, control),
-        _stack([
-            _t0*u1,
-        ], state, control),
-    )
+    out0[..., 0] = _t0*x2
+    out1[..., 0] = _t0*u1
 
 
 def reconstruct(state, delta_bar):
@@ -176,13 +205,14 @@ def reconstruct(state, delta_bar):
 
     state (..., 2), delta_bar (..., 2) -> delta (..., 2)
     """
-    x1 = state[..., 0]
-    delta_x1 = delta_bar[..., 0]
-    delta_x2 = delta_bar[..., 1]
-    return _stack([
-        delta_x1*x1,
-        delta_x2*x1,
-    ], state, delta_bar)
+    return _blocked(_reconstruct, (2,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
+    x1, _ = state.unbind(-1)
+    delta_x1, delta_x2 = delta_bar.unbind(-1)
+    out[..., 0] = delta_x1*x1
+    out[..., 1] = delta_x2*x1
 
 
 def reduce_delta(state, delta):
@@ -190,11 +220,12 @@ def reduce_delta(state, delta):
 
     state (..., 2), delta (..., 2) -> delta_bar (..., 2)
     """
-    x1 = state[..., 0]
-    delta_x1 = delta[..., 0]
-    delta_x2 = delta[..., 1]
+    return _blocked(_reduce_delta, (2,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
+    x1, _ = state.unbind(-1)
+    delta_x1, delta_x2 = delta.unbind(-1)
     _t0 = 1/x1
-    return _stack([
-        _t0*delta_x1,
-        _t0*delta_x2,
-    ], state, delta)
+    out[..., 0] = _t0*delta_x1
+    out[..., 1] = _t0*delta_x2

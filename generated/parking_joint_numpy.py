@@ -36,12 +36,27 @@ PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ("car1_v_y", "car1_v_z", "car2_y", "car2_z", "car2_v_y", "car2_v_z", "car2_h_y", "car2_h_z", "goal1_y", "goal1_z", "goal1_v_y", "goal1_v_z", "goal1_h_y", "goal1_h_z", "goal2_y", "goal2_z", "goal2_v_y", "goal2_v_z", "goal2_h_y", "goal2_h_z")
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
-    if not args:
-        return numpy.stack(entries, axis=-1)
-    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
-    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Integer inputs give float64 outputs; float32 inputs give float32 outputs. Batches of more
+    than _BLOCK_ROWS rows whose arguments share one batch shape are processed block by block.
+    """
+    batch = numpy.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = numpy.result_type(*args, numpy.float16)  # the inputs' float type, at least float16
+    outs = tuple(numpy.empty(batch + (w,), dtype) for w in widths)
+    rows = int(numpy.prod(batch))
+    if rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.reshape(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -55,15 +70,17 @@ def gamma(state):
 
     state (..., 24) -> group (..., 3)
     """
+    return _blocked(_gamma, (3,), state)[0]
+
+
+def _gamma(state, out):
     car1_y = state[..., 0]
     car1_z = state[..., 1]
     car1_h_y = state[..., 4]
     car1_h_z = state[..., 5]
-    return _stack([
-        -car1_h_y*car1_y - car1_h_z*car1_z,
-        -car1_h_y*car1_z + car1_h_z*car1_y,
-        numpy.arctan2(-car1_h_z, car1_h_y),
-    ])
+    out[..., 0] = -car1_h_y*car1_y - car1_h_z*car1_z
+    out[..., 1] = -car1_h_y*car1_z + car1_h_z*car1_y
+    out[..., 2] = numpy.arctan2(-car1_h_z, car1_h_y)
 
 
 def gamma_inv(state):
@@ -71,15 +88,17 @@ def gamma_inv(state):
 
     state (..., 24) -> group (..., 3)
     """
+    return _blocked(_gamma_inv, (3,), state)[0]
+
+
+def _gamma_inv(state, out):
     car1_y = state[..., 0]
     car1_z = state[..., 1]
     car1_h_y = state[..., 4]
     car1_h_z = state[..., 5]
-    return _stack([
-        car1_y,
-        car1_z,
-        numpy.arctan2(car1_h_z, car1_h_y),
-    ])
+    out[..., 0] = car1_y
+    out[..., 1] = car1_z
+    out[..., 2] = numpy.arctan2(car1_h_z, car1_h_y)
 
 
 def rho(state):
@@ -87,6 +106,10 @@ def rho(state):
 
     state (..., 24) -> reduced (..., 20)
     """
+    return _blocked(_rho, (20,), state)[0]
+
+
+def _rho(state, out):
     car1_y = state[..., 0]
     car1_z = state[..., 1]
     car1_v_y = state[..., 2]
@@ -113,28 +136,26 @@ def rho(state):
     goal2_h_z = state[..., 23]
     _t0 = car1_h_y*car1_y + car1_h_z*car1_z
     _t1 = car1_h_y*car1_z - car1_h_z*car1_y
-    return _stack([
-        car1_h_y*car1_v_y + car1_h_z*car1_v_z,
-        car1_h_y*car1_v_z - car1_h_z*car1_v_y,
-        -_t0 + car1_h_y*car2_y + car1_h_z*car2_z,
-        -_t1 + car1_h_y*car2_z - car1_h_z*car2_y,
-        car1_h_y*car2_v_y + car1_h_z*car2_v_z,
-        car1_h_y*car2_v_z - car1_h_z*car2_v_y,
-        car1_h_y*car2_h_y + car1_h_z*car2_h_z,
-        car1_h_y*car2_h_z - car1_h_z*car2_h_y,
-        -_t0 + car1_h_y*goal1_y + car1_h_z*goal1_z,
-        -_t1 + car1_h_y*goal1_z - car1_h_z*goal1_y,
-        car1_h_y*goal1_v_y + car1_h_z*goal1_v_z,
-        car1_h_y*goal1_v_z - car1_h_z*goal1_v_y,
-        car1_h_y*goal1_h_y + car1_h_z*goal1_h_z,
-        car1_h_y*goal1_h_z - car1_h_z*goal1_h_y,
-        -_t0 + car1_h_y*goal2_y + car1_h_z*goal2_z,
-        -_t1 + car1_h_y*goal2_z - car1_h_z*goal2_y,
-        car1_h_y*goal2_v_y + car1_h_z*goal2_v_z,
-        car1_h_y*goal2_v_z - car1_h_z*goal2_v_y,
-        car1_h_y*goal2_h_y + car1_h_z*goal2_h_z,
-        car1_h_y*goal2_h_z - car1_h_z*goal2_h_y,
-    ])
+    out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
+    out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
+    out[..., 2] = -_t0 + car1_h_y*car2_y + car1_h_z*car2_z
+    out[..., 3] = -_t1 + car1_h_y*car2_z - car1_h_z*car2_y
+    out[..., 4] = car1_h_y*car2_v_y + car1_h_z*car2_v_z
+    out[..., 5] = car1_h_y*car2_v_z - car1_h_z*car2_v_y
+    out[..., 6] = car1_h_y*car2_h_y + car1_h_z*car2_h_z
+    out[..., 7] = car1_h_y*car2_h_z - car1_h_z*car2_h_y
+    out[..., 8] = -_t0 + car1_h_y*goal1_y + car1_h_z*goal1_z
+    out[..., 9] = -_t1 + car1_h_y*goal1_z - car1_h_z*goal1_y
+    out[..., 10] = car1_h_y*goal1_v_y + car1_h_z*goal1_v_z
+    out[..., 11] = car1_h_y*goal1_v_z - car1_h_z*goal1_v_y
+    out[..., 12] = car1_h_y*goal1_h_y + car1_h_z*goal1_h_z
+    out[..., 13] = car1_h_y*goal1_h_z - car1_h_z*goal1_h_y
+    out[..., 14] = -_t0 + car1_h_y*goal2_y + car1_h_z*goal2_z
+    out[..., 15] = -_t1 + car1_h_y*goal2_z - car1_h_z*goal2_y
+    out[..., 16] = car1_h_y*goal2_v_y + car1_h_z*goal2_v_z
+    out[..., 17] = car1_h_y*goal2_v_z - car1_h_z*goal2_v_y
+    out[..., 18] = car1_h_y*goal2_h_y + car1_h_z*goal2_h_z
+    out[..., 19] = car1_h_y*goal2_h_z - car1_h_z*goal2_h_y
 
 
 def phi(group, state):
@@ -142,6 +163,10 @@ def phi(group, state):
 
     group (..., 3), state (..., 24) -> state (..., 24); batch shapes broadcast
     """
+    return _blocked(_phi, (24,), group, state)[0]
+
+
+def _phi(group, state, out):
     car1_ty = group[..., 0]
     car1_tz = group[..., 1]
     car1_theta = group[..., 2]
@@ -171,32 +196,30 @@ def phi(group, state):
     goal2_h_z = state[..., 23]
     _t0 = numpy.cos(car1_theta)
     _t1 = numpy.sin(car1_theta)
-    return _stack([
-        _t0*car1_y - _t1*car1_z + car1_ty,
-        _t0*car1_z + _t1*car1_y + car1_tz,
-        _t0*car1_v_y - _t1*car1_v_z,
-        _t0*car1_v_z + _t1*car1_v_y,
-        _t0*car1_h_y - _t1*car1_h_z,
-        _t0*car1_h_z + _t1*car1_h_y,
-        _t0*car2_y - _t1*car2_z + car1_ty,
-        _t0*car2_z + _t1*car2_y + car1_tz,
-        _t0*car2_v_y - _t1*car2_v_z,
-        _t0*car2_v_z + _t1*car2_v_y,
-        _t0*car2_h_y - _t1*car2_h_z,
-        _t0*car2_h_z + _t1*car2_h_y,
-        _t0*goal1_y - _t1*goal1_z + car1_ty,
-        _t0*goal1_z + _t1*goal1_y + car1_tz,
-        _t0*goal1_v_y - _t1*goal1_v_z,
-        _t0*goal1_v_z + _t1*goal1_v_y,
-        _t0*goal1_h_y - _t1*goal1_h_z,
-        _t0*goal1_h_z + _t1*goal1_h_y,
-        _t0*goal2_y - _t1*goal2_z + car1_ty,
-        _t0*goal2_z + _t1*goal2_y + car1_tz,
-        _t0*goal2_v_y - _t1*goal2_v_z,
-        _t0*goal2_v_z + _t1*goal2_v_y,
-        _t0*goal2_h_y - _t1*goal2_h_z,
-        _t0*goal2_h_z + _t1*goal2_h_y,
-    ], group, state)
+    out[..., 0] = _t0*car1_y - _t1*car1_z + car1_ty
+    out[..., 1] = _t0*car1_z + _t1*car1_y + car1_tz
+    out[..., 2] = _t0*car1_v_y - _t1*car1_v_z
+    out[..., 3] = _t0*car1_v_z + _t1*car1_v_y
+    out[..., 4] = _t0*car1_h_y - _t1*car1_h_z
+    out[..., 5] = _t0*car1_h_z + _t1*car1_h_y
+    out[..., 6] = _t0*car2_y - _t1*car2_z + car1_ty
+    out[..., 7] = _t0*car2_z + _t1*car2_y + car1_tz
+    out[..., 8] = _t0*car2_v_y - _t1*car2_v_z
+    out[..., 9] = _t0*car2_v_z + _t1*car2_v_y
+    out[..., 10] = _t0*car2_h_y - _t1*car2_h_z
+    out[..., 11] = _t0*car2_h_z + _t1*car2_h_y
+    out[..., 12] = _t0*goal1_y - _t1*goal1_z + car1_ty
+    out[..., 13] = _t0*goal1_z + _t1*goal1_y + car1_tz
+    out[..., 14] = _t0*goal1_v_y - _t1*goal1_v_z
+    out[..., 15] = _t0*goal1_v_z + _t1*goal1_v_y
+    out[..., 16] = _t0*goal1_h_y - _t1*goal1_h_z
+    out[..., 17] = _t0*goal1_h_z + _t1*goal1_h_y
+    out[..., 18] = _t0*goal2_y - _t1*goal2_z + car1_ty
+    out[..., 19] = _t0*goal2_z + _t1*goal2_y + car1_tz
+    out[..., 20] = _t0*goal2_v_y - _t1*goal2_v_z
+    out[..., 21] = _t0*goal2_v_z + _t1*goal2_v_y
+    out[..., 22] = _t0*goal2_h_y - _t1*goal2_h_z
+    out[..., 23] = _t0*goal2_h_z + _t1*goal2_h_y
 
 
 def phi_inv(group, state):
@@ -204,6 +227,10 @@ def phi_inv(group, state):
 
     group (..., 3), state (..., 24) -> state (..., 24); batch shapes broadcast
     """
+    return _blocked(_phi_inv, (24,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
     car1_ty = group[..., 0]
     car1_tz = group[..., 1]
     car1_theta = group[..., 2]
@@ -235,32 +262,30 @@ def phi_inv(group, state):
     _t1 = numpy.sin(car1_theta)
     _t2 = _t0*car1_ty + _t1*car1_tz
     _t3 = -_t0*car1_tz + _t1*car1_ty
-    return _stack([
-        _t0*car1_y + _t1*car1_z - _t2,
-        _t0*car1_z - _t1*car1_y + _t3,
-        _t0*car1_v_y + _t1*car1_v_z,
-        _t0*car1_v_z - _t1*car1_v_y,
-        _t0*car1_h_y + _t1*car1_h_z,
-        _t0*car1_h_z - _t1*car1_h_y,
-        _t0*car2_y + _t1*car2_z - _t2,
-        _t0*car2_z - _t1*car2_y + _t3,
-        _t0*car2_v_y + _t1*car2_v_z,
-        _t0*car2_v_z - _t1*car2_v_y,
-        _t0*car2_h_y + _t1*car2_h_z,
-        _t0*car2_h_z - _t1*car2_h_y,
-        _t0*goal1_y + _t1*goal1_z - _t2,
-        _t0*goal1_z - _t1*goal1_y + _t3,
-        _t0*goal1_v_y + _t1*goal1_v_z,
-        _t0*goal1_v_z - _t1*goal1_v_y,
-        _t0*goal1_h_y + _t1*goal1_h_z,
-        _t0*goal1_h_z - _t1*goal1_h_y,
-        _t0*goal2_y + _t1*goal2_z - _t2,
-        _t0*goal2_z - _t1*goal2_y + _t3,
-        _t0*goal2_v_y + _t1*goal2_v_z,
-        _t0*goal2_v_z - _t1*goal2_v_y,
-        _t0*goal2_h_y + _t1*goal2_h_z,
-        _t0*goal2_h_z - _t1*goal2_h_y,
-    ], group, state)
+    out[..., 0] = _t0*car1_y + _t1*car1_z - _t2
+    out[..., 1] = _t0*car1_z - _t1*car1_y + _t3
+    out[..., 2] = _t0*car1_v_y + _t1*car1_v_z
+    out[..., 3] = _t0*car1_v_z - _t1*car1_v_y
+    out[..., 4] = _t0*car1_h_y + _t1*car1_h_z
+    out[..., 5] = _t0*car1_h_z - _t1*car1_h_y
+    out[..., 6] = _t0*car2_y + _t1*car2_z - _t2
+    out[..., 7] = _t0*car2_z - _t1*car2_y + _t3
+    out[..., 8] = _t0*car2_v_y + _t1*car2_v_z
+    out[..., 9] = _t0*car2_v_z - _t1*car2_v_y
+    out[..., 10] = _t0*car2_h_y + _t1*car2_h_z
+    out[..., 11] = _t0*car2_h_z - _t1*car2_h_y
+    out[..., 12] = _t0*goal1_y + _t1*goal1_z - _t2
+    out[..., 13] = _t0*goal1_z - _t1*goal1_y + _t3
+    out[..., 14] = _t0*goal1_v_y + _t1*goal1_v_z
+    out[..., 15] = _t0*goal1_v_z - _t1*goal1_v_y
+    out[..., 16] = _t0*goal1_h_y + _t1*goal1_h_z
+    out[..., 17] = _t0*goal1_h_z - _t1*goal1_h_y
+    out[..., 18] = _t0*goal2_y + _t1*goal2_z - _t2
+    out[..., 19] = _t0*goal2_z - _t1*goal2_y + _t3
+    out[..., 20] = _t0*goal2_v_y + _t1*goal2_v_z
+    out[..., 21] = _t0*goal2_v_z - _t1*goal2_v_y
+    out[..., 22] = _t0*goal2_h_y + _t1*goal2_h_z
+    out[..., 23] = _t0*goal2_h_z - _t1*goal2_h_y
 
 
 def psi(group, control):
@@ -276,6 +301,10 @@ def compose(group1, group2):
 
     group1 (..., 3), group2 (..., 3) -> group (..., 3)
     """
+    return _blocked(_compose, (3,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
     car1_ty_1 = group1[..., 0]
     car1_tz_1 = group1[..., 1]
     car1_theta_1 = group1[..., 2]
@@ -284,11 +313,9 @@ def compose(group1, group2):
     car1_theta_2 = group2[..., 2]
     _t0 = numpy.cos(car1_theta_1)
     _t1 = numpy.sin(car1_theta_1)
-    return _stack([
-        _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1,
-        _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1,
-        car1_theta_1 + car1_theta_2,
-    ], group1, group2)
+    out[..., 0] = _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1
+    out[..., 1] = _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1
+    out[..., 2] = car1_theta_1 + car1_theta_2
 
 
 def inverse(group):
@@ -296,16 +323,18 @@ def inverse(group):
 
     group (..., 3) -> group (..., 3)
     """
+    return _blocked(_inverse, (3,), group)[0]
+
+
+def _inverse(group, out):
     car1_ty = group[..., 0]
     car1_tz = group[..., 1]
     car1_theta = group[..., 2]
     _t0 = numpy.cos(car1_theta)
     _t1 = numpy.sin(car1_theta)
-    return _stack([
-        -_t0*car1_ty - _t1*car1_tz,
-        -_t0*car1_tz + _t1*car1_ty,
-        -car1_theta,
-    ])
+    out[..., 0] = -_t0*car1_ty - _t1*car1_tz
+    out[..., 1] = -_t0*car1_tz + _t1*car1_ty
+    out[..., 2] = -car1_theta
 
 
 def canonicalize(state, control):
@@ -313,6 +342,11 @@ def canonicalize(state, control):
 
     state (..., 24), control (..., 4) -> (reduced (..., 20), control (..., 4))
     """
+    outs = _blocked(_canonicalize, (20,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
     car1_y = state[..., 0]
     car1_z = state[..., 1]
     car1_v_y = state[..., 2]
@@ -339,31 +373,26 @@ def canonicalize(state, control):
     goal2_h_z = state[..., 23]
     _t0 = car1_h_y*car1_y + car1_h_z*car1_z
     _t1 = car1_h_y*car1_z - car1_h_z*car1_y
-    return (
-        _stack([
-            car1_h_y*car1_v_y + car1_h_z*car1_v_z,
-            car1_h_y*car1_v_z - car1_h_z*car1_v_y,
-            -_t0 + car1_h_y*car2_y + car1_h_z*car2_z,
-            -_t1 + car1_h_y*car2_z - car1_h_z*car2_y,
-            car1_h_y*car2_v_y + car1_h_z*car2_v_z,
-            car1_h_y*car2_v_z - car1_h_z*car2_v_y,
-            car1_h_y*car2_h_y + car1_h_z*car2_h_z,
-            car1_h_y*car2_h_z - car1_h_z*car2_h_y,
-            -_t0 + car1_h_y*goal1_y + car1_h_z*goal1_z,
-            -_t1 + car1_h_y*goal1_z - car1_h_z*goal1_y,
-            car1_h_y*goal1_v_y + car1_h_z*goal1_v_z,
-            car1_h_y*goal1_v_z - car1_h_z*goal1_v_y,
-            car1_h_y*goal1_h_y + car1_h_z*goal1_h_z,
-            car1_h_y*goal1_h_z - car1_h_z*goal1_h_y,
-            -_t0 + car1_h_y*goal2_y + car1_h_z*goal2_z,
-            -_t1 + car1_h_y*goal2_z - car1_h_z*goal2_y,
-            car1_h_y*goal2_v_y + car1_h_z*goal2_v_z,
-            car1_h_y*goal2_v_z - car1_h_z*goal2_v_y,
-            car1_h_y*goal2_h_y + car1_h_z*goal2_h_z,
-            car1_h_y*goal2_h_z - car1_h_z*goal2_h_y,
-        ], state, control),
-        _broadcast(control, state),
-    )
+    out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
+    out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
+    out[..., 2] = -_t0 + car1_h_y*car2_y + car1_h_z*car2_z
+    out[..., 3] = -_t1 + car1_h_y*car2_z - car1_h_z*car2_y
+    out[..., 4] = car1_h_y*car2_v_y + car1_h_z*car2_v_z
+    out[..., 5] = car1_h_y*car2_v_z - car1_h_z*car2_v_y
+    out[..., 6] = car1_h_y*car2_h_y + car1_h_z*car2_h_z
+    out[..., 7] = car1_h_y*car2_h_z - car1_h_z*car2_h_y
+    out[..., 8] = -_t0 + car1_h_y*goal1_y + car1_h_z*goal1_z
+    out[..., 9] = -_t1 + car1_h_y*goal1_z - car1_h_z*goal1_y
+    out[..., 10] = car1_h_y*goal1_v_y + car1_h_z*goal1_v_z
+    out[..., 11] = car1_h_y*goal1_v_z - car1_h_z*goal1_v_y
+    out[..., 12] = car1_h_y*goal1_h_y + car1_h_z*goal1_h_z
+    out[..., 13] = car1_h_y*goal1_h_z - car1_h_z*goal1_h_y
+    out[..., 14] = -_t0 + car1_h_y*goal2_y + car1_h_z*goal2_z
+    out[..., 15] = -_t1 + car1_h_y*goal2_z - car1_h_z*goal2_y
+    out[..., 16] = car1_h_y*goal2_v_y + car1_h_z*goal2_v_z
+    out[..., 17] = car1_h_y*goal2_v_z - car1_h_z*goal2_v_y
+    out[..., 18] = car1_h_y*goal2_h_y + car1_h_z*goal2_h_z
+    out[..., 19] = car1_h_y*goal2_h_z - car1_h_z*goal2_h_y
 
 
 def reconstruct(state, delta_bar):
@@ -371,6 +400,10 @@ def reconstruct(state, delta_bar):
 
     state (..., 24), delta_bar (..., 24) -> delta (..., 24)
     """
+    return _blocked(_reconstruct, (24,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
     car1_h_y = state[..., 4]
     car1_h_z = state[..., 5]
     delta_car1_y = delta_bar[..., 0]
@@ -397,32 +430,30 @@ def reconstruct(state, delta_bar):
     delta_goal2_v_z = delta_bar[..., 21]
     delta_goal2_h_y = delta_bar[..., 22]
     delta_goal2_h_z = delta_bar[..., 23]
-    return _stack([
-        car1_h_y*delta_car1_y - car1_h_z*delta_car1_z,
-        car1_h_y*delta_car1_z + car1_h_z*delta_car1_y,
-        car1_h_y*delta_car1_v_y - car1_h_z*delta_car1_v_z,
-        car1_h_y*delta_car1_v_z + car1_h_z*delta_car1_v_y,
-        car1_h_y*delta_car1_h_y - car1_h_z*delta_car1_h_z,
-        car1_h_y*delta_car1_h_z + car1_h_z*delta_car1_h_y,
-        car1_h_y*delta_car2_y - car1_h_z*delta_car2_z,
-        car1_h_y*delta_car2_z + car1_h_z*delta_car2_y,
-        car1_h_y*delta_car2_v_y - car1_h_z*delta_car2_v_z,
-        car1_h_y*delta_car2_v_z + car1_h_z*delta_car2_v_y,
-        car1_h_y*delta_car2_h_y - car1_h_z*delta_car2_h_z,
-        car1_h_y*delta_car2_h_z + car1_h_z*delta_car2_h_y,
-        car1_h_y*delta_goal1_y - car1_h_z*delta_goal1_z,
-        car1_h_y*delta_goal1_z + car1_h_z*delta_goal1_y,
-        car1_h_y*delta_goal1_v_y - car1_h_z*delta_goal1_v_z,
-        car1_h_y*delta_goal1_v_z + car1_h_z*delta_goal1_v_y,
-        car1_h_y*delta_goal1_h_y - car1_h_z*delta_goal1_h_z,
-        car1_h_y*delta_goal1_h_z + car1_h_z*delta_goal1_h_y,
-        car1_h_y*delta_goal2_y - car1_h_z*delta_goal2_z,
-        car1_h_y*delta_goal2_z + car1_h_z*delta_goal2_y,
-        car1_h_y*delta_goal2_v_y - car1_h_z*delta_goal2_v_z,
-        car1_h_y*delta_goal2_v_z + car1_h_z*delta_goal2_v_y,
-        car1_h_y*delta_goal2_h_y - car1_h_z*delta_goal2_h_z,
-        car1_h_y*delta_goal2_h_z + car1_h_z*delta_goal2_h_y,
-    ], state, delta_bar)
+    out[..., 0] = car1_h_y*delta_car1_y - car1_h_z*delta_car1_z
+    out[..., 1] = car1_h_y*delta_car1_z + car1_h_z*delta_car1_y
+    out[..., 2] = car1_h_y*delta_car1_v_y - car1_h_z*delta_car1_v_z
+    out[..., 3] = car1_h_y*delta_car1_v_z + car1_h_z*delta_car1_v_y
+    out[..., 4] = car1_h_y*delta_car1_h_y - car1_h_z*delta_car1_h_z
+    out[..., 5] = car1_h_y*delta_car1_h_z + car1_h_z*delta_car1_h_y
+    out[..., 6] = car1_h_y*delta_car2_y - car1_h_z*delta_car2_z
+    out[..., 7] = car1_h_y*delta_car2_z + car1_h_z*delta_car2_y
+    out[..., 8] = car1_h_y*delta_car2_v_y - car1_h_z*delta_car2_v_z
+    out[..., 9] = car1_h_y*delta_car2_v_z + car1_h_z*delta_car2_v_y
+    out[..., 10] = car1_h_y*delta_car2_h_y - car1_h_z*delta_car2_h_z
+    out[..., 11] = car1_h_y*delta_car2_h_z + car1_h_z*delta_car2_h_y
+    out[..., 12] = car1_h_y*delta_goal1_y - car1_h_z*delta_goal1_z
+    out[..., 13] = car1_h_y*delta_goal1_z + car1_h_z*delta_goal1_y
+    out[..., 14] = car1_h_y*delta_goal1_v_y - car1_h_z*delta_goal1_v_z
+    out[..., 15] = car1_h_y*delta_goal1_v_z + car1_h_z*delta_goal1_v_y
+    out[..., 16] = car1_h_y*delta_goal1_h_y - car1_h_z*delta_goal1_h_z
+    out[..., 17] = car1_h_y*delta_goal1_h_z + car1_h_z*delta_goal1_h_y
+    out[..., 18] = car1_h_y*delta_goal2_y - car1_h_z*delta_goal2_z
+    out[..., 19] = car1_h_y*delta_goal2_z + car1_h_z*delta_goal2_y
+    out[..., 20] = car1_h_y*delta_goal2_v_y - car1_h_z*delta_goal2_v_z
+    out[..., 21] = car1_h_y*delta_goal2_v_z + car1_h_z*delta_goal2_v_y
+    out[..., 22] = car1_h_y*delta_goal2_h_y - car1_h_z*delta_goal2_h_z
+    out[..., 23] = car1_h_y*delta_goal2_h_z + car1_h_z*delta_goal2_h_y
 
 
 def reduce_delta(state, delta):
@@ -430,6 +461,10 @@ def reduce_delta(state, delta):
 
     state (..., 24), delta (..., 24) -> delta_bar (..., 24)
     """
+    return _blocked(_reduce_delta, (24,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
     car1_h_y = state[..., 4]
     car1_h_z = state[..., 5]
     delta_car1_y = delta[..., 0]
@@ -456,29 +491,27 @@ def reduce_delta(state, delta):
     delta_goal2_v_z = delta[..., 21]
     delta_goal2_h_y = delta[..., 22]
     delta_goal2_h_z = delta[..., 23]
-    return _stack([
-        car1_h_y*delta_car1_y + car1_h_z*delta_car1_z,
-        car1_h_y*delta_car1_z - car1_h_z*delta_car1_y,
-        car1_h_y*delta_car1_v_y + car1_h_z*delta_car1_v_z,
-        car1_h_y*delta_car1_v_z - car1_h_z*delta_car1_v_y,
-        car1_h_y*delta_car1_h_y + car1_h_z*delta_car1_h_z,
-        car1_h_y*delta_car1_h_z - car1_h_z*delta_car1_h_y,
-        car1_h_y*delta_car2_y + car1_h_z*delta_car2_z,
-        car1_h_y*delta_car2_z - car1_h_z*delta_car2_y,
-        car1_h_y*delta_car2_v_y + car1_h_z*delta_car2_v_z,
-        car1_h_y*delta_car2_v_z - car1_h_z*delta_car2_v_y,
-        car1_h_y*delta_car2_h_y + car1_h_z*delta_car2_h_z,
-        car1_h_y*delta_car2_h_z - car1_h_z*delta_car2_h_y,
-        car1_h_y*delta_goal1_y + car1_h_z*delta_goal1_z,
-        car1_h_y*delta_goal1_z - car1_h_z*delta_goal1_y,
-        car1_h_y*delta_goal1_v_y + car1_h_z*delta_goal1_v_z,
-        car1_h_y*delta_goal1_v_z - car1_h_z*delta_goal1_v_y,
-        car1_h_y*delta_goal1_h_y + car1_h_z*delta_goal1_h_z,
-        car1_h_y*delta_goal1_h_z - car1_h_z*delta_goal1_h_y,
-        car1_h_y*delta_goal2_y + car1_h_z*delta_goal2_z,
-        car1_h_y*delta_goal2_z - car1_h_z*delta_goal2_y,
-        car1_h_y*delta_goal2_v_y + car1_h_z*delta_goal2_v_z,
-        car1_h_y*delta_goal2_v_z - car1_h_z*delta_goal2_v_y,
-        car1_h_y*delta_goal2_h_y + car1_h_z*delta_goal2_h_z,
-        car1_h_y*delta_goal2_h_z - car1_h_z*delta_goal2_h_y,
-    ], state, delta)
+    out[..., 0] = car1_h_y*delta_car1_y + car1_h_z*delta_car1_z
+    out[..., 1] = car1_h_y*delta_car1_z - car1_h_z*delta_car1_y
+    out[..., 2] = car1_h_y*delta_car1_v_y + car1_h_z*delta_car1_v_z
+    out[..., 3] = car1_h_y*delta_car1_v_z - car1_h_z*delta_car1_v_y
+    out[..., 4] = car1_h_y*delta_car1_h_y + car1_h_z*delta_car1_h_z
+    out[..., 5] = car1_h_y*delta_car1_h_z - car1_h_z*delta_car1_h_y
+    out[..., 6] = car1_h_y*delta_car2_y + car1_h_z*delta_car2_z
+    out[..., 7] = car1_h_y*delta_car2_z - car1_h_z*delta_car2_y
+    out[..., 8] = car1_h_y*delta_car2_v_y + car1_h_z*delta_car2_v_z
+    out[..., 9] = car1_h_y*delta_car2_v_z - car1_h_z*delta_car2_v_y
+    out[..., 10] = car1_h_y*delta_car2_h_y + car1_h_z*delta_car2_h_z
+    out[..., 11] = car1_h_y*delta_car2_h_z - car1_h_z*delta_car2_h_y
+    out[..., 12] = car1_h_y*delta_goal1_y + car1_h_z*delta_goal1_z
+    out[..., 13] = car1_h_y*delta_goal1_z - car1_h_z*delta_goal1_y
+    out[..., 14] = car1_h_y*delta_goal1_v_y + car1_h_z*delta_goal1_v_z
+    out[..., 15] = car1_h_y*delta_goal1_v_z - car1_h_z*delta_goal1_v_y
+    out[..., 16] = car1_h_y*delta_goal1_h_y + car1_h_z*delta_goal1_h_z
+    out[..., 17] = car1_h_y*delta_goal1_h_z - car1_h_z*delta_goal1_h_y
+    out[..., 18] = car1_h_y*delta_goal2_y + car1_h_z*delta_goal2_z
+    out[..., 19] = car1_h_y*delta_goal2_z - car1_h_z*delta_goal2_y
+    out[..., 20] = car1_h_y*delta_goal2_v_y + car1_h_z*delta_goal2_v_z
+    out[..., 21] = car1_h_y*delta_goal2_v_z - car1_h_z*delta_goal2_v_y
+    out[..., 22] = car1_h_y*delta_goal2_h_y + car1_h_z*delta_goal2_h_z
+    out[..., 23] = car1_h_y*delta_goal2_h_z - car1_h_z*delta_goal2_h_y

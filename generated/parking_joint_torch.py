@@ -36,15 +36,33 @@ PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ("car1_v_y", "car1_v_z", "car2_y", "car2_z", "car2_v_y", "car2_v_z", "car2_h_y", "car2_h_z", "goal1_y", "goal1_z", "goal1_v_y", "goal1_v_z", "goal1_h_y", "goal1_h_z", "goal2_y", "goal2_z", "goal2_v_y", "goal2_v_z", "goal2_h_y", "goal2_h_z")
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
 
-    Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Outputs take the promoted floating dtype and the device of the inputs, and gradients flow
+    through the column assignments. Large batches whose arguments share one batch shape and
+    need no gradient are processed block by block.
     """
-    if not args:
-        return torch.stack(entries, dim=-1)
-    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
-    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+    batch = torch.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = args[0].dtype
+    for a in args[1:]:
+        dtype = torch.promote_types(dtype, a.dtype)
+    if not dtype.is_floating_point:
+        dtype = torch.get_default_dtype()
+    outs = tuple(torch.empty(batch + (w,), dtype=dtype, device=args[0].device) for w in widths)
+    rows = batch.numel()
+    if (rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args)
+            or (torch.is_grad_enabled() and any(a.requires_grad for a in args))):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.view(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -58,15 +76,14 @@ def gamma(state):
 
     state (..., 24) -> group (..., 3)
     """
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    return _stack([
-        -car1_h_y*car1_y - car1_h_z*car1_z,
-        -car1_h_y*car1_z + car1_h_z*car1_y,
-        torch.atan2(-car1_h_z, car1_h_y),
-    ])
+    return _blocked(_gamma, (3,), state)[0]
+
+
+def _gamma(state, out):
+    car1_y, car1_z, _, _, car1_h_y, car1_h_z, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
+    out[..., 0] = -car1_h_y*car1_y - car1_h_z*car1_z
+    out[..., 1] = -car1_h_y*car1_z + car1_h_z*car1_y
+    out[..., 2] = torch.atan2(-car1_h_z, car1_h_y)
 
 
 def gamma_inv(state):
@@ -74,15 +91,14 @@ def gamma_inv(state):
 
     state (..., 24) -> group (..., 3)
     """
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    return _stack([
-        car1_y,
-        car1_z,
-        torch.atan2(car1_h_z, car1_h_y),
-    ])
+    return _blocked(_gamma_inv, (3,), state)[0]
+
+
+def _gamma_inv(state, out):
+    car1_y, car1_z, _, _, car1_h_y, car1_h_z, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
+    out[..., 0] = car1_y
+    out[..., 1] = car1_z
+    out[..., 2] = torch.atan2(car1_h_z, car1_h_y)
 
 
 def rho(state):
@@ -90,54 +106,33 @@ def rho(state):
 
     state (..., 24) -> reduced (..., 20)
     """
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_v_y = state[..., 2]
-    car1_v_z = state[..., 3]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_y = state[..., 6]
-    car2_z = state[..., 7]
-    car2_v_y = state[..., 8]
-    car2_v_z = state[..., 9]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    goal1_y = state[..., 12]
-    goal1_z = state[..., 13]
-    goal1_v_y = state[..., 14]
-    goal1_v_z = state[..., 15]
-    goal1_h_y = state[..., 16]
-    goal1_h_z = state[..., 17]
-    goal2_y = state[..., 18]
-    goal2_z = state[..., 19]
-    goal2_v_y = state[..., 20]
-    goal2_v_z = state[..., 21]
-    goal2_h_y = state[..., 22]
-    goal2_h_z = state[..., 23]
+    return _blocked(_rho, (20,), state)[0]
+
+
+def _rho(state, out):
+    car1_y, car1_z, car1_v_y, car1_v_z, car1_h_y, car1_h_z, car2_y, car2_z, car2_v_y, car2_v_z, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
     _t0 = car1_h_y*car1_y + car1_h_z*car1_z
     _t1 = car1_h_y*car1_z - car1_h_z*car1_y
-    return _stack([
-        car1_h_y*car1_v_y + car1_h_z*car1_v_z,
-        car1_h_y*car1_v_z - car1_h_z*car1_v_y,
-        -_t0 + car1_h_y*car2_y + car1_h_z*car2_z,
-        -_t1 + car1_h_y*car2_z - car1_h_z*car2_y,
-        car1_h_y*car2_v_y + car1_h_z*car2_v_z,
-        car1_h_y*car2_v_z - car1_h_z*car2_v_y,
-        car1_h_y*car2_h_y + car1_h_z*car2_h_z,
-        car1_h_y*car2_h_z - car1_h_z*car2_h_y,
-        -_t0 + car1_h_y*goal1_y + car1_h_z*goal1_z,
-        -_t1 + car1_h_y*goal1_z - car1_h_z*goal1_y,
-        car1_h_y*goal1_v_y + car1_h_z*goal1_v_z,
-        car1_h_y*goal1_v_z - car1_h_z*goal1_v_y,
-        car1_h_y*goal1_h_y + car1_h_z*goal1_h_z,
-        car1_h_y*goal1_h_z - car1_h_z*goal1_h_y,
-        -_t0 + car1_h_y*goal2_y + car1_h_z*goal2_z,
-        -_t1 + car1_h_y*goal2_z - car1_h_z*goal2_y,
-        car1_h_y*goal2_v_y + car1_h_z*goal2_v_z,
-        car1_h_y*goal2_v_z - car1_h_z*goal2_v_y,
-        car1_h_y*goal2_h_y + car1_h_z*goal2_h_z,
-        car1_h_y*goal2_h_z - car1_h_z*goal2_h_y,
-    ])
+    out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
+    out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
+    out[..., 2] = -_t0 + car1_h_y*car2_y + car1_h_z*car2_z
+    out[..., 3] = -_t1 + car1_h_y*car2_z - car1_h_z*car2_y
+    out[..., 4] = car1_h_y*car2_v_y + car1_h_z*car2_v_z
+    out[..., 5] = car1_h_y*car2_v_z - car1_h_z*car2_v_y
+    out[..., 6] = car1_h_y*car2_h_y + car1_h_z*car2_h_z
+    out[..., 7] = car1_h_y*car2_h_z - car1_h_z*car2_h_y
+    out[..., 8] = -_t0 + car1_h_y*goal1_y + car1_h_z*goal1_z
+    out[..., 9] = -_t1 + car1_h_y*goal1_z - car1_h_z*goal1_y
+    out[..., 10] = car1_h_y*goal1_v_y + car1_h_z*goal1_v_z
+    out[..., 11] = car1_h_y*goal1_v_z - car1_h_z*goal1_v_y
+    out[..., 12] = car1_h_y*goal1_h_y + car1_h_z*goal1_h_z
+    out[..., 13] = car1_h_y*goal1_h_z - car1_h_z*goal1_h_y
+    out[..., 14] = -_t0 + car1_h_y*goal2_y + car1_h_z*goal2_z
+    out[..., 15] = -_t1 + car1_h_y*goal2_z - car1_h_z*goal2_y
+    out[..., 16] = car1_h_y*goal2_v_y + car1_h_z*goal2_v_z
+    out[..., 17] = car1_h_y*goal2_v_z - car1_h_z*goal2_v_y
+    out[..., 18] = car1_h_y*goal2_h_y + car1_h_z*goal2_h_z
+    out[..., 19] = car1_h_y*goal2_h_z - car1_h_z*goal2_h_y
 
 
 def phi(group, state):
@@ -145,61 +140,38 @@ def phi(group, state):
 
     group (..., 3), state (..., 24) -> state (..., 24); batch shapes broadcast
     """
-    car1_ty = group[..., 0]
-    car1_tz = group[..., 1]
-    car1_theta = group[..., 2]
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_v_y = state[..., 2]
-    car1_v_z = state[..., 3]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_y = state[..., 6]
-    car2_z = state[..., 7]
-    car2_v_y = state[..., 8]
-    car2_v_z = state[..., 9]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    goal1_y = state[..., 12]
-    goal1_z = state[..., 13]
-    goal1_v_y = state[..., 14]
-    goal1_v_z = state[..., 15]
-    goal1_h_y = state[..., 16]
-    goal1_h_z = state[..., 17]
-    goal2_y = state[..., 18]
-    goal2_z = state[..., 19]
-    goal2_v_y = state[..., 20]
-    goal2_v_z = state[..., 21]
-    goal2_h_y = state[..., 22]
-    goal2_h_z = state[..., 23]
+    return _blocked(_phi, (24,), group, state)[0]
+
+
+def _phi(group, state, out):
+    car1_ty, car1_tz, car1_theta = group.unbind(-1)
+    car1_y, car1_z, car1_v_y, car1_v_z, car1_h_y, car1_h_z, car2_y, car2_z, car2_v_y, car2_v_z, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
     _t0 = torch.cos(car1_theta)
     _t1 = torch.sin(car1_theta)
-    return _stack([
-        _t0*car1_y - _t1*car1_z + car1_ty,
-        _t0*car1_z + _t1*car1_y + car1_tz,
-        _t0*car1_v_y - _t1*car1_v_z,
-        _t0*car1_v_z + _t1*car1_v_y,
-        _t0*car1_h_y - _t1*car1_h_z,
-        _t0*car1_h_z + _t1*car1_h_y,
-        _t0*car2_y - _t1*car2_z + car1_ty,
-        _t0*car2_z + _t1*car2_y + car1_tz,
-        _t0*car2_v_y - _t1*car2_v_z,
-        _t0*car2_v_z + _t1*car2_v_y,
-        _t0*car2_h_y - _t1*car2_h_z,
-        _t0*car2_h_z + _t1*car2_h_y,
-        _t0*goal1_y - _t1*goal1_z + car1_ty,
-        _t0*goal1_z + _t1*goal1_y + car1_tz,
-        _t0*goal1_v_y - _t1*goal1_v_z,
-        _t0*goal1_v_z + _t1*goal1_v_y,
-        _t0*goal1_h_y - _t1*goal1_h_z,
-        _t0*goal1_h_z + _t1*goal1_h_y,
-        _t0*goal2_y - _t1*goal2_z + car1_ty,
-        _t0*goal2_z + _t1*goal2_y + car1_tz,
-        _t0*goal2_v_y - _t1*goal2_v_z,
-        _t0*goal2_v_z + _t1*goal2_v_y,
-        _t0*goal2_h_y - _t1*goal2_h_z,
-        _t0*goal2_h_z + _t1*goal2_h_y,
-    ], group, state)
+    out[..., 0] = _t0*car1_y - _t1*car1_z + car1_ty
+    out[..., 1] = _t0*car1_z + _t1*car1_y + car1_tz
+    out[..., 2] = _t0*car1_v_y - _t1*car1_v_z
+    out[..., 3] = _t0*car1_v_z + _t1*car1_v_y
+    out[..., 4] = _t0*car1_h_y - _t1*car1_h_z
+    out[..., 5] = _t0*car1_h_z + _t1*car1_h_y
+    out[..., 6] = _t0*car2_y - _t1*car2_z + car1_ty
+    out[..., 7] = _t0*car2_z + _t1*car2_y + car1_tz
+    out[..., 8] = _t0*car2_v_y - _t1*car2_v_z
+    out[..., 9] = _t0*car2_v_z + _t1*car2_v_y
+    out[..., 10] = _t0*car2_h_y - _t1*car2_h_z
+    out[..., 11] = _t0*car2_h_z + _t1*car2_h_y
+    out[..., 12] = _t0*goal1_y - _t1*goal1_z + car1_ty
+    out[..., 13] = _t0*goal1_z + _t1*goal1_y + car1_tz
+    out[..., 14] = _t0*goal1_v_y - _t1*goal1_v_z
+    out[..., 15] = _t0*goal1_v_z + _t1*goal1_v_y
+    out[..., 16] = _t0*goal1_h_y - _t1*goal1_h_z
+    out[..., 17] = _t0*goal1_h_z + _t1*goal1_h_y
+    out[..., 18] = _t0*goal2_y - _t1*goal2_z + car1_ty
+    out[..., 19] = _t0*goal2_z + _t1*goal2_y + car1_tz
+    out[..., 20] = _t0*goal2_v_y - _t1*goal2_v_z
+    out[..., 21] = _t0*goal2_v_z + _t1*goal2_v_y
+    out[..., 22] = _t0*goal2_h_y - _t1*goal2_h_z
+    out[..., 23] = _t0*goal2_h_z + _t1*goal2_h_y
 
 
 def phi_inv(group, state):
@@ -207,63 +179,40 @@ def phi_inv(group, state):
 
     group (..., 3), state (..., 24) -> state (..., 24); batch shapes broadcast
     """
-    car1_ty = group[..., 0]
-    car1_tz = group[..., 1]
-    car1_theta = group[..., 2]
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_v_y = state[..., 2]
-    car1_v_z = state[..., 3]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_y = state[..., 6]
-    car2_z = state[..., 7]
-    car2_v_y = state[..., 8]
-    car2_v_z = state[..., 9]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    goal1_y = state[..., 12]
-    goal1_z = state[..., 13]
-    goal1_v_y = state[..., 14]
-    goal1_v_z = state[..., 15]
-    goal1_h_y = state[..., 16]
-    goal1_h_z = state[..., 17]
-    goal2_y = state[..., 18]
-    goal2_z = state[..., 19]
-    goal2_v_y = state[..., 20]
-    goal2_v_z = state[..., 21]
-    goal2_h_y = state[..., 22]
-    goal2_h_z = state[..., 23]
+    return _blocked(_phi_inv, (24,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
+    car1_ty, car1_tz, car1_theta = group.unbind(-1)
+    car1_y, car1_z, car1_v_y, car1_v_z, car1_h_y, car1_h_z, car2_y, car2_z, car2_v_y, car2_v_z, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
     _t0 = torch.cos(car1_theta)
     _t1 = torch.sin(car1_theta)
     _t2 = _t0*car1_ty + _t1*car1_tz
     _t3 = -_t0*car1_tz + _t1*car1_ty
-    return _stack([
-        _t0*car1_y + _t1*car1_z - _t2,
-        _t0*car1_z - _t1*car1_y + _t3,
-        _t0*car1_v_y + _t1*car1_v_z,
-        _t0*car1_v_z - _t1*car1_v_y,
-        _t0*car1_h_y + _t1*car1_h_z,
-        _t0*car1_h_z - _t1*car1_h_y,
-        _t0*car2_y + _t1*car2_z - _t2,
-        _t0*car2_z - _t1*car2_y + _t3,
-        _t0*car2_v_y + _t1*car2_v_z,
-        _t0*car2_v_z - _t1*car2_v_y,
-        _t0*car2_h_y + _t1*car2_h_z,
-        _t0*car2_h_z - _t1*car2_h_y,
-        _t0*goal1_y + _t1*goal1_z - _t2,
-        _t0*goal1_z - _t1*goal1_y + _t3,
-        _t0*goal1_v_y + _t1*goal1_v_z,
-        _t0*goal1_v_z - _t1*goal1_v_y,
-        _t0*goal1_h_y + _t1*goal1_h_z,
-        _t0*goal1_h_z - _t1*goal1_h_y,
-        _t0*goal2_y + _t1*goal2_z - _t2,
-        _t0*goal2_z - _t1*goal2_y + _t3,
-        _t0*goal2_v_y + _t1*goal2_v_z,
-        _t0*goal2_v_z - _t1*goal2_v_y,
-        _t0*goal2_h_y + _t1*goal2_h_z,
-        _t0*goal2_h_z - _t1*goal2_h_y,
-    ], group, state)
+    out[..., 0] = _t0*car1_y + _t1*car1_z - _t2
+    out[..., 1] = _t0*car1_z - _t1*car1_y + _t3
+    out[..., 2] = _t0*car1_v_y + _t1*car1_v_z
+    out[..., 3] = _t0*car1_v_z - _t1*car1_v_y
+    out[..., 4] = _t0*car1_h_y + _t1*car1_h_z
+    out[..., 5] = _t0*car1_h_z - _t1*car1_h_y
+    out[..., 6] = _t0*car2_y + _t1*car2_z - _t2
+    out[..., 7] = _t0*car2_z - _t1*car2_y + _t3
+    out[..., 8] = _t0*car2_v_y + _t1*car2_v_z
+    out[..., 9] = _t0*car2_v_z - _t1*car2_v_y
+    out[..., 10] = _t0*car2_h_y + _t1*car2_h_z
+    out[..., 11] = _t0*car2_h_z - _t1*car2_h_y
+    out[..., 12] = _t0*goal1_y + _t1*goal1_z - _t2
+    out[..., 13] = _t0*goal1_z - _t1*goal1_y + _t3
+    out[..., 14] = _t0*goal1_v_y + _t1*goal1_v_z
+    out[..., 15] = _t0*goal1_v_z - _t1*goal1_v_y
+    out[..., 16] = _t0*goal1_h_y + _t1*goal1_h_z
+    out[..., 17] = _t0*goal1_h_z - _t1*goal1_h_y
+    out[..., 18] = _t0*goal2_y + _t1*goal2_z - _t2
+    out[..., 19] = _t0*goal2_z - _t1*goal2_y + _t3
+    out[..., 20] = _t0*goal2_v_y + _t1*goal2_v_z
+    out[..., 21] = _t0*goal2_v_z - _t1*goal2_v_y
+    out[..., 22] = _t0*goal2_h_y + _t1*goal2_h_z
+    out[..., 23] = _t0*goal2_h_z - _t1*goal2_h_y
 
 
 def psi(group, control):
@@ -279,19 +228,17 @@ def compose(group1, group2):
 
     group1 (..., 3), group2 (..., 3) -> group (..., 3)
     """
-    car1_ty_1 = group1[..., 0]
-    car1_tz_1 = group1[..., 1]
-    car1_theta_1 = group1[..., 2]
-    car1_ty_2 = group2[..., 0]
-    car1_tz_2 = group2[..., 1]
-    car1_theta_2 = group2[..., 2]
+    return _blocked(_compose, (3,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
+    car1_ty_1, car1_tz_1, car1_theta_1 = group1.unbind(-1)
+    car1_ty_2, car1_tz_2, car1_theta_2 = group2.unbind(-1)
     _t0 = torch.cos(car1_theta_1)
     _t1 = torch.sin(car1_theta_1)
-    return _stack([
-        _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1,
-        _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1,
-        car1_theta_1 + car1_theta_2,
-    ], group1, group2)
+    out[..., 0] = _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1
+    out[..., 1] = _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1
+    out[..., 2] = car1_theta_1 + car1_theta_2
 
 
 def inverse(group):
@@ -299,16 +246,16 @@ def inverse(group):
 
     group (..., 3) -> group (..., 3)
     """
-    car1_ty = group[..., 0]
-    car1_tz = group[..., 1]
-    car1_theta = group[..., 2]
+    return _blocked(_inverse, (3,), group)[0]
+
+
+def _inverse(group, out):
+    car1_ty, car1_tz, car1_theta = group.unbind(-1)
     _t0 = torch.cos(car1_theta)
     _t1 = torch.sin(car1_theta)
-    return _stack([
-        -_t0*car1_ty - _t1*car1_tz,
-        -_t0*car1_tz + _t1*car1_ty,
-        -car1_theta,
-    ])
+    out[..., 0] = -_t0*car1_ty - _t1*car1_tz
+    out[..., 1] = -_t0*car1_tz + _t1*car1_ty
+    out[..., 2] = -car1_theta
 
 
 def canonicalize(state, control):
@@ -316,57 +263,34 @@ def canonicalize(state, control):
 
     state (..., 24), control (..., 4) -> (reduced (..., 20), control (..., 4))
     """
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_v_y = state[..., 2]
-    car1_v_z = state[..., 3]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_y = state[..., 6]
-    car2_z = state[..., 7]
-    car2_v_y = state[..., 8]
-    car2_v_z = state[..., 9]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    goal1_y = state[..., 12]
-    goal1_z = state[..., 13]
-    goal1_v_y = state[..., 14]
-    goal1_v_z = state[..., 15]
-    goal1_h_y = state[..., 16]
-    goal1_h_z = state[..., 17]
-    goal2_y = state[..., 18]
-    goal2_z = state[..., 19]
-    goal2_v_y = state[..., 20]
-    goal2_v_z = state[..., 21]
-    goal2_h_y = state[..., 22]
-    goal2_h_z = state[..., 23]
+    outs = _blocked(_canonicalize, (20,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
+    car1_y, car1_z, car1_v_y, car1_v_z, car1_h_y, car1_h_z, car2_y, car2_z, car2_v_y, car2_v_z, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
     _t0 = car1_h_y*car1_y + car1_h_z*car1_z
     _t1 = car1_h_y*car1_z - car1_h_z*car1_y
-    return (
-        _stack([
-            car1_h_y*car1_v_y + car1_h_z*car1_v_z,
-            car1_h_y*car1_v_z - car1_h_z*car1_v_y,
-            -_t0 + car1_h_y*car2_y + car1_h_z*car2_z,
-            -_t1 + car1_h_y*car2_z - car1_h_z*car2_y,
-            car1_h_y*car2_v_y + car1_h_z*car2_v_z,
-            car1_h_y*car2_v_z - car1_h_z*car2_v_y,
-            car1_h_y*car2_h_y + car1_h_z*car2_h_z,
-            car1_h_y*car2_h_z - car1_h_z*car2_h_y,
-            -_t0 + car1_h_y*goal1_y + car1_h_z*goal1_z,
-            -_t1 + car1_h_y*goal1_z - car1_h_z*goal1_y,
-            car1_h_y*goal1_v_y + car1_h_z*goal1_v_z,
-            car1_h_y*goal1_v_z - car1_h_z*goal1_v_y,
-            car1_h_y*goal1_h_y + car1_h_z*goal1_h_z,
-            car1_h_y*goal1_h_z - car1_h_z*goal1_h_y,
-            -_t0 + car1_h_y*goal2_y + car1_h_z*goal2_z,
-            -_t1 + car1_h_y*goal2_z - car1_h_z*goal2_y,
-            car1_h_y*goal2_v_y + car1_h_z*goal2_v_z,
-            car1_h_y*goal2_v_z - car1_h_z*goal2_v_y,
-            car1_h_y*goal2_h_y + car1_h_z*goal2_h_z,
-            car1_h_y*goal2_h_z - car1_h_z*goal2_h_y,
-        ], state, control),
-        _broadcast(control, state),
-    )
+    out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
+    out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
+    out[..., 2] = -_t0 + car1_h_y*car2_y + car1_h_z*car2_z
+    out[..., 3] = -_t1 + car1_h_y*car2_z - car1_h_z*car2_y
+    out[..., 4] = car1_h_y*car2_v_y + car1_h_z*car2_v_z
+    out[..., 5] = car1_h_y*car2_v_z - car1_h_z*car2_v_y
+    out[..., 6] = car1_h_y*car2_h_y + car1_h_z*car2_h_z
+    out[..., 7] = car1_h_y*car2_h_z - car1_h_z*car2_h_y
+    out[..., 8] = -_t0 + car1_h_y*goal1_y + car1_h_z*goal1_z
+    out[..., 9] = -_t1 + car1_h_y*goal1_z - car1_h_z*goal1_y
+    out[..., 10] = car1_h_y*goal1_v_y + car1_h_z*goal1_v_z
+    out[..., 11] = car1_h_y*goal1_v_z - car1_h_z*goal1_v_y
+    out[..., 12] = car1_h_y*goal1_h_y + car1_h_z*goal1_h_z
+    out[..., 13] = car1_h_y*goal1_h_z - car1_h_z*goal1_h_y
+    out[..., 14] = -_t0 + car1_h_y*goal2_y + car1_h_z*goal2_z
+    out[..., 15] = -_t1 + car1_h_y*goal2_z - car1_h_z*goal2_y
+    out[..., 16] = car1_h_y*goal2_v_y + car1_h_z*goal2_v_z
+    out[..., 17] = car1_h_y*goal2_v_z - car1_h_z*goal2_v_y
+    out[..., 18] = car1_h_y*goal2_h_y + car1_h_z*goal2_h_z
+    out[..., 19] = car1_h_y*goal2_h_z - car1_h_z*goal2_h_y
 
 
 def reconstruct(state, delta_bar):
@@ -374,58 +298,36 @@ def reconstruct(state, delta_bar):
 
     state (..., 24), delta_bar (..., 24) -> delta (..., 24)
     """
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    delta_car1_y = delta_bar[..., 0]
-    delta_car1_z = delta_bar[..., 1]
-    delta_car1_v_y = delta_bar[..., 2]
-    delta_car1_v_z = delta_bar[..., 3]
-    delta_car1_h_y = delta_bar[..., 4]
-    delta_car1_h_z = delta_bar[..., 5]
-    delta_car2_y = delta_bar[..., 6]
-    delta_car2_z = delta_bar[..., 7]
-    delta_car2_v_y = delta_bar[..., 8]
-    delta_car2_v_z = delta_bar[..., 9]
-    delta_car2_h_y = delta_bar[..., 10]
-    delta_car2_h_z = delta_bar[..., 11]
-    delta_goal1_y = delta_bar[..., 12]
-    delta_goal1_z = delta_bar[..., 13]
-    delta_goal1_v_y = delta_bar[..., 14]
-    delta_goal1_v_z = delta_bar[..., 15]
-    delta_goal1_h_y = delta_bar[..., 16]
-    delta_goal1_h_z = delta_bar[..., 17]
-    delta_goal2_y = delta_bar[..., 18]
-    delta_goal2_z = delta_bar[..., 19]
-    delta_goal2_v_y = delta_bar[..., 20]
-    delta_goal2_v_z = delta_bar[..., 21]
-    delta_goal2_h_y = delta_bar[..., 22]
-    delta_goal2_h_z = delta_bar[..., 23]
-    return _stack([
-        car1_h_y*delta_car1_y - car1_h_z*delta_car1_z,
-        car1_h_y*delta_car1_z + car1_h_z*delta_car1_y,
-        car1_h_y*delta_car1_v_y - car1_h_z*delta_car1_v_z,
-        car1_h_y*delta_car1_v_z + car1_h_z*delta_car1_v_y,
-        car1_h_y*delta_car1_h_y - car1_h_z*delta_car1_h_z,
-        car1_h_y*delta_car1_h_z + car1_h_z*delta_car1_h_y,
-        car1_h_y*delta_car2_y - car1_h_z*delta_car2_z,
-        car1_h_y*delta_car2_z + car1_h_z*delta_car2_y,
-        car1_h_y*delta_car2_v_y - car1_h_z*delta_car2_v_z,
-        car1_h_y*delta_car2_v_z + car1_h_z*delta_car2_v_y,
-        car1_h_y*delta_car2_h_y - car1_h_z*delta_car2_h_z,
-        car1_h_y*delta_car2_h_z + car1_h_z*delta_car2_h_y,
-        car1_h_y*delta_goal1_y - car1_h_z*delta_goal1_z,
-        car1_h_y*delta_goal1_z + car1_h_z*delta_goal1_y,
-        car1_h_y*delta_goal1_v_y - car1_h_z*delta_goal1_v_z,
-        car1_h_y*delta_goal1_v_z + car1_h_z*delta_goal1_v_y,
-        car1_h_y*delta_goal1_h_y - car1_h_z*delta_goal1_h_z,
-        car1_h_y*delta_goal1_h_z + car1_h_z*delta_goal1_h_y,
-        car1_h_y*delta_goal2_y - car1_h_z*delta_goal2_z,
-        car1_h_y*delta_goal2_z + car1_h_z*delta_goal2_y,
-        car1_h_y*delta_goal2_v_y - car1_h_z*delta_goal2_v_z,
-        car1_h_y*delta_goal2_v_z + car1_h_z*delta_goal2_v_y,
-        car1_h_y*delta_goal2_h_y - car1_h_z*delta_goal2_h_z,
-        car1_h_y*delta_goal2_h_z + car1_h_z*delta_goal2_h_y,
-    ], state, delta_bar)
+    return _blocked(_reconstruct, (24,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
+    _, _, _, _, car1_h_y, car1_h_z, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
+    delta_car1_y, delta_car1_z, delta_car1_v_y, delta_car1_v_z, delta_car1_h_y, delta_car1_h_z, delta_car2_y, delta_car2_z, delta_car2_v_y, delta_car2_v_z, delta_car2_h_y, delta_car2_h_z, delta_goal1_y, delta_goal1_z, delta_goal1_v_y, delta_goal1_v_z, delta_goal1_h_y, delta_goal1_h_z, delta_goal2_y, delta_goal2_z, delta_goal2_v_y, delta_goal2_v_z, delta_goal2_h_y, delta_goal2_h_z = delta_bar.unbind(-1)
+    out[..., 0] = car1_h_y*delta_car1_y - car1_h_z*delta_car1_z
+    out[..., 1] = car1_h_y*delta_car1_z + car1_h_z*delta_car1_y
+    out[..., 2] = car1_h_y*delta_car1_v_y - car1_h_z*delta_car1_v_z
+    out[..., 3] = car1_h_y*delta_car1_v_z + car1_h_z*delta_car1_v_y
+    out[..., 4] = car1_h_y*delta_car1_h_y - car1_h_z*delta_car1_h_z
+    out[..., 5] = car1_h_y*delta_car1_h_z + car1_h_z*delta_car1_h_y
+    out[..., 6] = car1_h_y*delta_car2_y - car1_h_z*delta_car2_z
+    out[..., 7] = car1_h_y*delta_car2_z + car1_h_z*delta_car2_y
+    out[..., 8] = car1_h_y*delta_car2_v_y - car1_h_z*delta_car2_v_z
+    out[..., 9] = car1_h_y*delta_car2_v_z + car1_h_z*delta_car2_v_y
+    out[..., 10] = car1_h_y*delta_car2_h_y - car1_h_z*delta_car2_h_z
+    out[..., 11] = car1_h_y*delta_car2_h_z + car1_h_z*delta_car2_h_y
+    out[..., 12] = car1_h_y*delta_goal1_y - car1_h_z*delta_goal1_z
+    out[..., 13] = car1_h_y*delta_goal1_z + car1_h_z*delta_goal1_y
+    out[..., 14] = car1_h_y*delta_goal1_v_y - car1_h_z*delta_goal1_v_z
+    out[..., 15] = car1_h_y*delta_goal1_v_z + car1_h_z*delta_goal1_v_y
+    out[..., 16] = car1_h_y*delta_goal1_h_y - car1_h_z*delta_goal1_h_z
+    out[..., 17] = car1_h_y*delta_goal1_h_z + car1_h_z*delta_goal1_h_y
+    out[..., 18] = car1_h_y*delta_goal2_y - car1_h_z*delta_goal2_z
+    out[..., 19] = car1_h_y*delta_goal2_z + car1_h_z*delta_goal2_y
+    out[..., 20] = car1_h_y*delta_goal2_v_y - car1_h_z*delta_goal2_v_z
+    out[..., 21] = car1_h_y*delta_goal2_v_z + car1_h_z*delta_goal2_v_y
+    out[..., 22] = car1_h_y*delta_goal2_h_y - car1_h_z*delta_goal2_h_z
+    out[..., 23] = car1_h_y*delta_goal2_h_z + car1_h_z*delta_goal2_h_y
 
 
 def reduce_delta(state, delta):
@@ -433,55 +335,33 @@ def reduce_delta(state, delta):
 
     state (..., 24), delta (..., 24) -> delta_bar (..., 24)
     """
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    delta_car1_y = delta[..., 0]
-    delta_car1_z = delta[..., 1]
-    delta_car1_v_y = delta[..., 2]
-    delta_car1_v_z = delta[..., 3]
-    delta_car1_h_y = delta[..., 4]
-    delta_car1_h_z = delta[..., 5]
-    delta_car2_y = delta[..., 6]
-    delta_car2_z = delta[..., 7]
-    delta_car2_v_y = delta[..., 8]
-    delta_car2_v_z = delta[..., 9]
-    delta_car2_h_y = delta[..., 10]
-    delta_car2_h_z = delta[..., 11]
-    delta_goal1_y = delta[..., 12]
-    delta_goal1_z = delta[..., 13]
-    delta_goal1_v_y = delta[..., 14]
-    delta_goal1_v_z = delta[..., 15]
-    delta_goal1_h_y = delta[..., 16]
-    delta_goal1_h_z = delta[..., 17]
-    delta_goal2_y = delta[..., 18]
-    delta_goal2_z = delta[..., 19]
-    delta_goal2_v_y = delta[..., 20]
-    delta_goal2_v_z = delta[..., 21]
-    delta_goal2_h_y = delta[..., 22]
-    delta_goal2_h_z = delta[..., 23]
-    return _stack([
-        car1_h_y*delta_car1_y + car1_h_z*delta_car1_z,
-        car1_h_y*delta_car1_z - car1_h_z*delta_car1_y,
-        car1_h_y*delta_car1_v_y + car1_h_z*delta_car1_v_z,
-        car1_h_y*delta_car1_v_z - car1_h_z*delta_car1_v_y,
-        car1_h_y*delta_car1_h_y + car1_h_z*delta_car1_h_z,
-        car1_h_y*delta_car1_h_z - car1_h_z*delta_car1_h_y,
-        car1_h_y*delta_car2_y + car1_h_z*delta_car2_z,
-        car1_h_y*delta_car2_z - car1_h_z*delta_car2_y,
-        car1_h_y*delta_car2_v_y + car1_h_z*delta_car2_v_z,
-        car1_h_y*delta_car2_v_z - car1_h_z*delta_car2_v_y,
-        car1_h_y*delta_car2_h_y + car1_h_z*delta_car2_h_z,
-        car1_h_y*delta_car2_h_z - car1_h_z*delta_car2_h_y,
-        car1_h_y*delta_goal1_y + car1_h_z*delta_goal1_z,
-        car1_h_y*delta_goal1_z - car1_h_z*delta_goal1_y,
-        car1_h_y*delta_goal1_v_y + car1_h_z*delta_goal1_v_z,
-        car1_h_y*delta_goal1_v_z - car1_h_z*delta_goal1_v_y,
-        car1_h_y*delta_goal1_h_y + car1_h_z*delta_goal1_h_z,
-        car1_h_y*delta_goal1_h_z - car1_h_z*delta_goal1_h_y,
-        car1_h_y*delta_goal2_y + car1_h_z*delta_goal2_z,
-        car1_h_y*delta_goal2_z - car1_h_z*delta_goal2_y,
-        car1_h_y*delta_goal2_v_y + car1_h_z*delta_goal2_v_z,
-        car1_h_y*delta_goal2_v_z - car1_h_z*delta_goal2_v_y,
-        car1_h_y*delta_goal2_h_y + car1_h_z*delta_goal2_h_z,
-        car1_h_y*delta_goal2_h_z - car1_h_z*delta_goal2_h_y,
-    ], state, delta)
+    return _blocked(_reduce_delta, (24,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
+    _, _, _, _, car1_h_y, car1_h_z, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
+    delta_car1_y, delta_car1_z, delta_car1_v_y, delta_car1_v_z, delta_car1_h_y, delta_car1_h_z, delta_car2_y, delta_car2_z, delta_car2_v_y, delta_car2_v_z, delta_car2_h_y, delta_car2_h_z, delta_goal1_y, delta_goal1_z, delta_goal1_v_y, delta_goal1_v_z, delta_goal1_h_y, delta_goal1_h_z, delta_goal2_y, delta_goal2_z, delta_goal2_v_y, delta_goal2_v_z, delta_goal2_h_y, delta_goal2_h_z = delta.unbind(-1)
+    out[..., 0] = car1_h_y*delta_car1_y + car1_h_z*delta_car1_z
+    out[..., 1] = car1_h_y*delta_car1_z - car1_h_z*delta_car1_y
+    out[..., 2] = car1_h_y*delta_car1_v_y + car1_h_z*delta_car1_v_z
+    out[..., 3] = car1_h_y*delta_car1_v_z - car1_h_z*delta_car1_v_y
+    out[..., 4] = car1_h_y*delta_car1_h_y + car1_h_z*delta_car1_h_z
+    out[..., 5] = car1_h_y*delta_car1_h_z - car1_h_z*delta_car1_h_y
+    out[..., 6] = car1_h_y*delta_car2_y + car1_h_z*delta_car2_z
+    out[..., 7] = car1_h_y*delta_car2_z - car1_h_z*delta_car2_y
+    out[..., 8] = car1_h_y*delta_car2_v_y + car1_h_z*delta_car2_v_z
+    out[..., 9] = car1_h_y*delta_car2_v_z - car1_h_z*delta_car2_v_y
+    out[..., 10] = car1_h_y*delta_car2_h_y + car1_h_z*delta_car2_h_z
+    out[..., 11] = car1_h_y*delta_car2_h_z - car1_h_z*delta_car2_h_y
+    out[..., 12] = car1_h_y*delta_goal1_y + car1_h_z*delta_goal1_z
+    out[..., 13] = car1_h_y*delta_goal1_z - car1_h_z*delta_goal1_y
+    out[..., 14] = car1_h_y*delta_goal1_v_y + car1_h_z*delta_goal1_v_z
+    out[..., 15] = car1_h_y*delta_goal1_v_z - car1_h_z*delta_goal1_v_y
+    out[..., 16] = car1_h_y*delta_goal1_h_y + car1_h_z*delta_goal1_h_z
+    out[..., 17] = car1_h_y*delta_goal1_h_z - car1_h_z*delta_goal1_h_y
+    out[..., 18] = car1_h_y*delta_goal2_y + car1_h_z*delta_goal2_z
+    out[..., 19] = car1_h_y*delta_goal2_z - car1_h_z*delta_goal2_y
+    out[..., 20] = car1_h_y*delta_goal2_v_y + car1_h_z*delta_goal2_v_z
+    out[..., 21] = car1_h_y*delta_goal2_v_z - car1_h_z*delta_goal2_v_y
+    out[..., 22] = car1_h_y*delta_goal2_h_y + car1_h_z*delta_goal2_h_z
+    out[..., 23] = car1_h_y*delta_goal2_h_z - car1_h_z*delta_goal2_h_y

@@ -36,12 +36,27 @@ PARAM_KINDS = ("real", "real", "angle", "real", "real", "angle", "real", "real",
 REDUCED_NAMES = ("car1_v_y", "car1_v_z", "car2_v_y", "car2_v_z")
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
-    if not args:
-        return numpy.stack(entries, axis=-1)
-    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
-    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Integer inputs give float64 outputs; float32 inputs give float32 outputs. Batches of more
+    than _BLOCK_ROWS rows whose arguments share one batch shape are processed block by block.
+    """
+    batch = numpy.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = numpy.result_type(*args, numpy.float16)  # the inputs' float type, at least float16
+    outs = tuple(numpy.empty(batch + (w,), dtype) for w in widths)
+    rows = int(numpy.prod(batch))
+    if rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.reshape(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -55,6 +70,10 @@ def gamma(state):
 
     state (..., 24) -> group (..., 18)
     """
+    return _blocked(_gamma, (18,), state)[0]
+
+
+def _gamma(state, out):
     car1_y = state[..., 0]
     car1_z = state[..., 1]
     car1_h_y = state[..., 4]
@@ -75,26 +94,24 @@ def gamma(state):
     goal2_v_z = state[..., 21]
     goal2_h_y = state[..., 22]
     goal2_h_z = state[..., 23]
-    return _stack([
-        -car1_h_y*car1_y - car1_h_z*car1_z,
-        -car1_h_y*car1_z + car1_h_z*car1_y,
-        numpy.arctan2(-car1_h_z, car1_h_y),
-        -car2_h_y*car2_y - car2_h_z*car2_z,
-        -car2_h_y*car2_z + car2_h_z*car2_y,
-        numpy.arctan2(-car2_h_z, car2_h_y),
-        -goal1_y,
-        -goal1_z,
-        -goal1_v_y,
-        -goal1_v_z,
-        -goal1_h_y,
-        -goal1_h_z,
-        -goal2_y,
-        -goal2_z,
-        -goal2_v_y,
-        -goal2_v_z,
-        -goal2_h_y,
-        -goal2_h_z,
-    ])
+    out[..., 0] = -car1_h_y*car1_y - car1_h_z*car1_z
+    out[..., 1] = -car1_h_y*car1_z + car1_h_z*car1_y
+    out[..., 2] = numpy.arctan2(-car1_h_z, car1_h_y)
+    out[..., 3] = -car2_h_y*car2_y - car2_h_z*car2_z
+    out[..., 4] = -car2_h_y*car2_z + car2_h_z*car2_y
+    out[..., 5] = numpy.arctan2(-car2_h_z, car2_h_y)
+    out[..., 6] = -goal1_y
+    out[..., 7] = -goal1_z
+    out[..., 8] = -goal1_v_y
+    out[..., 9] = -goal1_v_z
+    out[..., 10] = -goal1_h_y
+    out[..., 11] = -goal1_h_z
+    out[..., 12] = -goal2_y
+    out[..., 13] = -goal2_z
+    out[..., 14] = -goal2_v_y
+    out[..., 15] = -goal2_v_z
+    out[..., 16] = -goal2_h_y
+    out[..., 17] = -goal2_h_z
 
 
 def gamma_inv(state):
@@ -102,6 +119,10 @@ def gamma_inv(state):
 
     state (..., 24) -> group (..., 18)
     """
+    return _blocked(_gamma_inv, (18,), state)[0]
+
+
+def _gamma_inv(state, out):
     car1_y = state[..., 0]
     car1_z = state[..., 1]
     car1_h_y = state[..., 4]
@@ -122,26 +143,24 @@ def gamma_inv(state):
     goal2_v_z = state[..., 21]
     goal2_h_y = state[..., 22]
     goal2_h_z = state[..., 23]
-    return _stack([
-        car1_y,
-        car1_z,
-        numpy.arctan2(car1_h_z, car1_h_y),
-        car2_y,
-        car2_z,
-        numpy.arctan2(car2_h_z, car2_h_y),
-        goal1_y,
-        goal1_z,
-        goal1_v_y,
-        goal1_v_z,
-        goal1_h_y,
-        goal1_h_z,
-        goal2_y,
-        goal2_z,
-        goal2_v_y,
-        goal2_v_z,
-        goal2_h_y,
-        goal2_h_z,
-    ])
+    out[..., 0] = car1_y
+    out[..., 1] = car1_z
+    out[..., 2] = numpy.arctan2(car1_h_z, car1_h_y)
+    out[..., 3] = car2_y
+    out[..., 4] = car2_z
+    out[..., 5] = numpy.arctan2(car2_h_z, car2_h_y)
+    out[..., 6] = goal1_y
+    out[..., 7] = goal1_z
+    out[..., 8] = goal1_v_y
+    out[..., 9] = goal1_v_z
+    out[..., 10] = goal1_h_y
+    out[..., 11] = goal1_h_z
+    out[..., 12] = goal2_y
+    out[..., 13] = goal2_z
+    out[..., 14] = goal2_v_y
+    out[..., 15] = goal2_v_z
+    out[..., 16] = goal2_h_y
+    out[..., 17] = goal2_h_z
 
 
 def rho(state):
@@ -149,6 +168,10 @@ def rho(state):
 
     state (..., 24) -> reduced (..., 4)
     """
+    return _blocked(_rho, (4,), state)[0]
+
+
+def _rho(state, out):
     car1_v_y = state[..., 2]
     car1_v_z = state[..., 3]
     car1_h_y = state[..., 4]
@@ -157,12 +180,10 @@ def rho(state):
     car2_v_z = state[..., 9]
     car2_h_y = state[..., 10]
     car2_h_z = state[..., 11]
-    return _stack([
-        car1_h_y*car1_v_y + car1_h_z*car1_v_z,
-        car1_h_y*car1_v_z - car1_h_z*car1_v_y,
-        car2_h_y*car2_v_y + car2_h_z*car2_v_z,
-        car2_h_y*car2_v_z - car2_h_z*car2_v_y,
-    ])
+    out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
+    out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
+    out[..., 2] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
+    out[..., 3] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
 
 
 def phi(group, state):
@@ -170,6 +191,10 @@ def phi(group, state):
 
     group (..., 18), state (..., 24) -> state (..., 24); batch shapes broadcast
     """
+    return _blocked(_phi, (24,), group, state)[0]
+
+
+def _phi(group, state, out):
     car1_ty = group[..., 0]
     car1_tz = group[..., 1]
     car1_theta = group[..., 2]
@@ -216,32 +241,30 @@ def phi(group, state):
     _t1 = numpy.sin(car1_theta)
     _t2 = numpy.cos(car2_theta)
     _t3 = numpy.sin(car2_theta)
-    return _stack([
-        _t0*car1_y - _t1*car1_z + car1_ty,
-        _t0*car1_z + _t1*car1_y + car1_tz,
-        _t0*car1_v_y - _t1*car1_v_z,
-        _t0*car1_v_z + _t1*car1_v_y,
-        _t0*car1_h_y - _t1*car1_h_z,
-        _t0*car1_h_z + _t1*car1_h_y,
-        _t2*car2_y - _t3*car2_z + car2_ty,
-        _t2*car2_z + _t3*car2_y + car2_tz,
-        _t2*car2_v_y - _t3*car2_v_z,
-        _t2*car2_v_z + _t3*car2_v_y,
-        _t2*car2_h_y - _t3*car2_h_z,
-        _t2*car2_h_z + _t3*car2_h_y,
-        goal1_d1 + goal1_y,
-        goal1_d2 + goal1_z,
-        goal1_d3 + goal1_v_y,
-        goal1_d4 + goal1_v_z,
-        goal1_d5 + goal1_h_y,
-        goal1_d6 + goal1_h_z,
-        goal2_d1 + goal2_y,
-        goal2_d2 + goal2_z,
-        goal2_d3 + goal2_v_y,
-        goal2_d4 + goal2_v_z,
-        goal2_d5 + goal2_h_y,
-        goal2_d6 + goal2_h_z,
-    ], group, state)
+    out[..., 0] = _t0*car1_y - _t1*car1_z + car1_ty
+    out[..., 1] = _t0*car1_z + _t1*car1_y + car1_tz
+    out[..., 2] = _t0*car1_v_y - _t1*car1_v_z
+    out[..., 3] = _t0*car1_v_z + _t1*car1_v_y
+    out[..., 4] = _t0*car1_h_y - _t1*car1_h_z
+    out[..., 5] = _t0*car1_h_z + _t1*car1_h_y
+    out[..., 6] = _t2*car2_y - _t3*car2_z + car2_ty
+    out[..., 7] = _t2*car2_z + _t3*car2_y + car2_tz
+    out[..., 8] = _t2*car2_v_y - _t3*car2_v_z
+    out[..., 9] = _t2*car2_v_z + _t3*car2_v_y
+    out[..., 10] = _t2*car2_h_y - _t3*car2_h_z
+    out[..., 11] = _t2*car2_h_z + _t3*car2_h_y
+    out[..., 12] = goal1_d1 + goal1_y
+    out[..., 13] = goal1_d2 + goal1_z
+    out[..., 14] = goal1_d3 + goal1_v_y
+    out[..., 15] = goal1_d4 + goal1_v_z
+    out[..., 16] = goal1_d5 + goal1_h_y
+    out[..., 17] = goal1_d6 + goal1_h_z
+    out[..., 18] = goal2_d1 + goal2_y
+    out[..., 19] = goal2_d2 + goal2_z
+    out[..., 20] = goal2_d3 + goal2_v_y
+    out[..., 21] = goal2_d4 + goal2_v_z
+    out[..., 22] = goal2_d5 + goal2_h_y
+    out[..., 23] = goal2_d6 + goal2_h_z
 
 
 def phi_inv(group, state):
@@ -249,6 +272,10 @@ def phi_inv(group, state):
 
     group (..., 18), state (..., 24) -> state (..., 24); batch shapes broadcast
     """
+    return _blocked(_phi_inv, (24,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
     car1_ty = group[..., 0]
     car1_tz = group[..., 1]
     car1_theta = group[..., 2]
@@ -295,32 +322,30 @@ def phi_inv(group, state):
     _t1 = numpy.sin(car1_theta)
     _t2 = numpy.cos(car2_theta)
     _t3 = numpy.sin(car2_theta)
-    return _stack([
-        -_t0*car1_ty + _t0*car1_y - _t1*car1_tz + _t1*car1_z,
-        -_t0*car1_tz + _t0*car1_z + _t1*car1_ty - _t1*car1_y,
-        _t0*car1_v_y + _t1*car1_v_z,
-        _t0*car1_v_z - _t1*car1_v_y,
-        _t0*car1_h_y + _t1*car1_h_z,
-        _t0*car1_h_z - _t1*car1_h_y,
-        -_t2*car2_ty + _t2*car2_y - _t3*car2_tz + _t3*car2_z,
-        -_t2*car2_tz + _t2*car2_z + _t3*car2_ty - _t3*car2_y,
-        _t2*car2_v_y + _t3*car2_v_z,
-        _t2*car2_v_z - _t3*car2_v_y,
-        _t2*car2_h_y + _t3*car2_h_z,
-        _t2*car2_h_z - _t3*car2_h_y,
-        -goal1_d1 + goal1_y,
-        -goal1_d2 + goal1_z,
-        -goal1_d3 + goal1_v_y,
-        -goal1_d4 + goal1_v_z,
-        -goal1_d5 + goal1_h_y,
-        -goal1_d6 + goal1_h_z,
-        -goal2_d1 + goal2_y,
-        -goal2_d2 + goal2_z,
-        -goal2_d3 + goal2_v_y,
-        -goal2_d4 + goal2_v_z,
-        -goal2_d5 + goal2_h_y,
-        -goal2_d6 + goal2_h_z,
-    ], group, state)
+    out[..., 0] = -_t0*car1_ty + _t0*car1_y - _t1*car1_tz + _t1*car1_z
+    out[..., 1] = -_t0*car1_tz + _t0*car1_z + _t1*car1_ty - _t1*car1_y
+    out[..., 2] = _t0*car1_v_y + _t1*car1_v_z
+    out[..., 3] = _t0*car1_v_z - _t1*car1_v_y
+    out[..., 4] = _t0*car1_h_y + _t1*car1_h_z
+    out[..., 5] = _t0*car1_h_z - _t1*car1_h_y
+    out[..., 6] = -_t2*car2_ty + _t2*car2_y - _t3*car2_tz + _t3*car2_z
+    out[..., 7] = -_t2*car2_tz + _t2*car2_z + _t3*car2_ty - _t3*car2_y
+    out[..., 8] = _t2*car2_v_y + _t3*car2_v_z
+    out[..., 9] = _t2*car2_v_z - _t3*car2_v_y
+    out[..., 10] = _t2*car2_h_y + _t3*car2_h_z
+    out[..., 11] = _t2*car2_h_z - _t3*car2_h_y
+    out[..., 12] = -goal1_d1 + goal1_y
+    out[..., 13] = -goal1_d2 + goal1_z
+    out[..., 14] = -goal1_d3 + goal1_v_y
+    out[..., 15] = -goal1_d4 + goal1_v_z
+    out[..., 16] = -goal1_d5 + goal1_h_y
+    out[..., 17] = -goal1_d6 + goal1_h_z
+    out[..., 18] = -goal2_d1 + goal2_y
+    out[..., 19] = -goal2_d2 + goal2_z
+    out[..., 20] = -goal2_d3 + goal2_v_y
+    out[..., 21] = -goal2_d4 + goal2_v_z
+    out[..., 22] = -goal2_d5 + goal2_h_y
+    out[..., 23] = -goal2_d6 + goal2_h_z
 
 
 def psi(group, control):
@@ -336,6 +361,10 @@ def compose(group1, group2):
 
     group1 (..., 18), group2 (..., 18) -> group (..., 18)
     """
+    return _blocked(_compose, (18,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
     car1_ty_1 = group1[..., 0]
     car1_tz_1 = group1[..., 1]
     car1_theta_1 = group1[..., 2]
@@ -376,26 +405,24 @@ def compose(group1, group2):
     _t1 = numpy.sin(car1_theta_1)
     _t2 = numpy.cos(car2_theta_1)
     _t3 = numpy.sin(car2_theta_1)
-    return _stack([
-        _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1,
-        _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1,
-        car1_theta_1 + car1_theta_2,
-        _t2*car2_ty_2 - _t3*car2_tz_2 + car2_ty_1,
-        _t2*car2_tz_2 + _t3*car2_ty_2 + car2_tz_1,
-        car2_theta_1 + car2_theta_2,
-        goal1_d1_1 + goal1_d1_2,
-        goal1_d2_1 + goal1_d2_2,
-        goal1_d3_1 + goal1_d3_2,
-        goal1_d4_1 + goal1_d4_2,
-        goal1_d5_1 + goal1_d5_2,
-        goal1_d6_1 + goal1_d6_2,
-        goal2_d1_1 + goal2_d1_2,
-        goal2_d2_1 + goal2_d2_2,
-        goal2_d3_1 + goal2_d3_2,
-        goal2_d4_1 + goal2_d4_2,
-        goal2_d5_1 + goal2_d5_2,
-        goal2_d6_1 + goal2_d6_2,
-    ], group1, group2)
+    out[..., 0] = _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1
+    out[..., 1] = _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1
+    out[..., 2] = car1_theta_1 + car1_theta_2
+    out[..., 3] = _t2*car2_ty_2 - _t3*car2_tz_2 + car2_ty_1
+    out[..., 4] = _t2*car2_tz_2 + _t3*car2_ty_2 + car2_tz_1
+    out[..., 5] = car2_theta_1 + car2_theta_2
+    out[..., 6] = goal1_d1_1 + goal1_d1_2
+    out[..., 7] = goal1_d2_1 + goal1_d2_2
+    out[..., 8] = goal1_d3_1 + goal1_d3_2
+    out[..., 9] = goal1_d4_1 + goal1_d4_2
+    out[..., 10] = goal1_d5_1 + goal1_d5_2
+    out[..., 11] = goal1_d6_1 + goal1_d6_2
+    out[..., 12] = goal2_d1_1 + goal2_d1_2
+    out[..., 13] = goal2_d2_1 + goal2_d2_2
+    out[..., 14] = goal2_d3_1 + goal2_d3_2
+    out[..., 15] = goal2_d4_1 + goal2_d4_2
+    out[..., 16] = goal2_d5_1 + goal2_d5_2
+    out[..., 17] = goal2_d6_1 + goal2_d6_2
 
 
 def inverse(group):
@@ -403,6 +430,10 @@ def inverse(group):
 
     group (..., 18) -> group (..., 18)
     """
+    return _blocked(_inverse, (18,), group)[0]
+
+
+def _inverse(group, out):
     car1_ty = group[..., 0]
     car1_tz = group[..., 1]
     car1_theta = group[..., 2]
@@ -425,26 +456,24 @@ def inverse(group):
     _t1 = numpy.sin(car1_theta)
     _t2 = numpy.cos(car2_theta)
     _t3 = numpy.sin(car2_theta)
-    return _stack([
-        -_t0*car1_ty - _t1*car1_tz,
-        -_t0*car1_tz + _t1*car1_ty,
-        -car1_theta,
-        -_t2*car2_ty - _t3*car2_tz,
-        -_t2*car2_tz + _t3*car2_ty,
-        -car2_theta,
-        -goal1_d1,
-        -goal1_d2,
-        -goal1_d3,
-        -goal1_d4,
-        -goal1_d5,
-        -goal1_d6,
-        -goal2_d1,
-        -goal2_d2,
-        -goal2_d3,
-        -goal2_d4,
-        -goal2_d5,
-        -goal2_d6,
-    ])
+    out[..., 0] = -_t0*car1_ty - _t1*car1_tz
+    out[..., 1] = -_t0*car1_tz + _t1*car1_ty
+    out[..., 2] = -car1_theta
+    out[..., 3] = -_t2*car2_ty - _t3*car2_tz
+    out[..., 4] = -_t2*car2_tz + _t3*car2_ty
+    out[..., 5] = -car2_theta
+    out[..., 6] = -goal1_d1
+    out[..., 7] = -goal1_d2
+    out[..., 8] = -goal1_d3
+    out[..., 9] = -goal1_d4
+    out[..., 10] = -goal1_d5
+    out[..., 11] = -goal1_d6
+    out[..., 12] = -goal2_d1
+    out[..., 13] = -goal2_d2
+    out[..., 14] = -goal2_d3
+    out[..., 15] = -goal2_d4
+    out[..., 16] = -goal2_d5
+    out[..., 17] = -goal2_d6
 
 
 def canonicalize(state, control):
@@ -452,6 +481,11 @@ def canonicalize(state, control):
 
     state (..., 24), control (..., 4) -> (reduced (..., 4), control (..., 4))
     """
+    outs = _blocked(_canonicalize, (4,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
     car1_v_y = state[..., 2]
     car1_v_z = state[..., 3]
     car1_h_y = state[..., 4]
@@ -460,15 +494,10 @@ def canonicalize(state, control):
     car2_v_z = state[..., 9]
     car2_h_y = state[..., 10]
     car2_h_z = state[..., 11]
-    return (
-        _stack([
-            car1_h_y*car1_v_y + car1_h_z*car1_v_z,
-            car1_h_y*car1_v_z - car1_h_z*car1_v_y,
-            car2_h_y*car2_v_y + car2_h_z*car2_v_z,
-            car2_h_y*car2_v_z - car2_h_z*car2_v_y,
-        ], state, control),
-        _broadcast(control, state),
-    )
+    out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
+    out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
+    out[..., 2] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
+    out[..., 3] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
 
 
 def reconstruct(state, delta_bar):
@@ -476,6 +505,10 @@ def reconstruct(state, delta_bar):
 
     state (..., 24), delta_bar (..., 24) -> delta (..., 24)
     """
+    return _blocked(_reconstruct, (24,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
     car1_h_y = state[..., 4]
     car1_h_z = state[..., 5]
     car2_h_y = state[..., 10]
@@ -504,32 +537,30 @@ def reconstruct(state, delta_bar):
     delta_goal2_v_z = delta_bar[..., 21]
     delta_goal2_h_y = delta_bar[..., 22]
     delta_goal2_h_z = delta_bar[..., 23]
-    return _stack([
-        car1_h_y*delta_car1_y - car1_h_z*delta_car1_z,
-        car1_h_y*delta_car1_z + car1_h_z*delta_car1_y,
-        car1_h_y*delta_car1_v_y - car1_h_z*delta_car1_v_z,
-        car1_h_y*delta_car1_v_z + car1_h_z*delta_car1_v_y,
-        car1_h_y*delta_car1_h_y - car1_h_z*delta_car1_h_z,
-        car1_h_y*delta_car1_h_z + car1_h_z*delta_car1_h_y,
-        car2_h_y*delta_car2_y - car2_h_z*delta_car2_z,
-        car2_h_y*delta_car2_z + car2_h_z*delta_car2_y,
-        car2_h_y*delta_car2_v_y - car2_h_z*delta_car2_v_z,
-        car2_h_y*delta_car2_v_z + car2_h_z*delta_car2_v_y,
-        car2_h_y*delta_car2_h_y - car2_h_z*delta_car2_h_z,
-        car2_h_y*delta_car2_h_z + car2_h_z*delta_car2_h_y,
-        delta_goal1_y,
-        delta_goal1_z,
-        delta_goal1_v_y,
-        delta_goal1_v_z,
-        delta_goal1_h_y,
-        delta_goal1_h_z,
-        delta_goal2_y,
-        delta_goal2_z,
-        delta_goal2_v_y,
-        delta_goal2_v_z,
-        delta_goal2_h_y,
-        delta_goal2_h_z,
-    ], state, delta_bar)
+    out[..., 0] = car1_h_y*delta_car1_y - car1_h_z*delta_car1_z
+    out[..., 1] = car1_h_y*delta_car1_z + car1_h_z*delta_car1_y
+    out[..., 2] = car1_h_y*delta_car1_v_y - car1_h_z*delta_car1_v_z
+    out[..., 3] = car1_h_y*delta_car1_v_z + car1_h_z*delta_car1_v_y
+    out[..., 4] = car1_h_y*delta_car1_h_y - car1_h_z*delta_car1_h_z
+    out[..., 5] = car1_h_y*delta_car1_h_z + car1_h_z*delta_car1_h_y
+    out[..., 6] = car2_h_y*delta_car2_y - car2_h_z*delta_car2_z
+    out[..., 7] = car2_h_y*delta_car2_z + car2_h_z*delta_car2_y
+    out[..., 8] = car2_h_y*delta_car2_v_y - car2_h_z*delta_car2_v_z
+    out[..., 9] = car2_h_y*delta_car2_v_z + car2_h_z*delta_car2_v_y
+    out[..., 10] = car2_h_y*delta_car2_h_y - car2_h_z*delta_car2_h_z
+    out[..., 11] = car2_h_y*delta_car2_h_z + car2_h_z*delta_car2_h_y
+    out[..., 12] = delta_goal1_y
+    out[..., 13] = delta_goal1_z
+    out[..., 14] = delta_goal1_v_y
+    out[..., 15] = delta_goal1_v_z
+    out[..., 16] = delta_goal1_h_y
+    out[..., 17] = delta_goal1_h_z
+    out[..., 18] = delta_goal2_y
+    out[..., 19] = delta_goal2_z
+    out[..., 20] = delta_goal2_v_y
+    out[..., 21] = delta_goal2_v_z
+    out[..., 22] = delta_goal2_h_y
+    out[..., 23] = delta_goal2_h_z
 
 
 def reduce_delta(state, delta):
@@ -537,6 +568,10 @@ def reduce_delta(state, delta):
 
     state (..., 24), delta (..., 24) -> delta_bar (..., 24)
     """
+    return _blocked(_reduce_delta, (24,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
     car1_h_y = state[..., 4]
     car1_h_z = state[..., 5]
     car2_h_y = state[..., 10]
@@ -565,29 +600,27 @@ def reduce_delta(state, delta):
     delta_goal2_v_z = delta[..., 21]
     delta_goal2_h_y = delta[..., 22]
     delta_goal2_h_z = delta[..., 23]
-    return _stack([
-        car1_h_y*delta_car1_y + car1_h_z*delta_car1_z,
-        car1_h_y*delta_car1_z - car1_h_z*delta_car1_y,
-        car1_h_y*delta_car1_v_y + car1_h_z*delta_car1_v_z,
-        car1_h_y*delta_car1_v_z - car1_h_z*delta_car1_v_y,
-        car1_h_y*delta_car1_h_y + car1_h_z*delta_car1_h_z,
-        car1_h_y*delta_car1_h_z - car1_h_z*delta_car1_h_y,
-        car2_h_y*delta_car2_y + car2_h_z*delta_car2_z,
-        car2_h_y*delta_car2_z - car2_h_z*delta_car2_y,
-        car2_h_y*delta_car2_v_y + car2_h_z*delta_car2_v_z,
-        car2_h_y*delta_car2_v_z - car2_h_z*delta_car2_v_y,
-        car2_h_y*delta_car2_h_y + car2_h_z*delta_car2_h_z,
-        car2_h_y*delta_car2_h_z - car2_h_z*delta_car2_h_y,
-        delta_goal1_y,
-        delta_goal1_z,
-        delta_goal1_v_y,
-        delta_goal1_v_z,
-        delta_goal1_h_y,
-        delta_goal1_h_z,
-        delta_goal2_y,
-        delta_goal2_z,
-        delta_goal2_v_y,
-        delta_goal2_v_z,
-        delta_goal2_h_y,
-        delta_goal2_h_z,
-    ], state, delta)
+    out[..., 0] = car1_h_y*delta_car1_y + car1_h_z*delta_car1_z
+    out[..., 1] = car1_h_y*delta_car1_z - car1_h_z*delta_car1_y
+    out[..., 2] = car1_h_y*delta_car1_v_y + car1_h_z*delta_car1_v_z
+    out[..., 3] = car1_h_y*delta_car1_v_z - car1_h_z*delta_car1_v_y
+    out[..., 4] = car1_h_y*delta_car1_h_y + car1_h_z*delta_car1_h_z
+    out[..., 5] = car1_h_y*delta_car1_h_z - car1_h_z*delta_car1_h_y
+    out[..., 6] = car2_h_y*delta_car2_y + car2_h_z*delta_car2_z
+    out[..., 7] = car2_h_y*delta_car2_z - car2_h_z*delta_car2_y
+    out[..., 8] = car2_h_y*delta_car2_v_y + car2_h_z*delta_car2_v_z
+    out[..., 9] = car2_h_y*delta_car2_v_z - car2_h_z*delta_car2_v_y
+    out[..., 10] = car2_h_y*delta_car2_h_y + car2_h_z*delta_car2_h_z
+    out[..., 11] = car2_h_y*delta_car2_h_z - car2_h_z*delta_car2_h_y
+    out[..., 12] = delta_goal1_y
+    out[..., 13] = delta_goal1_z
+    out[..., 14] = delta_goal1_v_y
+    out[..., 15] = delta_goal1_v_z
+    out[..., 16] = delta_goal1_h_y
+    out[..., 17] = delta_goal1_h_z
+    out[..., 18] = delta_goal2_y
+    out[..., 19] = delta_goal2_z
+    out[..., 20] = delta_goal2_v_y
+    out[..., 21] = delta_goal2_v_z
+    out[..., 22] = delta_goal2_h_y
+    out[..., 23] = delta_goal2_h_z

@@ -36,15 +36,33 @@ PARAM_KINDS = ("real", "real", "angle", "real", "real", "angle", "real", "real",
 REDUCED_NAMES = ("car1_v_y", "car1_v_z", "car2_v_y", "car2_v_z")
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
 
-    Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Outputs take the promoted floating dtype and the device of the inputs, and gradients flow
+    through the column assignments. Large batches whose arguments share one batch shape and
+    need no gradient are processed block by block.
     """
-    if not args:
-        return torch.stack(entries, dim=-1)
-    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
-    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+    batch = torch.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = args[0].dtype
+    for a in args[1:]:
+        dtype = torch.promote_types(dtype, a.dtype)
+    if not dtype.is_floating_point:
+        dtype = torch.get_default_dtype()
+    outs = tuple(torch.empty(batch + (w,), dtype=dtype, device=args[0].device) for w in widths)
+    rows = batch.numel()
+    if (rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args)
+            or (torch.is_grad_enabled() and any(a.requires_grad for a in args))):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.view(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -58,46 +76,29 @@ def gamma(state):
 
     state (..., 24) -> group (..., 18)
     """
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_y = state[..., 6]
-    car2_z = state[..., 7]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    goal1_y = state[..., 12]
-    goal1_z = state[..., 13]
-    goal1_v_y = state[..., 14]
-    goal1_v_z = state[..., 15]
-    goal1_h_y = state[..., 16]
-    goal1_h_z = state[..., 17]
-    goal2_y = state[..., 18]
-    goal2_z = state[..., 19]
-    goal2_v_y = state[..., 20]
-    goal2_v_z = state[..., 21]
-    goal2_h_y = state[..., 22]
-    goal2_h_z = state[..., 23]
-    return _stack([
-        -car1_h_y*car1_y - car1_h_z*car1_z,
-        -car1_h_y*car1_z + car1_h_z*car1_y,
-        torch.atan2(-car1_h_z, car1_h_y),
-        -car2_h_y*car2_y - car2_h_z*car2_z,
-        -car2_h_y*car2_z + car2_h_z*car2_y,
-        torch.atan2(-car2_h_z, car2_h_y),
-        -goal1_y,
-        -goal1_z,
-        -goal1_v_y,
-        -goal1_v_z,
-        -goal1_h_y,
-        -goal1_h_z,
-        -goal2_y,
-        -goal2_z,
-        -goal2_v_y,
-        -goal2_v_z,
-        -goal2_h_y,
-        -goal2_h_z,
-    ])
+    return _blocked(_gamma, (18,), state)[0]
+
+
+def _gamma(state, out):
+    car1_y, car1_z, _, _, car1_h_y, car1_h_z, car2_y, car2_z, _, _, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
+    out[..., 0] = -car1_h_y*car1_y - car1_h_z*car1_z
+    out[..., 1] = -car1_h_y*car1_z + car1_h_z*car1_y
+    out[..., 2] = torch.atan2(-car1_h_z, car1_h_y)
+    out[..., 3] = -car2_h_y*car2_y - car2_h_z*car2_z
+    out[..., 4] = -car2_h_y*car2_z + car2_h_z*car2_y
+    out[..., 5] = torch.atan2(-car2_h_z, car2_h_y)
+    out[..., 6] = -goal1_y
+    out[..., 7] = -goal1_z
+    out[..., 8] = -goal1_v_y
+    out[..., 9] = -goal1_v_z
+    out[..., 10] = -goal1_h_y
+    out[..., 11] = -goal1_h_z
+    out[..., 12] = -goal2_y
+    out[..., 13] = -goal2_z
+    out[..., 14] = -goal2_v_y
+    out[..., 15] = -goal2_v_z
+    out[..., 16] = -goal2_h_y
+    out[..., 17] = -goal2_h_z
 
 
 def gamma_inv(state):
@@ -105,46 +106,29 @@ def gamma_inv(state):
 
     state (..., 24) -> group (..., 18)
     """
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_y = state[..., 6]
-    car2_z = state[..., 7]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    goal1_y = state[..., 12]
-    goal1_z = state[..., 13]
-    goal1_v_y = state[..., 14]
-    goal1_v_z = state[..., 15]
-    goal1_h_y = state[..., 16]
-    goal1_h_z = state[..., 17]
-    goal2_y = state[..., 18]
-    goal2_z = state[..., 19]
-    goal2_v_y = state[..., 20]
-    goal2_v_z = state[..., 21]
-    goal2_h_y = state[..., 22]
-    goal2_h_z = state[..., 23]
-    return _stack([
-        car1_y,
-        car1_z,
-        torch.atan2(car1_h_z, car1_h_y),
-        car2_y,
-        car2_z,
-        torch.atan2(car2_h_z, car2_h_y),
-        goal1_y,
-        goal1_z,
-        goal1_v_y,
-        goal1_v_z,
-        goal1_h_y,
-        goal1_h_z,
-        goal2_y,
-        goal2_z,
-        goal2_v_y,
-        goal2_v_z,
-        goal2_h_y,
-        goal2_h_z,
-    ])
+    return _blocked(_gamma_inv, (18,), state)[0]
+
+
+def _gamma_inv(state, out):
+    car1_y, car1_z, _, _, car1_h_y, car1_h_z, car2_y, car2_z, _, _, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
+    out[..., 0] = car1_y
+    out[..., 1] = car1_z
+    out[..., 2] = torch.atan2(car1_h_z, car1_h_y)
+    out[..., 3] = car2_y
+    out[..., 4] = car2_z
+    out[..., 5] = torch.atan2(car2_h_z, car2_h_y)
+    out[..., 6] = goal1_y
+    out[..., 7] = goal1_z
+    out[..., 8] = goal1_v_y
+    out[..., 9] = goal1_v_z
+    out[..., 10] = goal1_h_y
+    out[..., 11] = goal1_h_z
+    out[..., 12] = goal2_y
+    out[..., 13] = goal2_z
+    out[..., 14] = goal2_v_y
+    out[..., 15] = goal2_v_z
+    out[..., 16] = goal2_h_y
+    out[..., 17] = goal2_h_z
 
 
 def rho(state):
@@ -152,20 +136,15 @@ def rho(state):
 
     state (..., 24) -> reduced (..., 4)
     """
-    car1_v_y = state[..., 2]
-    car1_v_z = state[..., 3]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_v_y = state[..., 8]
-    car2_v_z = state[..., 9]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    return _stack([
-        car1_h_y*car1_v_y + car1_h_z*car1_v_z,
-        car1_h_y*car1_v_z - car1_h_z*car1_v_y,
-        car2_h_y*car2_v_y + car2_h_z*car2_v_z,
-        car2_h_y*car2_v_z - car2_h_z*car2_v_y,
-    ])
+    return _blocked(_rho, (4,), state)[0]
+
+
+def _rho(state, out):
+    _, _, car1_v_y, car1_v_z, car1_h_y, car1_h_z, _, _, car2_v_y, car2_v_z, car2_h_y, car2_h_z, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
+    out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
+    out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
+    out[..., 2] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
+    out[..., 3] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
 
 
 def phi(group, state):
@@ -173,78 +152,40 @@ def phi(group, state):
 
     group (..., 18), state (..., 24) -> state (..., 24); batch shapes broadcast
     """
-    car1_ty = group[..., 0]
-    car1_tz = group[..., 1]
-    car1_theta = group[..., 2]
-    car2_ty = group[..., 3]
-    car2_tz = group[..., 4]
-    car2_theta = group[..., 5]
-    goal1_d1 = group[..., 6]
-    goal1_d2 = group[..., 7]
-    goal1_d3 = group[..., 8]
-    goal1_d4 = group[..., 9]
-    goal1_d5 = group[..., 10]
-    goal1_d6 = group[..., 11]
-    goal2_d1 = group[..., 12]
-    goal2_d2 = group[..., 13]
-    goal2_d3 = group[..., 14]
-    goal2_d4 = group[..., 15]
-    goal2_d5 = group[..., 16]
-    goal2_d6 = group[..., 17]
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_v_y = state[..., 2]
-    car1_v_z = state[..., 3]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_y = state[..., 6]
-    car2_z = state[..., 7]
-    car2_v_y = state[..., 8]
-    car2_v_z = state[..., 9]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    goal1_y = state[..., 12]
-    goal1_z = state[..., 13]
-    goal1_v_y = state[..., 14]
-    goal1_v_z = state[..., 15]
-    goal1_h_y = state[..., 16]
-    goal1_h_z = state[..., 17]
-    goal2_y = state[..., 18]
-    goal2_z = state[..., 19]
-    goal2_v_y = state[..., 20]
-    goal2_v_z = state[..., 21]
-    goal2_h_y = state[..., 22]
-    goal2_h_z = state[..., 23]
+    return _blocked(_phi, (24,), group, state)[0]
+
+
+def _phi(group, state, out):
+    car1_ty, car1_tz, car1_theta, car2_ty, car2_tz, car2_theta, goal1_d1, goal1_d2, goal1_d3, goal1_d4, goal1_d5, goal1_d6, goal2_d1, goal2_d2, goal2_d3, goal2_d4, goal2_d5, goal2_d6 = group.unbind(-1)
+    car1_y, car1_z, car1_v_y, car1_v_z, car1_h_y, car1_h_z, car2_y, car2_z, car2_v_y, car2_v_z, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
     _t0 = torch.cos(car1_theta)
     _t1 = torch.sin(car1_theta)
     _t2 = torch.cos(car2_theta)
     _t3 = torch.sin(car2_theta)
-    return _stack([
-        _t0*car1_y - _t1*car1_z + car1_ty,
-        _t0*car1_z + _t1*car1_y + car1_tz,
-        _t0*car1_v_y - _t1*car1_v_z,
-        _t0*car1_v_z + _t1*car1_v_y,
-        _t0*car1_h_y - _t1*car1_h_z,
-        _t0*car1_h_z + _t1*car1_h_y,
-        _t2*car2_y - _t3*car2_z + car2_ty,
-        _t2*car2_z + _t3*car2_y + car2_tz,
-        _t2*car2_v_y - _t3*car2_v_z,
-        _t2*car2_v_z + _t3*car2_v_y,
-        _t2*car2_h_y - _t3*car2_h_z,
-        _t2*car2_h_z + _t3*car2_h_y,
-        goal1_d1 + goal1_y,
-        goal1_d2 + goal1_z,
-        goal1_d3 + goal1_v_y,
-        goal1_d4 + goal1_v_z,
-        goal1_d5 + goal1_h_y,
-        goal1_d6 + goal1_h_z,
-        goal2_d1 + goal2_y,
-        goal2_d2 + goal2_z,
-        goal2_d3 + goal2_v_y,
-        goal2_d4 + goal2_v_z,
-        goal2_d5 + goal2_h_y,
-        goal2_d6 + goal2_h_z,
-    ], group, state)
+    out[..., 0] = _t0*car1_y - _t1*car1_z + car1_ty
+    out[..., 1] = _t0*car1_z + _t1*car1_y + car1_tz
+    out[..., 2] = _t0*car1_v_y - _t1*car1_v_z
+    out[..., 3] = _t0*car1_v_z + _t1*car1_v_y
+    out[..., 4] = _t0*car1_h_y - _t1*car1_h_z
+    out[..., 5] = _t0*car1_h_z + _t1*car1_h_y
+    out[..., 6] = _t2*car2_y - _t3*car2_z + car2_ty
+    out[..., 7] = _t2*car2_z + _t3*car2_y + car2_tz
+    out[..., 8] = _t2*car2_v_y - _t3*car2_v_z
+    out[..., 9] = _t2*car2_v_z + _t3*car2_v_y
+    out[..., 10] = _t2*car2_h_y - _t3*car2_h_z
+    out[..., 11] = _t2*car2_h_z + _t3*car2_h_y
+    out[..., 12] = goal1_d1 + goal1_y
+    out[..., 13] = goal1_d2 + goal1_z
+    out[..., 14] = goal1_d3 + goal1_v_y
+    out[..., 15] = goal1_d4 + goal1_v_z
+    out[..., 16] = goal1_d5 + goal1_h_y
+    out[..., 17] = goal1_d6 + goal1_h_z
+    out[..., 18] = goal2_d1 + goal2_y
+    out[..., 19] = goal2_d2 + goal2_z
+    out[..., 20] = goal2_d3 + goal2_v_y
+    out[..., 21] = goal2_d4 + goal2_v_z
+    out[..., 22] = goal2_d5 + goal2_h_y
+    out[..., 23] = goal2_d6 + goal2_h_z
 
 
 def phi_inv(group, state):
@@ -252,78 +193,40 @@ def phi_inv(group, state):
 
     group (..., 18), state (..., 24) -> state (..., 24); batch shapes broadcast
     """
-    car1_ty = group[..., 0]
-    car1_tz = group[..., 1]
-    car1_theta = group[..., 2]
-    car2_ty = group[..., 3]
-    car2_tz = group[..., 4]
-    car2_theta = group[..., 5]
-    goal1_d1 = group[..., 6]
-    goal1_d2 = group[..., 7]
-    goal1_d3 = group[..., 8]
-    goal1_d4 = group[..., 9]
-    goal1_d5 = group[..., 10]
-    goal1_d6 = group[..., 11]
-    goal2_d1 = group[..., 12]
-    goal2_d2 = group[..., 13]
-    goal2_d3 = group[..., 14]
-    goal2_d4 = group[..., 15]
-    goal2_d5 = group[..., 16]
-    goal2_d6 = group[..., 17]
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_v_y = state[..., 2]
-    car1_v_z = state[..., 3]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_y = state[..., 6]
-    car2_z = state[..., 7]
-    car2_v_y = state[..., 8]
-    car2_v_z = state[..., 9]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    goal1_y = state[..., 12]
-    goal1_z = state[..., 13]
-    goal1_v_y = state[..., 14]
-    goal1_v_z = state[..., 15]
-    goal1_h_y = state[..., 16]
-    goal1_h_z = state[..., 17]
-    goal2_y = state[..., 18]
-    goal2_z = state[..., 19]
-    goal2_v_y = state[..., 20]
-    goal2_v_z = state[..., 21]
-    goal2_h_y = state[..., 22]
-    goal2_h_z = state[..., 23]
+    return _blocked(_phi_inv, (24,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
+    car1_ty, car1_tz, car1_theta, car2_ty, car2_tz, car2_theta, goal1_d1, goal1_d2, goal1_d3, goal1_d4, goal1_d5, goal1_d6, goal2_d1, goal2_d2, goal2_d3, goal2_d4, goal2_d5, goal2_d6 = group.unbind(-1)
+    car1_y, car1_z, car1_v_y, car1_v_z, car1_h_y, car1_h_z, car2_y, car2_z, car2_v_y, car2_v_z, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
     _t0 = torch.cos(car1_theta)
     _t1 = torch.sin(car1_theta)
     _t2 = torch.cos(car2_theta)
     _t3 = torch.sin(car2_theta)
-    return _stack([
-        -_t0*car1_ty + _t0*car1_y - _t1*car1_tz + _t1*car1_z,
-        -_t0*car1_tz + _t0*car1_z + _t1*car1_ty - _t1*car1_y,
-        _t0*car1_v_y + _t1*car1_v_z,
-        _t0*car1_v_z - _t1*car1_v_y,
-        _t0*car1_h_y + _t1*car1_h_z,
-        _t0*car1_h_z - _t1*car1_h_y,
-        -_t2*car2_ty + _t2*car2_y - _t3*car2_tz + _t3*car2_z,
-        -_t2*car2_tz + _t2*car2_z + _t3*car2_ty - _t3*car2_y,
-        _t2*car2_v_y + _t3*car2_v_z,
-        _t2*car2_v_z - _t3*car2_v_y,
-        _t2*car2_h_y + _t3*car2_h_z,
-        _t2*car2_h_z - _t3*car2_h_y,
-        -goal1_d1 + goal1_y,
-        -goal1_d2 + goal1_z,
-        -goal1_d3 + goal1_v_y,
-        -goal1_d4 + goal1_v_z,
-        -goal1_d5 + goal1_h_y,
-        -goal1_d6 + goal1_h_z,
-        -goal2_d1 + goal2_y,
-        -goal2_d2 + goal2_z,
-        -goal2_d3 + goal2_v_y,
-        -goal2_d4 + goal2_v_z,
-        -goal2_d5 + goal2_h_y,
-        -goal2_d6 + goal2_h_z,
-    ], group, state)
+    out[..., 0] = -_t0*car1_ty + _t0*car1_y - _t1*car1_tz + _t1*car1_z
+    out[..., 1] = -_t0*car1_tz + _t0*car1_z + _t1*car1_ty - _t1*car1_y
+    out[..., 2] = _t0*car1_v_y + _t1*car1_v_z
+    out[..., 3] = _t0*car1_v_z - _t1*car1_v_y
+    out[..., 4] = _t0*car1_h_y + _t1*car1_h_z
+    out[..., 5] = _t0*car1_h_z - _t1*car1_h_y
+    out[..., 6] = -_t2*car2_ty + _t2*car2_y - _t3*car2_tz + _t3*car2_z
+    out[..., 7] = -_t2*car2_tz + _t2*car2_z + _t3*car2_ty - _t3*car2_y
+    out[..., 8] = _t2*car2_v_y + _t3*car2_v_z
+    out[..., 9] = _t2*car2_v_z - _t3*car2_v_y
+    out[..., 10] = _t2*car2_h_y + _t3*car2_h_z
+    out[..., 11] = _t2*car2_h_z - _t3*car2_h_y
+    out[..., 12] = -goal1_d1 + goal1_y
+    out[..., 13] = -goal1_d2 + goal1_z
+    out[..., 14] = -goal1_d3 + goal1_v_y
+    out[..., 15] = -goal1_d4 + goal1_v_z
+    out[..., 16] = -goal1_d5 + goal1_h_y
+    out[..., 17] = -goal1_d6 + goal1_h_z
+    out[..., 18] = -goal2_d1 + goal2_y
+    out[..., 19] = -goal2_d2 + goal2_z
+    out[..., 20] = -goal2_d3 + goal2_v_y
+    out[..., 21] = -goal2_d4 + goal2_v_z
+    out[..., 22] = -goal2_d5 + goal2_h_y
+    out[..., 23] = -goal2_d6 + goal2_h_z
 
 
 def psi(group, control):
@@ -339,66 +242,34 @@ def compose(group1, group2):
 
     group1 (..., 18), group2 (..., 18) -> group (..., 18)
     """
-    car1_ty_1 = group1[..., 0]
-    car1_tz_1 = group1[..., 1]
-    car1_theta_1 = group1[..., 2]
-    car2_ty_1 = group1[..., 3]
-    car2_tz_1 = group1[..., 4]
-    car2_theta_1 = group1[..., 5]
-    goal1_d1_1 = group1[..., 6]
-    goal1_d2_1 = group1[..., 7]
-    goal1_d3_1 = group1[..., 8]
-    goal1_d4_1 = group1[..., 9]
-    goal1_d5_1 = group1[..., 10]
-    goal1_d6_1 = group1[..., 11]
-    goal2_d1_1 = group1[..., 12]
-    goal2_d2_1 = group1[..., 13]
-    goal2_d3_1 = group1[..., 14]
-    goal2_d4_1 = group1[..., 15]
-    goal2_d5_1 = group1[..., 16]
-    goal2_d6_1 = group1[..., 17]
-    car1_ty_2 = group2[..., 0]
-    car1_tz_2 = group2[..., 1]
-    car1_theta_2 = group2[..., 2]
-    car2_ty_2 = group2[..., 3]
-    car2_tz_2 = group2[..., 4]
-    car2_theta_2 = group2[..., 5]
-    goal1_d1_2 = group2[..., 6]
-    goal1_d2_2 = group2[..., 7]
-    goal1_d3_2 = group2[..., 8]
-    goal1_d4_2 = group2[..., 9]
-    goal1_d5_2 = group2[..., 10]
-    goal1_d6_2 = group2[..., 11]
-    goal2_d1_2 = group2[..., 12]
-    goal2_d2_2 = group2[..., 13]
-    goal2_d3_2 = group2[..., 14]
-    goal2_d4_2 = group2[..., 15]
-    goal2_d5_2 = group2[..., 16]
-    goal2_d6_2 = group2[..., 17]
+    return _blocked(_compose, (18,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
+    car1_ty_1, car1_tz_1, car1_theta_1, car2_ty_1, car2_tz_1, car2_theta_1, goal1_d1_1, goal1_d2_1, goal1_d3_1, goal1_d4_1, goal1_d5_1, goal1_d6_1, goal2_d1_1, goal2_d2_1, goal2_d3_1, goal2_d4_1, goal2_d5_1, goal2_d6_1 = group1.unbind(-1)
+    car1_ty_2, car1_tz_2, car1_theta_2, car2_ty_2, car2_tz_2, car2_theta_2, goal1_d1_2, goal1_d2_2, goal1_d3_2, goal1_d4_2, goal1_d5_2, goal1_d6_2, goal2_d1_2, goal2_d2_2, goal2_d3_2, goal2_d4_2, goal2_d5_2, goal2_d6_2 = group2.unbind(-1)
     _t0 = torch.cos(car1_theta_1)
     _t1 = torch.sin(car1_theta_1)
     _t2 = torch.cos(car2_theta_1)
     _t3 = torch.sin(car2_theta_1)
-    return _stack([
-        _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1,
-        _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1,
-        car1_theta_1 + car1_theta_2,
-        _t2*car2_ty_2 - _t3*car2_tz_2 + car2_ty_1,
-        _t2*car2_tz_2 + _t3*car2_ty_2 + car2_tz_1,
-        car2_theta_1 + car2_theta_2,
-        goal1_d1_1 + goal1_d1_2,
-        goal1_d2_1 + goal1_d2_2,
-        goal1_d3_1 + goal1_d3_2,
-        goal1_d4_1 + goal1_d4_2,
-        goal1_d5_1 + goal1_d5_2,
-        goal1_d6_1 + goal1_d6_2,
-        goal2_d1_1 + goal2_d1_2,
-        goal2_d2_1 + goal2_d2_2,
-        goal2_d3_1 + goal2_d3_2,
-        goal2_d4_1 + goal2_d4_2,
-        goal2_d5_1 + goal2_d5_2,
-        goal2_d6_1 + goal2_d6_2,
-    ], group1, group2)
+    out[..., 0] = _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1
+    out[..., 1] = _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1
+    out[..., 2] = car1_theta_1 + car1_theta_2
+    out[..., 3] = _t2*car2_ty_2 - _t3*car2_tz_2 + car2_ty_1
+    out[..., 4] = _t2*car2_tz_2 + _t3*car2_ty_2 + car2_tz_1
+    out[..., 5] = car2_theta_1 + car2_theta_2
+    out[..., 6] = goal1_d1_1 + goal1_d1_2
+    out[..., 7] = goal1_d2_1 + goal1_d2_2
+    out[..., 8] = goal1_d3_1 + goal1_d3_2
+    out[..., 9] = goal1_d4_1 + goal1_d4_2
+    out[..., 10] = goal1_d5_1 + goal1_d5_2
+    out[..., 11] = goal1_d6_1 + goal1_d6_2
+    out[..., 12] = goal2_d1_1 + goal2_d1_2
+    out[..., 13] = goal2_d2_1 + goal2_d2_2
+    out[..., 14] = goal2_d3_1 + goal2_d3_2
+    out[..., 15] = goal2_d4_1 + goal2_d4_2
+    out[..., 16] = goal2_d5_1 + goal2_d5_2
+    out[..., 17] = goal2_d6_1 + goal2_d6_2
 
 
 def inverse(group):
@@ -406,48 +277,33 @@ def inverse(group):
 
     group (..., 18) -> group (..., 18)
     """
-    car1_ty = group[..., 0]
-    car1_tz = group[..., 1]
-    car1_theta = group[..., 2]
-    car2_ty = group[..., 3]
-    car2_tz = group[..., 4]
-    car2_theta = group[..., 5]
-    goal1_d1 = group[..., 6]
-    goal1_d2 = group[..., 7]
-    goal1_d3 = group[..., 8]
-    goal1_d4 = group[..., 9]
-    goal1_d5 = group[..., 10]
-    goal1_d6 = group[..., 11]
-    goal2_d1 = group[..., 12]
-    goal2_d2 = group[..., 13]
-    goal2_d3 = group[..., 14]
-    goal2_d4 = group[..., 15]
-    goal2_d5 = group[..., 16]
-    goal2_d6 = group[..., 17]
+    return _blocked(_inverse, (18,), group)[0]
+
+
+def _inverse(group, out):
+    car1_ty, car1_tz, car1_theta, car2_ty, car2_tz, car2_theta, goal1_d1, goal1_d2, goal1_d3, goal1_d4, goal1_d5, goal1_d6, goal2_d1, goal2_d2, goal2_d3, goal2_d4, goal2_d5, goal2_d6 = group.unbind(-1)
     _t0 = torch.cos(car1_theta)
     _t1 = torch.sin(car1_theta)
     _t2 = torch.cos(car2_theta)
     _t3 = torch.sin(car2_theta)
-    return _stack([
-        -_t0*car1_ty - _t1*car1_tz,
-        -_t0*car1_tz + _t1*car1_ty,
-        -car1_theta,
-        -_t2*car2_ty - _t3*car2_tz,
-        -_t2*car2_tz + _t3*car2_ty,
-        -car2_theta,
-        -goal1_d1,
-        -goal1_d2,
-        -goal1_d3,
-        -goal1_d4,
-        -goal1_d5,
-        -goal1_d6,
-        -goal2_d1,
-        -goal2_d2,
-        -goal2_d3,
-        -goal2_d4,
-        -goal2_d5,
-        -goal2_d6,
-    ])
+    out[..., 0] = -_t0*car1_ty - _t1*car1_tz
+    out[..., 1] = -_t0*car1_tz + _t1*car1_ty
+    out[..., 2] = -car1_theta
+    out[..., 3] = -_t2*car2_ty - _t3*car2_tz
+    out[..., 4] = -_t2*car2_tz + _t3*car2_ty
+    out[..., 5] = -car2_theta
+    out[..., 6] = -goal1_d1
+    out[..., 7] = -goal1_d2
+    out[..., 8] = -goal1_d3
+    out[..., 9] = -goal1_d4
+    out[..., 10] = -goal1_d5
+    out[..., 11] = -goal1_d6
+    out[..., 12] = -goal2_d1
+    out[..., 13] = -goal2_d2
+    out[..., 14] = -goal2_d3
+    out[..., 15] = -goal2_d4
+    out[..., 16] = -goal2_d5
+    out[..., 17] = -goal2_d6
 
 
 def canonicalize(state, control):
@@ -455,23 +311,16 @@ def canonicalize(state, control):
 
     state (..., 24), control (..., 4) -> (reduced (..., 4), control (..., 4))
     """
-    car1_v_y = state[..., 2]
-    car1_v_z = state[..., 3]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_v_y = state[..., 8]
-    car2_v_z = state[..., 9]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    return (
-        _stack([
-            car1_h_y*car1_v_y + car1_h_z*car1_v_z,
-            car1_h_y*car1_v_z - car1_h_z*car1_v_y,
-            car2_h_y*car2_v_y + car2_h_z*car2_v_z,
-            car2_h_y*car2_v_z - car2_h_z*car2_v_y,
-        ], state, control),
-        _broadcast(control, state),
-    )
+    outs = _blocked(_canonicalize, (4,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
+    _, _, car1_v_y, car1_v_z, car1_h_y, car1_h_z, _, _, car2_v_y, car2_v_z, car2_h_y, car2_h_z, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
+    out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
+    out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
+    out[..., 2] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
+    out[..., 3] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
 
 
 def reconstruct(state, delta_bar):
@@ -479,60 +328,36 @@ def reconstruct(state, delta_bar):
 
     state (..., 24), delta_bar (..., 24) -> delta (..., 24)
     """
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    delta_car1_y = delta_bar[..., 0]
-    delta_car1_z = delta_bar[..., 1]
-    delta_car1_v_y = delta_bar[..., 2]
-    delta_car1_v_z = delta_bar[..., 3]
-    delta_car1_h_y = delta_bar[..., 4]
-    delta_car1_h_z = delta_bar[..., 5]
-    delta_car2_y = delta_bar[..., 6]
-    delta_car2_z = delta_bar[..., 7]
-    delta_car2_v_y = delta_bar[..., 8]
-    delta_car2_v_z = delta_bar[..., 9]
-    delta_car2_h_y = delta_bar[..., 10]
-    delta_car2_h_z = delta_bar[..., 11]
-    delta_goal1_y = delta_bar[..., 12]
-    delta_goal1_z = delta_bar[..., 13]
-    delta_goal1_v_y = delta_bar[..., 14]
-    delta_goal1_v_z = delta_bar[..., 15]
-    delta_goal1_h_y = delta_bar[..., 16]
-    delta_goal1_h_z = delta_bar[..., 17]
-    delta_goal2_y = delta_bar[..., 18]
-    delta_goal2_z = delta_bar[..., 19]
-    delta_goal2_v_y = delta_bar[..., 20]
-    delta_goal2_v_z = delta_bar[..., 21]
-    delta_goal2_h_y = delta_bar[..., 22]
-    delta_goal2_h_z = delta_bar[..., 23]
-    return _stack([
-        car1_h_y*delta_car1_y - car1_h_z*delta_car1_z,
-        car1_h_y*delta_car1_z + car1_h_z*delta_car1_y,
-        car1_h_y*delta_car1_v_y - car1_h_z*delta_car1_v_z,
-        car1_h_y*delta_car1_v_z + car1_h_z*delta_car1_v_y,
-        car1_h_y*delta_car1_h_y - car1_h_z*delta_car1_h_z,
-        car1_h_y*delta_car1_h_z + car1_h_z*delta_car1_h_y,
-        car2_h_y*delta_car2_y - car2_h_z*delta_car2_z,
-        car2_h_y*delta_car2_z + car2_h_z*delta_car2_y,
-        car2_h_y*delta_car2_v_y - car2_h_z*delta_car2_v_z,
-        car2_h_y*delta_car2_v_z + car2_h_z*delta_car2_v_y,
-        car2_h_y*delta_car2_h_y - car2_h_z*delta_car2_h_z,
-        car2_h_y*delta_car2_h_z + car2_h_z*delta_car2_h_y,
-        delta_goal1_y,
-        delta_goal1_z,
-        delta_goal1_v_y,
-        delta_goal1_v_z,
-        delta_goal1_h_y,
-        delta_goal1_h_z,
-        delta_goal2_y,
-        delta_goal2_z,
-        delta_goal2_v_y,
-        delta_goal2_v_z,
-        delta_goal2_h_y,
-        delta_goal2_h_z,
-    ], state, delta_bar)
+    return _blocked(_reconstruct, (24,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
+    _, _, _, _, car1_h_y, car1_h_z, _, _, _, _, car2_h_y, car2_h_z, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
+    delta_car1_y, delta_car1_z, delta_car1_v_y, delta_car1_v_z, delta_car1_h_y, delta_car1_h_z, delta_car2_y, delta_car2_z, delta_car2_v_y, delta_car2_v_z, delta_car2_h_y, delta_car2_h_z, delta_goal1_y, delta_goal1_z, delta_goal1_v_y, delta_goal1_v_z, delta_goal1_h_y, delta_goal1_h_z, delta_goal2_y, delta_goal2_z, delta_goal2_v_y, delta_goal2_v_z, delta_goal2_h_y, delta_goal2_h_z = delta_bar.unbind(-1)
+    out[..., 0] = car1_h_y*delta_car1_y - car1_h_z*delta_car1_z
+    out[..., 1] = car1_h_y*delta_car1_z + car1_h_z*delta_car1_y
+    out[..., 2] = car1_h_y*delta_car1_v_y - car1_h_z*delta_car1_v_z
+    out[..., 3] = car1_h_y*delta_car1_v_z + car1_h_z*delta_car1_v_y
+    out[..., 4] = car1_h_y*delta_car1_h_y - car1_h_z*delta_car1_h_z
+    out[..., 5] = car1_h_y*delta_car1_h_z + car1_h_z*delta_car1_h_y
+    out[..., 6] = car2_h_y*delta_car2_y - car2_h_z*delta_car2_z
+    out[..., 7] = car2_h_y*delta_car2_z + car2_h_z*delta_car2_y
+    out[..., 8] = car2_h_y*delta_car2_v_y - car2_h_z*delta_car2_v_z
+    out[..., 9] = car2_h_y*delta_car2_v_z + car2_h_z*delta_car2_v_y
+    out[..., 10] = car2_h_y*delta_car2_h_y - car2_h_z*delta_car2_h_z
+    out[..., 11] = car2_h_y*delta_car2_h_z + car2_h_z*delta_car2_h_y
+    out[..., 12] = delta_goal1_y
+    out[..., 13] = delta_goal1_z
+    out[..., 14] = delta_goal1_v_y
+    out[..., 15] = delta_goal1_v_z
+    out[..., 16] = delta_goal1_h_y
+    out[..., 17] = delta_goal1_h_z
+    out[..., 18] = delta_goal2_y
+    out[..., 19] = delta_goal2_z
+    out[..., 20] = delta_goal2_v_y
+    out[..., 21] = delta_goal2_v_z
+    out[..., 22] = delta_goal2_h_y
+    out[..., 23] = delta_goal2_h_z
 
 
 def reduce_delta(state, delta):
@@ -540,57 +365,33 @@ def reduce_delta(state, delta):
 
     state (..., 24), delta (..., 24) -> delta_bar (..., 24)
     """
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    delta_car1_y = delta[..., 0]
-    delta_car1_z = delta[..., 1]
-    delta_car1_v_y = delta[..., 2]
-    delta_car1_v_z = delta[..., 3]
-    delta_car1_h_y = delta[..., 4]
-    delta_car1_h_z = delta[..., 5]
-    delta_car2_y = delta[..., 6]
-    delta_car2_z = delta[..., 7]
-    delta_car2_v_y = delta[..., 8]
-    delta_car2_v_z = delta[..., 9]
-    delta_car2_h_y = delta[..., 10]
-    delta_car2_h_z = delta[..., 11]
-    delta_goal1_y = delta[..., 12]
-    delta_goal1_z = delta[..., 13]
-    delta_goal1_v_y = delta[..., 14]
-    delta_goal1_v_z = delta[..., 15]
-    delta_goal1_h_y = delta[..., 16]
-    delta_goal1_h_z = delta[..., 17]
-    delta_goal2_y = delta[..., 18]
-    delta_goal2_z = delta[..., 19]
-    delta_goal2_v_y = delta[..., 20]
-    delta_goal2_v_z = delta[..., 21]
-    delta_goal2_h_y = delta[..., 22]
-    delta_goal2_h_z = delta[..., 23]
-    return _stack([
-        car1_h_y*delta_car1_y + car1_h_z*delta_car1_z,
-        car1_h_y*delta_car1_z - car1_h_z*delta_car1_y,
-        car1_h_y*delta_car1_v_y + car1_h_z*delta_car1_v_z,
-        car1_h_y*delta_car1_v_z - car1_h_z*delta_car1_v_y,
-        car1_h_y*delta_car1_h_y + car1_h_z*delta_car1_h_z,
-        car1_h_y*delta_car1_h_z - car1_h_z*delta_car1_h_y,
-        car2_h_y*delta_car2_y + car2_h_z*delta_car2_z,
-        car2_h_y*delta_car2_z - car2_h_z*delta_car2_y,
-        car2_h_y*delta_car2_v_y + car2_h_z*delta_car2_v_z,
-        car2_h_y*delta_car2_v_z - car2_h_z*delta_car2_v_y,
-        car2_h_y*delta_car2_h_y + car2_h_z*delta_car2_h_z,
-        car2_h_y*delta_car2_h_z - car2_h_z*delta_car2_h_y,
-        delta_goal1_y,
-        delta_goal1_z,
-        delta_goal1_v_y,
-        delta_goal1_v_z,
-        delta_goal1_h_y,
-        delta_goal1_h_z,
-        delta_goal2_y,
-        delta_goal2_z,
-        delta_goal2_v_y,
-        delta_goal2_v_z,
-        delta_goal2_h_y,
-        delta_goal2_h_z,
-    ], state, delta)
+    return _blocked(_reduce_delta, (24,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
+    _, _, _, _, car1_h_y, car1_h_z, _, _, _, _, car2_h_y, car2_h_z, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
+    delta_car1_y, delta_car1_z, delta_car1_v_y, delta_car1_v_z, delta_car1_h_y, delta_car1_h_z, delta_car2_y, delta_car2_z, delta_car2_v_y, delta_car2_v_z, delta_car2_h_y, delta_car2_h_z, delta_goal1_y, delta_goal1_z, delta_goal1_v_y, delta_goal1_v_z, delta_goal1_h_y, delta_goal1_h_z, delta_goal2_y, delta_goal2_z, delta_goal2_v_y, delta_goal2_v_z, delta_goal2_h_y, delta_goal2_h_z = delta.unbind(-1)
+    out[..., 0] = car1_h_y*delta_car1_y + car1_h_z*delta_car1_z
+    out[..., 1] = car1_h_y*delta_car1_z - car1_h_z*delta_car1_y
+    out[..., 2] = car1_h_y*delta_car1_v_y + car1_h_z*delta_car1_v_z
+    out[..., 3] = car1_h_y*delta_car1_v_z - car1_h_z*delta_car1_v_y
+    out[..., 4] = car1_h_y*delta_car1_h_y + car1_h_z*delta_car1_h_z
+    out[..., 5] = car1_h_y*delta_car1_h_z - car1_h_z*delta_car1_h_y
+    out[..., 6] = car2_h_y*delta_car2_y + car2_h_z*delta_car2_z
+    out[..., 7] = car2_h_y*delta_car2_z - car2_h_z*delta_car2_y
+    out[..., 8] = car2_h_y*delta_car2_v_y + car2_h_z*delta_car2_v_z
+    out[..., 9] = car2_h_y*delta_car2_v_z - car2_h_z*delta_car2_v_y
+    out[..., 10] = car2_h_y*delta_car2_h_y + car2_h_z*delta_car2_h_z
+    out[..., 11] = car2_h_y*delta_car2_h_z - car2_h_z*delta_car2_h_y
+    out[..., 12] = delta_goal1_y
+    out[..., 13] = delta_goal1_z
+    out[..., 14] = delta_goal1_v_y
+    out[..., 15] = delta_goal1_v_z
+    out[..., 16] = delta_goal1_h_y
+    out[..., 17] = delta_goal1_h_z
+    out[..., 18] = delta_goal2_y
+    out[..., 19] = delta_goal2_z
+    out[..., 20] = delta_goal2_v_y
+    out[..., 21] = delta_goal2_v_z
+    out[..., 22] = delta_goal2_h_y
+    out[..., 23] = delta_goal2_h_z

@@ -37,12 +37,27 @@ PARAM_KINDS = ("real", "real")
 REDUCED_NAMES = ("theta", "vx", "vz", "omega")
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
-    if not args:
-        return numpy.stack(entries, axis=-1)
-    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
-    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Integer inputs give float64 outputs; float32 inputs give float32 outputs. Batches of more
+    than _BLOCK_ROWS rows whose arguments share one batch shape are processed block by block.
+    """
+    batch = numpy.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = numpy.result_type(*args, numpy.float16)  # the inputs' float type, at least float16
+    outs = tuple(numpy.empty(batch + (w,), dtype) for w in widths)
+    rows = int(numpy.prod(batch))
+    if rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.reshape(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -56,12 +71,14 @@ def gamma(state):
 
     state (..., 6) -> group (..., 2)
     """
+    return _blocked(_gamma, (2,), state)[0]
+
+
+def _gamma(state, out):
     x = state[..., 0]
     z = state[..., 1]
-    return _stack([
-        -x,
-        -z,
-    ])
+    out[..., 0] = -x
+    out[..., 1] = -z
 
 
 def gamma_inv(state):
@@ -69,12 +86,14 @@ def gamma_inv(state):
 
     state (..., 6) -> group (..., 2)
     """
+    return _blocked(_gamma_inv, (2,), state)[0]
+
+
+def _gamma_inv(state, out):
     x = state[..., 0]
     z = state[..., 1]
-    return _stack([
-        x,
-        z,
-    ])
+    out[..., 0] = x
+    out[..., 1] = z
 
 
 def rho(state):
@@ -82,16 +101,18 @@ def rho(state):
 
     state (..., 6) -> reduced (..., 4)
     """
+    return _blocked(_rho, (4,), state)[0]
+
+
+def _rho(state, out):
     theta = state[..., 2]
     vx = state[..., 3]
     vz = state[..., 4]
     omega = state[..., 5]
-    return _stack([
-        theta,
-        vx,
-        vz,
-        omega,
-    ])
+    out[..., 0] = theta
+    out[..., 1] = vx
+    out[..., 2] = vz
+    out[..., 3] = omega
 
 
 def phi(group, state):
@@ -99,6 +120,10 @@ def phi(group, state):
 
     group (..., 2), state (..., 6) -> state (..., 6); batch shapes broadcast
     """
+    return _blocked(_phi, (6,), group, state)[0]
+
+
+def _phi(group, state, out):
     tx = group[..., 0]
     tz = group[..., 1]
     x = state[..., 0]
@@ -107,14 +132,12 @@ def phi(group, state):
     vx = state[..., 3]
     vz = state[..., 4]
     omega = state[..., 5]
-    return _stack([
-        tx + x,
-        tz + z,
-        theta,
-        vx,
-        vz,
-        omega,
-    ], group, state)
+    out[..., 0] = tx + x
+    out[..., 1] = tz + z
+    out[..., 2] = theta
+    out[..., 3] = vx
+    out[..., 4] = vz
+    out[..., 5] = omega
 
 
 def phi_inv(group, state):
@@ -122,6 +145,10 @@ def phi_inv(group, state):
 
     group (..., 2), state (..., 6) -> state (..., 6); batch shapes broadcast
     """
+    return _blocked(_phi_inv, (6,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
     tx = group[..., 0]
     tz = group[..., 1]
     x = state[..., 0]
@@ -130,14 +157,12 @@ def phi_inv(group, state):
     vx = state[..., 3]
     vz = state[..., 4]
     omega = state[..., 5]
-    return _stack([
-        -tx + x,
-        -tz + z,
-        theta,
-        vx,
-        vz,
-        omega,
-    ], group, state)
+    out[..., 0] = -tx + x
+    out[..., 1] = -tz + z
+    out[..., 2] = theta
+    out[..., 3] = vx
+    out[..., 4] = vz
+    out[..., 5] = omega
 
 
 def psi(group, control):
@@ -153,14 +178,16 @@ def compose(group1, group2):
 
     group1 (..., 2), group2 (..., 2) -> group (..., 2)
     """
+    return _blocked(_compose, (2,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
     tx_1 = group1[..., 0]
     tz_1 = group1[..., 1]
     tx_2 = group2[..., 0]
     tz_2 = group2[..., 1]
-    return _stack([
-        tx_1 + tx_2,
-        tz_1 + tz_2,
-    ], group1, group2)
+    out[..., 0] = tx_1 + tx_2
+    out[..., 1] = tz_1 + tz_2
 
 
 def inverse(group):
@@ -168,12 +195,14 @@ def inverse(group):
 
     group (..., 2) -> group (..., 2)
     """
+    return _blocked(_inverse, (2,), group)[0]
+
+
+def _inverse(group, out):
     tx = group[..., 0]
     tz = group[..., 1]
-    return _stack([
-        -tx,
-        -tz,
-    ])
+    out[..., 0] = -tx
+    out[..., 1] = -tz
 
 
 def canonicalize(state, control):
@@ -181,19 +210,19 @@ def canonicalize(state, control):
 
     state (..., 6), control (..., 2) -> (reduced (..., 4), control (..., 2))
     """
+    outs = _blocked(_canonicalize, (4,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
     theta = state[..., 2]
     vx = state[..., 3]
     vz = state[..., 4]
     omega = state[..., 5]
-    return (
-        _stack([
-            theta,
-            vx,
-            vz,
-            omega,
-        ], state, control),
-        _broadcast(control, state),
-    )
+    out[..., 0] = theta
+    out[..., 1] = vx
+    out[..., 2] = vz
+    out[..., 3] = omega
 
 
 def reconstruct(state, delta_bar):
@@ -201,20 +230,22 @@ def reconstruct(state, delta_bar):
 
     state (..., 6), delta_bar (..., 6) -> delta (..., 6)
     """
+    return _blocked(_reconstruct, (6,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
     delta_x = delta_bar[..., 0]
     delta_z = delta_bar[..., 1]
     delta_theta = delta_bar[..., 2]
     delta_vx = delta_bar[..., 3]
     delta_vz = delta_bar[..., 4]
     delta_omega = delta_bar[..., 5]
-    return _stack([
-        delta_x,
-        delta_z,
-        delta_theta,
-        delta_vx,
-        delta_vz,
-        delta_omega,
-    ], state, delta_bar)
+    out[..., 0] = delta_x
+    out[..., 1] = delta_z
+    out[..., 2] = delta_theta
+    out[..., 3] = delta_vx
+    out[..., 4] = delta_vz
+    out[..., 5] = delta_omega
 
 
 def reduce_delta(state, delta):
@@ -222,17 +253,19 @@ def reduce_delta(state, delta):
 
     state (..., 6), delta (..., 6) -> delta_bar (..., 6)
     """
+    return _blocked(_reduce_delta, (6,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
     delta_x = delta[..., 0]
     delta_z = delta[..., 1]
     delta_theta = delta[..., 2]
     delta_vx = delta[..., 3]
     delta_vz = delta[..., 4]
     delta_omega = delta[..., 5]
-    return _stack([
-        delta_x,
-        delta_z,
-        delta_theta,
-        delta_vx,
-        delta_vz,
-        delta_omega,
-    ], state, delta)
+    out[..., 0] = delta_x
+    out[..., 1] = delta_z
+    out[..., 2] = delta_theta
+    out[..., 3] = delta_vx
+    out[..., 4] = delta_vz
+    out[..., 5] = delta_omega

@@ -37,15 +37,33 @@ PARAM_KINDS = ("real", "real")
 REDUCED_NAMES = ("theta", "vx", "vz", "omega")
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
 
-    Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Outputs take the promoted floating dtype and the device of the inputs, and gradients flow
+    through the column assignments. Large batches whose arguments share one batch shape and
+    need no gradient are processed block by block.
     """
-    if not args:
-        return torch.stack(entries, dim=-1)
-    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
-    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+    batch = torch.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = args[0].dtype
+    for a in args[1:]:
+        dtype = torch.promote_types(dtype, a.dtype)
+    if not dtype.is_floating_point:
+        dtype = torch.get_default_dtype()
+    outs = tuple(torch.empty(batch + (w,), dtype=dtype, device=args[0].device) for w in widths)
+    rows = batch.numel()
+    if (rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args)
+            or (torch.is_grad_enabled() and any(a.requires_grad for a in args))):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.view(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -59,12 +77,13 @@ def gamma(state):
 
     state (..., 6) -> group (..., 2)
     """
-    x = state[..., 0]
-    z = state[..., 1]
-    return _stack([
-        -x,
-        -z,
-    ])
+    return _blocked(_gamma, (2,), state)[0]
+
+
+def _gamma(state, out):
+    x, z, _, _, _, _ = state.unbind(-1)
+    out[..., 0] = -x
+    out[..., 1] = -z
 
 
 def gamma_inv(state):
@@ -72,12 +91,13 @@ def gamma_inv(state):
 
     state (..., 6) -> group (..., 2)
     """
-    x = state[..., 0]
-    z = state[..., 1]
-    return _stack([
-        x,
-        z,
-    ])
+    return _blocked(_gamma_inv, (2,), state)[0]
+
+
+def _gamma_inv(state, out):
+    x, z, _, _, _, _ = state.unbind(-1)
+    out[..., 0] = x
+    out[..., 1] = z
 
 
 def rho(state):
@@ -85,16 +105,15 @@ def rho(state):
 
     state (..., 6) -> reduced (..., 4)
     """
-    theta = state[..., 2]
-    vx = state[..., 3]
-    vz = state[..., 4]
-    omega = state[..., 5]
-    return _stack([
-        theta,
-        vx,
-        vz,
-        omega,
-    ])
+    return _blocked(_rho, (4,), state)[0]
+
+
+def _rho(state, out):
+    _, _, theta, vx, vz, omega = state.unbind(-1)
+    out[..., 0] = theta
+    out[..., 1] = vx
+    out[..., 2] = vz
+    out[..., 3] = omega
 
 
 def phi(group, state):
@@ -102,22 +121,18 @@ def phi(group, state):
 
     group (..., 2), state (..., 6) -> state (..., 6); batch shapes broadcast
     """
-    tx = group[..., 0]
-    tz = group[..., 1]
-    x = state[..., 0]
-    z = state[..., 1]
-    theta = state[..., 2]
-    vx = state[..., 3]
-    vz = state[..., 4]
-    omega = state[..., 5]
-    return _stack([
-        tx + x,
-        tz + z,
-        theta,
-        vx,
-        vz,
-        omega,
-    ], group, state)
+    return _blocked(_phi, (6,), group, state)[0]
+
+
+def _phi(group, state, out):
+    tx, tz = group.unbind(-1)
+    x, z, theta, vx, vz, omega = state.unbind(-1)
+    out[..., 0] = tx + x
+    out[..., 1] = tz + z
+    out[..., 2] = theta
+    out[..., 3] = vx
+    out[..., 4] = vz
+    out[..., 5] = omega
 
 
 def phi_inv(group, state):
@@ -125,22 +140,18 @@ def phi_inv(group, state):
 
     group (..., 2), state (..., 6) -> state (..., 6); batch shapes broadcast
     """
-    tx = group[..., 0]
-    tz = group[..., 1]
-    x = state[..., 0]
-    z = state[..., 1]
-    theta = state[..., 2]
-    vx = state[..., 3]
-    vz = state[..., 4]
-    omega = state[..., 5]
-    return _stack([
-        -tx + x,
-        -tz + z,
-        theta,
-        vx,
-        vz,
-        omega,
-    ], group, state)
+    return _blocked(_phi_inv, (6,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
+    tx, tz = group.unbind(-1)
+    x, z, theta, vx, vz, omega = state.unbind(-1)
+    out[..., 0] = -tx + x
+    out[..., 1] = -tz + z
+    out[..., 2] = theta
+    out[..., 3] = vx
+    out[..., 4] = vz
+    out[..., 5] = omega
 
 
 def psi(group, control):
@@ -156,14 +167,14 @@ def compose(group1, group2):
 
     group1 (..., 2), group2 (..., 2) -> group (..., 2)
     """
-    tx_1 = group1[..., 0]
-    tz_1 = group1[..., 1]
-    tx_2 = group2[..., 0]
-    tz_2 = group2[..., 1]
-    return _stack([
-        tx_1 + tx_2,
-        tz_1 + tz_2,
-    ], group1, group2)
+    return _blocked(_compose, (2,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
+    tx_1, tz_1 = group1.unbind(-1)
+    tx_2, tz_2 = group2.unbind(-1)
+    out[..., 0] = tx_1 + tx_2
+    out[..., 1] = tz_1 + tz_2
 
 
 def inverse(group):
@@ -171,12 +182,13 @@ def inverse(group):
 
     group (..., 2) -> group (..., 2)
     """
-    tx = group[..., 0]
-    tz = group[..., 1]
-    return _stack([
-        -tx,
-        -tz,
-    ])
+    return _blocked(_inverse, (2,), group)[0]
+
+
+def _inverse(group, out):
+    tx, tz = group.unbind(-1)
+    out[..., 0] = -tx
+    out[..., 1] = -tz
 
 
 def canonicalize(state, control):
@@ -184,19 +196,16 @@ def canonicalize(state, control):
 
     state (..., 6), control (..., 2) -> (reduced (..., 4), control (..., 2))
     """
-    theta = state[..., 2]
-    vx = state[..., 3]
-    vz = state[..., 4]
-    omega = state[..., 5]
-    return (
-        _stack([
-            theta,
-            vx,
-            vz,
-            omega,
-        ], state, control),
-        _broadcast(control, state),
-    )
+    outs = _blocked(_canonicalize, (4,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
+    _, _, theta, vx, vz, omega = state.unbind(-1)
+    out[..., 0] = theta
+    out[..., 1] = vx
+    out[..., 2] = vz
+    out[..., 3] = omega
 
 
 def reconstruct(state, delta_bar):
@@ -204,20 +213,17 @@ def reconstruct(state, delta_bar):
 
     state (..., 6), delta_bar (..., 6) -> delta (..., 6)
     """
-    delta_x = delta_bar[..., 0]
-    delta_z = delta_bar[..., 1]
-    delta_theta = delta_bar[..., 2]
-    delta_vx = delta_bar[..., 3]
-    delta_vz = delta_bar[..., 4]
-    delta_omega = delta_bar[..., 5]
-    return _stack([
-        delta_x,
-        delta_z,
-        delta_theta,
-        delta_vx,
-        delta_vz,
-        delta_omega,
-    ], state, delta_bar)
+    return _blocked(_reconstruct, (6,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
+    delta_x, delta_z, delta_theta, delta_vx, delta_vz, delta_omega = delta_bar.unbind(-1)
+    out[..., 0] = delta_x
+    out[..., 1] = delta_z
+    out[..., 2] = delta_theta
+    out[..., 3] = delta_vx
+    out[..., 4] = delta_vz
+    out[..., 5] = delta_omega
 
 
 def reduce_delta(state, delta):
@@ -225,17 +231,14 @@ def reduce_delta(state, delta):
 
     state (..., 6), delta (..., 6) -> delta_bar (..., 6)
     """
-    delta_x = delta[..., 0]
-    delta_z = delta[..., 1]
-    delta_theta = delta[..., 2]
-    delta_vx = delta[..., 3]
-    delta_vz = delta[..., 4]
-    delta_omega = delta[..., 5]
-    return _stack([
-        delta_x,
-        delta_z,
-        delta_theta,
-        delta_vx,
-        delta_vz,
-        delta_omega,
-    ], state, delta)
+    return _blocked(_reduce_delta, (6,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
+    delta_x, delta_z, delta_theta, delta_vx, delta_vz, delta_omega = delta.unbind(-1)
+    out[..., 0] = delta_x
+    out[..., 1] = delta_z
+    out[..., 2] = delta_theta
+    out[..., 3] = delta_vx
+    out[..., 4] = delta_vz
+    out[..., 5] = delta_omega

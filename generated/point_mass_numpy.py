@@ -34,12 +34,27 @@ PARAM_KINDS = ("real", "real")
 REDUCED_NAMES = ("vx", "vy")
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
-    if not args:
-        return numpy.stack(entries, axis=-1)
-    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
-    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Integer inputs give float64 outputs; float32 inputs give float32 outputs. Batches of more
+    than _BLOCK_ROWS rows whose arguments share one batch shape are processed block by block.
+    """
+    batch = numpy.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = numpy.result_type(*args, numpy.float16)  # the inputs' float type, at least float16
+    outs = tuple(numpy.empty(batch + (w,), dtype) for w in widths)
+    rows = int(numpy.prod(batch))
+    if rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.reshape(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -53,12 +68,14 @@ def gamma(state):
 
     state (..., 4) -> group (..., 2)
     """
+    return _blocked(_gamma, (2,), state)[0]
+
+
+def _gamma(state, out):
     x = state[..., 0]
     y = state[..., 1]
-    return _stack([
-        -x,
-        -y,
-    ])
+    out[..., 0] = -x
+    out[..., 1] = -y
 
 
 def gamma_inv(state):
@@ -66,12 +83,14 @@ def gamma_inv(state):
 
     state (..., 4) -> group (..., 2)
     """
+    return _blocked(_gamma_inv, (2,), state)[0]
+
+
+def _gamma_inv(state, out):
     x = state[..., 0]
     y = state[..., 1]
-    return _stack([
-        x,
-        y,
-    ])
+    out[..., 0] = x
+    out[..., 1] = y
 
 
 def rho(state):
@@ -79,12 +98,14 @@ def rho(state):
 
     state (..., 4) -> reduced (..., 2)
     """
+    return _blocked(_rho, (2,), state)[0]
+
+
+def _rho(state, out):
     vx = state[..., 2]
     vy = state[..., 3]
-    return _stack([
-        vx,
-        vy,
-    ])
+    out[..., 0] = vx
+    out[..., 1] = vy
 
 
 def phi(group, state):
@@ -92,18 +113,20 @@ def phi(group, state):
 
     group (..., 2), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
+    return _blocked(_phi, (4,), group, state)[0]
+
+
+def _phi(group, state, out):
     tx = group[..., 0]
     ty = group[..., 1]
     x = state[..., 0]
     y = state[..., 1]
     vx = state[..., 2]
     vy = state[..., 3]
-    return _stack([
-        tx + x,
-        ty + y,
-        vx,
-        vy,
-    ], group, state)
+    out[..., 0] = tx + x
+    out[..., 1] = ty + y
+    out[..., 2] = vx
+    out[..., 3] = vy
 
 
 def phi_inv(group, state):
@@ -111,18 +134,20 @@ def phi_inv(group, state):
 
     group (..., 2), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
+    return _blocked(_phi_inv, (4,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
     tx = group[..., 0]
     ty = group[..., 1]
     x = state[..., 0]
     y = state[..., 1]
     vx = state[..., 2]
     vy = state[..., 3]
-    return _stack([
-        -tx + x,
-        -ty + y,
-        vx,
-        vy,
-    ], group, state)
+    out[..., 0] = -tx + x
+    out[..., 1] = -ty + y
+    out[..., 2] = vx
+    out[..., 3] = vy
 
 
 def psi(group, control):
@@ -138,14 +163,16 @@ def compose(group1, group2):
 
     group1 (..., 2), group2 (..., 2) -> group (..., 2)
     """
+    return _blocked(_compose, (2,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
     tx_1 = group1[..., 0]
     ty_1 = group1[..., 1]
     tx_2 = group2[..., 0]
     ty_2 = group2[..., 1]
-    return _stack([
-        tx_1 + tx_2,
-        ty_1 + ty_2,
-    ], group1, group2)
+    out[..., 0] = tx_1 + tx_2
+    out[..., 1] = ty_1 + ty_2
 
 
 def inverse(group):
@@ -153,12 +180,14 @@ def inverse(group):
 
     group (..., 2) -> group (..., 2)
     """
+    return _blocked(_inverse, (2,), group)[0]
+
+
+def _inverse(group, out):
     tx = group[..., 0]
     ty = group[..., 1]
-    return _stack([
-        -tx,
-        -ty,
-    ])
+    out[..., 0] = -tx
+    out[..., 1] = -ty
 
 
 def canonicalize(state, control):
@@ -166,15 +195,15 @@ def canonicalize(state, control):
 
     state (..., 4), control (..., 2) -> (reduced (..., 2), control (..., 2))
     """
+    outs = _blocked(_canonicalize, (2,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
     vx = state[..., 2]
     vy = state[..., 3]
-    return (
-        _stack([
-            vx,
-            vy,
-        ], state, control),
-        _broadcast(control, state),
-    )
+    out[..., 0] = vx
+    out[..., 1] = vy
 
 
 def reconstruct(state, delta_bar):
@@ -182,16 +211,18 @@ def reconstruct(state, delta_bar):
 
     state (..., 4), delta_bar (..., 4) -> delta (..., 4)
     """
+    return _blocked(_reconstruct, (4,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
     delta_x = delta_bar[..., 0]
     delta_y = delta_bar[..., 1]
     delta_vx = delta_bar[..., 2]
     delta_vy = delta_bar[..., 3]
-    return _stack([
-        delta_x,
-        delta_y,
-        delta_vx,
-        delta_vy,
-    ], state, delta_bar)
+    out[..., 0] = delta_x
+    out[..., 1] = delta_y
+    out[..., 2] = delta_vx
+    out[..., 3] = delta_vy
 
 
 def reduce_delta(state, delta):
@@ -199,13 +230,15 @@ def reduce_delta(state, delta):
 
     state (..., 4), delta (..., 4) -> delta_bar (..., 4)
     """
+    return _blocked(_reduce_delta, (4,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
     delta_x = delta[..., 0]
     delta_y = delta[..., 1]
     delta_vx = delta[..., 2]
     delta_vy = delta[..., 3]
-    return _stack([
-        delta_x,
-        delta_y,
-        delta_vx,
-        delta_vy,
-    ], state, delta)
+    out[..., 0] = delta_x
+    out[..., 1] = delta_y
+    out[..., 2] = delta_vx
+    out[..., 3] = delta_vy

@@ -34,15 +34,33 @@ PARAM_KINDS = ("real", "real")
 REDUCED_NAMES = ("vx", "vy")
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
 
-    Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Outputs take the promoted floating dtype and the device of the inputs, and gradients flow
+    through the column assignments. Large batches whose arguments share one batch shape and
+    need no gradient are processed block by block.
     """
-    if not args:
-        return torch.stack(entries, dim=-1)
-    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
-    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+    batch = torch.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = args[0].dtype
+    for a in args[1:]:
+        dtype = torch.promote_types(dtype, a.dtype)
+    if not dtype.is_floating_point:
+        dtype = torch.get_default_dtype()
+    outs = tuple(torch.empty(batch + (w,), dtype=dtype, device=args[0].device) for w in widths)
+    rows = batch.numel()
+    if (rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args)
+            or (torch.is_grad_enabled() and any(a.requires_grad for a in args))):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.view(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -56,12 +74,13 @@ def gamma(state):
 
     state (..., 4) -> group (..., 2)
     """
-    x = state[..., 0]
-    y = state[..., 1]
-    return _stack([
-        -x,
-        -y,
-    ])
+    return _blocked(_gamma, (2,), state)[0]
+
+
+def _gamma(state, out):
+    x, y, _, _ = state.unbind(-1)
+    out[..., 0] = -x
+    out[..., 1] = -y
 
 
 def gamma_inv(state):
@@ -69,12 +88,13 @@ def gamma_inv(state):
 
     state (..., 4) -> group (..., 2)
     """
-    x = state[..., 0]
-    y = state[..., 1]
-    return _stack([
-        x,
-        y,
-    ])
+    return _blocked(_gamma_inv, (2,), state)[0]
+
+
+def _gamma_inv(state, out):
+    x, y, _, _ = state.unbind(-1)
+    out[..., 0] = x
+    out[..., 1] = y
 
 
 def rho(state):
@@ -82,12 +102,13 @@ def rho(state):
 
     state (..., 4) -> reduced (..., 2)
     """
-    vx = state[..., 2]
-    vy = state[..., 3]
-    return _stack([
-        vx,
-        vy,
-    ])
+    return _blocked(_rho, (2,), state)[0]
+
+
+def _rho(state, out):
+    _, _, vx, vy = state.unbind(-1)
+    out[..., 0] = vx
+    out[..., 1] = vy
 
 
 def phi(group, state):
@@ -95,18 +116,16 @@ def phi(group, state):
 
     group (..., 2), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
-    tx = group[..., 0]
-    ty = group[..., 1]
-    x = state[..., 0]
-    y = state[..., 1]
-    vx = state[..., 2]
-    vy = state[..., 3]
-    return _stack([
-        tx + x,
-        ty + y,
-        vx,
-        vy,
-    ], group, state)
+    return _blocked(_phi, (4,), group, state)[0]
+
+
+def _phi(group, state, out):
+    tx, ty = group.unbind(-1)
+    x, y, vx, vy = state.unbind(-1)
+    out[..., 0] = tx + x
+    out[..., 1] = ty + y
+    out[..., 2] = vx
+    out[..., 3] = vy
 
 
 def phi_inv(group, state):
@@ -114,18 +133,16 @@ def phi_inv(group, state):
 
     group (..., 2), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
-    tx = group[..., 0]
-    ty = group[..., 1]
-    x = state[..., 0]
-    y = state[..., 1]
-    vx = state[..., 2]
-    vy = state[..., 3]
-    return _stack([
-        -tx + x,
-        -ty + y,
-        vx,
-        vy,
-    ], group, state)
+    return _blocked(_phi_inv, (4,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
+    tx, ty = group.unbind(-1)
+    x, y, vx, vy = state.unbind(-1)
+    out[..., 0] = -tx + x
+    out[..., 1] = -ty + y
+    out[..., 2] = vx
+    out[..., 3] = vy
 
 
 def psi(group, control):
@@ -141,14 +158,14 @@ def compose(group1, group2):
 
     group1 (..., 2), group2 (..., 2) -> group (..., 2)
     """
-    tx_1 = group1[..., 0]
-    ty_1 = group1[..., 1]
-    tx_2 = group2[..., 0]
-    ty_2 = group2[..., 1]
-    return _stack([
-        tx_1 + tx_2,
-        ty_1 + ty_2,
-    ], group1, group2)
+    return _blocked(_compose, (2,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
+    tx_1, ty_1 = group1.unbind(-1)
+    tx_2, ty_2 = group2.unbind(-1)
+    out[..., 0] = tx_1 + tx_2
+    out[..., 1] = ty_1 + ty_2
 
 
 def inverse(group):
@@ -156,12 +173,13 @@ def inverse(group):
 
     group (..., 2) -> group (..., 2)
     """
-    tx = group[..., 0]
-    ty = group[..., 1]
-    return _stack([
-        -tx,
-        -ty,
-    ])
+    return _blocked(_inverse, (2,), group)[0]
+
+
+def _inverse(group, out):
+    tx, ty = group.unbind(-1)
+    out[..., 0] = -tx
+    out[..., 1] = -ty
 
 
 def canonicalize(state, control):
@@ -169,15 +187,14 @@ def canonicalize(state, control):
 
     state (..., 4), control (..., 2) -> (reduced (..., 2), control (..., 2))
     """
-    vx = state[..., 2]
-    vy = state[..., 3]
-    return (
-        _stack([
-            vx,
-            vy,
-        ], state, control),
-        _broadcast(control, state),
-    )
+    outs = _blocked(_canonicalize, (2,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
+    _, _, vx, vy = state.unbind(-1)
+    out[..., 0] = vx
+    out[..., 1] = vy
 
 
 def reconstruct(state, delta_bar):
@@ -185,16 +202,15 @@ def reconstruct(state, delta_bar):
 
     state (..., 4), delta_bar (..., 4) -> delta (..., 4)
     """
-    delta_x = delta_bar[..., 0]
-    delta_y = delta_bar[..., 1]
-    delta_vx = delta_bar[..., 2]
-    delta_vy = delta_bar[..., 3]
-    return _stack([
-        delta_x,
-        delta_y,
-        delta_vx,
-        delta_vy,
-    ], state, delta_bar)
+    return _blocked(_reconstruct, (4,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
+    delta_x, delta_y, delta_vx, delta_vy = delta_bar.unbind(-1)
+    out[..., 0] = delta_x
+    out[..., 1] = delta_y
+    out[..., 2] = delta_vx
+    out[..., 3] = delta_vy
 
 
 def reduce_delta(state, delta):
@@ -202,13 +218,12 @@ def reduce_delta(state, delta):
 
     state (..., 4), delta (..., 4) -> delta_bar (..., 4)
     """
-    delta_x = delta[..., 0]
-    delta_y = delta[..., 1]
-    delta_vx = delta[..., 2]
-    delta_vy = delta[..., 3]
-    return _stack([
-        delta_x,
-        delta_y,
-        delta_vx,
-        delta_vy,
-    ], state, delta)
+    return _blocked(_reduce_delta, (4,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
+    delta_x, delta_y, delta_vx, delta_vy = delta.unbind(-1)
+    out[..., 0] = delta_x
+    out[..., 1] = delta_y
+    out[..., 2] = delta_vx
+    out[..., 3] = delta_vy

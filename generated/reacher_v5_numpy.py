@@ -35,12 +35,27 @@ PARAM_KINDS = ("angle", "real", "real")
 REDUCED_NAMES = ("x2", "x4", "x7", "x8", "x9", "x10")
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
-    if not args:
-        return numpy.stack(entries, axis=-1)
-    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
-    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Integer inputs give float64 outputs; float32 inputs give float32 outputs. Batches of more
+    than _BLOCK_ROWS rows whose arguments share one batch shape are processed block by block.
+    """
+    batch = numpy.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = numpy.result_type(*args, numpy.float16)  # the inputs' float type, at least float16
+    outs = tuple(numpy.empty(batch + (w,), dtype) for w in widths)
+    rows = int(numpy.prod(batch))
+    if rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.reshape(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -54,15 +69,17 @@ def gamma(state):
 
     state (..., 10) -> group (..., 3)
     """
+    return _blocked(_gamma, (3,), state)[0]
+
+
+def _gamma(state, out):
     x1 = state[..., 0]
     x3 = state[..., 2]
     x5 = state[..., 4]
     x6 = state[..., 5]
-    return _stack([
-        numpy.arctan2(-x3, x1),
-        -x5,
-        -x6,
-    ])
+    out[..., 0] = numpy.arctan2(-x3, x1)
+    out[..., 1] = -x5
+    out[..., 2] = -x6
 
 
 def gamma_inv(state):
@@ -70,15 +87,17 @@ def gamma_inv(state):
 
     state (..., 10) -> group (..., 3)
     """
+    return _blocked(_gamma_inv, (3,), state)[0]
+
+
+def _gamma_inv(state, out):
     x1 = state[..., 0]
     x3 = state[..., 2]
     x5 = state[..., 4]
     x6 = state[..., 5]
-    return _stack([
-        numpy.arctan2(x3, x1),
-        x1*x5 + x3*x6,
-        x1*x6 - x3*x5,
-    ])
+    out[..., 0] = numpy.arctan2(x3, x1)
+    out[..., 1] = x1*x5 + x3*x6
+    out[..., 2] = x1*x6 - x3*x5
 
 
 def rho(state):
@@ -86,6 +105,10 @@ def rho(state):
 
     state (..., 10) -> reduced (..., 6)
     """
+    return _blocked(_rho, (6,), state)[0]
+
+
+def _rho(state, out):
     x1 = state[..., 0]
     x2 = state[..., 1]
     x3 = state[..., 2]
@@ -96,14 +119,12 @@ def rho(state):
     x8 = state[..., 7]
     x9 = state[..., 8]
     x10 = state[..., 9]
-    return _stack([
-        x2,
-        x4,
-        x7,
-        x8,
-        x1*x5 + x1*x9 + x10*x3 + x3*x6,
-        x1*x10 + x1*x6 - x3*x5 - x3*x9,
-    ])
+    out[..., 0] = x2
+    out[..., 1] = x4
+    out[..., 2] = x7
+    out[..., 3] = x8
+    out[..., 4] = x1*x5 + x1*x9 + x10*x3 + x3*x6
+    out[..., 5] = x1*x10 + x1*x6 - x3*x5 - x3*x9
 
 
 def phi(group, state):
@@ -111,6 +132,10 @@ def phi(group, state):
 
     group (..., 3), state (..., 10) -> state (..., 10); batch shapes broadcast
     """
+    return _blocked(_phi, (10,), group, state)[0]
+
+
+def _phi(group, state, out):
     theta = group[..., 0]
     d1 = group[..., 1]
     d2 = group[..., 2]
@@ -128,18 +153,16 @@ def phi(group, state):
     _t1 = numpy.sin(theta)
     _t2 = _t0*d1 - _t1*d2
     _t3 = _t0*d2 + _t1*d1
-    return _stack([
-        _t0*x1 - _t1*x3,
-        x2,
-        _t0*x3 + _t1*x1,
-        x4,
-        _t0*x5 - _t1*x6 + _t2,
-        _t0*x6 + _t1*x5 + _t3,
-        x7,
-        x8,
-        _t0*x9 - _t1*x10 - _t2,
-        _t0*x10 + _t1*x9 - _t3,
-    ], group, state)
+    out[..., 0] = _t0*x1 - _t1*x3
+    out[..., 1] = x2
+    out[..., 2] = _t0*x3 + _t1*x1
+    out[..., 3] = x4
+    out[..., 4] = _t0*x5 - _t1*x6 + _t2
+    out[..., 5] = _t0*x6 + _t1*x5 + _t3
+    out[..., 6] = x7
+    out[..., 7] = x8
+    out[..., 8] = _t0*x9 - _t1*x10 - _t2
+    out[..., 9] = _t0*x10 + _t1*x9 - _t3
 
 
 def phi_inv(group, state):
@@ -147,6 +170,10 @@ def phi_inv(group, state):
 
     group (..., 3), state (..., 10) -> state (..., 10); batch shapes broadcast
     """
+    return _blocked(_phi_inv, (10,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
     theta = group[..., 0]
     d1 = group[..., 1]
     d2 = group[..., 2]
@@ -166,18 +193,16 @@ def phi_inv(group, state):
     _t3 = _t1**2
     _t4 = _t2*d1 + _t3*d1
     _t5 = _t2*d2 + _t3*d2
-    return _stack([
-        _t0*x1 + _t1*x3,
-        x2,
-        _t0*x3 - _t1*x1,
-        x4,
-        _t0*x5 + _t1*x6 - _t4,
-        _t0*x6 - _t1*x5 - _t5,
-        x7,
-        x8,
-        _t0*x9 + _t1*x10 + _t4,
-        _t0*x10 - _t1*x9 + _t5,
-    ], group, state)
+    out[..., 0] = _t0*x1 + _t1*x3
+    out[..., 1] = x2
+    out[..., 2] = _t0*x3 - _t1*x1
+    out[..., 3] = x4
+    out[..., 4] = _t0*x5 + _t1*x6 - _t4
+    out[..., 5] = _t0*x6 - _t1*x5 - _t5
+    out[..., 6] = x7
+    out[..., 7] = x8
+    out[..., 8] = _t0*x9 + _t1*x10 + _t4
+    out[..., 9] = _t0*x10 - _t1*x9 + _t5
 
 
 def psi(group, control):
@@ -193,6 +218,10 @@ def compose(group1, group2):
 
     group1 (..., 3), group2 (..., 3) -> group (..., 3)
     """
+    return _blocked(_compose, (3,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
     theta_1 = group1[..., 0]
     d1_1 = group1[..., 1]
     d2_1 = group1[..., 2]
@@ -201,11 +230,9 @@ def compose(group1, group2):
     d2_2 = group2[..., 2]
     _t0 = numpy.cos(theta_2)
     _t1 = numpy.sin(theta_2)
-    return _stack([
-        theta_1 + theta_2,
-        _t0*d1_1 + _t1*d2_1 + d1_2,
-        _t0*d2_1 - _t1*d1_1 + d2_2,
-    ], group1, group2)
+    out[..., 0] = theta_1 + theta_2
+    out[..., 1] = _t0*d1_1 + _t1*d2_1 + d1_2
+    out[..., 2] = _t0*d2_1 - _t1*d1_1 + d2_2
 
 
 def inverse(group):
@@ -213,16 +240,18 @@ def inverse(group):
 
     group (..., 3) -> group (..., 3)
     """
+    return _blocked(_inverse, (3,), group)[0]
+
+
+def _inverse(group, out):
     theta = group[..., 0]
     d1 = group[..., 1]
     d2 = group[..., 2]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    return _stack([
-        -theta,
-        -_t0*d1 + _t1*d2,
-        -_t0*d2 - _t1*d1,
-    ])
+    out[..., 0] = -theta
+    out[..., 1] = -_t0*d1 + _t1*d2
+    out[..., 2] = -_t0*d2 - _t1*d1
 
 
 def canonicalize(state, control):
@@ -230,6 +259,11 @@ def canonicalize(state, control):
 
     state (..., 10), control (..., 2) -> (reduced (..., 6), control (..., 2))
     """
+    outs = _blocked(_canonicalize, (6,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
     x1 = state[..., 0]
     x2 = state[..., 1]
     x3 = state[..., 2]
@@ -240,17 +274,12 @@ def canonicalize(state, control):
     x8 = state[..., 7]
     x9 = state[..., 8]
     x10 = state[..., 9]
-    return (
-        _stack([
-            x2,
-            x4,
-            x7,
-            x8,
-            x1*x5 + x1*x9 + x10*x3 + x3*x6,
-            x1*x10 + x1*x6 - x3*x5 - x3*x9,
-        ], state, control),
-        _broadcast(control, state),
-    )
+    out[..., 0] = x2
+    out[..., 1] = x4
+    out[..., 2] = x7
+    out[..., 3] = x8
+    out[..., 4] = x1*x5 + x1*x9 + x10*x3 + x3*x6
+    out[..., 5] = x1*x10 + x1*x6 - x3*x5 - x3*x9
 
 
 def reconstruct(state, delta_bar):
@@ -258,6 +287,10 @@ def reconstruct(state, delta_bar):
 
     state (..., 10), delta_bar (..., 10) -> delta (..., 10)
     """
+    return _blocked(_reconstruct, (10,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
     x1 = state[..., 0]
     x3 = state[..., 2]
     delta_x1 = delta_bar[..., 0]
@@ -270,18 +303,16 @@ def reconstruct(state, delta_bar):
     delta_x8 = delta_bar[..., 7]
     delta_x9 = delta_bar[..., 8]
     delta_x10 = delta_bar[..., 9]
-    return _stack([
-        delta_x1*x1 - delta_x3*x3,
-        delta_x2,
-        delta_x1*x3 + delta_x3*x1,
-        delta_x4,
-        delta_x5*x1 - delta_x6*x3,
-        delta_x5*x3 + delta_x6*x1,
-        delta_x7,
-        delta_x8,
-        -delta_x10*x3 + delta_x9*x1,
-        delta_x10*x1 + delta_x9*x3,
-    ], state, delta_bar)
+    out[..., 0] = delta_x1*x1 - delta_x3*x3
+    out[..., 1] = delta_x2
+    out[..., 2] = delta_x1*x3 + delta_x3*x1
+    out[..., 3] = delta_x4
+    out[..., 4] = delta_x5*x1 - delta_x6*x3
+    out[..., 5] = delta_x5*x3 + delta_x6*x1
+    out[..., 6] = delta_x7
+    out[..., 7] = delta_x8
+    out[..., 8] = -delta_x10*x3 + delta_x9*x1
+    out[..., 9] = delta_x10*x1 + delta_x9*x3
 
 
 def reduce_delta(state, delta):
@@ -289,6 +320,10 @@ def reduce_delta(state, delta):
 
     state (..., 10), delta (..., 10) -> delta_bar (..., 10)
     """
+    return _blocked(_reduce_delta, (10,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
     x1 = state[..., 0]
     x3 = state[..., 2]
     delta_x1 = delta[..., 0]
@@ -301,15 +336,13 @@ def reduce_delta(state, delta):
     delta_x8 = delta[..., 7]
     delta_x9 = delta[..., 8]
     delta_x10 = delta[..., 9]
-    return _stack([
-        delta_x1*x1 + delta_x3*x3,
-        delta_x2,
-        -delta_x1*x3 + delta_x3*x1,
-        delta_x4,
-        delta_x5*x1 + delta_x6*x3,
-        -delta_x5*x3 + delta_x6*x1,
-        delta_x7,
-        delta_x8,
-        delta_x10*x3 + delta_x9*x1,
-        delta_x10*x1 - delta_x9*x3,
-    ], state, delta)
+    out[..., 0] = delta_x1*x1 + delta_x3*x3
+    out[..., 1] = delta_x2
+    out[..., 2] = -delta_x1*x3 + delta_x3*x1
+    out[..., 3] = delta_x4
+    out[..., 4] = delta_x5*x1 + delta_x6*x3
+    out[..., 5] = -delta_x5*x3 + delta_x6*x1
+    out[..., 6] = delta_x7
+    out[..., 7] = delta_x8
+    out[..., 8] = delta_x10*x3 + delta_x9*x1
+    out[..., 9] = delta_x10*x1 - delta_x9*x3

@@ -35,15 +35,33 @@ PARAM_KINDS = ("angle", "real", "real")
 REDUCED_NAMES = ("x2", "x4", "x7", "x8", "x9", "x10")
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
 
-    Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Outputs take the promoted floating dtype and the device of the inputs, and gradients flow
+    through the column assignments. Large batches whose arguments share one batch shape and
+    need no gradient are processed block by block.
     """
-    if not args:
-        return torch.stack(entries, dim=-1)
-    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
-    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+    batch = torch.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = args[0].dtype
+    for a in args[1:]:
+        dtype = torch.promote_types(dtype, a.dtype)
+    if not dtype.is_floating_point:
+        dtype = torch.get_default_dtype()
+    outs = tuple(torch.empty(batch + (w,), dtype=dtype, device=args[0].device) for w in widths)
+    rows = batch.numel()
+    if (rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args)
+            or (torch.is_grad_enabled() and any(a.requires_grad for a in args))):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.view(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -57,15 +75,14 @@ def gamma(state):
 
     state (..., 10) -> group (..., 3)
     """
-    x1 = state[..., 0]
-    x3 = state[..., 2]
-    x5 = state[..., 4]
-    x6 = state[..., 5]
-    return _stack([
-        torch.atan2(-x3, x1),
-        -x5,
-        -x6,
-    ])
+    return _blocked(_gamma, (3,), state)[0]
+
+
+def _gamma(state, out):
+    x1, _, x3, _, x5, x6, _, _, _, _ = state.unbind(-1)
+    out[..., 0] = torch.atan2(-x3, x1)
+    out[..., 1] = -x5
+    out[..., 2] = -x6
 
 
 def gamma_inv(state):
@@ -73,15 +90,14 @@ def gamma_inv(state):
 
     state (..., 10) -> group (..., 3)
     """
-    x1 = state[..., 0]
-    x3 = state[..., 2]
-    x5 = state[..., 4]
-    x6 = state[..., 5]
-    return _stack([
-        torch.atan2(x3, x1),
-        x1*x5 + x3*x6,
-        x1*x6 - x3*x5,
-    ])
+    return _blocked(_gamma_inv, (3,), state)[0]
+
+
+def _gamma_inv(state, out):
+    x1, _, x3, _, x5, x6, _, _, _, _ = state.unbind(-1)
+    out[..., 0] = torch.atan2(x3, x1)
+    out[..., 1] = x1*x5 + x3*x6
+    out[..., 2] = x1*x6 - x3*x5
 
 
 def rho(state):
@@ -89,24 +105,17 @@ def rho(state):
 
     state (..., 10) -> reduced (..., 6)
     """
-    x1 = state[..., 0]
-    x2 = state[..., 1]
-    x3 = state[..., 2]
-    x4 = state[..., 3]
-    x5 = state[..., 4]
-    x6 = state[..., 5]
-    x7 = state[..., 6]
-    x8 = state[..., 7]
-    x9 = state[..., 8]
-    x10 = state[..., 9]
-    return _stack([
-        x2,
-        x4,
-        x7,
-        x8,
-        x1*x5 + x1*x9 + x10*x3 + x3*x6,
-        x1*x10 + x1*x6 - x3*x5 - x3*x9,
-    ])
+    return _blocked(_rho, (6,), state)[0]
+
+
+def _rho(state, out):
+    x1, x2, x3, x4, x5, x6, x7, x8, x9, x10 = state.unbind(-1)
+    out[..., 0] = x2
+    out[..., 1] = x4
+    out[..., 2] = x7
+    out[..., 3] = x8
+    out[..., 4] = x1*x5 + x1*x9 + x10*x3 + x3*x6
+    out[..., 5] = x1*x10 + x1*x6 - x3*x5 - x3*x9
 
 
 def phi(group, state):
@@ -114,35 +123,26 @@ def phi(group, state):
 
     group (..., 3), state (..., 10) -> state (..., 10); batch shapes broadcast
     """
-    theta = group[..., 0]
-    d1 = group[..., 1]
-    d2 = group[..., 2]
-    x1 = state[..., 0]
-    x2 = state[..., 1]
-    x3 = state[..., 2]
-    x4 = state[..., 3]
-    x5 = state[..., 4]
-    x6 = state[..., 5]
-    x7 = state[..., 6]
-    x8 = state[..., 7]
-    x9 = state[..., 8]
-    x10 = state[..., 9]
+    return _blocked(_phi, (10,), group, state)[0]
+
+
+def _phi(group, state, out):
+    theta, d1, d2 = group.unbind(-1)
+    x1, x2, x3, x4, x5, x6, x7, x8, x9, x10 = state.unbind(-1)
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
     _t2 = _t0*d1 - _t1*d2
     _t3 = _t0*d2 + _t1*d1
-    return _stack([
-        _t0*x1 - _t1*x3,
-        x2,
-        _t0*x3 + _t1*x1,
-        x4,
-        _t0*x5 - _t1*x6 + _t2,
-        _t0*x6 + _t1*x5 + _t3,
-        x7,
-        x8,
-        _t0*x9 - _t1*x10 - _t2,
-        _t0*x10 + _t1*x9 - _t3,
-    ], group, state)
+    out[..., 0] = _t0*x1 - _t1*x3
+    out[..., 1] = x2
+    out[..., 2] = _t0*x3 + _t1*x1
+    out[..., 3] = x4
+    out[..., 4] = _t0*x5 - _t1*x6 + _t2
+    out[..., 5] = _t0*x6 + _t1*x5 + _t3
+    out[..., 6] = x7
+    out[..., 7] = x8
+    out[..., 8] = _t0*x9 - _t1*x10 - _t2
+    out[..., 9] = _t0*x10 + _t1*x9 - _t3
 
 
 def phi_inv(group, state):
@@ -150,37 +150,28 @@ def phi_inv(group, state):
 
     group (..., 3), state (..., 10) -> state (..., 10); batch shapes broadcast
     """
-    theta = group[..., 0]
-    d1 = group[..., 1]
-    d2 = group[..., 2]
-    x1 = state[..., 0]
-    x2 = state[..., 1]
-    x3 = state[..., 2]
-    x4 = state[..., 3]
-    x5 = state[..., 4]
-    x6 = state[..., 5]
-    x7 = state[..., 6]
-    x8 = state[..., 7]
-    x9 = state[..., 8]
-    x10 = state[..., 9]
+    return _blocked(_phi_inv, (10,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
+    theta, d1, d2 = group.unbind(-1)
+    x1, x2, x3, x4, x5, x6, x7, x8, x9, x10 = state.unbind(-1)
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
     _t2 = _t0**2
     _t3 = _t1**2
     _t4 = _t2*d1 + _t3*d1
     _t5 = _t2*d2 + _t3*d2
-    return _stack([
-        _t0*x1 + _t1*x3,
-        x2,
-        _t0*x3 - _t1*x1,
-        x4,
-        _t0*x5 + _t1*x6 - _t4,
-        _t0*x6 - _t1*x5 - _t5,
-        x7,
-        x8,
-        _t0*x9 + _t1*x10 + _t4,
-        _t0*x10 - _t1*x9 + _t5,
-    ], group, state)
+    out[..., 0] = _t0*x1 + _t1*x3
+    out[..., 1] = x2
+    out[..., 2] = _t0*x3 - _t1*x1
+    out[..., 3] = x4
+    out[..., 4] = _t0*x5 + _t1*x6 - _t4
+    out[..., 5] = _t0*x6 - _t1*x5 - _t5
+    out[..., 6] = x7
+    out[..., 7] = x8
+    out[..., 8] = _t0*x9 + _t1*x10 + _t4
+    out[..., 9] = _t0*x10 - _t1*x9 + _t5
 
 
 def psi(group, control):
@@ -196,19 +187,17 @@ def compose(group1, group2):
 
     group1 (..., 3), group2 (..., 3) -> group (..., 3)
     """
-    theta_1 = group1[..., 0]
-    d1_1 = group1[..., 1]
-    d2_1 = group1[..., 2]
-    theta_2 = group2[..., 0]
-    d1_2 = group2[..., 1]
-    d2_2 = group2[..., 2]
+    return _blocked(_compose, (3,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
+    theta_1, d1_1, d2_1 = group1.unbind(-1)
+    theta_2, d1_2, d2_2 = group2.unbind(-1)
     _t0 = torch.cos(theta_2)
     _t1 = torch.sin(theta_2)
-    return _stack([
-        theta_1 + theta_2,
-        _t0*d1_1 + _t1*d2_1 + d1_2,
-        _t0*d2_1 - _t1*d1_1 + d2_2,
-    ], group1, group2)
+    out[..., 0] = theta_1 + theta_2
+    out[..., 1] = _t0*d1_1 + _t1*d2_1 + d1_2
+    out[..., 2] = _t0*d2_1 - _t1*d1_1 + d2_2
 
 
 def inverse(group):
@@ -216,16 +205,16 @@ def inverse(group):
 
     group (..., 3) -> group (..., 3)
     """
-    theta = group[..., 0]
-    d1 = group[..., 1]
-    d2 = group[..., 2]
+    return _blocked(_inverse, (3,), group)[0]
+
+
+def _inverse(group, out):
+    theta, d1, d2 = group.unbind(-1)
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    return _stack([
-        -theta,
-        -_t0*d1 + _t1*d2,
-        -_t0*d2 - _t1*d1,
-    ])
+    out[..., 0] = -theta
+    out[..., 1] = -_t0*d1 + _t1*d2
+    out[..., 2] = -_t0*d2 - _t1*d1
 
 
 def canonicalize(state, control):
@@ -233,27 +222,18 @@ def canonicalize(state, control):
 
     state (..., 10), control (..., 2) -> (reduced (..., 6), control (..., 2))
     """
-    x1 = state[..., 0]
-    x2 = state[..., 1]
-    x3 = state[..., 2]
-    x4 = state[..., 3]
-    x5 = state[..., 4]
-    x6 = state[..., 5]
-    x7 = state[..., 6]
-    x8 = state[..., 7]
-    x9 = state[..., 8]
-    x10 = state[..., 9]
-    return (
-        _stack([
-            x2,
-            x4,
-            x7,
-            x8,
-            x1*x5 + x1*x9 + x10*x3 + x3*x6,
-            x1*x10 + x1*x6 - x3*x5 - x3*x9,
-        ], state, control),
-        _broadcast(control, state),
-    )
+    outs = _blocked(_canonicalize, (6,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
+    x1, x2, x3, x4, x5, x6, x7, x8, x9, x10 = state.unbind(-1)
+    out[..., 0] = x2
+    out[..., 1] = x4
+    out[..., 2] = x7
+    out[..., 3] = x8
+    out[..., 4] = x1*x5 + x1*x9 + x10*x3 + x3*x6
+    out[..., 5] = x1*x10 + x1*x6 - x3*x5 - x3*x9
 
 
 def reconstruct(state, delta_bar):
@@ -261,30 +241,22 @@ def reconstruct(state, delta_bar):
 
     state (..., 10), delta_bar (..., 10) -> delta (..., 10)
     """
-    x1 = state[..., 0]
-    x3 = state[..., 2]
-    delta_x1 = delta_bar[..., 0]
-    delta_x2 = delta_bar[..., 1]
-    delta_x3 = delta_bar[..., 2]
-    delta_x4 = delta_bar[..., 3]
-    delta_x5 = delta_bar[..., 4]
-    delta_x6 = delta_bar[..., 5]
-    delta_x7 = delta_bar[..., 6]
-    delta_x8 = delta_bar[..., 7]
-    delta_x9 = delta_bar[..., 8]
-    delta_x10 = delta_bar[..., 9]
-    return _stack([
-        delta_x1*x1 - delta_x3*x3,
-        delta_x2,
-        delta_x1*x3 + delta_x3*x1,
-        delta_x4,
-        delta_x5*x1 - delta_x6*x3,
-        delta_x5*x3 + delta_x6*x1,
-        delta_x7,
-        delta_x8,
-        -delta_x10*x3 + delta_x9*x1,
-        delta_x10*x1 + delta_x9*x3,
-    ], state, delta_bar)
+    return _blocked(_reconstruct, (10,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
+    x1, _, x3, _, _, _, _, _, _, _ = state.unbind(-1)
+    delta_x1, delta_x2, delta_x3, delta_x4, delta_x5, delta_x6, delta_x7, delta_x8, delta_x9, delta_x10 = delta_bar.unbind(-1)
+    out[..., 0] = delta_x1*x1 - delta_x3*x3
+    out[..., 1] = delta_x2
+    out[..., 2] = delta_x1*x3 + delta_x3*x1
+    out[..., 3] = delta_x4
+    out[..., 4] = delta_x5*x1 - delta_x6*x3
+    out[..., 5] = delta_x5*x3 + delta_x6*x1
+    out[..., 6] = delta_x7
+    out[..., 7] = delta_x8
+    out[..., 8] = -delta_x10*x3 + delta_x9*x1
+    out[..., 9] = delta_x10*x1 + delta_x9*x3
 
 
 def reduce_delta(state, delta):
@@ -292,27 +264,19 @@ def reduce_delta(state, delta):
 
     state (..., 10), delta (..., 10) -> delta_bar (..., 10)
     """
-    x1 = state[..., 0]
-    x3 = state[..., 2]
-    delta_x1 = delta[..., 0]
-    delta_x2 = delta[..., 1]
-    delta_x3 = delta[..., 2]
-    delta_x4 = delta[..., 3]
-    delta_x5 = delta[..., 4]
-    delta_x6 = delta[..., 5]
-    delta_x7 = delta[..., 6]
-    delta_x8 = delta[..., 7]
-    delta_x9 = delta[..., 8]
-    delta_x10 = delta[..., 9]
-    return _stack([
-        delta_x1*x1 + delta_x3*x3,
-        delta_x2,
-        -delta_x1*x3 + delta_x3*x1,
-        delta_x4,
-        delta_x5*x1 + delta_x6*x3,
-        -delta_x5*x3 + delta_x6*x1,
-        delta_x7,
-        delta_x8,
-        delta_x10*x3 + delta_x9*x1,
-        delta_x10*x1 - delta_x9*x3,
-    ], state, delta)
+    return _blocked(_reduce_delta, (10,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
+    x1, _, x3, _, _, _, _, _, _, _ = state.unbind(-1)
+    delta_x1, delta_x2, delta_x3, delta_x4, delta_x5, delta_x6, delta_x7, delta_x8, delta_x9, delta_x10 = delta.unbind(-1)
+    out[..., 0] = delta_x1*x1 + delta_x3*x3
+    out[..., 1] = delta_x2
+    out[..., 2] = -delta_x1*x3 + delta_x3*x1
+    out[..., 3] = delta_x4
+    out[..., 4] = delta_x5*x1 + delta_x6*x3
+    out[..., 5] = -delta_x5*x3 + delta_x6*x1
+    out[..., 6] = delta_x7
+    out[..., 7] = delta_x8
+    out[..., 8] = delta_x10*x3 + delta_x9*x1
+    out[..., 9] = delta_x10*x1 - delta_x9*x3

@@ -39,12 +39,27 @@ PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ("x2",)
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
-    if not args:
-        return numpy.stack(entries, axis=-1)
-    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
-    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Integer inputs give float64 outputs; float32 inputs give float32 outputs. Batches of more
+    than _BLOCK_ROWS rows whose arguments share one batch shape are processed block by block.
+    """
+    batch = numpy.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = numpy.result_type(*args, numpy.float16)  # the inputs' float type, at least float16
+    outs = tuple(numpy.empty(batch + (w,), dtype) for w in widths)
+    rows = int(numpy.prod(batch))
+    if rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.reshape(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -58,6 +73,10 @@ def gamma(state):
 
     state (..., 4) -> group (..., 3)
     """
+    return _blocked(_gamma, (3,), state)[0]
+
+
+def _gamma(state, out):
     x1 = state[..., 0]
     y1 = state[..., 1]
     x2 = state[..., 2]
@@ -66,11 +85,9 @@ def gamma(state):
     _t1 = y1*y2
     _t2 = x1**2 + y1**2
     _t3 = 1/numpy.sqrt(-2*_t0 - 2*_t1 + _t2 + x2**2 + y2**2)
-    return _stack([
-        _t3*(-_t0 - _t1 + _t2),
-        _t3*(x1*y2 - x2*y1),
-        numpy.arctan2(y1 - y2, -x1 + x2),
-    ])
+    out[..., 0] = _t3*(-_t0 - _t1 + _t2)
+    out[..., 1] = _t3*(x1*y2 - x2*y1)
+    out[..., 2] = numpy.arctan2(y1 - y2, -x1 + x2)
 
 
 def gamma_inv(state):
@@ -78,15 +95,17 @@ def gamma_inv(state):
 
     state (..., 4) -> group (..., 3)
     """
+    return _blocked(_gamma_inv, (3,), state)[0]
+
+
+def _gamma_inv(state, out):
     x1 = state[..., 0]
     y1 = state[..., 1]
     x2 = state[..., 2]
     y2 = state[..., 3]
-    return _stack([
-        x1,
-        y1,
-        numpy.arctan2(-y1 + y2, -x1 + x2),
-    ])
+    out[..., 0] = x1
+    out[..., 1] = y1
+    out[..., 2] = numpy.arctan2(-y1 + y2, -x1 + x2)
 
 
 def rho(state):
@@ -94,13 +113,15 @@ def rho(state):
 
     state (..., 4) -> reduced (..., 1)
     """
+    return _blocked(_rho, (1,), state)[0]
+
+
+def _rho(state, out):
     x1 = state[..., 0]
     y1 = state[..., 1]
     x2 = state[..., 2]
     y2 = state[..., 3]
-    return _stack([
-        numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2),
-    ])
+    out[..., 0] = numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
 
 
 def phi(group, state):
@@ -108,6 +129,10 @@ def phi(group, state):
 
     group (..., 3), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
+    return _blocked(_phi, (4,), group, state)[0]
+
+
+def _phi(group, state, out):
     tx = group[..., 0]
     ty = group[..., 1]
     theta = group[..., 2]
@@ -117,12 +142,10 @@ def phi(group, state):
     y2 = state[..., 3]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    return _stack([
-        _t0*x1 - _t1*y1 + tx,
-        _t0*y1 + _t1*x1 + ty,
-        _t0*x2 - _t1*y2 + tx,
-        _t0*y2 + _t1*x2 + ty,
-    ], group, state)
+    out[..., 0] = _t0*x1 - _t1*y1 + tx
+    out[..., 1] = _t0*y1 + _t1*x1 + ty
+    out[..., 2] = _t0*x2 - _t1*y2 + tx
+    out[..., 3] = _t0*y2 + _t1*x2 + ty
 
 
 def phi_inv(group, state):
@@ -130,6 +153,10 @@ def phi_inv(group, state):
 
     group (..., 3), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
+    return _blocked(_phi_inv, (4,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
     tx = group[..., 0]
     ty = group[..., 1]
     theta = group[..., 2]
@@ -141,12 +168,10 @@ def phi_inv(group, state):
     _t1 = numpy.sin(theta)
     _t2 = _t0*tx + _t1*ty
     _t3 = -_t0*ty + _t1*tx
-    return _stack([
-        _t0*x1 + _t1*y1 - _t2,
-        _t0*y1 - _t1*x1 + _t3,
-        _t0*x2 + _t1*y2 - _t2,
-        _t0*y2 - _t1*x2 + _t3,
-    ], group, state)
+    out[..., 0] = _t0*x1 + _t1*y1 - _t2
+    out[..., 1] = _t0*y1 - _t1*x1 + _t3
+    out[..., 2] = _t0*x2 + _t1*y2 - _t2
+    out[..., 3] = _t0*y2 - _t1*x2 + _t3
 
 
 def psi(group, control):
@@ -162,6 +187,10 @@ def compose(group1, group2):
 
     group1 (..., 3), group2 (..., 3) -> group (..., 3)
     """
+    return _blocked(_compose, (3,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
     tx_1 = group1[..., 0]
     ty_1 = group1[..., 1]
     theta_1 = group1[..., 2]
@@ -170,11 +199,9 @@ def compose(group1, group2):
     theta_2 = group2[..., 2]
     _t0 = numpy.cos(theta_1)
     _t1 = numpy.sin(theta_1)
-    return _stack([
-        _t0*tx_2 - _t1*ty_2 + tx_1,
-        _t0*ty_2 + _t1*tx_2 + ty_1,
-        theta_1 + theta_2,
-    ], group1, group2)
+    out[..., 0] = _t0*tx_2 - _t1*ty_2 + tx_1
+    out[..., 1] = _t0*ty_2 + _t1*tx_2 + ty_1
+    out[..., 2] = theta_1 + theta_2
 
 
 def inverse(group):
@@ -182,16 +209,18 @@ def inverse(group):
 
     group (..., 3) -> group (..., 3)
     """
+    return _blocked(_inverse, (3,), group)[0]
+
+
+def _inverse(group, out):
     tx = group[..., 0]
     ty = group[..., 1]
     theta = group[..., 2]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    return _stack([
-        -_t0*tx - _t1*ty,
-        -_t0*ty + _t1*tx,
-        -theta,
-    ])
+    out[..., 0] = -_t0*tx - _t1*ty
+    out[..., 1] = -_t0*ty + _t1*tx
+    out[..., 2] = -theta
 
 
 def canonicalize(state, control):
@@ -199,16 +228,16 @@ def canonicalize(state, control):
 
     state (..., 4), control (..., 0) -> (reduced (..., 1), control (..., 0))
     """
+    outs = _blocked(_canonicalize, (1,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
     x1 = state[..., 0]
     y1 = state[..., 1]
     x2 = state[..., 2]
     y2 = state[..., 3]
-    return (
-        _stack([
-            numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2),
-        ], state, control),
-        _broadcast(control, state),
-    )
+    out[..., 0] = numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
 
 
 def reconstruct(state, delta_bar):
@@ -216,6 +245,10 @@ def reconstruct(state, delta_bar):
 
     state (..., 4), delta_bar (..., 4) -> delta (..., 4)
     """
+    return _blocked(_reconstruct, (4,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
     x1 = state[..., 0]
     y1 = state[..., 1]
     x2 = state[..., 2]
@@ -225,12 +258,10 @@ def reconstruct(state, delta_bar):
     delta_x2 = delta_bar[..., 2]
     delta_y2 = delta_bar[..., 3]
     _t0 = 1/numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
-    return _stack([
-        _t0*(-delta_x1*x1 + delta_x1*x2 + delta_y1*y1 - delta_y1*y2),
-        _t0*(-delta_x1*y1 + delta_x1*y2 - delta_y1*x1 + delta_y1*x2),
-        _t0*(-delta_x2*x1 + delta_x2*x2 + delta_y2*y1 - delta_y2*y2),
-        _t0*(-delta_x2*y1 + delta_x2*y2 - delta_y2*x1 + delta_y2*x2),
-    ], state, delta_bar)
+    out[..., 0] = _t0*(-delta_x1*x1 + delta_x1*x2 + delta_y1*y1 - delta_y1*y2)
+    out[..., 1] = _t0*(-delta_x1*y1 + delta_x1*y2 - delta_y1*x1 + delta_y1*x2)
+    out[..., 2] = _t0*(-delta_x2*x1 + delta_x2*x2 + delta_y2*y1 - delta_y2*y2)
+    out[..., 3] = _t0*(-delta_x2*y1 + delta_x2*y2 - delta_y2*x1 + delta_y2*x2)
 
 
 def reduce_delta(state, delta):
@@ -238,6 +269,10 @@ def reduce_delta(state, delta):
 
     state (..., 4), delta (..., 4) -> delta_bar (..., 4)
     """
+    return _blocked(_reduce_delta, (4,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
     x1 = state[..., 0]
     y1 = state[..., 1]
     x2 = state[..., 2]
@@ -247,9 +282,7 @@ def reduce_delta(state, delta):
     delta_x2 = delta[..., 2]
     delta_y2 = delta[..., 3]
     _t0 = 1/numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
-    return _stack([
-        _t0*(-delta_x1*x1 + delta_x1*x2 - delta_y1*y1 + delta_y1*y2),
-        _t0*(delta_x1*y1 - delta_x1*y2 - delta_y1*x1 + delta_y1*x2),
-        _t0*(-delta_x2*x1 + delta_x2*x2 - delta_y2*y1 + delta_y2*y2),
-        _t0*(delta_x2*y1 - delta_x2*y2 - delta_y2*x1 + delta_y2*x2),
-    ], state, delta)
+    out[..., 0] = _t0*(-delta_x1*x1 + delta_x1*x2 - delta_y1*y1 + delta_y1*y2)
+    out[..., 1] = _t0*(delta_x1*y1 - delta_x1*y2 - delta_y1*x1 + delta_y1*x2)
+    out[..., 2] = _t0*(-delta_x2*x1 + delta_x2*x2 - delta_y2*y1 + delta_y2*y2)
+    out[..., 3] = _t0*(delta_x2*y1 - delta_x2*y2 - delta_y2*x1 + delta_y2*x2)

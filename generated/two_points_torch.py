@@ -39,15 +39,33 @@ PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ("x2",)
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
 
-    Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Outputs take the promoted floating dtype and the device of the inputs, and gradients flow
+    through the column assignments. Large batches whose arguments share one batch shape and
+    need no gradient are processed block by block.
     """
-    if not args:
-        return torch.stack(entries, dim=-1)
-    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
-    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+    batch = torch.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = args[0].dtype
+    for a in args[1:]:
+        dtype = torch.promote_types(dtype, a.dtype)
+    if not dtype.is_floating_point:
+        dtype = torch.get_default_dtype()
+    outs = tuple(torch.empty(batch + (w,), dtype=dtype, device=args[0].device) for w in widths)
+    rows = batch.numel()
+    if (rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args)
+            or (torch.is_grad_enabled() and any(a.requires_grad for a in args))):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.view(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -61,19 +79,18 @@ def gamma(state):
 
     state (..., 4) -> group (..., 3)
     """
-    x1 = state[..., 0]
-    y1 = state[..., 1]
-    x2 = state[..., 2]
-    y2 = state[..., 3]
+    return _blocked(_gamma, (3,), state)[0]
+
+
+def _gamma(state, out):
+    x1, y1, x2, y2 = state.unbind(-1)
     _t0 = x1*x2
     _t1 = y1*y2
     _t2 = x1**2 + y1**2
     _t3 = 1/torch.sqrt(-2*_t0 - 2*_t1 + _t2 + x2**2 + y2**2)
-    return _stack([
-        _t3*(-_t0 - _t1 + _t2),
-        _t3*(x1*y2 - x2*y1),
-        torch.atan2(y1 - y2, -x1 + x2),
-    ])
+    out[..., 0] = _t3*(-_t0 - _t1 + _t2)
+    out[..., 1] = _t3*(x1*y2 - x2*y1)
+    out[..., 2] = torch.atan2(y1 - y2, -x1 + x2)
 
 
 def gamma_inv(state):
@@ -81,15 +98,14 @@ def gamma_inv(state):
 
     state (..., 4) -> group (..., 3)
     """
-    x1 = state[..., 0]
-    y1 = state[..., 1]
-    x2 = state[..., 2]
-    y2 = state[..., 3]
-    return _stack([
-        x1,
-        y1,
-        torch.atan2(-y1 + y2, -x1 + x2),
-    ])
+    return _blocked(_gamma_inv, (3,), state)[0]
+
+
+def _gamma_inv(state, out):
+    x1, y1, x2, y2 = state.unbind(-1)
+    out[..., 0] = x1
+    out[..., 1] = y1
+    out[..., 2] = torch.atan2(-y1 + y2, -x1 + x2)
 
 
 def rho(state):
@@ -97,13 +113,12 @@ def rho(state):
 
     state (..., 4) -> reduced (..., 1)
     """
-    x1 = state[..., 0]
-    y1 = state[..., 1]
-    x2 = state[..., 2]
-    y2 = state[..., 3]
-    return _stack([
-        torch.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2),
-    ])
+    return _blocked(_rho, (1,), state)[0]
+
+
+def _rho(state, out):
+    x1, y1, x2, y2 = state.unbind(-1)
+    out[..., 0] = torch.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
 
 
 def phi(group, state):
@@ -111,21 +126,18 @@ def phi(group, state):
 
     group (..., 3), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
-    tx = group[..., 0]
-    ty = group[..., 1]
-    theta = group[..., 2]
-    x1 = state[..., 0]
-    y1 = state[..., 1]
-    x2 = state[..., 2]
-    y2 = state[..., 3]
+    return _blocked(_phi, (4,), group, state)[0]
+
+
+def _phi(group, state, out):
+    tx, ty, theta = group.unbind(-1)
+    x1, y1, x2, y2 = state.unbind(-1)
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    return _stack([
-        _t0*x1 - _t1*y1 + tx,
-        _t0*y1 + _t1*x1 + ty,
-        _t0*x2 - _t1*y2 + tx,
-        _t0*y2 + _t1*x2 + ty,
-    ], group, state)
+    out[..., 0] = _t0*x1 - _t1*y1 + tx
+    out[..., 1] = _t0*y1 + _t1*x1 + ty
+    out[..., 2] = _t0*x2 - _t1*y2 + tx
+    out[..., 3] = _t0*y2 + _t1*x2 + ty
 
 
 def phi_inv(group, state):
@@ -133,23 +145,20 @@ def phi_inv(group, state):
 
     group (..., 3), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
-    tx = group[..., 0]
-    ty = group[..., 1]
-    theta = group[..., 2]
-    x1 = state[..., 0]
-    y1 = state[..., 1]
-    x2 = state[..., 2]
-    y2 = state[..., 3]
+    return _blocked(_phi_inv, (4,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
+    tx, ty, theta = group.unbind(-1)
+    x1, y1, x2, y2 = state.unbind(-1)
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
     _t2 = _t0*tx + _t1*ty
     _t3 = -_t0*ty + _t1*tx
-    return _stack([
-        _t0*x1 + _t1*y1 - _t2,
-        _t0*y1 - _t1*x1 + _t3,
-        _t0*x2 + _t1*y2 - _t2,
-        _t0*y2 - _t1*x2 + _t3,
-    ], group, state)
+    out[..., 0] = _t0*x1 + _t1*y1 - _t2
+    out[..., 1] = _t0*y1 - _t1*x1 + _t3
+    out[..., 2] = _t0*x2 + _t1*y2 - _t2
+    out[..., 3] = _t0*y2 - _t1*x2 + _t3
 
 
 def psi(group, control):
@@ -165,19 +174,17 @@ def compose(group1, group2):
 
     group1 (..., 3), group2 (..., 3) -> group (..., 3)
     """
-    tx_1 = group1[..., 0]
-    ty_1 = group1[..., 1]
-    theta_1 = group1[..., 2]
-    tx_2 = group2[..., 0]
-    ty_2 = group2[..., 1]
-    theta_2 = group2[..., 2]
+    return _blocked(_compose, (3,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
+    tx_1, ty_1, theta_1 = group1.unbind(-1)
+    tx_2, ty_2, theta_2 = group2.unbind(-1)
     _t0 = torch.cos(theta_1)
     _t1 = torch.sin(theta_1)
-    return _stack([
-        _t0*tx_2 - _t1*ty_2 + tx_1,
-        _t0*ty_2 + _t1*tx_2 + ty_1,
-        theta_1 + theta_2,
-    ], group1, group2)
+    out[..., 0] = _t0*tx_2 - _t1*ty_2 + tx_1
+    out[..., 1] = _t0*ty_2 + _t1*tx_2 + ty_1
+    out[..., 2] = theta_1 + theta_2
 
 
 def inverse(group):
@@ -185,16 +192,16 @@ def inverse(group):
 
     group (..., 3) -> group (..., 3)
     """
-    tx = group[..., 0]
-    ty = group[..., 1]
-    theta = group[..., 2]
+    return _blocked(_inverse, (3,), group)[0]
+
+
+def _inverse(group, out):
+    tx, ty, theta = group.unbind(-1)
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    return _stack([
-        -_t0*tx - _t1*ty,
-        -_t0*ty + _t1*tx,
-        -theta,
-    ])
+    out[..., 0] = -_t0*tx - _t1*ty
+    out[..., 1] = -_t0*ty + _t1*tx
+    out[..., 2] = -theta
 
 
 def canonicalize(state, control):
@@ -202,16 +209,13 @@ def canonicalize(state, control):
 
     state (..., 4), control (..., 0) -> (reduced (..., 1), control (..., 0))
     """
-    x1 = state[..., 0]
-    y1 = state[..., 1]
-    x2 = state[..., 2]
-    y2 = state[..., 3]
-    return (
-        _stack([
-            torch.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2),
-        ], state, control),
-        _broadcast(control, state),
-    )
+    outs = _blocked(_canonicalize, (1,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
+    x1, y1, x2, y2 = state.unbind(-1)
+    out[..., 0] = torch.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
 
 
 def reconstruct(state, delta_bar):
@@ -219,21 +223,17 @@ def reconstruct(state, delta_bar):
 
     state (..., 4), delta_bar (..., 4) -> delta (..., 4)
     """
-    x1 = state[..., 0]
-    y1 = state[..., 1]
-    x2 = state[..., 2]
-    y2 = state[..., 3]
-    delta_x1 = delta_bar[..., 0]
-    delta_y1 = delta_bar[..., 1]
-    delta_x2 = delta_bar[..., 2]
-    delta_y2 = delta_bar[..., 3]
+    return _blocked(_reconstruct, (4,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
+    x1, y1, x2, y2 = state.unbind(-1)
+    delta_x1, delta_y1, delta_x2, delta_y2 = delta_bar.unbind(-1)
     _t0 = 1/torch.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
-    return _stack([
-        _t0*(-delta_x1*x1 + delta_x1*x2 + delta_y1*y1 - delta_y1*y2),
-        _t0*(-delta_x1*y1 + delta_x1*y2 - delta_y1*x1 + delta_y1*x2),
-        _t0*(-delta_x2*x1 + delta_x2*x2 + delta_y2*y1 - delta_y2*y2),
-        _t0*(-delta_x2*y1 + delta_x2*y2 - delta_y2*x1 + delta_y2*x2),
-    ], state, delta_bar)
+    out[..., 0] = _t0*(-delta_x1*x1 + delta_x1*x2 + delta_y1*y1 - delta_y1*y2)
+    out[..., 1] = _t0*(-delta_x1*y1 + delta_x1*y2 - delta_y1*x1 + delta_y1*x2)
+    out[..., 2] = _t0*(-delta_x2*x1 + delta_x2*x2 + delta_y2*y1 - delta_y2*y2)
+    out[..., 3] = _t0*(-delta_x2*y1 + delta_x2*y2 - delta_y2*x1 + delta_y2*x2)
 
 
 def reduce_delta(state, delta):
@@ -241,18 +241,14 @@ def reduce_delta(state, delta):
 
     state (..., 4), delta (..., 4) -> delta_bar (..., 4)
     """
-    x1 = state[..., 0]
-    y1 = state[..., 1]
-    x2 = state[..., 2]
-    y2 = state[..., 3]
-    delta_x1 = delta[..., 0]
-    delta_y1 = delta[..., 1]
-    delta_x2 = delta[..., 2]
-    delta_y2 = delta[..., 3]
+    return _blocked(_reduce_delta, (4,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
+    x1, y1, x2, y2 = state.unbind(-1)
+    delta_x1, delta_y1, delta_x2, delta_y2 = delta.unbind(-1)
     _t0 = 1/torch.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
-    return _stack([
-        _t0*(-delta_x1*x1 + delta_x1*x2 - delta_y1*y1 + delta_y1*y2),
-        _t0*(delta_x1*y1 - delta_x1*y2 - delta_y1*x1 + delta_y1*x2),
-        _t0*(-delta_x2*x1 + delta_x2*x2 - delta_y2*y1 + delta_y2*y2),
-        _t0*(delta_x2*y1 - delta_x2*y2 - delta_y2*x1 + delta_y2*x2),
-    ], state, delta)
+    out[..., 0] = _t0*(-delta_x1*x1 + delta_x1*x2 - delta_y1*y1 + delta_y1*y2)
+    out[..., 1] = _t0*(delta_x1*y1 - delta_x1*y2 - delta_y1*x1 + delta_y1*x2)
+    out[..., 2] = _t0*(-delta_x2*x1 + delta_x2*x2 - delta_y2*y1 + delta_y2*y2)
+    out[..., 3] = _t0*(delta_x2*y1 - delta_x2*y2 - delta_y2*x1 + delta_y2*x2)

@@ -36,12 +36,27 @@ PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ()
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments."""
-    if not args:
-        return numpy.stack(entries, axis=-1)
-    shape = numpy.broadcast_shapes(*(numpy.shape(e) for e in entries), *(a.shape[:-1] for a in args))
-    return numpy.stack([numpy.broadcast_to(e, shape) for e in entries], axis=-1)
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Integer inputs give float64 outputs; float32 inputs give float32 outputs. Batches of more
+    than _BLOCK_ROWS rows whose arguments share one batch shape are processed block by block.
+    """
+    batch = numpy.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = numpy.result_type(*args, numpy.float16)  # the inputs' float type, at least float16
+    outs = tuple(numpy.empty(batch + (w,), dtype) for w in widths)
+    rows = int(numpy.prod(batch))
+    if rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.reshape(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -55,15 +70,17 @@ def gamma(state):
 
     state (..., 4) -> group (..., 3)
     """
+    return _blocked(_gamma, (3,), state)[0]
+
+
+def _gamma(state, out):
     x = state[..., 0]
     y = state[..., 1]
     c = state[..., 2]
     s = state[..., 3]
-    return _stack([
-        -c*x - s*y,
-        -c*y + s*x,
-        numpy.arctan2(-s, c),
-    ])
+    out[..., 0] = -c*x - s*y
+    out[..., 1] = -c*y + s*x
+    out[..., 2] = numpy.arctan2(-s, c)
 
 
 def gamma_inv(state):
@@ -71,15 +88,17 @@ def gamma_inv(state):
 
     state (..., 4) -> group (..., 3)
     """
+    return _blocked(_gamma_inv, (3,), state)[0]
+
+
+def _gamma_inv(state, out):
     x = state[..., 0]
     y = state[..., 1]
     c = state[..., 2]
     s = state[..., 3]
-    return _stack([
-        x,
-        y,
-        numpy.arctan2(s, c),
-    ])
+    out[..., 0] = x
+    out[..., 1] = y
+    out[..., 2] = numpy.arctan2(s, c)
 
 
 def rho(state):
@@ -87,7 +106,11 @@ def rho(state):
 
     state (..., 4) -> reduced (..., 0)
     """
-    return state[..., :0]
+    return _blocked(_rho, (0,), state)[0]
+
+
+def _rho(state, out):
+    pass  # zero-width output
 
 
 def phi(group, state):
@@ -95,6 +118,10 @@ def phi(group, state):
 
     group (..., 3), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
+    return _blocked(_phi, (4,), group, state)[0]
+
+
+def _phi(group, state, out):
     tx = group[..., 0]
     ty = group[..., 1]
     theta = group[..., 2]
@@ -104,12 +131,10 @@ def phi(group, state):
     s = state[..., 3]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    return _stack([
-        _t0*x - _t1*y + tx,
-        _t0*y + _t1*x + ty,
-        _t0*c - _t1*s,
-        _t0*s + _t1*c,
-    ], group, state)
+    out[..., 0] = _t0*x - _t1*y + tx
+    out[..., 1] = _t0*y + _t1*x + ty
+    out[..., 2] = _t0*c - _t1*s
+    out[..., 3] = _t0*s + _t1*c
 
 
 def phi_inv(group, state):
@@ -117,6 +142,10 @@ def phi_inv(group, state):
 
     group (..., 3), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
+    return _blocked(_phi_inv, (4,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
     tx = group[..., 0]
     ty = group[..., 1]
     theta = group[..., 2]
@@ -126,12 +155,10 @@ def phi_inv(group, state):
     s = state[..., 3]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    return _stack([
-        -_t0*tx + _t0*x - _t1*ty + _t1*y,
-        -_t0*ty + _t0*y + _t1*tx - _t1*x,
-        _t0*c + _t1*s,
-        _t0*s - _t1*c,
-    ], group, state)
+    out[..., 0] = -_t0*tx + _t0*x - _t1*ty + _t1*y
+    out[..., 1] = -_t0*ty + _t0*y + _t1*tx - _t1*x
+    out[..., 2] = _t0*c + _t1*s
+    out[..., 3] = _t0*s - _t1*c
 
 
 def psi(group, control):
@@ -147,6 +174,10 @@ def compose(group1, group2):
 
     group1 (..., 3), group2 (..., 3) -> group (..., 3)
     """
+    return _blocked(_compose, (3,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
     tx_1 = group1[..., 0]
     ty_1 = group1[..., 1]
     theta_1 = group1[..., 2]
@@ -155,11 +186,9 @@ def compose(group1, group2):
     theta_2 = group2[..., 2]
     _t0 = numpy.cos(theta_1)
     _t1 = numpy.sin(theta_1)
-    return _stack([
-        _t0*tx_2 - _t1*ty_2 + tx_1,
-        _t0*ty_2 + _t1*tx_2 + ty_1,
-        theta_1 + theta_2,
-    ], group1, group2)
+    out[..., 0] = _t0*tx_2 - _t1*ty_2 + tx_1
+    out[..., 1] = _t0*ty_2 + _t1*tx_2 + ty_1
+    out[..., 2] = theta_1 + theta_2
 
 
 def inverse(group):
@@ -167,16 +196,18 @@ def inverse(group):
 
     group (..., 3) -> group (..., 3)
     """
+    return _blocked(_inverse, (3,), group)[0]
+
+
+def _inverse(group, out):
     tx = group[..., 0]
     ty = group[..., 1]
     theta = group[..., 2]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    return _stack([
-        -_t0*tx - _t1*ty,
-        -_t0*ty + _t1*tx,
-        -theta,
-    ])
+    out[..., 0] = -_t0*tx - _t1*ty
+    out[..., 1] = -_t0*ty + _t1*tx
+    out[..., 2] = -theta
 
 
 def canonicalize(state, control):
@@ -184,10 +215,12 @@ def canonicalize(state, control):
 
     state (..., 4), control (..., 2) -> (reduced (..., 0), control (..., 2))
     """
-    return (
-        _broadcast(state[..., :0], control),
-        _broadcast(control, state),
-    )
+    outs = _blocked(_canonicalize, (0,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
+    pass  # zero-width output
 
 
 def reconstruct(state, delta_bar):
@@ -195,18 +228,20 @@ def reconstruct(state, delta_bar):
 
     state (..., 4), delta_bar (..., 4) -> delta (..., 4)
     """
+    return _blocked(_reconstruct, (4,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
     c = state[..., 2]
     s = state[..., 3]
     delta_x = delta_bar[..., 0]
     delta_y = delta_bar[..., 1]
     delta_c = delta_bar[..., 2]
     delta_s = delta_bar[..., 3]
-    return _stack([
-        c*delta_x - delta_y*s,
-        c*delta_y + delta_x*s,
-        c*delta_c - delta_s*s,
-        c*delta_s + delta_c*s,
-    ], state, delta_bar)
+    out[..., 0] = c*delta_x - delta_y*s
+    out[..., 1] = c*delta_y + delta_x*s
+    out[..., 2] = c*delta_c - delta_s*s
+    out[..., 3] = c*delta_s + delta_c*s
 
 
 def reduce_delta(state, delta):
@@ -214,15 +249,17 @@ def reduce_delta(state, delta):
 
     state (..., 4), delta (..., 4) -> delta_bar (..., 4)
     """
+    return _blocked(_reduce_delta, (4,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
     c = state[..., 2]
     s = state[..., 3]
     delta_x = delta[..., 0]
     delta_y = delta[..., 1]
     delta_c = delta[..., 2]
     delta_s = delta[..., 3]
-    return _stack([
-        c*delta_x + delta_y*s,
-        c*delta_y - delta_x*s,
-        c*delta_c + delta_s*s,
-        c*delta_s - delta_c*s,
-    ], state, delta)
+    out[..., 0] = c*delta_x + delta_y*s
+    out[..., 1] = c*delta_y - delta_x*s
+    out[..., 2] = c*delta_c + delta_s*s
+    out[..., 3] = c*delta_s - delta_c*s

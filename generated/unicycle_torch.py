@@ -36,15 +36,33 @@ PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ()
 
 
-def _stack(entries, *args):
-    """Stack entries on a new last axis; with ``args``, at the joint batch shape of the arguments.
+_BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
 
-    Keeps dtype, device and autograd of the inputs (entries are tensors, never re-wrapped).
+
+def _blocked(kernel, widths, *args):
+    """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
+
+    Outputs take the promoted floating dtype and the device of the inputs, and gradients flow
+    through the column assignments. Large batches whose arguments share one batch shape and
+    need no gradient are processed block by block.
     """
-    if not args:
-        return torch.stack(entries, dim=-1)
-    shape = torch.broadcast_shapes(*(e.shape for e in entries), *(a.shape[:-1] for a in args))
-    return torch.stack([e.expand(shape) for e in entries], dim=-1)
+    batch = torch.broadcast_shapes(*(a.shape[:-1] for a in args))
+    dtype = args[0].dtype
+    for a in args[1:]:
+        dtype = torch.promote_types(dtype, a.dtype)
+    if not dtype.is_floating_point:
+        dtype = torch.get_default_dtype()
+    outs = tuple(torch.empty(batch + (w,), dtype=dtype, device=args[0].device) for w in widths)
+    rows = batch.numel()
+    if (rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args)
+            or (torch.is_grad_enabled() and any(a.requires_grad for a in args))):
+        kernel(*args, *outs)
+        return outs
+    flat = [a.reshape(rows, a.shape[-1]) for a in args]
+    flat_outs = [o.view(rows, o.shape[-1]) for o in outs]
+    for i in range(0, rows, _BLOCK_ROWS):
+        kernel(*(a[i:i + _BLOCK_ROWS] for a in flat), *(o[i:i + _BLOCK_ROWS] for o in flat_outs))
+    return outs
 
 
 def _broadcast(value, *args):
@@ -58,15 +76,14 @@ def gamma(state):
 
     state (..., 4) -> group (..., 3)
     """
-    x = state[..., 0]
-    y = state[..., 1]
-    c = state[..., 2]
-    s = state[..., 3]
-    return _stack([
-        -c*x - s*y,
-        -c*y + s*x,
-        torch.atan2(-s, c),
-    ])
+    return _blocked(_gamma, (3,), state)[0]
+
+
+def _gamma(state, out):
+    x, y, c, s = state.unbind(-1)
+    out[..., 0] = -c*x - s*y
+    out[..., 1] = -c*y + s*x
+    out[..., 2] = torch.atan2(-s, c)
 
 
 def gamma_inv(state):
@@ -74,15 +91,14 @@ def gamma_inv(state):
 
     state (..., 4) -> group (..., 3)
     """
-    x = state[..., 0]
-    y = state[..., 1]
-    c = state[..., 2]
-    s = state[..., 3]
-    return _stack([
-        x,
-        y,
-        torch.atan2(s, c),
-    ])
+    return _blocked(_gamma_inv, (3,), state)[0]
+
+
+def _gamma_inv(state, out):
+    x, y, c, s = state.unbind(-1)
+    out[..., 0] = x
+    out[..., 1] = y
+    out[..., 2] = torch.atan2(s, c)
 
 
 def rho(state):
@@ -90,7 +106,11 @@ def rho(state):
 
     state (..., 4) -> reduced (..., 0)
     """
-    return state[..., :0]
+    return _blocked(_rho, (0,), state)[0]
+
+
+def _rho(state, out):
+    pass  # zero-width output
 
 
 def phi(group, state):
@@ -98,21 +118,18 @@ def phi(group, state):
 
     group (..., 3), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
-    tx = group[..., 0]
-    ty = group[..., 1]
-    theta = group[..., 2]
-    x = state[..., 0]
-    y = state[..., 1]
-    c = state[..., 2]
-    s = state[..., 3]
+    return _blocked(_phi, (4,), group, state)[0]
+
+
+def _phi(group, state, out):
+    tx, ty, theta = group.unbind(-1)
+    x, y, c, s = state.unbind(-1)
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    return _stack([
-        _t0*x - _t1*y + tx,
-        _t0*y + _t1*x + ty,
-        _t0*c - _t1*s,
-        _t0*s + _t1*c,
-    ], group, state)
+    out[..., 0] = _t0*x - _t1*y + tx
+    out[..., 1] = _t0*y + _t1*x + ty
+    out[..., 2] = _t0*c - _t1*s
+    out[..., 3] = _t0*s + _t1*c
 
 
 def phi_inv(group, state):
@@ -120,21 +137,18 @@ def phi_inv(group, state):
 
     group (..., 3), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
-    tx = group[..., 0]
-    ty = group[..., 1]
-    theta = group[..., 2]
-    x = state[..., 0]
-    y = state[..., 1]
-    c = state[..., 2]
-    s = state[..., 3]
+    return _blocked(_phi_inv, (4,), group, state)[0]
+
+
+def _phi_inv(group, state, out):
+    tx, ty, theta = group.unbind(-1)
+    x, y, c, s = state.unbind(-1)
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    return _stack([
-        -_t0*tx + _t0*x - _t1*ty + _t1*y,
-        -_t0*ty + _t0*y + _t1*tx - _t1*x,
-        _t0*c + _t1*s,
-        _t0*s - _t1*c,
-    ], group, state)
+    out[..., 0] = -_t0*tx + _t0*x - _t1*ty + _t1*y
+    out[..., 1] = -_t0*ty + _t0*y + _t1*tx - _t1*x
+    out[..., 2] = _t0*c + _t1*s
+    out[..., 3] = _t0*s - _t1*c
 
 
 def psi(group, control):
@@ -150,19 +164,17 @@ def compose(group1, group2):
 
     group1 (..., 3), group2 (..., 3) -> group (..., 3)
     """
-    tx_1 = group1[..., 0]
-    ty_1 = group1[..., 1]
-    theta_1 = group1[..., 2]
-    tx_2 = group2[..., 0]
-    ty_2 = group2[..., 1]
-    theta_2 = group2[..., 2]
+    return _blocked(_compose, (3,), group1, group2)[0]
+
+
+def _compose(group1, group2, out):
+    tx_1, ty_1, theta_1 = group1.unbind(-1)
+    tx_2, ty_2, theta_2 = group2.unbind(-1)
     _t0 = torch.cos(theta_1)
     _t1 = torch.sin(theta_1)
-    return _stack([
-        _t0*tx_2 - _t1*ty_2 + tx_1,
-        _t0*ty_2 + _t1*tx_2 + ty_1,
-        theta_1 + theta_2,
-    ], group1, group2)
+    out[..., 0] = _t0*tx_2 - _t1*ty_2 + tx_1
+    out[..., 1] = _t0*ty_2 + _t1*tx_2 + ty_1
+    out[..., 2] = theta_1 + theta_2
 
 
 def inverse(group):
@@ -170,16 +182,16 @@ def inverse(group):
 
     group (..., 3) -> group (..., 3)
     """
-    tx = group[..., 0]
-    ty = group[..., 1]
-    theta = group[..., 2]
+    return _blocked(_inverse, (3,), group)[0]
+
+
+def _inverse(group, out):
+    tx, ty, theta = group.unbind(-1)
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    return _stack([
-        -_t0*tx - _t1*ty,
-        -_t0*ty + _t1*tx,
-        -theta,
-    ])
+    out[..., 0] = -_t0*tx - _t1*ty
+    out[..., 1] = -_t0*ty + _t1*tx
+    out[..., 2] = -theta
 
 
 def canonicalize(state, control):
@@ -187,10 +199,12 @@ def canonicalize(state, control):
 
     state (..., 4), control (..., 2) -> (reduced (..., 0), control (..., 2))
     """
-    return (
-        _broadcast(state[..., :0], control),
-        _broadcast(control, state),
-    )
+    outs = _blocked(_canonicalize, (0,), state, control)
+    return outs[0], _broadcast(control, state)
+
+
+def _canonicalize(state, control, out):
+    pass  # zero-width output
 
 
 def reconstruct(state, delta_bar):
@@ -198,18 +212,16 @@ def reconstruct(state, delta_bar):
 
     state (..., 4), delta_bar (..., 4) -> delta (..., 4)
     """
-    c = state[..., 2]
-    s = state[..., 3]
-    delta_x = delta_bar[..., 0]
-    delta_y = delta_bar[..., 1]
-    delta_c = delta_bar[..., 2]
-    delta_s = delta_bar[..., 3]
-    return _stack([
-        c*delta_x - delta_y*s,
-        c*delta_y + delta_x*s,
-        c*delta_c - delta_s*s,
-        c*delta_s + delta_c*s,
-    ], state, delta_bar)
+    return _blocked(_reconstruct, (4,), state, delta_bar)[0]
+
+
+def _reconstruct(state, delta_bar, out):
+    _, _, c, s = state.unbind(-1)
+    delta_x, delta_y, delta_c, delta_s = delta_bar.unbind(-1)
+    out[..., 0] = c*delta_x - delta_y*s
+    out[..., 1] = c*delta_y + delta_x*s
+    out[..., 2] = c*delta_c - delta_s*s
+    out[..., 3] = c*delta_s + delta_c*s
 
 
 def reduce_delta(state, delta):
@@ -217,15 +229,13 @@ def reduce_delta(state, delta):
 
     state (..., 4), delta (..., 4) -> delta_bar (..., 4)
     """
-    c = state[..., 2]
-    s = state[..., 3]
-    delta_x = delta[..., 0]
-    delta_y = delta[..., 1]
-    delta_c = delta[..., 2]
-    delta_s = delta[..., 3]
-    return _stack([
-        c*delta_x + delta_y*s,
-        c*delta_y - delta_x*s,
-        c*delta_c + delta_s*s,
-        c*delta_s - delta_c*s,
-    ], state, delta)
+    return _blocked(_reduce_delta, (4,), state, delta)[0]
+
+
+def _reduce_delta(state, delta, out):
+    _, _, c, s = state.unbind(-1)
+    delta_x, delta_y, delta_c, delta_s = delta.unbind(-1)
+    out[..., 0] = c*delta_x + delta_y*s
+    out[..., 1] = c*delta_y - delta_x*s
+    out[..., 2] = c*delta_c + delta_s*s
+    out[..., 3] = c*delta_s - delta_c*s

@@ -448,7 +448,9 @@ def test_torch_gradients_flow(stem, seed):
                     generator=torch.Generator().manual_seed(0), requires_grad=True)
     out = mod.reconstruct(xs, torch.tanh(torch.cat([xbar, ubar], -1) @ w))
     grads = torch.autograd.grad(out.sum(), [xs, w], allow_unused=True)
-    assert grads[0] is not None and torch.isfinite(grads[0]).all()
+    if info.reduced:  # the output depends on x through rho (without reduced coordinates it may not)
+        assert grads[0] is not None
+    assert grads[0] is None or torch.isfinite(grads[0]).all()
     if w.shape[0]:
         assert grads[1] is not None and torch.isfinite(grads[1]).all()
 

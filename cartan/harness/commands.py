@@ -141,6 +141,14 @@ def cmd_collect(args) -> int:
     return 0
 
 
+def _command_line(args) -> str:
+    """The command as typed (cli.main records its argv on the parsed arguments)."""
+    import shlex
+
+    argv = getattr(args, "argv", None)
+    return "cartan " + shlex.join(argv) if argv else f"cartan experiment {args.env}"
+
+
 def cmd_experiment(args) -> int:
     from cartan.harness import data, experiment
 
@@ -162,7 +170,7 @@ def cmd_experiment(args) -> int:
             workers=args.workers, eval_every=args.eval_every, batch_size=args.batch_size,
             fractions=args.fractions, efficiency_depths=args.efficiency_depths,
             data_dir=args.data_dir, dataset=args.dataset, data_seed=args.data_seed,
-            progress=not args.quiet)
+            progress=not args.quiet, command=_command_line(args))
     except data.DataError as exc:
         raise CartanError(f"cartan: cannot read dataset: {exc}") from None
     except (FileNotFoundError, ValueError) as exc:

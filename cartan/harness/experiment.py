@@ -332,7 +332,8 @@ def run_experiment(env: str, quick: bool = False, out_dir: str | Path | None = N
                    eval_every: int | None = None, batch_size: int = 256,
                    fractions=None, efficiency_depths=(1,), data_dir: str | Path = "data",
                    dataset: str | None = None, data_seed: int = 0, arms=None,
-                   activation: str = "silu", progress: bool = True, log=None) -> dict:
+                   activation: str = "silu", progress: bool = True, log=None,
+                   command: str | None = None) -> dict:
     """Run the grid for ``env`` and write the CSVs, plots and tables; returns the summary.
 
     quick: tiny sizes (QUICK) for a smoke test; explicit arguments still override them.
@@ -399,6 +400,7 @@ def run_experiment(env: str, quick: bool = False, out_dir: str | Path | None = N
     train_wall = time.perf_counter() - t1
 
     summary = {
+        "command": command or f"cartan experiment {env}" + (" --quick" if quick else ""),
         "env": env, "quick": quick, "arms": list(arms), "depths": list(depths), "seeds": seeds,
         "width": cfg.width, "updates": updates, "eval_every": eval_every,
         "batch_size": batch_size, "lr": 3e-4, "weight_decay": 1e-4, "activation": activation,
@@ -659,6 +661,7 @@ def _results_md(summary: dict, results: list[dict], main: dict, eff_md: str) -> 
 
     L += ["", "## Data efficiency", "", eff_md.rstrip(), "",
           "## Setup", "",
+          f"- command: `{summary['command']}`",
           f"- dataset: `{ds['path']}`, {ds['transitions']} transitions in {ds['episodes']} "
           f"episodes (policy `{ds['policy']}`, seed {ds['seed']}), split by episode "
           f"({TEST_FRACTION:.0%} test, split seed {SPLIT_SEED}): {ds['train']} train, "
