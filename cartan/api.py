@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -13,6 +12,7 @@ import sympy as sp
 
 from . import codegen, solver, spec
 from .errors import CartanError, SpecError
+from .files import write_atomic
 from .group import sample_params
 
 
@@ -126,19 +126,7 @@ def write(derivations, out_dir: str | os.PathLike, backends=codegen.BACKENDS) ->
     if out.exists() and not out.is_dir():
         raise CartanError(f"error: output path {out} exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for name, text in rendered.items():
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", dir=out)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-                fh.write(text)
-            os.replace(tmp, out / name)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        written.append(out / name)
-    return written
+    return [write_atomic(out / name, text) for name, text in rendered.items()]
 
 
 __all__ = ["Derivation", "derive", "write", "SpecError"]

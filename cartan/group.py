@@ -204,8 +204,7 @@ class GroupModel:
         outer_u = self.act_control(c1, dict(zip(self.system.control, inner_u)))
         eqs = self._coefficient_equations(self.phi, outer, self.system.state)
         eqs += self._coefficient_equations(self.psi, outer_u, self.system.control)
-        known = tuple(s for cs in k1 + k2 for s in cs)
-        sols = self._solve_elements(eqs, known)
+        sols = self._solve_elements(eqs, k1 + k2)
         if sols is None:
             self._refuse("the composition phi_{g1}(phi_{g2}(x)) is not phi_h(x) for any h", None)
         return Law(self, sols, k1, k2)
@@ -220,7 +219,7 @@ class GroupModel:
         moved_u = self.act_control(cg)
         back_u = self.act_control({}, dict(zip(self.system.control, moved_u)))
         eqs += self._coefficient_equations(back_u, self.system.control, self.system.control)
-        sols = self._solve_elements(eqs, tuple(s for cs in kg for s in cs))
+        sols = self._solve_elements(eqs, kg)
         if sols is None:
             self._refuse("phi_g has no inverse of the form phi_h", None)
         return Inverse(self, sols, kg)
@@ -236,15 +235,21 @@ class GroupModel:
                 raise NoSolution("the action is not polynomial in the state; state group.law explicitly") from None
         return [e for e in eqs if e != 0]
 
-    def _solve_elements(self, eqs, known):
-        """Solve for the coordinates of h given known coordinates (circles as constraints)."""
-        known_circles = [known[i] ** 2 + known[i + 1] ** 2 - 1 for i in range(len(known))
-                         if known[i].name.startswith("c_") and i + 1 < len(known) and known[i + 1].name.startswith("s_")
-                         and known[i].name[2:] == known[i + 1].name[2:]]
+    def _solve_elements(self, eqs, known_groups):
+        """Solve for the coordinates of h given the coordinates of known elements.
+
+        ``known_groups`` holds one or more copies of ``coordinate_symbols(params, tag)``
+        concatenated (g1 and g2 for the law, g for the inverse); their circles are constraints.
+        """
+        known = tuple(s for cs in known_groups for s in cs)
+        copies = len(known_groups) // len(self.coords)
         unknowns = [Unknown(cs) for cs in self.coords if len(cs) == 1] + [Unknown(cs) for cs in self.coords if len(cs) == 2]
-        sampler = _CoordinateSampler(known)
+
+        def sampler(rng, n):  # random known elements, in coordinates
+            return np.concatenate([self.coords_numeric(self.sample_params(rng, n)) for _ in range(copies)], axis=1)
+
         try:
-            branches = solve_system(eqs, unknowns, known, known_circles, sampler, self.rng)
+            branches = solve_system(eqs, unknowns, known, _circles(known_groups), sampler, self.rng)
         except NoSolution:
             return None
         positive = [cs[0] for p, cs in zip(self.params, self.coords) if p.kind == "positive"]
@@ -304,28 +309,6 @@ class GroupModel:
 
 def _circles(coord_groups):
     return [cs[0] ** 2 + cs[1] ** 2 - 1 for cs in coord_groups if len(cs) == 2]
-
-
-class _CoordinateSampler:
-    """Random group coordinates: angles as (cos, sin) on the circle, others Gaussian (positive: exp)."""
-
-    def __init__(self, symbols):
-        self.symbols = symbols
-
-    def __call__(self, rng, n):
-        cols = []
-        i = 0
-        syms = self.symbols
-        while i < len(syms):
-            s = syms[i]
-            if s.name.startswith("c_") and i + 1 < len(syms) and syms[i + 1].name == "s_" + s.name[2:]:
-                t = rng.uniform(-np.pi, np.pi, n)
-                cols += [np.cos(t), np.sin(t)]
-                i += 2
-                continue
-            cols.append(np.exp(rng.uniform(-1, 1, n)) if s.is_positive else rng.normal(scale=2.0, size=n))
-            i += 1
-        return np.stack(cols, axis=1)
 
 
 class Law:

@@ -6,12 +6,11 @@ gamma^-1, rho, the composition law, the singular set and which invariance checks
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 from sympy.printing.latex import LatexPrinter
 
+from .files import write_atomic
 from .solver import singular_text
 
 
@@ -119,11 +118,4 @@ def write_reports(derivations, out_dir) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     texts = {f"{d.system.stem}.md": render_report(d) for d in derivations}
-    written = []
-    for name, text in texts.items():
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", dir=out)
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-        os.replace(tmp, out / name)
-        written.append(out / name)
-    return written
+    return [write_atomic(out / name, text) for name, text in texts.items()]

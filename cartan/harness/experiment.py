@@ -455,8 +455,6 @@ def _group(results, fraction=1.0):
 
 
 def _write_outputs(out: Path, summary: dict, results: list[dict]) -> None:
-    arms, depths = summary["arms"], summary["depths"]
-
     # runs.csv: every evaluation point of every run
     with open(out / "runs.csv", "w", newline="") as fh:
         w = csv.writer(fh)
@@ -667,7 +665,7 @@ def _results_md(summary: dict, results: list[dict], main: dict, eff_md: str) -> 
           f"({TEST_FRACTION:.0%} test, split seed {SPLIT_SEED}): {ds['train']} train, "
           f"{ds['test']} test" + (" (reused)" if ds["reused"] else ""),
           f"- evaluation every {summary['eval_every']} updates on the whole test split",
-          f"- frames: " + ", ".join(f"{a} = `{_frame_label(f)}`" for a, f in summary['frames'].items()),
+          "- frames: " + ", ".join(f"{a} = `{_frame_label(f)}`" for a, f in summary['frames'].items()),
           f"- timing: collection {tm['collect_s']:.0f} s, training {tm['train_wall_s']:.0f} s "
           f"wall with {tm['workers']} worker(s) on {tm['cpu_count']} CPU(s), total "
           f"{tm['total_s']:.0f} s",
