@@ -7,6 +7,7 @@ See ``docs/spec.md`` for the format.
 
 from __future__ import annotations
 
+import hashlib
 import keyword
 import os
 import re
@@ -87,6 +88,8 @@ class System:
     where: tuple  # expressions that must be > 0 on the normalized state
     lines: dict = field(default_factory=dict)
     blocks: tuple = ()  # of Block, for composite specs
+    source: str = ""  # the spec relative to its project root (see source_name): same from any folder
+    digest: str = ""  # sha256 of the spec's bytes and, for composites, of its blocks' digests
 
     @property
     def state_names(self):
@@ -106,9 +109,24 @@ class System:
 
 # --------------------------------------------------------------------------- YAML with lines
 
+PROJECT_MARKERS = ("pyproject.toml", "setup.cfg", "setup.py", ".git")
+
+
+def source_name(path: Path) -> str:
+    """The spec's path relative to the nearest enclosing project folder (one holding
+    pyproject.toml, setup.cfg, setup.py or .git), else its file name: the same wherever the
+    command runs, so generated headers are deterministic and hold no absolute path."""
+    path = Path(path).resolve()
+    for folder in path.parents:
+        if any((folder / marker).exists() for marker in PROJECT_MARKERS):
+            return path.relative_to(folder).as_posix()
+    return path.name
+
+
 def _read_yaml(path: Path, shown: str):
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = path.read_bytes()
+        text = raw.decode("utf-8")
     except FileNotFoundError:
         raise SpecError([Problem(shown, "", "file not found; expected a YAML spec file")]) from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -127,7 +145,7 @@ def _read_yaml(path: Path, shown: str):
         raise SpecError([Problem(shown, "", f"invalid YAML: {what}", line)]) from None
     finally:
         loader.dispose()
-    return data, lines
+    return data, lines, hashlib.sha256(raw).hexdigest()
 
 
 def _construct(loader, node, path, lines):
@@ -231,15 +249,19 @@ def load(path: str | os.PathLike, _stack: tuple = ()) -> System:
     """Read and validate one spec file (atomic or composite). Raises SpecError."""
     path = Path(path)
     shown = _shown_path(path)
-    data, lines = _read_yaml(path, shown)
+    data, lines, digest = _read_yaml(path, shown)
     c = Collector(shown, lines)
     if not isinstance(data, dict):
         c.add((), f"the document is a {type(data).__name__}; expected a mapping with keys "
                    f"{', '.join(ATOMIC_REQUIRED)}")
         c.raise_if_any()
     if "blocks" in data:
-        return _load_composite(path, shown, data, lines, c, _stack)
-    return _load_atomic(path, shown, data, lines, c)
+        system = _load_composite(path, shown, data, lines, c, _stack)
+        digest = hashlib.sha256((digest + "".join(b.system.digest for b in system.blocks)).encode()).hexdigest()
+    else:
+        system = _load_atomic(path, shown, data, lines, c)
+    system.source, system.digest = source_name(path), digest
+    return system
 
 
 def _shown_path(path: Path) -> str:
