@@ -37,26 +37,31 @@ def _derive_parser(sub):
 
 
 def cmd_derive(args) -> int:
+    from pathlib import Path
+
     import cartan
-    from cartan import codegen
+    from cartan import api, codegen, files, report
 
     backends = codegen.BACKENDS if args.backend == "all" else (args.backend,)
+    for spec_file, stem in api.module_stems(args.specs).items():  # two specs, one stem: refused here
+        if stem != Path(spec_file).stem:
+            print(f"note: {spec_file}: {Path(spec_file).stem!r} is not a Python module name; "
+                  f"writing {stem}_*.py", file=sys.stderr)
     derivations, failed = [], []
-    for path in args.specs:
-        try:
-            derivations.append(cartan.derive(path))
-        except cartan.SpecError as exc:
-            failed.append(exc)
-    if failed:
-        for exc in failed:
-            print(exc.render(), file=sys.stderr)
-        print(f"cartan: {len(failed)} of {len(args.specs)} spec(s) invalid; nothing was written", file=sys.stderr)
-        return 2
-    written = cartan.write(derivations, args.out, backends)
-    if args.report is not None:
-        from cartan import report
-
-        written += report.write_reports(derivations, args.report)
+    with files.Staged() as staged:  # modules and reports: all written, or none
+        for path in args.specs:
+            try:
+                derivations.append(cartan.derive(path))
+            except cartan.SpecError as exc:
+                failed.append(exc)
+        if failed:
+            for exc in failed:
+                print(exc.render(), file=sys.stderr)
+            print(f"cartan: {len(failed)} of {len(args.specs)} spec(s) invalid; nothing was written", file=sys.stderr)
+            return 2
+        written = cartan.write(derivations, args.out, backends, staged)
+        if args.report is not None:
+            written += report.write_reports(derivations, args.report, staged)
     for d in derivations:
         if not args.quiet:
             print(d.summary())

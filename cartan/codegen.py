@@ -15,6 +15,7 @@ import sympy as sp
 from sympy.printing.numpy import NumPyPrinter
 
 from . import __version__
+from .files import module_stem
 from .solver import Frame, delta_symbol, singular_text
 from .spec import law_symbols
 
@@ -235,5 +236,5 @@ def render(frame: Frame, spec_path: str, backends=BACKENDS) -> dict[str, str]:
     for backend in backends:
         template = env.get_template(f"module_{backend}.py.j2")
         text = template.render({**ctx, "backend": backend, "functions": ctx["functions"][backend]})
-        out[f"{frame.system.stem}_{backend}.py"] = text
+        out[f"{module_stem(frame.system.stem)}_{backend}.py"] = text
     return out

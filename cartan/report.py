@@ -10,7 +10,7 @@ from pathlib import Path
 
 from sympy.printing.latex import LatexPrinter
 
-from .files import write_atomic
+from .files import Staged, module_stem, write_all
 from .solver import singular_text
 
 
@@ -114,8 +114,9 @@ def render_report(derivation) -> str:
     return "\n".join(lines)
 
 
-def write_reports(derivations, out_dir) -> list[Path]:
+def write_reports(derivations, out_dir, staged: Staged | None = None) -> list[Path]:
+    """Write ``<stem>.md`` per derivation to ``out_dir``, all or nothing (or as part of ``staged``,
+    a :class:`cartan.files.Staged` block, like :func:`cartan.write`). Returns the files."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    texts = {f"{d.system.stem}.md": render_report(d) for d in derivations}
-    return [write_atomic(out / name, text) for name, text in texts.items()]
+    texts = {f"{module_stem(d.system.stem)}.md": render_report(d) for d in derivations}
+    return write_all({out / name: text for name, text in texts.items()}, staged)

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from cartan import files
 from cartan.harness.envs import ENVS, make_env
 from cartan.harness.policies import POLICIES, make_policy
 
@@ -211,10 +212,13 @@ def collect(
     ``policy_options`` are passed to the adapter and policy constructors (e.g.
     ``{"fast": False}`` for parking's official observation, ``{"noise": 0.1}``).
 
-    The file is written atomically (temporary file, then ``os.replace``). Returns its path.
-    Raises ``ValueError`` for an unknown environment or policy, or a bad count.
+    The file is written all or nothing (:mod:`cartan.files`); a ``path`` that cannot be written
+    (a folder, a device such as ``/dev/null``, a FIFO, a dangling link, a path through a file) is
+    refused with :class:`cartan.CartanError` before collecting. Returns its path. Raises
+    ``ValueError`` for an unknown environment or policy, or a bad count.
     """
     _check_names(env_name, policy)
+    files.check_target(path)
     transitions = int(transitions)
     if transitions < 1:
         raise ValueError(f"transitions must be a positive integer, got {transitions}")
@@ -288,19 +292,11 @@ def collect(
 
 
 def _write(path: Path, arrays: dict, meta: dict) -> Path:
-    """Write arrays and meta to ``path`` atomically."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            np.savez(f, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    """Write arrays and meta to ``path`` all or nothing (:mod:`cartan.files`)."""
+    def savez(fh) -> None:
+        np.savez(fh, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays)
+
+    return files.write_all({path: savez})[0]
 
 
 # --------------------------------------------------------------------------------------------
