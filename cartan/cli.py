@@ -24,10 +24,12 @@ def _derive_parser(sub):
         "derive", help="solve specs and write generated modules",
         description="Solve each spec's moving frame in closed form, print a summary (dimensions, "
                     "gamma, gamma^-1, rho, the law, the singular set, the invariance check) and write "
-                    "<stem>_numpy.py and <stem>_torch.py. Nothing is written unless every spec is valid.")
+                    "<stem>_numpy.py and <stem>_torch.py. Nothing is written unless every spec is valid; "
+                    "modules and reports are written all or nothing.")
     p.add_argument("specs", nargs="+", metavar="SPEC", help="spec files (YAML), e.g. specs/car.yaml")
     p.add_argument("-o", "--out", default="generated", metavar="DIR",
-                   help="output folder for the generated modules (default: generated/)")
+                   help="output folder for the generated modules, made a package with an __init__.py "
+                        "unless it has one (default: generated/)")
     p.add_argument("--backend", choices=("numpy", "torch", "all"), default="all",
                    help="which modules to write (default: all)")
     p.add_argument("--report", nargs="?", const="docs/specs", default=None, metavar="DIR",
