@@ -3,17 +3,22 @@ as packages, and a clean end under SIGINT / SIGTERM (cartan.files)."""
 
 from __future__ import annotations
 
+import importlib
 import importlib.util
+import keyword
 import os
 import signal
 import stat
 import subprocess
 import sys
 import textwrap
+import unicodedata
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import cli
 from cartan import CartanError, files
@@ -236,6 +241,21 @@ def test_a_stem_with_nothing_to_keep_is_refused(tmp_path, capsys):
 def test_module_stem_keeps_identifiers():
     for stem in ("car", "reacher_v5", "_x", "None", "class"):
         assert files.module_stem(stem) == stem
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.text(min_size=1, max_size=30))
+def test_module_stem_of_any_name_is_importable_or_refused(name):
+    try:
+        stem = files.module_stem(name)
+    except CartanError as exc:
+        assert "cannot make a Python module name" in str(exc)
+        assert not any(c.isascii() and c.isalnum() for c in unicodedata.normalize("NFKD", name))
+        return
+    for backend in ("numpy", "torch"):
+        module = f"{stem}_{backend}"
+        assert module.isascii() and module.isidentifier() and not keyword.iskeyword(module)
+    assert files.module_stem(stem) == stem  # a module name is kept as it is
 
 
 # --------------------------------------------------------------------- output as a package
