@@ -230,10 +230,11 @@ def module_stem(file_stem: str) -> str:
     """The stem of the module names ``<stem>_numpy`` / ``<stem>_torch`` for a spec file's stem.
 
     A stem that is an ASCII Python identifier is kept (``class`` too: ``class_numpy`` is a valid
-    module name). Otherwise letters are reduced to ASCII (``é`` -> ``e``), every other character
-    that cannot be in an identifier becomes ``_`` and a leading digit gets a ``_`` in front:
-    ``my-car`` -> ``my_car``, ``2d`` -> ``_2d``. A stem with no ASCII letter or digit left is
-    refused (:class:`CartanError`). Callers tell the user when the stem was changed.
+    module name). Otherwise characters are reduced to ASCII (``é`` -> ``e``, ``ﬁ`` -> ``fi``; one
+    with no ASCII form is dropped), every ASCII character that cannot be in an identifier becomes
+    ``_`` and a leading digit gets a ``_`` in front: ``my-car`` -> ``my_car``, ``2d`` -> ``_2d``.
+    A stem with no ASCII letter or digit left is refused (:class:`CartanError`). Callers tell the
+    user when the stem was changed.
     """
     if file_stem.isascii() and file_stem.isidentifier():
         return file_stem
