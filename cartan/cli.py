@@ -49,6 +49,9 @@ def cmd_derive(args) -> int:
         if stem != Path(spec_file).stem:
             print(f"note: {spec_file}: {Path(spec_file).stem!r} is not a Python module name; "
                   f"writing {stem}_*.py", file=sys.stderr)
+    for folder in (args.out, args.report):  # a file, a device, a path through a file: refused before solving
+        if folder is not None:
+            files.check_folder(folder)
     derivations, failed = [], []
     with files.Staged() as staged:  # modules and reports: all written, or none
         for path in args.specs:

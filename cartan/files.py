@@ -23,8 +23,8 @@ The interface::
   the default ones, and are restored when the block ends.
 
 :func:`write_all` adds a dict of files to a given block, or writes them in a block of their own.
-:func:`check_target` is the check of ``add`` on its own, for a command that should refuse a bad
-output path before it starts long work.
+:func:`check_target` is the check of ``add`` on its own, and :func:`check_folder` its folder part,
+for a command that should refuse a bad output path before it starts long work.
 :func:`module_stem` decides the module name stem of a spec file (see its docstring).
 """
 
@@ -79,14 +79,23 @@ def check_target(path: str | os.PathLike) -> Path:
         raise CartanError(f"error: cannot write {path}: it is {_kind(st.st_mode)}{link}; "
                           "cartan writes only regular files")
     real = Path(os.path.realpath(path))
-    folder = real.parent
+    _check_folder(real.parent, f"cannot write {path}")
+    return real
+
+
+def check_folder(folder: str | os.PathLike) -> None:
+    """Refuse ``folder`` as an output folder unless it is a writable folder or can be made in
+    one (the folder part of :func:`check_target`). Writes nothing; raises :class:`CartanError`."""
+    _check_folder(Path(os.path.realpath(folder)), f"cannot write into {folder}")
+
+
+def _check_folder(folder: Path, what: str) -> None:
     while not os.path.lexists(folder):
         folder = folder.parent
     if not folder.is_dir():
-        raise CartanError(f"error: cannot write {path}: {folder} is not a folder")
+        raise CartanError(f"error: {what}: {folder} is not a folder")
     if not os.access(folder, os.W_OK | os.X_OK):
-        raise CartanError(f"error: cannot write {path}: the folder {folder} is not writable")
-    return real
+        raise CartanError(f"error: {what}: the folder {folder} is not writable")
 
 
 class Staged:

@@ -81,6 +81,7 @@ TARGETS = [
     ("module-is-folder", _folder, "out", None, ["point_mass_numpy.py", "it is a folder"]),
     ("module-is-dangling-link", _dangling, "out", None, ["point_mass_torch.py", "dangling symbolic link"]),
     ("module-links-to-folder", _link_to_folder, "out", None, ["point_mass_numpy.py", "a folder (through a symbolic link)"]),
+    ("out-is-dev-null", None, "/dev/null", None, ["cannot write into /dev/null: /dev/null is not a folder"]),
     ("out-is-a-file", None, "out/sentinel.txt", None, ["sentinel.txt is not a folder"]),
     ("out-under-a-file", None, "out/sentinel.txt/sub", None, ["sentinel.txt is not a folder"]),
     ("report-links-to-dev-null", _report_dev_null, "out", "rep", ["point_mass.md", "a character device"]),
@@ -103,6 +104,14 @@ def test_bad_output_path_is_refused_and_nothing_written(tmp_path, capsys, make, 
     assert "Traceback" not in err and err.count("\n") == 1
     assert _tree(tmp_path) == before
     assert stat.S_ISCHR(os.stat("/dev/null").st_mode)
+
+
+def test_a_bad_output_folder_is_refused_before_solving(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("state: [x\n")  # invalid: solving first would report this
+    for argv in (["-o", "/dev/null"], ["-o", tmp_path, "--report", bad / "rep"]):
+        code, err = _derive(capsys, bad, *argv)
+        assert code == 2 and "is not a folder" in err and "invalid YAML" not in err
 
 
 @pytest.mark.parametrize("out,fragment", [
