@@ -3,29 +3,147 @@
 sympy's printers are subclassed (never string-patched) and every function body goes through
 common-subexpression elimination; the jinja2 templates in ``templates/`` only lay out the
 strings prepared here. Output is deterministic: no timestamps, no absolute paths.
+
+Codegen owns the generated module's namespace and text:
+
+- Every identifier comes from a :class:`Namespace`. The module-level names (imports, the
+  contract's names, the helpers the templates define, the functions and kernels) are fixed;
+  inside a kernel, its arguments and outputs are claimed first, then the spec's symbols, then
+  the delta components and the temporaries. A name that is taken (a module-level name, a
+  builtin, a kernel argument, another local) gets ``_`` appended until it is free, so a state
+  named ``out0``, ``state``, ``numpy`` or ``delta_y`` can never shadow or alias anything.
+  sympy symbols are printed through that table only (Dummies included).
+- Free text from the spec (name, description, reference, group name, the spec's path) reaches
+  the module only through :func:`escape`: runs of whitespace become one space, backslashes and
+  double quotes that could end a literal are escaped, and every non-printable character is
+  written as a ``\\x``/``\\u``/``\\U`` escape, so no text can close the docstring, a string
+  constant or a comment line.
 """
 
 from __future__ import annotations
 
+import builtins
+import keyword
+import shlex
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
 import jinja2
 import sympy as sp
 from sympy.printing.numpy import NumPyPrinter
+from sympy.printing.precedence import PRECEDENCE
 
 from . import __version__
+from .contract import FUNCTIONS, IDENTITY, NAMES
 from .solver import Frame, delta_symbol, singular_text
 from .spec import law_symbols
 
 TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
 BACKENDS = ("numpy", "torch")
+WIDTH = 92  # docstring text is wrapped to this many characters
+
+# Names every generated module defines at module level (imports and the templates' helpers),
+# besides the contract's names, the public functions and their kernels ``_<name>``.
+IMPORTS = {"numpy": ("annotations", "numbers", "Sequence", "numpy", "ArrayLike"),
+           "torch": ("annotations", "numbers", "Sequence", "torch")}
+HELPERS = ("_BLOCK_ROWS", "_blocked", "_broadcast", "_checked", "_undefined", "_scales")
+# Functions whose value depends on gamma(x): NaN at the singular set.
+FRAME_FUNCTIONS = ("gamma", "gamma_inv", "rho", "canonicalize", "reconstruct", "reduce_delta")
 
 
-class _PowMixin:
-    """Readable powers: x**2, 1/x, sqrt(x), 1/sqrt(x) instead of pow() calls or float exponents."""
+def module_names(backend: str) -> tuple[str, ...]:
+    """Every module-level name of a generated ``backend`` module."""
+    kernels = tuple(f"_{f}" for f in FUNCTIONS if f != "sample_group")
+    return IMPORTS[backend] + NAMES + IDENTITY + HELPERS + FUNCTIONS + kernels
 
-    def _print_Pow(self, expr, rational=False):
+
+class Namespace:
+    """The identifiers of one scope of a generated module.
+
+    Each name is handed out once. A wish that is already taken, or a Python keyword, gets
+    ``_`` appended until it is free (sympy's ``reserved_word_suffix``, made collision-proof).
+    """
+
+    def __init__(self, reserved=()):
+        self.taken = set(reserved)
+
+    def claim(self, wish: str) -> str:
+        name = wish
+        while name in self.taken or keyword.iskeyword(name):
+            name += "_"
+        self.taken.add(name)
+        return name
+
+    def claim_all(self, symbols) -> dict:
+        """Names for ``symbols``: those whose own name is free keep it (first pass), so a
+        mangled name never takes the plain name of a later symbol; the rest are mangled."""
+        names = {}
+        for s in symbols:
+            if s.name not in self.taken and not keyword.iskeyword(s.name) and s not in names:
+                names[s] = self.claim(s.name)
+        for s in symbols:
+            if s not in names:
+                names[s] = self.claim(s.name)
+        return names
+
+
+# --------------------------------------------------------------------------- free text
+
+def escape(text: str, all_quotes: bool = False) -> str:
+    """``text`` as the inside of a double-quoted (or triple-quoted) Python literal, also safe
+    on a comment line: whitespace runs become one space; backslashes are doubled; a double
+    quote is escaped when it is followed by another or ends the text (always, with
+    ``all_quotes``); non-printable characters become ``\\x``, ``\\u`` or ``\\U`` escapes."""
+    text = " ".join(str(text).split())
+    out = []
+    for i, ch in enumerate(text):
+        if ch == "\\":
+            out.append("\\\\")
+        elif ch == '"':
+            out.append('\\"' if all_quotes or text[i + 1:i + 2] in ('"', "") else ch)
+        elif ch.isprintable():
+            out.append(ch)
+        else:
+            code = ord(ch)
+            out.append(f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}" if code < 0x10000 else f"\\U{code:08x}")
+    return "".join(out)
+
+
+def literal(text: str) -> str:
+    """A double-quoted Python string literal holding ``text`` (whitespace-normalised)."""
+    return f'"{escape(text, all_quotes=True)}"'
+
+
+def _wrapped(text: str, width: int = WIDTH) -> list[str]:
+    """Escaped ``text`` wrapped at spaces and hyphens (an escape sequence is never split)."""
+    return textwrap.wrap(escape(text), width, break_long_words=False) or [""]
+
+
+def _reference(text: str) -> list[str]:
+    """The docstring's "Reference: ..." lines (none for an empty reference)."""
+    lines = textwrap.wrap(escape(text), WIDTH - 4, break_long_words=False)
+    return [f"Reference: {lines[0]}"] + lines[1:] if lines else []
+
+
+def _tuple_literal(values) -> str:
+    return "(" + ", ".join(literal(v) for v in values) + ("," if len(values) == 1 else "") + ")"
+
+
+# --------------------------------------------------------------------------- printers
+
+class _CodePrinterMixin:
+    """Symbols printed through a :class:`Namespace` table; readable powers (x**2, 1/x, sqrt(x),
+    1/sqrt(x)) instead of pow() calls or float exponents."""
+
+    names: dict = {}
+
+    def _print_Symbol(self, expr):
+        return self.names[expr]  # a KeyError here is a codegen bug: every symbol is claimed
+
+    _print_Dummy = _print_Symbol
+
+    def _print_Pow(self, expr, **kwargs):
         base, exp = expr.base, expr.exp
         if exp == sp.Rational(1, 2):
             return f"{self._sqrt}({self._print(base)})"
@@ -33,13 +151,13 @@ class _PowMixin:
             return f"1/{self._sqrt}({self._print(base)})"
         if exp.is_Integer and exp < 0:
             inner = sp.Pow(base, -exp, evaluate=False) if exp != -1 else base
-            return f"1/{self.parenthesize(inner, sp.printing.precedence.PRECEDENCE['Pow'])}"
+            return f"1/{self.parenthesize(inner, PRECEDENCE['Pow'])}"
         if exp.is_Integer:
-            return f"{self.parenthesize(base, sp.printing.precedence.PRECEDENCE['Pow'])}**{int(exp)}"
-        return super()._print_Pow(expr, rational=rational)
+            return f"{self.parenthesize(base, PRECEDENCE['Pow'])}**{int(exp)}"
+        return super()._print_Pow(expr, **kwargs)  # the torch printer takes no ``rational``
 
 
-class NumpyCodePrinter(_PowMixin, NumPyPrinter):
+class NumpyCodePrinter(_CodePrinterMixin, NumPyPrinter):
     _sqrt = "numpy.sqrt"
 
 
@@ -47,7 +165,7 @@ def _torch_printer_class():
     # sympy.printing.pytorch imports torch (over a second): only when the torch backend is asked for.
     from sympy.printing.pytorch import TorchPrinter
 
-    class TorchCodePrinter(_PowMixin, TorchPrinter):
+    class TorchCodePrinter(_CodePrinterMixin, TorchPrinter):
         _sqrt = "torch.sqrt"
 
     return TorchCodePrinter
@@ -56,17 +174,26 @@ def _torch_printer_class():
 PRINTERS = {"numpy": lambda: NumpyCodePrinter, "torch": _torch_printer_class}
 
 
+def _printer(backend, names):
+    printer = PRINTERS[backend]()({"fully_qualified_modules": True, "allow_unknown_functions": False})
+    printer.names = names
+    return printer
+
+
+# --------------------------------------------------------------------------- functions
+
 @dataclass
 class Function:
     """One generated function, as strings for the template.
 
-    A public function allocates its outputs and calls a kernel ``_<name>`` that assigns each
-    output column (``out[..., i] = ...``); the ``_blocked`` helper runs the kernel over blocks of
-    rows for large batches, so each block's columns stay in cache.
+    A public function checks its inputs, allocates its outputs and calls a kernel ``_<name>``
+    that assigns each output column (``out[..., i] = ...``); the ``_blocked`` helper runs the
+    kernel over blocks of rows for large batches, so each block's columns stay in cache.
     """
 
     name: str
-    args: str
+    args: str  # the signature's arguments, with type hints
+    returns: str  # the return type hint
     summary: str
     shapes: str
     body: list  # the public function's statements (the last one returns)
@@ -74,41 +201,61 @@ class Function:
     unpack: list  # printed unpacking statements
     lines: list  # (local name, printed expression): common subexpressions
     assigns: list  # (output, column, printed expression)
+    undefined: str  # the kernel's last statement setting the singular set's rows to NaN, or ""
 
 
-def _printer(backend):
-    return PRINTERS[backend]()({"fully_qualified_modules": True, "allow_unknown_functions": False})
+HINTS = {"numpy": ("ArrayLike", "numpy.ndarray"), "torch": ("torch.Tensor", "torch.Tensor")}
 
 
-def _unpack(backend, arg, syms, used):
-    """Statements binding the used components of ``arg`` to their names."""
+def _unpack(backend, arg, syms, names, used):
+    """Statements binding the used components of ``arg`` to their local names."""
     if not any(sym in used for sym in syms):
         return []
     if backend == "torch":  # one unbind call instead of one select per column
-        names = [sym.name if sym in used else "_" for sym in syms]
-        return [f"{', '.join(names)}{',' if len(names) == 1 else ''} = {arg}.unbind(-1)"]
-    return [f"{sym.name} = {arg}[..., {i}]" for i, sym in enumerate(syms) if sym in used]
+        locals_ = [names[sym] if sym in used else "_" for sym in syms]
+        return [f"{', '.join(locals_)}{',' if len(locals_) == 1 else ''} = {arg}.unbind(-1)"]
+    return [f"{names[sym]} = {arg}[..., {i}]" for i, sym in enumerate(syms) if sym in used]
 
 
-def _function(backend, name, args, summary, shapes, inputs, outputs):
-    """Print one function: ``inputs`` is [(arg, symbols)], ``outputs`` is [(kind, exprs)]."""
-    printer = _printer(backend)  # a fresh printer per function: printers keep state between calls
-    arg_names = [arg for arg, _ in inputs]
-    computed = [(k, exprs) for k, (kind, exprs) in enumerate(outputs) if kind != "passthrough"]
-    flat = [e for _, exprs in computed for e in exprs]
-    temps = sp.numbered_symbols("_t")
+def _singular_mask(printer, singular) -> str:
+    """A boolean expression true on the singular set: all of one tuple's expressions are 0."""
+    def all_zero(conds):
+        return " & ".join(f"({printer.doprint(e)} == 0)" for e in conds)
+
+    return " | ".join(f"({all_zero(c)})" if len(c) > 1 and len(singular) > 1 else all_zero(c) for c in singular)
+
+
+def _function(backend, name, inputs, outputs, summary, shapes, singular=()):
+    """Print one function.
+
+    ``inputs`` is [(argument, symbols, names constant)], ``outputs`` is [(kind, exprs)] with
+    kind "out" (computed by the kernel) or "passthrough" (exprs is then an argument's name);
+    ``singular`` (tuples of expressions vanishing together) makes the computed outputs NaN there.
+    """
+    arg_type, out_type = HINTS[backend]
+    arg_names = [arg for arg, _, _ in inputs]
+    computed = [exprs for kind, exprs in outputs if kind != "passthrough"]
+    kernel = Namespace(set(module_names(backend)) | set(dir(builtins)) | {"_"})  # "_": unbind's throwaway
+    for arg in arg_names:
+        kernel.claim(arg)
+    out_names = [kernel.claim("out")] if len(computed) == 1 else [kernel.claim(f"out{k}") for k in range(len(computed))]
+    names = kernel.claim_all([s for _, syms, _ in inputs for s in syms])  # spec symbols come before deltas
+    flat = [e for exprs in computed for e in exprs]
+    temps = sp.numbered_symbols("_t")  # cse skips any symbol that occurs in the expressions
     replacements, reduced = sp.cse(flat, symbols=temps, order="canonical") if flat else ([], [])
-    used = set()
-    for e in [r for _, r in replacements] + list(reduced):
-        used |= e.free_symbols
-    out_names = ["out"] if len(computed) == 1 else [f"out{k}" for k, _ in computed]
+    names.update({t: kernel.claim(t.name) for t, _ in replacements})
+    printer = _printer(backend, names)  # a fresh printer per function: printers keep state between calls
+    mask = _singular_mask(printer, singular) if singular and computed else ""
+    used = set().union(*(e.free_symbols for e in [r for _, r in replacements] + list(reduced)))
+    used |= set().union(*(e.free_symbols for c in (singular if mask else ()) for e in c))
     assigns, pos = [], 0
-    for out, (_, exprs) in zip(out_names, computed):
+    for out, exprs in zip(out_names, computed):
         for i, e in enumerate(reduced[pos:pos + len(exprs)]):
             assigns.append((out, i, printer.doprint(e)))
         pos += len(exprs)
-    # The public function's return value: kernel outputs and passed-through inputs, in order.
-    widths = ", ".join(str(len(ex)) for _, ex in computed) + ("," if len(computed) == 1 else "")
+    # The public function: check the inputs, then return kernel outputs and passed-through inputs.
+    body = [f"{arg} = _checked({arg}, {const}, {literal(name)}, {literal(arg)})" for arg, _, const in inputs]
+    widths = ", ".join(str(len(ex)) for ex in computed) + ("," if len(computed) == 1 else "")
     call = f"_blocked(_{name}, ({widths}), {', '.join(arg_names)})"
     parts, slot = [], 0
     for kind, exprs in outputs:
@@ -119,23 +266,43 @@ def _function(backend, name, args, summary, shapes, inputs, outputs):
             parts.append(f"{'outs' if len(outputs) > 1 else call}[{slot}]")
             slot += 1
     if len(outputs) == 1:
-        body = [f"return {parts[0]}"]
+        body.append(f"return {parts[0]}")
     else:
-        body = ([f"outs = {call}"] if computed else []) + [f"return {', '.join(parts)}"]
+        body += ([f"outs = {call}"] if computed else []) + [f"return {', '.join(parts)}"]
+    returns = out_type if len(outputs) == 1 else f"tuple[{', '.join([out_type] * len(outputs))}]"
     return Function(
-        name=name, args=args, summary=summary, shapes=shapes, body=body,
+        name=name, args=", ".join(f"{a}: {arg_type}" for a in arg_names), returns=returns,
+        summary=summary, shapes=shapes, body=body,
         kernel_args=", ".join(arg_names + out_names) if computed else "",
-        unpack=[line for arg, syms in inputs for line in _unpack(backend, arg, syms, used)],
-        lines=[(str(t), printer.doprint(e)) for t, e in replacements],
+        unpack=[line for arg, syms, _ in inputs for line in _unpack(backend, arg, syms, names, used)],
+        lines=[(names[t], printer.doprint(e)) for t, e in replacements],
         assigns=assigns,
+        undefined=f"_undefined({mask}, {', '.join(out_names)})" if mask else "",
     )
+
+
+SAMPLERS = {
+    "numpy": {"angle": "out[:, {k}] = rng.uniform(-numpy.pi, numpy.pi, n)",
+              "real": "out[:, {k}] = rng.normal(0.0, scales[{k}], n)",
+              "positive": "out[:, {k}] = numpy.exp(rng.uniform(-1.0, 1.0, n))"},
+    "torch": {"angle": "out[:, {k}].uniform_(-torch.pi, torch.pi, generator=generator)",
+              "real": "out[:, {k}].normal_(0.0, scales[{k}], generator=generator)",
+              "positive": "out[:, {k}].uniform_(-1.0, 1.0, generator=generator).exp_()"},
+}
+DISTRIBUTIONS = {"angle": "U(-pi, pi)", "real": "N(0, scale^2)", "positive": "exp(U(-1, 1))"}
+
+
+def _sampler(backend, params) -> list[str]:
+    """The lines of ``sample_group`` that fill column k with parameter k's distribution."""
+    return [SAMPLERS[backend][p.kind].format(k=k) + f"  # {p.name}: {p.kind}, {DISTRIBUTIONS[p.kind]}"
+            for k, p in enumerate(params)]
 
 
 def _tuple_text(exprs):
     return "(" + ", ".join(sp.sstr(e) for e in exprs) + ("," if len(exprs) == 1 else "") + ")"
 
 
-def module_context(frame: Frame, spec_path: str, backends=BACKENDS) -> dict:
+def module_context(frame: Frame, backends=BACKENDS) -> dict:
     """Everything the templates need, as plain strings and lists."""
     s = frame.system
     x, u, params = s.state, s.control, tuple(p.symbol for p in s.params)
@@ -148,75 +315,78 @@ def module_context(frame: Frame, spec_path: str, backends=BACKENDS) -> dict:
     psi = tuple(sp.expand(e.xreplace(to_params)) for e in frame.psi)
     deltas = tuple(delta_symbol(v) for v in x)
     identity_control = tuple(frame.canonical_control) == tuple(u)
+    state, control, group = ("state", x, "STATE_NAMES"), ("control", u, "CONTROL_NAMES"), ("group", params, "PARAM_NAMES")
+    act = f"group (..., {r}), state (..., {n}) -> state (..., {n}); batch shapes broadcast"
     spec = {
-        "gamma": ("state", [("state", x)], [("out", frame.gamma)],
+        "gamma": ([state], [("out", frame.gamma)],
                   "Moving frame: the group element that moves ``state`` onto the cross-section.",
                   f"state (..., {n}) -> group (..., {r})"),
-        "gamma_inv": ("state", [("state", x)], [("out", frame.gamma_inv)],
+        "gamma_inv": ([state], [("out", frame.gamma_inv)],
                       "Group inverse of the moving frame: moves the canonical point back to ``state``.",
                       f"state (..., {n}) -> group (..., {r})"),
-        "rho": ("state", [("state", x)], [("out", frame.rho)],
+        "rho": ([state], [("out", frame.rho)],
                 "Invariant reduced coordinates rho(x) = phi^b_{gamma(x)}(x).",
                 f"state (..., {n}) -> reduced (..., {k})"),
-        "phi": ("group, state", [("group", params), ("state", x)], [("out", phi)],
-                "The group action on states, phi_g(x).",
-                f"group (..., {r}), state (..., {n}) -> state (..., {n}); batch shapes broadcast"),
-        "phi_inv": ("group, state", [("group", params), ("state", x)], [("out", phi_inv)],
-                    "The action of the inverse element, phi_{g^-1}(x).",
-                    f"group (..., {r}), state (..., {n}) -> state (..., {n}); batch shapes broadcast"),
-        "psi": ("group, control", [("group", params), ("control", u)],
+        "phi": ([group, state], [("out", phi)], "The group action on states, phi_g(x).", act),
+        "phi_inv": ([group, state], [("out", phi_inv)], "The action of the inverse element, phi_{g^-1}(x).", act),
+        "psi": ([group, control],
                 [("passthrough", "control")] if all(a == b for a, b in zip(psi, u)) else [("out", psi)],
                 "The group action on controls, psi_g(u).",
                 f"group (..., {r}), control (..., {m}) -> control (..., {m})"),
-        "compose": ("group1, group2", [("group1", g1), ("group2", g2)], [("out", frame.law)],
+        "compose": ([("group1", g1, "PARAM_NAMES"), ("group2", g2, "PARAM_NAMES")], [("out", frame.law)],
                     "The group law g1 * g2, with phi_{g1 g2} = phi_{g1} o phi_{g2}.",
                     f"group1 (..., {r}), group2 (..., {r}) -> group (..., {r})"),
-        "inverse": ("group", [("group", params)], [("out", frame.inverse)],
-                    "The group inverse g^-1.", f"group (..., {r}) -> group (..., {r})"),
-        "canonicalize": ("state, control", [("state", x), ("control", u)],
+        "inverse": ([group], [("out", frame.inverse)], "The group inverse g^-1.", f"group (..., {r}) -> group (..., {r})"),
+        "canonicalize": ([state, control],
                          [("out", frame.rho),
                           ("passthrough", "control") if identity_control else ("out", frame.canonical_control)],
                          "The network's input: (rho(x), psi_{gamma(x)}(u)).",
                          f"state (..., {n}), control (..., {m}) -> (reduced (..., {k}), control (..., {m}))"),
-        "reconstruct": ("state, delta_bar", [("state", x), ("delta_bar", deltas)], [("out", frame.reconstruct)],
+        "reconstruct": ([state, ("delta_bar", deltas, "STATE_NAMES")], [("out", frame.reconstruct)],
                         "The paper's Delta F: phi_{gamma(x)}^-1(delta_bar + phi_{gamma(x)}(x)) - x.",
                         f"state (..., {n}), delta_bar (..., {n}) -> delta (..., {n})"),
-        "reduce_delta": ("state, delta", [("state", x), ("delta", deltas)], [("out", frame.reduce_delta)],
+        "reduce_delta": ([state, ("delta", deltas, "STATE_NAMES")], [("out", frame.reduce_delta)],
                          "Inverse of ``reconstruct``: phi_{gamma(x)}(x + delta) - phi_{gamma(x)}(x).",
                          f"state (..., {n}), delta (..., {n}) -> delta_bar (..., {n})"),
     }
-    per_backend = {}
-    for backend in backends:
-        per_backend[backend] = [
-            _function(backend, name, args, summary, shapes, inputs, outputs)
-            for name, (args, inputs, outputs, summary, shapes) in spec.items()
-        ]
+    per_backend = {
+        backend: [_function(backend, name, inputs, outputs, summary, shapes,
+                            frame.singular if name in FRAME_FUNCTIONS else ())
+                  for name, (inputs, outputs, summary, shapes) in spec.items()]
+        for backend in backends
+    }
     kinds = {"real": "real", "angle": "angle, radians", "positive": "positive"}
     doc = {
-        "title": f"{s.name}: {s.description}".strip(),
-        "reference": s.reference,
+        "title": _wrapped(f"{s.name}: {s.description}"),
+        "reference": _reference(s.reference),
         "shapes": [
-            ("state", n, ", ".join(s.state_names)),
-            ("control", m, ", ".join(s.control_names) or "(none)"),
-            ("group", r, ", ".join(f"{p.name} ({kinds[p.kind]})" for p in s.params)),
-            ("reduced", k, ", ".join(frame.reduced_names) or "(none)"),
+            ("state", n, escape(", ".join(s.state_names))),
+            ("control", m, escape(", ".join(s.control_names) or "(none)")),
+            ("group", r, escape(", ".join(f"{p.name} ({kinds[p.kind]})" for p in s.params))),
+            ("reduced", k, escape(", ".join(frame.reduced_names) or "(none)")),
         ],
-        "group_name": s.group_name,
-        "cross_section": ", ".join(f"{v.name} = {sp.sstr(c)}" for v, c in s.normalize.items()),
-        "where": [sp.sstr(w) + " > 0" for w in s.where],
-        "formulas": [("gamma(x)", _tuple_text(frame.gamma)), ("gamma(x)^-1", _tuple_text(frame.gamma_inv)),
-                     ("rho(x)", _tuple_text(frame.rho)), ("g1 * g2", _tuple_text(frame.law) + f"  [{frame.law_source}]")],
-        "singular": [singular_text(c) for c in frame.singular] or ["(none)"],
-        "domain": [sp.sstr(d) + " > 0" for d in frame.domain],
-        "invariance": frame.invariance,
+        "group_name": escape(s.group_name or "(unnamed)"),
+        "cross_section": escape(", ".join(f"{v.name} = {sp.sstr(c)}" for v, c in s.normalize.items())),
+        "where": [escape(sp.sstr(w) + " > 0") for w in s.where],
+        "formulas": [("gamma(x)", escape(_tuple_text(frame.gamma))), ("gamma(x)^-1", escape(_tuple_text(frame.gamma_inv))),
+                     ("rho(x)", escape(_tuple_text(frame.rho))),
+                     ("g1 * g2", f"{escape(_tuple_text(frame.law))}  [{escape(frame.law_source)}]")],
+        "singular": [escape(singular_text(c)) for c in frame.singular],
+        "domain": [escape(sp.sstr(d) + " > 0") for d in frame.domain],
+        "invariance": escape(frame.invariance),
+        "sampler": _wrapped(f"sample_group(n, ...) draws (n, {r}) elements column by column: "
+                            + "; ".join(f"{p.name} ({p.kind}) {DISTRIBUTIONS[p.kind]}" for p in s.params) + "."),
     }
     return {
-        "version": __version__, "spec_path": spec_path, "doc": doc,
-        "names": {
-            "STATE_NAMES": s.state_names, "CONTROL_NAMES": s.control_names, "PARAM_NAMES": s.param_names,
-            "PARAM_KINDS": frame.param_kinds, "REDUCED_NAMES": frame.reduced_names,
-        },
+        "version": escape(__version__), "source": escape(s.source), "command": escape(shlex.quote(s.source)),
+        "doc": doc,
+        "constants": [(key, _tuple_literal(values)) for key, values in (
+            ("STATE_NAMES", s.state_names), ("CONTROL_NAMES", s.control_names), ("PARAM_NAMES", s.param_names),
+            ("PARAM_KINDS", frame.param_kinds), ("REDUCED_NAMES", frame.reduced_names))],
+        "identity": [("SPEC", literal(s.source)), ("SPEC_SHA256", literal(s.digest))],
+        "r": r,
         "functions": per_backend,
+        "samplers": {backend: _sampler(backend, s.params) for backend in backends},
     }
 
 
@@ -227,13 +397,14 @@ def _environment() -> jinja2.Environment:
     )
 
 
-def render(frame: Frame, spec_path: str, backends=BACKENDS) -> dict[str, str]:
+def render(frame: Frame, backends=BACKENDS) -> dict[str, str]:
     """Return {file name: source} for the requested backends."""
-    ctx = module_context(frame, spec_path, backends)
+    ctx = module_context(frame, backends)
     env = _environment()
     out = {}
     for backend in backends:
         template = env.get_template(f"module_{backend}.py.j2")
-        text = template.render({**ctx, "backend": backend, "functions": ctx["functions"][backend]})
+        text = template.render({**ctx, "backend": literal(backend), "functions": ctx["functions"][backend],
+                                "sampler": ctx["samplers"][backend]})
         out[f"{frame.system.stem}_{backend}.py"] = text
     return out
