@@ -21,7 +21,9 @@ from .spec import Param, System, law_symbols
 
 
 def delta_symbol(x: sp.Symbol) -> sp.Symbol:
-    return sp.Symbol(f"delta_{x.name}", real=True)
+    """The increment of state ``x`` in reconstruct/reduce_delta: a Dummy (never equal to a spec
+    symbol, even one named ``delta_<x>``), the same object at every call (fixed dummy_index)."""
+    return sp.Dummy(f"delta_{x.name}", dummy_index=0, real=True)
 
 
 @dataclass
