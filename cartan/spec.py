@@ -22,8 +22,6 @@ from .expressions import CONSTANTS, FUNCTIONS, ExpressionError, parse_condition,
 
 KINDS = ("real", "angle", "positive")
 IDENTITY = {"real": 0, "angle": 0, "positive": 1}
-# Argument and module names of the generated code; spec names must not shadow them.
-RESERVED = {"state", "control", "group", "group1", "group2", "delta", "delta_bar", "numpy", "torch", "out"}
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 
 TOP_KEYS = {"name", "description", "reference", "state", "control", "constraints", "group", "action",
@@ -202,8 +200,11 @@ def _valid_name(c: Collector, name, path, what, taken) -> bool:
     if not isinstance(name, str) or not _NAME.match(name):
         c.add(path, f"{name!r} is not a valid {what} name; expected a Python identifier starting with a letter")
         return False
-    if keyword.iskeyword(name) or name in FUNCTIONS or name in CONSTANTS or name in RESERVED:
-        c.add(path, f"{name!r} is a reserved word (Python keyword, function, constant or generated-code argument); rename it")
+    # Names of the generated code (arguments, outputs, numpy/torch, ...) need no refusal: codegen
+    # renames its locals around them.
+    if keyword.iskeyword(name) or name in FUNCTIONS or name in CONSTANTS:
+        c.add(path, f"{name!r} is a reserved word (a Python keyword or a function or constant of the "
+                    f"expression language); rename it")
         return False
     if name in taken:
         c.add(path, f"{name!r} is already used as a {taken[name]} name; names must be distinct")
