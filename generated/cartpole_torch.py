@@ -26,7 +26,18 @@ g1 * g2      = (shift_1 + shift_2,)  [derived]
 Singular set (gamma undefined):
     (none)
 Invariance of rho checked at derive time: symbolic.
+
+Inputs are checked: a wrong last-axis width raises ValueError naming the function, the expected
+shape (..., n) and the components. Inputs must be tensors (anything else raises
+TypeError: convert with torch.as_tensor, choosing dtype and device).
+
+sample_group(n, ...) draws (n, 1) elements column by column: shift (real) N(0, scale^2).
 """
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Sequence
 
 import torch
 
@@ -35,9 +46,23 @@ CONTROL_NAMES = ("force",)
 PARAM_NAMES = ("shift",)
 PARAM_KINDS = ("real",)
 REDUCED_NAMES = ("x_dot", "theta", "theta_dot")
+SPEC = "specs/cartpole.yaml"
+SPEC_SHA256 = "0a06e2fbd9abc4fcdcddabf95b5d8b5c5541baf1839c2fc5830b8b067b9d0ad8"
+BACKEND = "torch"
 
 
 _BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _checked(value, names, function, argument) -> torch.Tensor:
+    """``value`` if it is a tensor (..., len(names)); a TypeError or ValueError naming ``function``."""
+    if not isinstance(value, torch.Tensor):
+        raise TypeError(f"{function}: {argument} must be a torch.Tensor; got {type(value).__name__} "
+                        f"(convert it with torch.as_tensor)")
+    if value.shape[-1:] != (len(names),):
+        raise ValueError(f"{function}: {argument} must have shape (..., {len(names)}), its last axis holding "
+                         f"({', '.join(names)}); got shape {tuple(value.shape)}")
+    return value
 
 
 def _blocked(kernel, widths, *args):
@@ -72,11 +97,43 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
-def gamma(state):
+def _undefined(where, *outs):
+    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    for out in outs:
+        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+
+
+def _scales(scale) -> tuple[float, ...]:
+    """``scale`` (one number, or one per parameter) as len(PARAM_NAMES) floats."""
+    if isinstance(scale, numbers.Real):
+        return (float(scale),) * len(PARAM_NAMES)
+    scales = tuple(float(s) for s in scale)
+    if len(scales) != len(PARAM_NAMES):
+        raise ValueError(f"sample_group: scale must be one number or {len(PARAM_NAMES)} (one per parameter "
+                         f"{', '.join(PARAM_NAMES)}); got {len(scales)}")
+    return scales
+
+
+def sample_group(n: int, generator: torch.Generator | None = None, scale: float | Sequence[float] = 1.0,
+                 dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> torch.Tensor:
+    """``n`` random group elements (n, 1) in PARAM_NAMES order (see the module docstring).
+
+    ``generator``: a torch.Generator on ``device`` (default: torch's global one); ``scale``: the
+    standard deviation of the real parameters, one number or one per parameter; ``dtype``
+    (default: torch's default dtype) and ``device`` of the result.
+    """
+    scales = _scales(scale)
+    out = torch.empty((n, 1), dtype=dtype, device=device)
+    out[:, 0].normal_(0.0, scales[0], generator=generator)  # shift: real, N(0, scale^2)
+    return out
+
+
+def gamma(state: torch.Tensor) -> torch.Tensor:
     """Moving frame: the group element that moves ``state`` onto the cross-section.
 
     state (..., 4) -> group (..., 1)
     """
+    state = _checked(state, STATE_NAMES, "gamma", "state")
     return _blocked(_gamma, (1,), state)[0]
 
 
@@ -85,11 +142,12 @@ def _gamma(state, out):
     out[..., 0] = -x
 
 
-def gamma_inv(state):
+def gamma_inv(state: torch.Tensor) -> torch.Tensor:
     """Group inverse of the moving frame: moves the canonical point back to ``state``.
 
     state (..., 4) -> group (..., 1)
     """
+    state = _checked(state, STATE_NAMES, "gamma_inv", "state")
     return _blocked(_gamma_inv, (1,), state)[0]
 
 
@@ -98,11 +156,12 @@ def _gamma_inv(state, out):
     out[..., 0] = x
 
 
-def rho(state):
+def rho(state: torch.Tensor) -> torch.Tensor:
     """Invariant reduced coordinates rho(x) = phi^b_{gamma(x)}(x).
 
     state (..., 4) -> reduced (..., 3)
     """
+    state = _checked(state, STATE_NAMES, "rho", "state")
     return _blocked(_rho, (3,), state)[0]
 
 
@@ -113,11 +172,13 @@ def _rho(state, out):
     out[..., 2] = theta_dot
 
 
-def phi(group, state):
+def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
     """The group action on states, phi_g(x).
 
     group (..., 1), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi", "group")
+    state = _checked(state, STATE_NAMES, "phi", "state")
     return _blocked(_phi, (4,), group, state)[0]
 
 
@@ -130,11 +191,13 @@ def _phi(group, state, out):
     out[..., 3] = theta_dot
 
 
-def phi_inv(group, state):
+def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
     """The action of the inverse element, phi_{g^-1}(x).
 
     group (..., 1), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi_inv", "group")
+    state = _checked(state, STATE_NAMES, "phi_inv", "state")
     return _blocked(_phi_inv, (4,), group, state)[0]
 
 
@@ -147,19 +210,23 @@ def _phi_inv(group, state, out):
     out[..., 3] = theta_dot
 
 
-def psi(group, control):
+def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
     """The group action on controls, psi_g(u).
 
     group (..., 1), control (..., 1) -> control (..., 1)
     """
+    group = _checked(group, PARAM_NAMES, "psi", "group")
+    control = _checked(control, CONTROL_NAMES, "psi", "control")
     return _broadcast(control, group)
 
 
-def compose(group1, group2):
+def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
     """The group law g1 * g2, with phi_{g1 g2} = phi_{g1} o phi_{g2}.
 
     group1 (..., 1), group2 (..., 1) -> group (..., 1)
     """
+    group1 = _checked(group1, PARAM_NAMES, "compose", "group1")
+    group2 = _checked(group2, PARAM_NAMES, "compose", "group2")
     return _blocked(_compose, (1,), group1, group2)[0]
 
 
@@ -169,11 +236,12 @@ def _compose(group1, group2, out):
     out[..., 0] = shift_1 + shift_2
 
 
-def inverse(group):
+def inverse(group: torch.Tensor) -> torch.Tensor:
     """The group inverse g^-1.
 
     group (..., 1) -> group (..., 1)
     """
+    group = _checked(group, PARAM_NAMES, "inverse", "group")
     return _blocked(_inverse, (1,), group)[0]
 
 
@@ -182,11 +250,13 @@ def _inverse(group, out):
     out[..., 0] = -shift
 
 
-def canonicalize(state, control):
+def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The network's input: (rho(x), psi_{gamma(x)}(u)).
 
     state (..., 4), control (..., 1) -> (reduced (..., 3), control (..., 1))
     """
+    state = _checked(state, STATE_NAMES, "canonicalize", "state")
+    control = _checked(control, CONTROL_NAMES, "canonicalize", "control")
     outs = _blocked(_canonicalize, (3,), state, control)
     return outs[0], _broadcast(control, state)
 
@@ -198,11 +268,13 @@ def _canonicalize(state, control, out):
     out[..., 2] = theta_dot
 
 
-def reconstruct(state, delta_bar):
+def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
     """The paper's Delta F: phi_{gamma(x)}^-1(delta_bar + phi_{gamma(x)}(x)) - x.
 
     state (..., 4), delta_bar (..., 4) -> delta (..., 4)
     """
+    state = _checked(state, STATE_NAMES, "reconstruct", "state")
+    delta_bar = _checked(delta_bar, STATE_NAMES, "reconstruct", "delta_bar")
     return _blocked(_reconstruct, (4,), state, delta_bar)[0]
 
 
@@ -214,11 +286,13 @@ def _reconstruct(state, delta_bar, out):
     out[..., 3] = delta_theta_dot
 
 
-def reduce_delta(state, delta):
+def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
     """Inverse of ``reconstruct``: phi_{gamma(x)}(x + delta) - phi_{gamma(x)}(x).
 
     state (..., 4), delta (..., 4) -> delta_bar (..., 4)
     """
+    state = _checked(state, STATE_NAMES, "reduce_delta", "state")
+    delta = _checked(delta, STATE_NAMES, "reduce_delta", "delta")
     return _blocked(_reduce_delta, (4,), state, delta)[0]
 
 

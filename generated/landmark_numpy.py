@@ -22,19 +22,48 @@ g1 * g2      = (ty_1 + ty_2*cos(theta_1) - tz_2*sin(theta_1), ty_2*sin(theta_1) 
 
 Singular set (gamma undefined):
     h_y = 0 and h_z = 0
+There (every expression of one line exactly 0) gamma, gamma_inv, rho, canonicalize (its
+computed outputs), reconstruct and reduce_delta return NaN.
 Invariance of rho checked at derive time: symbolic.
+
+Inputs are checked: a wrong last-axis width raises ValueError naming the function, the expected
+shape (..., n) and the components. Any array-like of real numbers is accepted
+(numpy.asarray); other dtypes raise TypeError.
+
+sample_group(n, ...) draws (n, 3) elements column by column: ty (real) N(0, scale^2); tz
+(real) N(0, scale^2); theta (angle) U(-pi, pi).
 """
 
+from __future__ import annotations
+
+import numbers
+from collections.abc import Sequence
+
 import numpy
+from numpy.typing import ArrayLike
 
 STATE_NAMES = ("y", "z", "v_y", "v_z", "h_y", "h_z")
 CONTROL_NAMES = ()
 PARAM_NAMES = ("ty", "tz", "theta")
 PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ("v_y", "v_z")
+SPEC = "specs/landmark.yaml"
+SPEC_SHA256 = "34733a33daa669389d18807c85e0386ef649aadde84bf5876bdb9e379a0668bb"
+BACKEND = "numpy"
 
 
 _BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _checked(value, names, function, argument) -> numpy.ndarray:
+    """``value`` as a real array (..., len(names)); a ValueError or TypeError naming ``function``."""
+    value = numpy.asarray(value)
+    if value.shape[-1:] != (len(names),):
+        raise ValueError(f"{function}: {argument} must have shape (..., {len(names)}), its last axis holding "
+                         f"({', '.join(names)}); got shape {value.shape}")
+    if value.dtype.kind not in "iuf":
+        raise TypeError(f"{function}: {argument} must hold real numbers; got dtype {value.dtype}")
+    return value
 
 
 def _blocked(kernel, widths, *args):
@@ -63,11 +92,45 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
-def gamma(state):
+def _undefined(where, *outs):
+    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    for out in outs:
+        numpy.copyto(out, numpy.nan, where=where[..., None])
+
+
+def _scales(scale) -> tuple[float, ...]:
+    """``scale`` (one number, or one per parameter) as len(PARAM_NAMES) floats."""
+    if isinstance(scale, numbers.Real):
+        return (float(scale),) * len(PARAM_NAMES)
+    scales = tuple(float(s) for s in scale)
+    if len(scales) != len(PARAM_NAMES):
+        raise ValueError(f"sample_group: scale must be one number or {len(PARAM_NAMES)} (one per parameter "
+                         f"{', '.join(PARAM_NAMES)}); got {len(scales)}")
+    return scales
+
+
+def sample_group(n: int, rng: numpy.random.Generator | None = None,
+                 scale: float | Sequence[float] = 1.0) -> numpy.ndarray:
+    """``n`` random group elements (n, 3) in PARAM_NAMES order, float64 (see the module docstring).
+
+    ``rng``: a numpy.random.Generator (default: a fresh numpy.random.default_rng()); ``scale``:
+    the standard deviation of the real parameters, one number or one per parameter.
+    """
+    rng = numpy.random.default_rng() if rng is None else rng
+    scales = _scales(scale)
+    out = numpy.empty((n, 3))
+    out[:, 0] = rng.normal(0.0, scales[0], n)  # ty: real, N(0, scale^2)
+    out[:, 1] = rng.normal(0.0, scales[1], n)  # tz: real, N(0, scale^2)
+    out[:, 2] = rng.uniform(-numpy.pi, numpy.pi, n)  # theta: angle, U(-pi, pi)
+    return out
+
+
+def gamma(state: ArrayLike) -> numpy.ndarray:
     """Moving frame: the group element that moves ``state`` onto the cross-section.
 
     state (..., 6) -> group (..., 3)
     """
+    state = _checked(state, STATE_NAMES, "gamma", "state")
     return _blocked(_gamma, (3,), state)[0]
 
 
@@ -79,13 +142,15 @@ def _gamma(state, out):
     out[..., 0] = -h_y*y - h_z*z
     out[..., 1] = -h_y*z + h_z*y
     out[..., 2] = numpy.arctan2(-h_z, h_y)
+    _undefined((h_y == 0) & (h_z == 0), out)
 
 
-def gamma_inv(state):
+def gamma_inv(state: ArrayLike) -> numpy.ndarray:
     """Group inverse of the moving frame: moves the canonical point back to ``state``.
 
     state (..., 6) -> group (..., 3)
     """
+    state = _checked(state, STATE_NAMES, "gamma_inv", "state")
     return _blocked(_gamma_inv, (3,), state)[0]
 
 
@@ -97,13 +162,15 @@ def _gamma_inv(state, out):
     out[..., 0] = y
     out[..., 1] = z
     out[..., 2] = numpy.arctan2(h_z, h_y)
+    _undefined((h_y == 0) & (h_z == 0), out)
 
 
-def rho(state):
+def rho(state: ArrayLike) -> numpy.ndarray:
     """Invariant reduced coordinates rho(x) = phi^b_{gamma(x)}(x).
 
     state (..., 6) -> reduced (..., 2)
     """
+    state = _checked(state, STATE_NAMES, "rho", "state")
     return _blocked(_rho, (2,), state)[0]
 
 
@@ -114,13 +181,16 @@ def _rho(state, out):
     h_z = state[..., 5]
     out[..., 0] = h_y*v_y + h_z*v_z
     out[..., 1] = h_y*v_z - h_z*v_y
+    _undefined((h_y == 0) & (h_z == 0), out)
 
 
-def phi(group, state):
+def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
     """The group action on states, phi_g(x).
 
     group (..., 3), state (..., 6) -> state (..., 6); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi", "group")
+    state = _checked(state, STATE_NAMES, "phi", "state")
     return _blocked(_phi, (6,), group, state)[0]
 
 
@@ -144,11 +214,13 @@ def _phi(group, state, out):
     out[..., 5] = _t0*h_z + _t1*h_y
 
 
-def phi_inv(group, state):
+def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
     """The action of the inverse element, phi_{g^-1}(x).
 
     group (..., 3), state (..., 6) -> state (..., 6); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi_inv", "group")
+    state = _checked(state, STATE_NAMES, "phi_inv", "state")
     return _blocked(_phi_inv, (6,), group, state)[0]
 
 
@@ -172,19 +244,23 @@ def _phi_inv(group, state, out):
     out[..., 5] = _t0*h_z - _t1*h_y
 
 
-def psi(group, control):
+def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
     """The group action on controls, psi_g(u).
 
     group (..., 3), control (..., 0) -> control (..., 0)
     """
+    group = _checked(group, PARAM_NAMES, "psi", "group")
+    control = _checked(control, CONTROL_NAMES, "psi", "control")
     return _broadcast(control, group)
 
 
-def compose(group1, group2):
+def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
     """The group law g1 * g2, with phi_{g1 g2} = phi_{g1} o phi_{g2}.
 
     group1 (..., 3), group2 (..., 3) -> group (..., 3)
     """
+    group1 = _checked(group1, PARAM_NAMES, "compose", "group1")
+    group2 = _checked(group2, PARAM_NAMES, "compose", "group2")
     return _blocked(_compose, (3,), group1, group2)[0]
 
 
@@ -202,11 +278,12 @@ def _compose(group1, group2, out):
     out[..., 2] = theta_1 + theta_2
 
 
-def inverse(group):
+def inverse(group: ArrayLike) -> numpy.ndarray:
     """The group inverse g^-1.
 
     group (..., 3) -> group (..., 3)
     """
+    group = _checked(group, PARAM_NAMES, "inverse", "group")
     return _blocked(_inverse, (3,), group)[0]
 
 
@@ -221,11 +298,13 @@ def _inverse(group, out):
     out[..., 2] = -theta
 
 
-def canonicalize(state, control):
+def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
     """The network's input: (rho(x), psi_{gamma(x)}(u)).
 
     state (..., 6), control (..., 0) -> (reduced (..., 2), control (..., 0))
     """
+    state = _checked(state, STATE_NAMES, "canonicalize", "state")
+    control = _checked(control, CONTROL_NAMES, "canonicalize", "control")
     outs = _blocked(_canonicalize, (2,), state, control)
     return outs[0], _broadcast(control, state)
 
@@ -237,13 +316,16 @@ def _canonicalize(state, control, out):
     h_z = state[..., 5]
     out[..., 0] = h_y*v_y + h_z*v_z
     out[..., 1] = h_y*v_z - h_z*v_y
+    _undefined((h_y == 0) & (h_z == 0), out)
 
 
-def reconstruct(state, delta_bar):
+def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
     """The paper's Delta F: phi_{gamma(x)}^-1(delta_bar + phi_{gamma(x)}(x)) - x.
 
     state (..., 6), delta_bar (..., 6) -> delta (..., 6)
     """
+    state = _checked(state, STATE_NAMES, "reconstruct", "state")
+    delta_bar = _checked(delta_bar, STATE_NAMES, "reconstruct", "delta_bar")
     return _blocked(_reconstruct, (6,), state, delta_bar)[0]
 
 
@@ -262,13 +344,16 @@ def _reconstruct(state, delta_bar, out):
     out[..., 3] = delta_v_y*h_z + delta_v_z*h_y
     out[..., 4] = delta_h_y*h_y - delta_h_z*h_z
     out[..., 5] = delta_h_y*h_z + delta_h_z*h_y
+    _undefined((h_y == 0) & (h_z == 0), out)
 
 
-def reduce_delta(state, delta):
+def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
     """Inverse of ``reconstruct``: phi_{gamma(x)}(x + delta) - phi_{gamma(x)}(x).
 
     state (..., 6), delta (..., 6) -> delta_bar (..., 6)
     """
+    state = _checked(state, STATE_NAMES, "reduce_delta", "state")
+    delta = _checked(delta, STATE_NAMES, "reduce_delta", "delta")
     return _blocked(_reduce_delta, (6,), state, delta)[0]
 
 
@@ -287,3 +372,4 @@ def _reduce_delta(state, delta, out):
     out[..., 3] = -delta_v_y*h_z + delta_v_z*h_y
     out[..., 4] = delta_h_y*h_y + delta_h_z*h_z
     out[..., 5] = -delta_h_y*h_z + delta_h_z*h_y
+    _undefined((h_y == 0) & (h_z == 0), out)

@@ -23,21 +23,49 @@ g1 * g2      = (lam_1*lam_2,)  [derived]
 
 Singular set (gamma undefined):
     x1 = 0
+There (every expression of one line exactly 0) gamma, gamma_inv, rho, canonicalize (its
+computed outputs), reconstruct and reduce_delta return NaN.
 Domain (gamma exists only where):
     x1 > 0
 Invariance of rho checked at derive time: symbolic.
+
+Inputs are checked: a wrong last-axis width raises ValueError naming the function, the expected
+shape (..., n) and the components. Any array-like of real numbers is accepted
+(numpy.asarray); other dtypes raise TypeError.
+
+sample_group(n, ...) draws (n, 1) elements column by column: lam (positive) exp(U(-1, 1)).
 """
 
+from __future__ import annotations
+
+import numbers
+from collections.abc import Sequence
+
 import numpy
+from numpy.typing import ArrayLike
 
 STATE_NAMES = ("x1", "x2")
 CONTROL_NAMES = ("u1",)
 PARAM_NAMES = ("lam",)
 PARAM_KINDS = ("positive",)
 REDUCED_NAMES = ("x2",)
+SPEC = "specs/linear_scaling.yaml"
+SPEC_SHA256 = "80cca2877a5d46016b649c7df7e6e89723d9392936131f07b8bc15fde6b4b1d0"
+BACKEND = "numpy"
 
 
 _BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _checked(value, names, function, argument) -> numpy.ndarray:
+    """``value`` as a real array (..., len(names)); a ValueError or TypeError naming ``function``."""
+    value = numpy.asarray(value)
+    if value.shape[-1:] != (len(names),):
+        raise ValueError(f"{function}: {argument} must have shape (..., {len(names)}), its last axis holding "
+                         f"({', '.join(names)}); got shape {value.shape}")
+    if value.dtype.kind not in "iuf":
+        raise TypeError(f"{function}: {argument} must hold real numbers; got dtype {value.dtype}")
+    return value
 
 
 def _blocked(kernel, widths, *args):
@@ -66,37 +94,73 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
-def gamma(state):
+def _undefined(where, *outs):
+    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    for out in outs:
+        numpy.copyto(out, numpy.nan, where=where[..., None])
+
+
+def _scales(scale) -> tuple[float, ...]:
+    """``scale`` (one number, or one per parameter) as len(PARAM_NAMES) floats."""
+    if isinstance(scale, numbers.Real):
+        return (float(scale),) * len(PARAM_NAMES)
+    scales = tuple(float(s) for s in scale)
+    if len(scales) != len(PARAM_NAMES):
+        raise ValueError(f"sample_group: scale must be one number or {len(PARAM_NAMES)} (one per parameter "
+                         f"{', '.join(PARAM_NAMES)}); got {len(scales)}")
+    return scales
+
+
+def sample_group(n: int, rng: numpy.random.Generator | None = None,
+                 scale: float | Sequence[float] = 1.0) -> numpy.ndarray:
+    """``n`` random group elements (n, 1) in PARAM_NAMES order, float64 (see the module docstring).
+
+    ``rng``: a numpy.random.Generator (default: a fresh numpy.random.default_rng()); ``scale``:
+    the standard deviation of the real parameters, one number or one per parameter.
+    """
+    rng = numpy.random.default_rng() if rng is None else rng
+    scales = _scales(scale)
+    out = numpy.empty((n, 1))
+    out[:, 0] = numpy.exp(rng.uniform(-1.0, 1.0, n))  # lam: positive, exp(U(-1, 1))
+    return out
+
+
+def gamma(state: ArrayLike) -> numpy.ndarray:
     """Moving frame: the group element that moves ``state`` onto the cross-section.
 
     state (..., 2) -> group (..., 1)
     """
+    state = _checked(state, STATE_NAMES, "gamma", "state")
     return _blocked(_gamma, (1,), state)[0]
 
 
 def _gamma(state, out):
     x1 = state[..., 0]
     out[..., 0] = 1/x1
+    _undefined((x1 == 0), out)
 
 
-def gamma_inv(state):
+def gamma_inv(state: ArrayLike) -> numpy.ndarray:
     """Group inverse of the moving frame: moves the canonical point back to ``state``.
 
     state (..., 2) -> group (..., 1)
     """
+    state = _checked(state, STATE_NAMES, "gamma_inv", "state")
     return _blocked(_gamma_inv, (1,), state)[0]
 
 
 def _gamma_inv(state, out):
     x1 = state[..., 0]
     out[..., 0] = x1
+    _undefined((x1 == 0), out)
 
 
-def rho(state):
+def rho(state: ArrayLike) -> numpy.ndarray:
     """Invariant reduced coordinates rho(x) = phi^b_{gamma(x)}(x).
 
     state (..., 2) -> reduced (..., 1)
     """
+    state = _checked(state, STATE_NAMES, "rho", "state")
     return _blocked(_rho, (1,), state)[0]
 
 
@@ -104,13 +168,16 @@ def _rho(state, out):
     x1 = state[..., 0]
     x2 = state[..., 1]
     out[..., 0] = x2/x1
+    _undefined((x1 == 0), out)
 
 
-def phi(group, state):
+def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
     """The group action on states, phi_g(x).
 
     group (..., 1), state (..., 2) -> state (..., 2); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi", "group")
+    state = _checked(state, STATE_NAMES, "phi", "state")
     return _blocked(_phi, (2,), group, state)[0]
 
 
@@ -122,11 +189,13 @@ def _phi(group, state, out):
     out[..., 1] = lam*x2
 
 
-def phi_inv(group, state):
+def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
     """The action of the inverse element, phi_{g^-1}(x).
 
     group (..., 1), state (..., 2) -> state (..., 2); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi_inv", "group")
+    state = _checked(state, STATE_NAMES, "phi_inv", "state")
     return _blocked(_phi_inv, (2,), group, state)[0]
 
 
@@ -139,11 +208,13 @@ def _phi_inv(group, state, out):
     out[..., 1] = _t0*x2
 
 
-def psi(group, control):
+def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
     """The group action on controls, psi_g(u).
 
     group (..., 1), control (..., 1) -> control (..., 1)
     """
+    group = _checked(group, PARAM_NAMES, "psi", "group")
+    control = _checked(control, CONTROL_NAMES, "psi", "control")
     return _blocked(_psi, (1,), group, control)[0]
 
 
@@ -153,11 +224,13 @@ def _psi(group, control, out):
     out[..., 0] = lam*u1
 
 
-def compose(group1, group2):
+def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
     """The group law g1 * g2, with phi_{g1 g2} = phi_{g1} o phi_{g2}.
 
     group1 (..., 1), group2 (..., 1) -> group (..., 1)
     """
+    group1 = _checked(group1, PARAM_NAMES, "compose", "group1")
+    group2 = _checked(group2, PARAM_NAMES, "compose", "group2")
     return _blocked(_compose, (1,), group1, group2)[0]
 
 
@@ -167,11 +240,12 @@ def _compose(group1, group2, out):
     out[..., 0] = lam_1*lam_2
 
 
-def inverse(group):
+def inverse(group: ArrayLike) -> numpy.ndarray:
     """The group inverse g^-1.
 
     group (..., 1) -> group (..., 1)
     """
+    group = _checked(group, PARAM_NAMES, "inverse", "group")
     return _blocked(_inverse, (1,), group)[0]
 
 
@@ -180,11 +254,13 @@ def _inverse(group, out):
     out[..., 0] = 1/lam
 
 
-def canonicalize(state, control):
+def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
     """The network's input: (rho(x), psi_{gamma(x)}(u)).
 
     state (..., 2), control (..., 1) -> (reduced (..., 1), control (..., 1))
     """
+    state = _checked(state, STATE_NAMES, "canonicalize", "state")
+    control = _checked(control, CONTROL_NAMES, "canonicalize", "control")
     outs = _blocked(_canonicalize, (1, 1), state, control)
     return outs[0], outs[1]
 
@@ -196,13 +272,16 @@ def _canonicalize(state, control, out0, out1):
     _t0 = 1/x1
     out0[..., 0] = _t0*x2
     out1[..., 0] = _t0*u1
+    _undefined((x1 == 0), out0, out1)
 
 
-def reconstruct(state, delta_bar):
+def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
     """The paper's Delta F: phi_{gamma(x)}^-1(delta_bar + phi_{gamma(x)}(x)) - x.
 
     state (..., 2), delta_bar (..., 2) -> delta (..., 2)
     """
+    state = _checked(state, STATE_NAMES, "reconstruct", "state")
+    delta_bar = _checked(delta_bar, STATE_NAMES, "reconstruct", "delta_bar")
     return _blocked(_reconstruct, (2,), state, delta_bar)[0]
 
 
@@ -212,13 +291,16 @@ def _reconstruct(state, delta_bar, out):
     delta_x2 = delta_bar[..., 1]
     out[..., 0] = delta_x1*x1
     out[..., 1] = delta_x2*x1
+    _undefined((x1 == 0), out)
 
 
-def reduce_delta(state, delta):
+def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
     """Inverse of ``reconstruct``: phi_{gamma(x)}(x + delta) - phi_{gamma(x)}(x).
 
     state (..., 2), delta (..., 2) -> delta_bar (..., 2)
     """
+    state = _checked(state, STATE_NAMES, "reduce_delta", "state")
+    delta = _checked(delta, STATE_NAMES, "reduce_delta", "delta")
     return _blocked(_reduce_delta, (2,), state, delta)[0]
 
 
@@ -227,5 +309,6 @@ def _reduce_delta(state, delta, out):
     delta_x1 = delta[..., 0]
     delta_x2 = delta[..., 1]
     _t0 = 1/x1
-    out[..., 0] = _t0*delta_x1
-    out[..., 1] = _t0*delta_x2
+    out[..., 0] = delta_x1*_t0
+    out[..., 1] = delta_x2*_t0
+    _undefined((x1 == 0), out)

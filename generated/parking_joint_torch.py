@@ -24,8 +24,22 @@ g1 * g2      = (car1_ty_1 + car1_ty_2*cos(car1_theta_1) - car1_tz_2*sin(car1_the
 
 Singular set (gamma undefined):
     car1_h_y = 0 and car1_h_z = 0
+There (every expression of one line exactly 0) gamma, gamma_inv, rho, canonicalize (its
+computed outputs), reconstruct and reduce_delta return NaN.
 Invariance of rho checked at derive time: symbolic.
+
+Inputs are checked: a wrong last-axis width raises ValueError naming the function, the expected
+shape (..., n) and the components. Inputs must be tensors (anything else raises
+TypeError: convert with torch.as_tensor, choosing dtype and device).
+
+sample_group(n, ...) draws (n, 3) elements column by column: car1_ty (real) N(0, scale^2);
+car1_tz (real) N(0, scale^2); car1_theta (angle) U(-pi, pi).
 """
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Sequence
 
 import torch
 
@@ -34,9 +48,23 @@ CONTROL_NAMES = ("car1_acceleration", "car1_steering", "car2_acceleration", "car
 PARAM_NAMES = ("car1_ty", "car1_tz", "car1_theta")
 PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ("car1_v_y", "car1_v_z", "car2_y", "car2_z", "car2_v_y", "car2_v_z", "car2_h_y", "car2_h_z", "goal1_y", "goal1_z", "goal1_v_y", "goal1_v_z", "goal1_h_y", "goal1_h_z", "goal2_y", "goal2_z", "goal2_v_y", "goal2_v_z", "goal2_h_y", "goal2_h_z")
+SPEC = "specs/parking_joint.yaml"
+SPEC_SHA256 = "a16a65785b15c00c27750891eb8a8b5bb839bbf194bcb0392c598756948b2901"
+BACKEND = "torch"
 
 
 _BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _checked(value, names, function, argument) -> torch.Tensor:
+    """``value`` if it is a tensor (..., len(names)); a TypeError or ValueError naming ``function``."""
+    if not isinstance(value, torch.Tensor):
+        raise TypeError(f"{function}: {argument} must be a torch.Tensor; got {type(value).__name__} "
+                        f"(convert it with torch.as_tensor)")
+    if value.shape[-1:] != (len(names),):
+        raise ValueError(f"{function}: {argument} must have shape (..., {len(names)}), its last axis holding "
+                         f"({', '.join(names)}); got shape {tuple(value.shape)}")
+    return value
 
 
 def _blocked(kernel, widths, *args):
@@ -71,11 +99,45 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
-def gamma(state):
+def _undefined(where, *outs):
+    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    for out in outs:
+        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+
+
+def _scales(scale) -> tuple[float, ...]:
+    """``scale`` (one number, or one per parameter) as len(PARAM_NAMES) floats."""
+    if isinstance(scale, numbers.Real):
+        return (float(scale),) * len(PARAM_NAMES)
+    scales = tuple(float(s) for s in scale)
+    if len(scales) != len(PARAM_NAMES):
+        raise ValueError(f"sample_group: scale must be one number or {len(PARAM_NAMES)} (one per parameter "
+                         f"{', '.join(PARAM_NAMES)}); got {len(scales)}")
+    return scales
+
+
+def sample_group(n: int, generator: torch.Generator | None = None, scale: float | Sequence[float] = 1.0,
+                 dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> torch.Tensor:
+    """``n`` random group elements (n, 3) in PARAM_NAMES order (see the module docstring).
+
+    ``generator``: a torch.Generator on ``device`` (default: torch's global one); ``scale``: the
+    standard deviation of the real parameters, one number or one per parameter; ``dtype``
+    (default: torch's default dtype) and ``device`` of the result.
+    """
+    scales = _scales(scale)
+    out = torch.empty((n, 3), dtype=dtype, device=device)
+    out[:, 0].normal_(0.0, scales[0], generator=generator)  # car1_ty: real, N(0, scale^2)
+    out[:, 1].normal_(0.0, scales[1], generator=generator)  # car1_tz: real, N(0, scale^2)
+    out[:, 2].uniform_(-torch.pi, torch.pi, generator=generator)  # car1_theta: angle, U(-pi, pi)
+    return out
+
+
+def gamma(state: torch.Tensor) -> torch.Tensor:
     """Moving frame: the group element that moves ``state`` onto the cross-section.
 
     state (..., 24) -> group (..., 3)
     """
+    state = _checked(state, STATE_NAMES, "gamma", "state")
     return _blocked(_gamma, (3,), state)[0]
 
 
@@ -84,13 +146,15 @@ def _gamma(state, out):
     out[..., 0] = -car1_h_y*car1_y - car1_h_z*car1_z
     out[..., 1] = -car1_h_y*car1_z + car1_h_z*car1_y
     out[..., 2] = torch.atan2(-car1_h_z, car1_h_y)
+    _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
-def gamma_inv(state):
+def gamma_inv(state: torch.Tensor) -> torch.Tensor:
     """Group inverse of the moving frame: moves the canonical point back to ``state``.
 
     state (..., 24) -> group (..., 3)
     """
+    state = _checked(state, STATE_NAMES, "gamma_inv", "state")
     return _blocked(_gamma_inv, (3,), state)[0]
 
 
@@ -99,13 +163,15 @@ def _gamma_inv(state, out):
     out[..., 0] = car1_y
     out[..., 1] = car1_z
     out[..., 2] = torch.atan2(car1_h_z, car1_h_y)
+    _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
-def rho(state):
+def rho(state: torch.Tensor) -> torch.Tensor:
     """Invariant reduced coordinates rho(x) = phi^b_{gamma(x)}(x).
 
     state (..., 24) -> reduced (..., 20)
     """
+    state = _checked(state, STATE_NAMES, "rho", "state")
     return _blocked(_rho, (20,), state)[0]
 
 
@@ -133,13 +199,16 @@ def _rho(state, out):
     out[..., 17] = car1_h_y*goal2_v_z - car1_h_z*goal2_v_y
     out[..., 18] = car1_h_y*goal2_h_y + car1_h_z*goal2_h_z
     out[..., 19] = car1_h_y*goal2_h_z - car1_h_z*goal2_h_y
+    _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
-def phi(group, state):
+def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
     """The group action on states, phi_g(x).
 
     group (..., 3), state (..., 24) -> state (..., 24); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi", "group")
+    state = _checked(state, STATE_NAMES, "phi", "state")
     return _blocked(_phi, (24,), group, state)[0]
 
 
@@ -174,11 +243,13 @@ def _phi(group, state, out):
     out[..., 23] = _t0*goal2_h_z + _t1*goal2_h_y
 
 
-def phi_inv(group, state):
+def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
     """The action of the inverse element, phi_{g^-1}(x).
 
     group (..., 3), state (..., 24) -> state (..., 24); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi_inv", "group")
+    state = _checked(state, STATE_NAMES, "phi_inv", "state")
     return _blocked(_phi_inv, (24,), group, state)[0]
 
 
@@ -215,19 +286,23 @@ def _phi_inv(group, state, out):
     out[..., 23] = _t0*goal2_h_z - _t1*goal2_h_y
 
 
-def psi(group, control):
+def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
     """The group action on controls, psi_g(u).
 
     group (..., 3), control (..., 4) -> control (..., 4)
     """
+    group = _checked(group, PARAM_NAMES, "psi", "group")
+    control = _checked(control, CONTROL_NAMES, "psi", "control")
     return _broadcast(control, group)
 
 
-def compose(group1, group2):
+def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
     """The group law g1 * g2, with phi_{g1 g2} = phi_{g1} o phi_{g2}.
 
     group1 (..., 3), group2 (..., 3) -> group (..., 3)
     """
+    group1 = _checked(group1, PARAM_NAMES, "compose", "group1")
+    group2 = _checked(group2, PARAM_NAMES, "compose", "group2")
     return _blocked(_compose, (3,), group1, group2)[0]
 
 
@@ -241,11 +316,12 @@ def _compose(group1, group2, out):
     out[..., 2] = car1_theta_1 + car1_theta_2
 
 
-def inverse(group):
+def inverse(group: torch.Tensor) -> torch.Tensor:
     """The group inverse g^-1.
 
     group (..., 3) -> group (..., 3)
     """
+    group = _checked(group, PARAM_NAMES, "inverse", "group")
     return _blocked(_inverse, (3,), group)[0]
 
 
@@ -258,11 +334,13 @@ def _inverse(group, out):
     out[..., 2] = -car1_theta
 
 
-def canonicalize(state, control):
+def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The network's input: (rho(x), psi_{gamma(x)}(u)).
 
     state (..., 24), control (..., 4) -> (reduced (..., 20), control (..., 4))
     """
+    state = _checked(state, STATE_NAMES, "canonicalize", "state")
+    control = _checked(control, CONTROL_NAMES, "canonicalize", "control")
     outs = _blocked(_canonicalize, (20,), state, control)
     return outs[0], _broadcast(control, state)
 
@@ -291,77 +369,84 @@ def _canonicalize(state, control, out):
     out[..., 17] = car1_h_y*goal2_v_z - car1_h_z*goal2_v_y
     out[..., 18] = car1_h_y*goal2_h_y + car1_h_z*goal2_h_z
     out[..., 19] = car1_h_y*goal2_h_z - car1_h_z*goal2_h_y
+    _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
-def reconstruct(state, delta_bar):
+def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
     """The paper's Delta F: phi_{gamma(x)}^-1(delta_bar + phi_{gamma(x)}(x)) - x.
 
     state (..., 24), delta_bar (..., 24) -> delta (..., 24)
     """
+    state = _checked(state, STATE_NAMES, "reconstruct", "state")
+    delta_bar = _checked(delta_bar, STATE_NAMES, "reconstruct", "delta_bar")
     return _blocked(_reconstruct, (24,), state, delta_bar)[0]
 
 
 def _reconstruct(state, delta_bar, out):
     _, _, _, _, car1_h_y, car1_h_z, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
     delta_car1_y, delta_car1_z, delta_car1_v_y, delta_car1_v_z, delta_car1_h_y, delta_car1_h_z, delta_car2_y, delta_car2_z, delta_car2_v_y, delta_car2_v_z, delta_car2_h_y, delta_car2_h_z, delta_goal1_y, delta_goal1_z, delta_goal1_v_y, delta_goal1_v_z, delta_goal1_h_y, delta_goal1_h_z, delta_goal2_y, delta_goal2_z, delta_goal2_v_y, delta_goal2_v_z, delta_goal2_h_y, delta_goal2_h_z = delta_bar.unbind(-1)
-    out[..., 0] = car1_h_y*delta_car1_y - car1_h_z*delta_car1_z
-    out[..., 1] = car1_h_y*delta_car1_z + car1_h_z*delta_car1_y
-    out[..., 2] = car1_h_y*delta_car1_v_y - car1_h_z*delta_car1_v_z
-    out[..., 3] = car1_h_y*delta_car1_v_z + car1_h_z*delta_car1_v_y
-    out[..., 4] = car1_h_y*delta_car1_h_y - car1_h_z*delta_car1_h_z
-    out[..., 5] = car1_h_y*delta_car1_h_z + car1_h_z*delta_car1_h_y
-    out[..., 6] = car1_h_y*delta_car2_y - car1_h_z*delta_car2_z
-    out[..., 7] = car1_h_y*delta_car2_z + car1_h_z*delta_car2_y
-    out[..., 8] = car1_h_y*delta_car2_v_y - car1_h_z*delta_car2_v_z
-    out[..., 9] = car1_h_y*delta_car2_v_z + car1_h_z*delta_car2_v_y
-    out[..., 10] = car1_h_y*delta_car2_h_y - car1_h_z*delta_car2_h_z
-    out[..., 11] = car1_h_y*delta_car2_h_z + car1_h_z*delta_car2_h_y
-    out[..., 12] = car1_h_y*delta_goal1_y - car1_h_z*delta_goal1_z
-    out[..., 13] = car1_h_y*delta_goal1_z + car1_h_z*delta_goal1_y
-    out[..., 14] = car1_h_y*delta_goal1_v_y - car1_h_z*delta_goal1_v_z
-    out[..., 15] = car1_h_y*delta_goal1_v_z + car1_h_z*delta_goal1_v_y
-    out[..., 16] = car1_h_y*delta_goal1_h_y - car1_h_z*delta_goal1_h_z
-    out[..., 17] = car1_h_y*delta_goal1_h_z + car1_h_z*delta_goal1_h_y
-    out[..., 18] = car1_h_y*delta_goal2_y - car1_h_z*delta_goal2_z
-    out[..., 19] = car1_h_y*delta_goal2_z + car1_h_z*delta_goal2_y
-    out[..., 20] = car1_h_y*delta_goal2_v_y - car1_h_z*delta_goal2_v_z
-    out[..., 21] = car1_h_y*delta_goal2_v_z + car1_h_z*delta_goal2_v_y
-    out[..., 22] = car1_h_y*delta_goal2_h_y - car1_h_z*delta_goal2_h_z
-    out[..., 23] = car1_h_y*delta_goal2_h_z + car1_h_z*delta_goal2_h_y
+    out[..., 0] = delta_car1_y*car1_h_y - delta_car1_z*car1_h_z
+    out[..., 1] = delta_car1_y*car1_h_z + delta_car1_z*car1_h_y
+    out[..., 2] = delta_car1_v_y*car1_h_y - delta_car1_v_z*car1_h_z
+    out[..., 3] = delta_car1_v_y*car1_h_z + delta_car1_v_z*car1_h_y
+    out[..., 4] = delta_car1_h_y*car1_h_y - delta_car1_h_z*car1_h_z
+    out[..., 5] = delta_car1_h_y*car1_h_z + delta_car1_h_z*car1_h_y
+    out[..., 6] = delta_car2_y*car1_h_y - delta_car2_z*car1_h_z
+    out[..., 7] = delta_car2_y*car1_h_z + delta_car2_z*car1_h_y
+    out[..., 8] = delta_car2_v_y*car1_h_y - delta_car2_v_z*car1_h_z
+    out[..., 9] = delta_car2_v_y*car1_h_z + delta_car2_v_z*car1_h_y
+    out[..., 10] = delta_car2_h_y*car1_h_y - delta_car2_h_z*car1_h_z
+    out[..., 11] = delta_car2_h_y*car1_h_z + delta_car2_h_z*car1_h_y
+    out[..., 12] = delta_goal1_y*car1_h_y - delta_goal1_z*car1_h_z
+    out[..., 13] = delta_goal1_y*car1_h_z + delta_goal1_z*car1_h_y
+    out[..., 14] = delta_goal1_v_y*car1_h_y - delta_goal1_v_z*car1_h_z
+    out[..., 15] = delta_goal1_v_y*car1_h_z + delta_goal1_v_z*car1_h_y
+    out[..., 16] = delta_goal1_h_y*car1_h_y - delta_goal1_h_z*car1_h_z
+    out[..., 17] = delta_goal1_h_y*car1_h_z + delta_goal1_h_z*car1_h_y
+    out[..., 18] = delta_goal2_y*car1_h_y - delta_goal2_z*car1_h_z
+    out[..., 19] = delta_goal2_y*car1_h_z + delta_goal2_z*car1_h_y
+    out[..., 20] = delta_goal2_v_y*car1_h_y - delta_goal2_v_z*car1_h_z
+    out[..., 21] = delta_goal2_v_y*car1_h_z + delta_goal2_v_z*car1_h_y
+    out[..., 22] = delta_goal2_h_y*car1_h_y - delta_goal2_h_z*car1_h_z
+    out[..., 23] = delta_goal2_h_y*car1_h_z + delta_goal2_h_z*car1_h_y
+    _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
-def reduce_delta(state, delta):
+def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
     """Inverse of ``reconstruct``: phi_{gamma(x)}(x + delta) - phi_{gamma(x)}(x).
 
     state (..., 24), delta (..., 24) -> delta_bar (..., 24)
     """
+    state = _checked(state, STATE_NAMES, "reduce_delta", "state")
+    delta = _checked(delta, STATE_NAMES, "reduce_delta", "delta")
     return _blocked(_reduce_delta, (24,), state, delta)[0]
 
 
 def _reduce_delta(state, delta, out):
     _, _, _, _, car1_h_y, car1_h_z, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
     delta_car1_y, delta_car1_z, delta_car1_v_y, delta_car1_v_z, delta_car1_h_y, delta_car1_h_z, delta_car2_y, delta_car2_z, delta_car2_v_y, delta_car2_v_z, delta_car2_h_y, delta_car2_h_z, delta_goal1_y, delta_goal1_z, delta_goal1_v_y, delta_goal1_v_z, delta_goal1_h_y, delta_goal1_h_z, delta_goal2_y, delta_goal2_z, delta_goal2_v_y, delta_goal2_v_z, delta_goal2_h_y, delta_goal2_h_z = delta.unbind(-1)
-    out[..., 0] = car1_h_y*delta_car1_y + car1_h_z*delta_car1_z
-    out[..., 1] = car1_h_y*delta_car1_z - car1_h_z*delta_car1_y
-    out[..., 2] = car1_h_y*delta_car1_v_y + car1_h_z*delta_car1_v_z
-    out[..., 3] = car1_h_y*delta_car1_v_z - car1_h_z*delta_car1_v_y
-    out[..., 4] = car1_h_y*delta_car1_h_y + car1_h_z*delta_car1_h_z
-    out[..., 5] = car1_h_y*delta_car1_h_z - car1_h_z*delta_car1_h_y
-    out[..., 6] = car1_h_y*delta_car2_y + car1_h_z*delta_car2_z
-    out[..., 7] = car1_h_y*delta_car2_z - car1_h_z*delta_car2_y
-    out[..., 8] = car1_h_y*delta_car2_v_y + car1_h_z*delta_car2_v_z
-    out[..., 9] = car1_h_y*delta_car2_v_z - car1_h_z*delta_car2_v_y
-    out[..., 10] = car1_h_y*delta_car2_h_y + car1_h_z*delta_car2_h_z
-    out[..., 11] = car1_h_y*delta_car2_h_z - car1_h_z*delta_car2_h_y
-    out[..., 12] = car1_h_y*delta_goal1_y + car1_h_z*delta_goal1_z
-    out[..., 13] = car1_h_y*delta_goal1_z - car1_h_z*delta_goal1_y
-    out[..., 14] = car1_h_y*delta_goal1_v_y + car1_h_z*delta_goal1_v_z
-    out[..., 15] = car1_h_y*delta_goal1_v_z - car1_h_z*delta_goal1_v_y
-    out[..., 16] = car1_h_y*delta_goal1_h_y + car1_h_z*delta_goal1_h_z
-    out[..., 17] = car1_h_y*delta_goal1_h_z - car1_h_z*delta_goal1_h_y
-    out[..., 18] = car1_h_y*delta_goal2_y + car1_h_z*delta_goal2_z
-    out[..., 19] = car1_h_y*delta_goal2_z - car1_h_z*delta_goal2_y
-    out[..., 20] = car1_h_y*delta_goal2_v_y + car1_h_z*delta_goal2_v_z
-    out[..., 21] = car1_h_y*delta_goal2_v_z - car1_h_z*delta_goal2_v_y
-    out[..., 22] = car1_h_y*delta_goal2_h_y + car1_h_z*delta_goal2_h_z
-    out[..., 23] = car1_h_y*delta_goal2_h_z - car1_h_z*delta_goal2_h_y
+    out[..., 0] = delta_car1_y*car1_h_y + delta_car1_z*car1_h_z
+    out[..., 1] = -delta_car1_y*car1_h_z + delta_car1_z*car1_h_y
+    out[..., 2] = delta_car1_v_y*car1_h_y + delta_car1_v_z*car1_h_z
+    out[..., 3] = -delta_car1_v_y*car1_h_z + delta_car1_v_z*car1_h_y
+    out[..., 4] = delta_car1_h_y*car1_h_y + delta_car1_h_z*car1_h_z
+    out[..., 5] = -delta_car1_h_y*car1_h_z + delta_car1_h_z*car1_h_y
+    out[..., 6] = delta_car2_y*car1_h_y + delta_car2_z*car1_h_z
+    out[..., 7] = -delta_car2_y*car1_h_z + delta_car2_z*car1_h_y
+    out[..., 8] = delta_car2_v_y*car1_h_y + delta_car2_v_z*car1_h_z
+    out[..., 9] = -delta_car2_v_y*car1_h_z + delta_car2_v_z*car1_h_y
+    out[..., 10] = delta_car2_h_y*car1_h_y + delta_car2_h_z*car1_h_z
+    out[..., 11] = -delta_car2_h_y*car1_h_z + delta_car2_h_z*car1_h_y
+    out[..., 12] = delta_goal1_y*car1_h_y + delta_goal1_z*car1_h_z
+    out[..., 13] = -delta_goal1_y*car1_h_z + delta_goal1_z*car1_h_y
+    out[..., 14] = delta_goal1_v_y*car1_h_y + delta_goal1_v_z*car1_h_z
+    out[..., 15] = -delta_goal1_v_y*car1_h_z + delta_goal1_v_z*car1_h_y
+    out[..., 16] = delta_goal1_h_y*car1_h_y + delta_goal1_h_z*car1_h_z
+    out[..., 17] = -delta_goal1_h_y*car1_h_z + delta_goal1_h_z*car1_h_y
+    out[..., 18] = delta_goal2_y*car1_h_y + delta_goal2_z*car1_h_z
+    out[..., 19] = -delta_goal2_y*car1_h_z + delta_goal2_z*car1_h_y
+    out[..., 20] = delta_goal2_v_y*car1_h_y + delta_goal2_v_z*car1_h_z
+    out[..., 21] = -delta_goal2_v_y*car1_h_z + delta_goal2_v_z*car1_h_y
+    out[..., 22] = delta_goal2_h_y*car1_h_y + delta_goal2_h_z*car1_h_z
+    out[..., 23] = -delta_goal2_h_y*car1_h_z + delta_goal2_h_z*car1_h_y
+    _undefined((car1_h_y == 0) & (car1_h_z == 0), out)

@@ -24,19 +24,53 @@ g1 * g2      = (car1_ty_1 + car1_ty_2*cos(car1_theta_1) - car1_tz_2*sin(car1_the
 Singular set (gamma undefined):
     car1_h_y = 0 and car1_h_z = 0
     car2_h_y = 0 and car2_h_z = 0
+There (every expression of one line exactly 0) gamma, gamma_inv, rho, canonicalize (its
+computed outputs), reconstruct and reduce_delta return NaN.
 Invariance of rho checked at derive time: symbolic.
+
+Inputs are checked: a wrong last-axis width raises ValueError naming the function, the expected
+shape (..., n) and the components. Any array-like of real numbers is accepted
+(numpy.asarray); other dtypes raise TypeError.
+
+sample_group(n, ...) draws (n, 18) elements column by column: car1_ty (real) N(0, scale^2);
+car1_tz (real) N(0, scale^2); car1_theta (angle) U(-pi, pi); car2_ty (real) N(0, scale^2);
+car2_tz (real) N(0, scale^2); car2_theta (angle) U(-pi, pi); goal1_d1 (real) N(0, scale^2);
+goal1_d2 (real) N(0, scale^2); goal1_d3 (real) N(0, scale^2); goal1_d4 (real) N(0, scale^2);
+goal1_d5 (real) N(0, scale^2); goal1_d6 (real) N(0, scale^2); goal2_d1 (real) N(0, scale^2);
+goal2_d2 (real) N(0, scale^2); goal2_d3 (real) N(0, scale^2); goal2_d4 (real) N(0, scale^2);
+goal2_d5 (real) N(0, scale^2); goal2_d6 (real) N(0, scale^2).
 """
 
+from __future__ import annotations
+
+import numbers
+from collections.abc import Sequence
+
 import numpy
+from numpy.typing import ArrayLike
 
 STATE_NAMES = ("car1_y", "car1_z", "car1_v_y", "car1_v_z", "car1_h_y", "car1_h_z", "car2_y", "car2_z", "car2_v_y", "car2_v_z", "car2_h_y", "car2_h_z", "goal1_y", "goal1_z", "goal1_v_y", "goal1_v_z", "goal1_h_y", "goal1_h_z", "goal2_y", "goal2_z", "goal2_v_y", "goal2_v_z", "goal2_h_y", "goal2_h_z")
 CONTROL_NAMES = ("car1_acceleration", "car1_steering", "car2_acceleration", "car2_steering")
 PARAM_NAMES = ("car1_ty", "car1_tz", "car1_theta", "car2_ty", "car2_tz", "car2_theta", "goal1_d1", "goal1_d2", "goal1_d3", "goal1_d4", "goal1_d5", "goal1_d6", "goal2_d1", "goal2_d2", "goal2_d3", "goal2_d4", "goal2_d5", "goal2_d6")
 PARAM_KINDS = ("real", "real", "angle", "real", "real", "angle", "real", "real", "real", "real", "real", "real", "real", "real", "real", "real", "real", "real")
 REDUCED_NAMES = ("car1_v_y", "car1_v_z", "car2_v_y", "car2_v_z")
+SPEC = "specs/parking.yaml"
+SPEC_SHA256 = "01bf9977a5a02722dae4978a2de9df3085c535a887b84b5a43fc2134841cf941"
+BACKEND = "numpy"
 
 
 _BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _checked(value, names, function, argument) -> numpy.ndarray:
+    """``value`` as a real array (..., len(names)); a ValueError or TypeError naming ``function``."""
+    value = numpy.asarray(value)
+    if value.shape[-1:] != (len(names),):
+        raise ValueError(f"{function}: {argument} must have shape (..., {len(names)}), its last axis holding "
+                         f"({', '.join(names)}); got shape {value.shape}")
+    if value.dtype.kind not in "iuf":
+        raise TypeError(f"{function}: {argument} must hold real numbers; got dtype {value.dtype}")
+    return value
 
 
 def _blocked(kernel, widths, *args):
@@ -65,11 +99,60 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
-def gamma(state):
+def _undefined(where, *outs):
+    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    for out in outs:
+        numpy.copyto(out, numpy.nan, where=where[..., None])
+
+
+def _scales(scale) -> tuple[float, ...]:
+    """``scale`` (one number, or one per parameter) as len(PARAM_NAMES) floats."""
+    if isinstance(scale, numbers.Real):
+        return (float(scale),) * len(PARAM_NAMES)
+    scales = tuple(float(s) for s in scale)
+    if len(scales) != len(PARAM_NAMES):
+        raise ValueError(f"sample_group: scale must be one number or {len(PARAM_NAMES)} (one per parameter "
+                         f"{', '.join(PARAM_NAMES)}); got {len(scales)}")
+    return scales
+
+
+def sample_group(n: int, rng: numpy.random.Generator | None = None,
+                 scale: float | Sequence[float] = 1.0) -> numpy.ndarray:
+    """``n`` random group elements (n, 18) in PARAM_NAMES order, float64 (see the module docstring).
+
+    ``rng``: a numpy.random.Generator (default: a fresh numpy.random.default_rng()); ``scale``:
+    the standard deviation of the real parameters, one number or one per parameter.
+    """
+    rng = numpy.random.default_rng() if rng is None else rng
+    scales = _scales(scale)
+    out = numpy.empty((n, 18))
+    out[:, 0] = rng.normal(0.0, scales[0], n)  # car1_ty: real, N(0, scale^2)
+    out[:, 1] = rng.normal(0.0, scales[1], n)  # car1_tz: real, N(0, scale^2)
+    out[:, 2] = rng.uniform(-numpy.pi, numpy.pi, n)  # car1_theta: angle, U(-pi, pi)
+    out[:, 3] = rng.normal(0.0, scales[3], n)  # car2_ty: real, N(0, scale^2)
+    out[:, 4] = rng.normal(0.0, scales[4], n)  # car2_tz: real, N(0, scale^2)
+    out[:, 5] = rng.uniform(-numpy.pi, numpy.pi, n)  # car2_theta: angle, U(-pi, pi)
+    out[:, 6] = rng.normal(0.0, scales[6], n)  # goal1_d1: real, N(0, scale^2)
+    out[:, 7] = rng.normal(0.0, scales[7], n)  # goal1_d2: real, N(0, scale^2)
+    out[:, 8] = rng.normal(0.0, scales[8], n)  # goal1_d3: real, N(0, scale^2)
+    out[:, 9] = rng.normal(0.0, scales[9], n)  # goal1_d4: real, N(0, scale^2)
+    out[:, 10] = rng.normal(0.0, scales[10], n)  # goal1_d5: real, N(0, scale^2)
+    out[:, 11] = rng.normal(0.0, scales[11], n)  # goal1_d6: real, N(0, scale^2)
+    out[:, 12] = rng.normal(0.0, scales[12], n)  # goal2_d1: real, N(0, scale^2)
+    out[:, 13] = rng.normal(0.0, scales[13], n)  # goal2_d2: real, N(0, scale^2)
+    out[:, 14] = rng.normal(0.0, scales[14], n)  # goal2_d3: real, N(0, scale^2)
+    out[:, 15] = rng.normal(0.0, scales[15], n)  # goal2_d4: real, N(0, scale^2)
+    out[:, 16] = rng.normal(0.0, scales[16], n)  # goal2_d5: real, N(0, scale^2)
+    out[:, 17] = rng.normal(0.0, scales[17], n)  # goal2_d6: real, N(0, scale^2)
+    return out
+
+
+def gamma(state: ArrayLike) -> numpy.ndarray:
     """Moving frame: the group element that moves ``state`` onto the cross-section.
 
     state (..., 24) -> group (..., 18)
     """
+    state = _checked(state, STATE_NAMES, "gamma", "state")
     return _blocked(_gamma, (18,), state)[0]
 
 
@@ -112,13 +195,15 @@ def _gamma(state, out):
     out[..., 15] = -goal2_v_z
     out[..., 16] = -goal2_h_y
     out[..., 17] = -goal2_h_z
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
 
 
-def gamma_inv(state):
+def gamma_inv(state: ArrayLike) -> numpy.ndarray:
     """Group inverse of the moving frame: moves the canonical point back to ``state``.
 
     state (..., 24) -> group (..., 18)
     """
+    state = _checked(state, STATE_NAMES, "gamma_inv", "state")
     return _blocked(_gamma_inv, (18,), state)[0]
 
 
@@ -161,13 +246,15 @@ def _gamma_inv(state, out):
     out[..., 15] = goal2_v_z
     out[..., 16] = goal2_h_y
     out[..., 17] = goal2_h_z
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
 
 
-def rho(state):
+def rho(state: ArrayLike) -> numpy.ndarray:
     """Invariant reduced coordinates rho(x) = phi^b_{gamma(x)}(x).
 
     state (..., 24) -> reduced (..., 4)
     """
+    state = _checked(state, STATE_NAMES, "rho", "state")
     return _blocked(_rho, (4,), state)[0]
 
 
@@ -184,13 +271,16 @@ def _rho(state, out):
     out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
     out[..., 2] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
     out[..., 3] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
 
 
-def phi(group, state):
+def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
     """The group action on states, phi_g(x).
 
     group (..., 18), state (..., 24) -> state (..., 24); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi", "group")
+    state = _checked(state, STATE_NAMES, "phi", "state")
     return _blocked(_phi, (24,), group, state)[0]
 
 
@@ -267,11 +357,13 @@ def _phi(group, state, out):
     out[..., 23] = goal2_d6 + goal2_h_z
 
 
-def phi_inv(group, state):
+def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
     """The action of the inverse element, phi_{g^-1}(x).
 
     group (..., 18), state (..., 24) -> state (..., 24); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi_inv", "group")
+    state = _checked(state, STATE_NAMES, "phi_inv", "state")
     return _blocked(_phi_inv, (24,), group, state)[0]
 
 
@@ -348,19 +440,23 @@ def _phi_inv(group, state, out):
     out[..., 23] = -goal2_d6 + goal2_h_z
 
 
-def psi(group, control):
+def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
     """The group action on controls, psi_g(u).
 
     group (..., 18), control (..., 4) -> control (..., 4)
     """
+    group = _checked(group, PARAM_NAMES, "psi", "group")
+    control = _checked(control, CONTROL_NAMES, "psi", "control")
     return _broadcast(control, group)
 
 
-def compose(group1, group2):
+def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
     """The group law g1 * g2, with phi_{g1 g2} = phi_{g1} o phi_{g2}.
 
     group1 (..., 18), group2 (..., 18) -> group (..., 18)
     """
+    group1 = _checked(group1, PARAM_NAMES, "compose", "group1")
+    group2 = _checked(group2, PARAM_NAMES, "compose", "group2")
     return _blocked(_compose, (18,), group1, group2)[0]
 
 
@@ -425,11 +521,12 @@ def _compose(group1, group2, out):
     out[..., 17] = goal2_d6_1 + goal2_d6_2
 
 
-def inverse(group):
+def inverse(group: ArrayLike) -> numpy.ndarray:
     """The group inverse g^-1.
 
     group (..., 18) -> group (..., 18)
     """
+    group = _checked(group, PARAM_NAMES, "inverse", "group")
     return _blocked(_inverse, (18,), group)[0]
 
 
@@ -476,11 +573,13 @@ def _inverse(group, out):
     out[..., 17] = -goal2_d6
 
 
-def canonicalize(state, control):
+def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
     """The network's input: (rho(x), psi_{gamma(x)}(u)).
 
     state (..., 24), control (..., 4) -> (reduced (..., 4), control (..., 4))
     """
+    state = _checked(state, STATE_NAMES, "canonicalize", "state")
+    control = _checked(control, CONTROL_NAMES, "canonicalize", "control")
     outs = _blocked(_canonicalize, (4,), state, control)
     return outs[0], _broadcast(control, state)
 
@@ -498,13 +597,16 @@ def _canonicalize(state, control, out):
     out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
     out[..., 2] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
     out[..., 3] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
 
 
-def reconstruct(state, delta_bar):
+def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
     """The paper's Delta F: phi_{gamma(x)}^-1(delta_bar + phi_{gamma(x)}(x)) - x.
 
     state (..., 24), delta_bar (..., 24) -> delta (..., 24)
     """
+    state = _checked(state, STATE_NAMES, "reconstruct", "state")
+    delta_bar = _checked(delta_bar, STATE_NAMES, "reconstruct", "delta_bar")
     return _blocked(_reconstruct, (24,), state, delta_bar)[0]
 
 
@@ -537,18 +639,18 @@ def _reconstruct(state, delta_bar, out):
     delta_goal2_v_z = delta_bar[..., 21]
     delta_goal2_h_y = delta_bar[..., 22]
     delta_goal2_h_z = delta_bar[..., 23]
-    out[..., 0] = car1_h_y*delta_car1_y - car1_h_z*delta_car1_z
-    out[..., 1] = car1_h_y*delta_car1_z + car1_h_z*delta_car1_y
-    out[..., 2] = car1_h_y*delta_car1_v_y - car1_h_z*delta_car1_v_z
-    out[..., 3] = car1_h_y*delta_car1_v_z + car1_h_z*delta_car1_v_y
-    out[..., 4] = car1_h_y*delta_car1_h_y - car1_h_z*delta_car1_h_z
-    out[..., 5] = car1_h_y*delta_car1_h_z + car1_h_z*delta_car1_h_y
-    out[..., 6] = car2_h_y*delta_car2_y - car2_h_z*delta_car2_z
-    out[..., 7] = car2_h_y*delta_car2_z + car2_h_z*delta_car2_y
-    out[..., 8] = car2_h_y*delta_car2_v_y - car2_h_z*delta_car2_v_z
-    out[..., 9] = car2_h_y*delta_car2_v_z + car2_h_z*delta_car2_v_y
-    out[..., 10] = car2_h_y*delta_car2_h_y - car2_h_z*delta_car2_h_z
-    out[..., 11] = car2_h_y*delta_car2_h_z + car2_h_z*delta_car2_h_y
+    out[..., 0] = delta_car1_y*car1_h_y - delta_car1_z*car1_h_z
+    out[..., 1] = delta_car1_y*car1_h_z + delta_car1_z*car1_h_y
+    out[..., 2] = delta_car1_v_y*car1_h_y - delta_car1_v_z*car1_h_z
+    out[..., 3] = delta_car1_v_y*car1_h_z + delta_car1_v_z*car1_h_y
+    out[..., 4] = delta_car1_h_y*car1_h_y - delta_car1_h_z*car1_h_z
+    out[..., 5] = delta_car1_h_y*car1_h_z + delta_car1_h_z*car1_h_y
+    out[..., 6] = delta_car2_y*car2_h_y - delta_car2_z*car2_h_z
+    out[..., 7] = delta_car2_y*car2_h_z + delta_car2_z*car2_h_y
+    out[..., 8] = delta_car2_v_y*car2_h_y - delta_car2_v_z*car2_h_z
+    out[..., 9] = delta_car2_v_y*car2_h_z + delta_car2_v_z*car2_h_y
+    out[..., 10] = delta_car2_h_y*car2_h_y - delta_car2_h_z*car2_h_z
+    out[..., 11] = delta_car2_h_y*car2_h_z + delta_car2_h_z*car2_h_y
     out[..., 12] = delta_goal1_y
     out[..., 13] = delta_goal1_z
     out[..., 14] = delta_goal1_v_y
@@ -561,13 +663,16 @@ def _reconstruct(state, delta_bar, out):
     out[..., 21] = delta_goal2_v_z
     out[..., 22] = delta_goal2_h_y
     out[..., 23] = delta_goal2_h_z
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
 
 
-def reduce_delta(state, delta):
+def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
     """Inverse of ``reconstruct``: phi_{gamma(x)}(x + delta) - phi_{gamma(x)}(x).
 
     state (..., 24), delta (..., 24) -> delta_bar (..., 24)
     """
+    state = _checked(state, STATE_NAMES, "reduce_delta", "state")
+    delta = _checked(delta, STATE_NAMES, "reduce_delta", "delta")
     return _blocked(_reduce_delta, (24,), state, delta)[0]
 
 
@@ -600,18 +705,18 @@ def _reduce_delta(state, delta, out):
     delta_goal2_v_z = delta[..., 21]
     delta_goal2_h_y = delta[..., 22]
     delta_goal2_h_z = delta[..., 23]
-    out[..., 0] = car1_h_y*delta_car1_y + car1_h_z*delta_car1_z
-    out[..., 1] = car1_h_y*delta_car1_z - car1_h_z*delta_car1_y
-    out[..., 2] = car1_h_y*delta_car1_v_y + car1_h_z*delta_car1_v_z
-    out[..., 3] = car1_h_y*delta_car1_v_z - car1_h_z*delta_car1_v_y
-    out[..., 4] = car1_h_y*delta_car1_h_y + car1_h_z*delta_car1_h_z
-    out[..., 5] = car1_h_y*delta_car1_h_z - car1_h_z*delta_car1_h_y
-    out[..., 6] = car2_h_y*delta_car2_y + car2_h_z*delta_car2_z
-    out[..., 7] = car2_h_y*delta_car2_z - car2_h_z*delta_car2_y
-    out[..., 8] = car2_h_y*delta_car2_v_y + car2_h_z*delta_car2_v_z
-    out[..., 9] = car2_h_y*delta_car2_v_z - car2_h_z*delta_car2_v_y
-    out[..., 10] = car2_h_y*delta_car2_h_y + car2_h_z*delta_car2_h_z
-    out[..., 11] = car2_h_y*delta_car2_h_z - car2_h_z*delta_car2_h_y
+    out[..., 0] = delta_car1_y*car1_h_y + delta_car1_z*car1_h_z
+    out[..., 1] = -delta_car1_y*car1_h_z + delta_car1_z*car1_h_y
+    out[..., 2] = delta_car1_v_y*car1_h_y + delta_car1_v_z*car1_h_z
+    out[..., 3] = -delta_car1_v_y*car1_h_z + delta_car1_v_z*car1_h_y
+    out[..., 4] = delta_car1_h_y*car1_h_y + delta_car1_h_z*car1_h_z
+    out[..., 5] = -delta_car1_h_y*car1_h_z + delta_car1_h_z*car1_h_y
+    out[..., 6] = delta_car2_y*car2_h_y + delta_car2_z*car2_h_z
+    out[..., 7] = -delta_car2_y*car2_h_z + delta_car2_z*car2_h_y
+    out[..., 8] = delta_car2_v_y*car2_h_y + delta_car2_v_z*car2_h_z
+    out[..., 9] = -delta_car2_v_y*car2_h_z + delta_car2_v_z*car2_h_y
+    out[..., 10] = delta_car2_h_y*car2_h_y + delta_car2_h_z*car2_h_z
+    out[..., 11] = -delta_car2_h_y*car2_h_z + delta_car2_h_z*car2_h_y
     out[..., 12] = delta_goal1_y
     out[..., 13] = delta_goal1_z
     out[..., 14] = delta_goal1_v_y
@@ -624,3 +729,4 @@ def _reduce_delta(state, delta, out):
     out[..., 21] = delta_goal2_v_z
     out[..., 22] = delta_goal2_h_y
     out[..., 23] = delta_goal2_h_z
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)

@@ -24,8 +24,27 @@ g1 * g2      = (car1_ty_1 + car1_ty_2*cos(car1_theta_1) - car1_tz_2*sin(car1_the
 Singular set (gamma undefined):
     car1_h_y = 0 and car1_h_z = 0
     car2_h_y = 0 and car2_h_z = 0
+There (every expression of one line exactly 0) gamma, gamma_inv, rho, canonicalize (its
+computed outputs), reconstruct and reduce_delta return NaN.
 Invariance of rho checked at derive time: symbolic.
+
+Inputs are checked: a wrong last-axis width raises ValueError naming the function, the expected
+shape (..., n) and the components. Inputs must be tensors (anything else raises
+TypeError: convert with torch.as_tensor, choosing dtype and device).
+
+sample_group(n, ...) draws (n, 18) elements column by column: car1_ty (real) N(0, scale^2);
+car1_tz (real) N(0, scale^2); car1_theta (angle) U(-pi, pi); car2_ty (real) N(0, scale^2);
+car2_tz (real) N(0, scale^2); car2_theta (angle) U(-pi, pi); goal1_d1 (real) N(0, scale^2);
+goal1_d2 (real) N(0, scale^2); goal1_d3 (real) N(0, scale^2); goal1_d4 (real) N(0, scale^2);
+goal1_d5 (real) N(0, scale^2); goal1_d6 (real) N(0, scale^2); goal2_d1 (real) N(0, scale^2);
+goal2_d2 (real) N(0, scale^2); goal2_d3 (real) N(0, scale^2); goal2_d4 (real) N(0, scale^2);
+goal2_d5 (real) N(0, scale^2); goal2_d6 (real) N(0, scale^2).
 """
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Sequence
 
 import torch
 
@@ -34,9 +53,23 @@ CONTROL_NAMES = ("car1_acceleration", "car1_steering", "car2_acceleration", "car
 PARAM_NAMES = ("car1_ty", "car1_tz", "car1_theta", "car2_ty", "car2_tz", "car2_theta", "goal1_d1", "goal1_d2", "goal1_d3", "goal1_d4", "goal1_d5", "goal1_d6", "goal2_d1", "goal2_d2", "goal2_d3", "goal2_d4", "goal2_d5", "goal2_d6")
 PARAM_KINDS = ("real", "real", "angle", "real", "real", "angle", "real", "real", "real", "real", "real", "real", "real", "real", "real", "real", "real", "real")
 REDUCED_NAMES = ("car1_v_y", "car1_v_z", "car2_v_y", "car2_v_z")
+SPEC = "specs/parking.yaml"
+SPEC_SHA256 = "01bf9977a5a02722dae4978a2de9df3085c535a887b84b5a43fc2134841cf941"
+BACKEND = "torch"
 
 
 _BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _checked(value, names, function, argument) -> torch.Tensor:
+    """``value`` if it is a tensor (..., len(names)); a TypeError or ValueError naming ``function``."""
+    if not isinstance(value, torch.Tensor):
+        raise TypeError(f"{function}: {argument} must be a torch.Tensor; got {type(value).__name__} "
+                        f"(convert it with torch.as_tensor)")
+    if value.shape[-1:] != (len(names),):
+        raise ValueError(f"{function}: {argument} must have shape (..., {len(names)}), its last axis holding "
+                         f"({', '.join(names)}); got shape {tuple(value.shape)}")
+    return value
 
 
 def _blocked(kernel, widths, *args):
@@ -71,11 +104,60 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
-def gamma(state):
+def _undefined(where, *outs):
+    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    for out in outs:
+        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+
+
+def _scales(scale) -> tuple[float, ...]:
+    """``scale`` (one number, or one per parameter) as len(PARAM_NAMES) floats."""
+    if isinstance(scale, numbers.Real):
+        return (float(scale),) * len(PARAM_NAMES)
+    scales = tuple(float(s) for s in scale)
+    if len(scales) != len(PARAM_NAMES):
+        raise ValueError(f"sample_group: scale must be one number or {len(PARAM_NAMES)} (one per parameter "
+                         f"{', '.join(PARAM_NAMES)}); got {len(scales)}")
+    return scales
+
+
+def sample_group(n: int, generator: torch.Generator | None = None, scale: float | Sequence[float] = 1.0,
+                 dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> torch.Tensor:
+    """``n`` random group elements (n, 18) in PARAM_NAMES order (see the module docstring).
+
+    ``generator``: a torch.Generator on ``device`` (default: torch's global one); ``scale``: the
+    standard deviation of the real parameters, one number or one per parameter; ``dtype``
+    (default: torch's default dtype) and ``device`` of the result.
+    """
+    scales = _scales(scale)
+    out = torch.empty((n, 18), dtype=dtype, device=device)
+    out[:, 0].normal_(0.0, scales[0], generator=generator)  # car1_ty: real, N(0, scale^2)
+    out[:, 1].normal_(0.0, scales[1], generator=generator)  # car1_tz: real, N(0, scale^2)
+    out[:, 2].uniform_(-torch.pi, torch.pi, generator=generator)  # car1_theta: angle, U(-pi, pi)
+    out[:, 3].normal_(0.0, scales[3], generator=generator)  # car2_ty: real, N(0, scale^2)
+    out[:, 4].normal_(0.0, scales[4], generator=generator)  # car2_tz: real, N(0, scale^2)
+    out[:, 5].uniform_(-torch.pi, torch.pi, generator=generator)  # car2_theta: angle, U(-pi, pi)
+    out[:, 6].normal_(0.0, scales[6], generator=generator)  # goal1_d1: real, N(0, scale^2)
+    out[:, 7].normal_(0.0, scales[7], generator=generator)  # goal1_d2: real, N(0, scale^2)
+    out[:, 8].normal_(0.0, scales[8], generator=generator)  # goal1_d3: real, N(0, scale^2)
+    out[:, 9].normal_(0.0, scales[9], generator=generator)  # goal1_d4: real, N(0, scale^2)
+    out[:, 10].normal_(0.0, scales[10], generator=generator)  # goal1_d5: real, N(0, scale^2)
+    out[:, 11].normal_(0.0, scales[11], generator=generator)  # goal1_d6: real, N(0, scale^2)
+    out[:, 12].normal_(0.0, scales[12], generator=generator)  # goal2_d1: real, N(0, scale^2)
+    out[:, 13].normal_(0.0, scales[13], generator=generator)  # goal2_d2: real, N(0, scale^2)
+    out[:, 14].normal_(0.0, scales[14], generator=generator)  # goal2_d3: real, N(0, scale^2)
+    out[:, 15].normal_(0.0, scales[15], generator=generator)  # goal2_d4: real, N(0, scale^2)
+    out[:, 16].normal_(0.0, scales[16], generator=generator)  # goal2_d5: real, N(0, scale^2)
+    out[:, 17].normal_(0.0, scales[17], generator=generator)  # goal2_d6: real, N(0, scale^2)
+    return out
+
+
+def gamma(state: torch.Tensor) -> torch.Tensor:
     """Moving frame: the group element that moves ``state`` onto the cross-section.
 
     state (..., 24) -> group (..., 18)
     """
+    state = _checked(state, STATE_NAMES, "gamma", "state")
     return _blocked(_gamma, (18,), state)[0]
 
 
@@ -99,13 +181,15 @@ def _gamma(state, out):
     out[..., 15] = -goal2_v_z
     out[..., 16] = -goal2_h_y
     out[..., 17] = -goal2_h_z
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
 
 
-def gamma_inv(state):
+def gamma_inv(state: torch.Tensor) -> torch.Tensor:
     """Group inverse of the moving frame: moves the canonical point back to ``state``.
 
     state (..., 24) -> group (..., 18)
     """
+    state = _checked(state, STATE_NAMES, "gamma_inv", "state")
     return _blocked(_gamma_inv, (18,), state)[0]
 
 
@@ -129,13 +213,15 @@ def _gamma_inv(state, out):
     out[..., 15] = goal2_v_z
     out[..., 16] = goal2_h_y
     out[..., 17] = goal2_h_z
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
 
 
-def rho(state):
+def rho(state: torch.Tensor) -> torch.Tensor:
     """Invariant reduced coordinates rho(x) = phi^b_{gamma(x)}(x).
 
     state (..., 24) -> reduced (..., 4)
     """
+    state = _checked(state, STATE_NAMES, "rho", "state")
     return _blocked(_rho, (4,), state)[0]
 
 
@@ -145,13 +231,16 @@ def _rho(state, out):
     out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
     out[..., 2] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
     out[..., 3] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
 
 
-def phi(group, state):
+def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
     """The group action on states, phi_g(x).
 
     group (..., 18), state (..., 24) -> state (..., 24); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi", "group")
+    state = _checked(state, STATE_NAMES, "phi", "state")
     return _blocked(_phi, (24,), group, state)[0]
 
 
@@ -188,11 +277,13 @@ def _phi(group, state, out):
     out[..., 23] = goal2_d6 + goal2_h_z
 
 
-def phi_inv(group, state):
+def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
     """The action of the inverse element, phi_{g^-1}(x).
 
     group (..., 18), state (..., 24) -> state (..., 24); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi_inv", "group")
+    state = _checked(state, STATE_NAMES, "phi_inv", "state")
     return _blocked(_phi_inv, (24,), group, state)[0]
 
 
@@ -229,19 +320,23 @@ def _phi_inv(group, state, out):
     out[..., 23] = -goal2_d6 + goal2_h_z
 
 
-def psi(group, control):
+def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
     """The group action on controls, psi_g(u).
 
     group (..., 18), control (..., 4) -> control (..., 4)
     """
+    group = _checked(group, PARAM_NAMES, "psi", "group")
+    control = _checked(control, CONTROL_NAMES, "psi", "control")
     return _broadcast(control, group)
 
 
-def compose(group1, group2):
+def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
     """The group law g1 * g2, with phi_{g1 g2} = phi_{g1} o phi_{g2}.
 
     group1 (..., 18), group2 (..., 18) -> group (..., 18)
     """
+    group1 = _checked(group1, PARAM_NAMES, "compose", "group1")
+    group2 = _checked(group2, PARAM_NAMES, "compose", "group2")
     return _blocked(_compose, (18,), group1, group2)[0]
 
 
@@ -272,11 +367,12 @@ def _compose(group1, group2, out):
     out[..., 17] = goal2_d6_1 + goal2_d6_2
 
 
-def inverse(group):
+def inverse(group: torch.Tensor) -> torch.Tensor:
     """The group inverse g^-1.
 
     group (..., 18) -> group (..., 18)
     """
+    group = _checked(group, PARAM_NAMES, "inverse", "group")
     return _blocked(_inverse, (18,), group)[0]
 
 
@@ -306,11 +402,13 @@ def _inverse(group, out):
     out[..., 17] = -goal2_d6
 
 
-def canonicalize(state, control):
+def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The network's input: (rho(x), psi_{gamma(x)}(u)).
 
     state (..., 24), control (..., 4) -> (reduced (..., 4), control (..., 4))
     """
+    state = _checked(state, STATE_NAMES, "canonicalize", "state")
+    control = _checked(control, CONTROL_NAMES, "canonicalize", "control")
     outs = _blocked(_canonicalize, (4,), state, control)
     return outs[0], _broadcast(control, state)
 
@@ -321,31 +419,34 @@ def _canonicalize(state, control, out):
     out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
     out[..., 2] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
     out[..., 3] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
 
 
-def reconstruct(state, delta_bar):
+def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
     """The paper's Delta F: phi_{gamma(x)}^-1(delta_bar + phi_{gamma(x)}(x)) - x.
 
     state (..., 24), delta_bar (..., 24) -> delta (..., 24)
     """
+    state = _checked(state, STATE_NAMES, "reconstruct", "state")
+    delta_bar = _checked(delta_bar, STATE_NAMES, "reconstruct", "delta_bar")
     return _blocked(_reconstruct, (24,), state, delta_bar)[0]
 
 
 def _reconstruct(state, delta_bar, out):
     _, _, _, _, car1_h_y, car1_h_z, _, _, _, _, car2_h_y, car2_h_z, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
     delta_car1_y, delta_car1_z, delta_car1_v_y, delta_car1_v_z, delta_car1_h_y, delta_car1_h_z, delta_car2_y, delta_car2_z, delta_car2_v_y, delta_car2_v_z, delta_car2_h_y, delta_car2_h_z, delta_goal1_y, delta_goal1_z, delta_goal1_v_y, delta_goal1_v_z, delta_goal1_h_y, delta_goal1_h_z, delta_goal2_y, delta_goal2_z, delta_goal2_v_y, delta_goal2_v_z, delta_goal2_h_y, delta_goal2_h_z = delta_bar.unbind(-1)
-    out[..., 0] = car1_h_y*delta_car1_y - car1_h_z*delta_car1_z
-    out[..., 1] = car1_h_y*delta_car1_z + car1_h_z*delta_car1_y
-    out[..., 2] = car1_h_y*delta_car1_v_y - car1_h_z*delta_car1_v_z
-    out[..., 3] = car1_h_y*delta_car1_v_z + car1_h_z*delta_car1_v_y
-    out[..., 4] = car1_h_y*delta_car1_h_y - car1_h_z*delta_car1_h_z
-    out[..., 5] = car1_h_y*delta_car1_h_z + car1_h_z*delta_car1_h_y
-    out[..., 6] = car2_h_y*delta_car2_y - car2_h_z*delta_car2_z
-    out[..., 7] = car2_h_y*delta_car2_z + car2_h_z*delta_car2_y
-    out[..., 8] = car2_h_y*delta_car2_v_y - car2_h_z*delta_car2_v_z
-    out[..., 9] = car2_h_y*delta_car2_v_z + car2_h_z*delta_car2_v_y
-    out[..., 10] = car2_h_y*delta_car2_h_y - car2_h_z*delta_car2_h_z
-    out[..., 11] = car2_h_y*delta_car2_h_z + car2_h_z*delta_car2_h_y
+    out[..., 0] = delta_car1_y*car1_h_y - delta_car1_z*car1_h_z
+    out[..., 1] = delta_car1_y*car1_h_z + delta_car1_z*car1_h_y
+    out[..., 2] = delta_car1_v_y*car1_h_y - delta_car1_v_z*car1_h_z
+    out[..., 3] = delta_car1_v_y*car1_h_z + delta_car1_v_z*car1_h_y
+    out[..., 4] = delta_car1_h_y*car1_h_y - delta_car1_h_z*car1_h_z
+    out[..., 5] = delta_car1_h_y*car1_h_z + delta_car1_h_z*car1_h_y
+    out[..., 6] = delta_car2_y*car2_h_y - delta_car2_z*car2_h_z
+    out[..., 7] = delta_car2_y*car2_h_z + delta_car2_z*car2_h_y
+    out[..., 8] = delta_car2_v_y*car2_h_y - delta_car2_v_z*car2_h_z
+    out[..., 9] = delta_car2_v_y*car2_h_z + delta_car2_v_z*car2_h_y
+    out[..., 10] = delta_car2_h_y*car2_h_y - delta_car2_h_z*car2_h_z
+    out[..., 11] = delta_car2_h_y*car2_h_z + delta_car2_h_z*car2_h_y
     out[..., 12] = delta_goal1_y
     out[..., 13] = delta_goal1_z
     out[..., 14] = delta_goal1_v_y
@@ -358,31 +459,34 @@ def _reconstruct(state, delta_bar, out):
     out[..., 21] = delta_goal2_v_z
     out[..., 22] = delta_goal2_h_y
     out[..., 23] = delta_goal2_h_z
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
 
 
-def reduce_delta(state, delta):
+def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
     """Inverse of ``reconstruct``: phi_{gamma(x)}(x + delta) - phi_{gamma(x)}(x).
 
     state (..., 24), delta (..., 24) -> delta_bar (..., 24)
     """
+    state = _checked(state, STATE_NAMES, "reduce_delta", "state")
+    delta = _checked(delta, STATE_NAMES, "reduce_delta", "delta")
     return _blocked(_reduce_delta, (24,), state, delta)[0]
 
 
 def _reduce_delta(state, delta, out):
     _, _, _, _, car1_h_y, car1_h_z, _, _, _, _, car2_h_y, car2_h_z, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
     delta_car1_y, delta_car1_z, delta_car1_v_y, delta_car1_v_z, delta_car1_h_y, delta_car1_h_z, delta_car2_y, delta_car2_z, delta_car2_v_y, delta_car2_v_z, delta_car2_h_y, delta_car2_h_z, delta_goal1_y, delta_goal1_z, delta_goal1_v_y, delta_goal1_v_z, delta_goal1_h_y, delta_goal1_h_z, delta_goal2_y, delta_goal2_z, delta_goal2_v_y, delta_goal2_v_z, delta_goal2_h_y, delta_goal2_h_z = delta.unbind(-1)
-    out[..., 0] = car1_h_y*delta_car1_y + car1_h_z*delta_car1_z
-    out[..., 1] = car1_h_y*delta_car1_z - car1_h_z*delta_car1_y
-    out[..., 2] = car1_h_y*delta_car1_v_y + car1_h_z*delta_car1_v_z
-    out[..., 3] = car1_h_y*delta_car1_v_z - car1_h_z*delta_car1_v_y
-    out[..., 4] = car1_h_y*delta_car1_h_y + car1_h_z*delta_car1_h_z
-    out[..., 5] = car1_h_y*delta_car1_h_z - car1_h_z*delta_car1_h_y
-    out[..., 6] = car2_h_y*delta_car2_y + car2_h_z*delta_car2_z
-    out[..., 7] = car2_h_y*delta_car2_z - car2_h_z*delta_car2_y
-    out[..., 8] = car2_h_y*delta_car2_v_y + car2_h_z*delta_car2_v_z
-    out[..., 9] = car2_h_y*delta_car2_v_z - car2_h_z*delta_car2_v_y
-    out[..., 10] = car2_h_y*delta_car2_h_y + car2_h_z*delta_car2_h_z
-    out[..., 11] = car2_h_y*delta_car2_h_z - car2_h_z*delta_car2_h_y
+    out[..., 0] = delta_car1_y*car1_h_y + delta_car1_z*car1_h_z
+    out[..., 1] = -delta_car1_y*car1_h_z + delta_car1_z*car1_h_y
+    out[..., 2] = delta_car1_v_y*car1_h_y + delta_car1_v_z*car1_h_z
+    out[..., 3] = -delta_car1_v_y*car1_h_z + delta_car1_v_z*car1_h_y
+    out[..., 4] = delta_car1_h_y*car1_h_y + delta_car1_h_z*car1_h_z
+    out[..., 5] = -delta_car1_h_y*car1_h_z + delta_car1_h_z*car1_h_y
+    out[..., 6] = delta_car2_y*car2_h_y + delta_car2_z*car2_h_z
+    out[..., 7] = -delta_car2_y*car2_h_z + delta_car2_z*car2_h_y
+    out[..., 8] = delta_car2_v_y*car2_h_y + delta_car2_v_z*car2_h_z
+    out[..., 9] = -delta_car2_v_y*car2_h_z + delta_car2_v_z*car2_h_y
+    out[..., 10] = delta_car2_h_y*car2_h_y + delta_car2_h_z*car2_h_z
+    out[..., 11] = -delta_car2_h_y*car2_h_z + delta_car2_h_z*car2_h_y
     out[..., 12] = delta_goal1_y
     out[..., 13] = delta_goal1_z
     out[..., 14] = delta_goal1_v_y
@@ -395,3 +499,4 @@ def _reduce_delta(state, delta, out):
     out[..., 21] = delta_goal2_v_z
     out[..., 22] = delta_goal2_h_y
     out[..., 23] = delta_goal2_h_z
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)

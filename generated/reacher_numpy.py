@@ -25,19 +25,48 @@ g1 * g2      = (theta_1 + theta_2, d1_1*cos(theta_2) + d1_2 + d2_1*sin(theta_2),
 
 Singular set (gamma undefined):
     x1 = 0 and x3 = 0
+There (every expression of one line exactly 0) gamma, gamma_inv, rho, canonicalize (its
+computed outputs), reconstruct and reduce_delta return NaN.
 Invariance of rho checked at derive time: symbolic.
+
+Inputs are checked: a wrong last-axis width raises ValueError naming the function, the expected
+shape (..., n) and the components. Any array-like of real numbers is accepted
+(numpy.asarray); other dtypes raise TypeError.
+
+sample_group(n, ...) draws (n, 4) elements column by column: theta (angle) U(-pi, pi); d1
+(real) N(0, scale^2); d2 (real) N(0, scale^2); d3 (real) N(0, scale^2).
 """
 
+from __future__ import annotations
+
+import numbers
+from collections.abc import Sequence
+
 import numpy
+from numpy.typing import ArrayLike
 
 STATE_NAMES = ("x1", "x2", "x3", "x4", "x5", "x6", "x7", "x8", "x9", "x10", "x11")
 CONTROL_NAMES = ("u1", "u2")
 PARAM_NAMES = ("theta", "d1", "d2", "d3")
 PARAM_KINDS = ("angle", "real", "real", "real")
 REDUCED_NAMES = ("x2", "x4", "x7", "x8", "x9", "x10")
+SPEC = "specs/reacher.yaml"
+SPEC_SHA256 = "dbee0aeeaf8f5ba0e41270ed5caab3e88d2499e8325106a96b47b62f013463f4"
+BACKEND = "numpy"
 
 
 _BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _checked(value, names, function, argument) -> numpy.ndarray:
+    """``value`` as a real array (..., len(names)); a ValueError or TypeError naming ``function``."""
+    value = numpy.asarray(value)
+    if value.shape[-1:] != (len(names),):
+        raise ValueError(f"{function}: {argument} must have shape (..., {len(names)}), its last axis holding "
+                         f"({', '.join(names)}); got shape {value.shape}")
+    if value.dtype.kind not in "iuf":
+        raise TypeError(f"{function}: {argument} must hold real numbers; got dtype {value.dtype}")
+    return value
 
 
 def _blocked(kernel, widths, *args):
@@ -66,11 +95,46 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
-def gamma(state):
+def _undefined(where, *outs):
+    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    for out in outs:
+        numpy.copyto(out, numpy.nan, where=where[..., None])
+
+
+def _scales(scale) -> tuple[float, ...]:
+    """``scale`` (one number, or one per parameter) as len(PARAM_NAMES) floats."""
+    if isinstance(scale, numbers.Real):
+        return (float(scale),) * len(PARAM_NAMES)
+    scales = tuple(float(s) for s in scale)
+    if len(scales) != len(PARAM_NAMES):
+        raise ValueError(f"sample_group: scale must be one number or {len(PARAM_NAMES)} (one per parameter "
+                         f"{', '.join(PARAM_NAMES)}); got {len(scales)}")
+    return scales
+
+
+def sample_group(n: int, rng: numpy.random.Generator | None = None,
+                 scale: float | Sequence[float] = 1.0) -> numpy.ndarray:
+    """``n`` random group elements (n, 4) in PARAM_NAMES order, float64 (see the module docstring).
+
+    ``rng``: a numpy.random.Generator (default: a fresh numpy.random.default_rng()); ``scale``:
+    the standard deviation of the real parameters, one number or one per parameter.
+    """
+    rng = numpy.random.default_rng() if rng is None else rng
+    scales = _scales(scale)
+    out = numpy.empty((n, 4))
+    out[:, 0] = rng.uniform(-numpy.pi, numpy.pi, n)  # theta: angle, U(-pi, pi)
+    out[:, 1] = rng.normal(0.0, scales[1], n)  # d1: real, N(0, scale^2)
+    out[:, 2] = rng.normal(0.0, scales[2], n)  # d2: real, N(0, scale^2)
+    out[:, 3] = rng.normal(0.0, scales[3], n)  # d3: real, N(0, scale^2)
+    return out
+
+
+def gamma(state: ArrayLike) -> numpy.ndarray:
     """Moving frame: the group element that moves ``state`` onto the cross-section.
 
     state (..., 11) -> group (..., 4)
     """
+    state = _checked(state, STATE_NAMES, "gamma", "state")
     return _blocked(_gamma, (4,), state)[0]
 
 
@@ -84,13 +148,15 @@ def _gamma(state, out):
     out[..., 1] = -x5
     out[..., 2] = -x6
     out[..., 3] = -x11
+    _undefined((x1 == 0) & (x3 == 0), out)
 
 
-def gamma_inv(state):
+def gamma_inv(state: ArrayLike) -> numpy.ndarray:
     """Group inverse of the moving frame: moves the canonical point back to ``state``.
 
     state (..., 11) -> group (..., 4)
     """
+    state = _checked(state, STATE_NAMES, "gamma_inv", "state")
     return _blocked(_gamma_inv, (4,), state)[0]
 
 
@@ -104,13 +170,15 @@ def _gamma_inv(state, out):
     out[..., 1] = x1*x5 + x3*x6
     out[..., 2] = x1*x6 - x3*x5
     out[..., 3] = x11
+    _undefined((x1 == 0) & (x3 == 0), out)
 
 
-def rho(state):
+def rho(state: ArrayLike) -> numpy.ndarray:
     """Invariant reduced coordinates rho(x) = phi^b_{gamma(x)}(x).
 
     state (..., 11) -> reduced (..., 6)
     """
+    state = _checked(state, STATE_NAMES, "rho", "state")
     return _blocked(_rho, (6,), state)[0]
 
 
@@ -131,13 +199,16 @@ def _rho(state, out):
     out[..., 3] = x8
     out[..., 4] = x1*x5 + x1*x9 + x10*x3 + x3*x6
     out[..., 5] = x1*x10 + x1*x6 - x3*x5 - x3*x9
+    _undefined((x1 == 0) & (x3 == 0), out)
 
 
-def phi(group, state):
+def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
     """The group action on states, phi_g(x).
 
     group (..., 4), state (..., 11) -> state (..., 11); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi", "group")
+    state = _checked(state, STATE_NAMES, "phi", "state")
     return _blocked(_phi, (11,), group, state)[0]
 
 
@@ -174,11 +245,13 @@ def _phi(group, state, out):
     out[..., 10] = d3 + x11
 
 
-def phi_inv(group, state):
+def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
     """The action of the inverse element, phi_{g^-1}(x).
 
     group (..., 4), state (..., 11) -> state (..., 11); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi_inv", "group")
+    state = _checked(state, STATE_NAMES, "phi_inv", "state")
     return _blocked(_phi_inv, (11,), group, state)[0]
 
 
@@ -217,19 +290,23 @@ def _phi_inv(group, state, out):
     out[..., 10] = -d3 + x11
 
 
-def psi(group, control):
+def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
     """The group action on controls, psi_g(u).
 
     group (..., 4), control (..., 2) -> control (..., 2)
     """
+    group = _checked(group, PARAM_NAMES, "psi", "group")
+    control = _checked(control, CONTROL_NAMES, "psi", "control")
     return _broadcast(control, group)
 
 
-def compose(group1, group2):
+def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
     """The group law g1 * g2, with phi_{g1 g2} = phi_{g1} o phi_{g2}.
 
     group1 (..., 4), group2 (..., 4) -> group (..., 4)
     """
+    group1 = _checked(group1, PARAM_NAMES, "compose", "group1")
+    group2 = _checked(group2, PARAM_NAMES, "compose", "group2")
     return _blocked(_compose, (4,), group1, group2)[0]
 
 
@@ -250,11 +327,12 @@ def _compose(group1, group2, out):
     out[..., 3] = d3_1 + d3_2
 
 
-def inverse(group):
+def inverse(group: ArrayLike) -> numpy.ndarray:
     """The group inverse g^-1.
 
     group (..., 4) -> group (..., 4)
     """
+    group = _checked(group, PARAM_NAMES, "inverse", "group")
     return _blocked(_inverse, (4,), group)[0]
 
 
@@ -271,11 +349,13 @@ def _inverse(group, out):
     out[..., 3] = -d3
 
 
-def canonicalize(state, control):
+def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
     """The network's input: (rho(x), psi_{gamma(x)}(u)).
 
     state (..., 11), control (..., 2) -> (reduced (..., 6), control (..., 2))
     """
+    state = _checked(state, STATE_NAMES, "canonicalize", "state")
+    control = _checked(control, CONTROL_NAMES, "canonicalize", "control")
     outs = _blocked(_canonicalize, (6,), state, control)
     return outs[0], _broadcast(control, state)
 
@@ -297,13 +377,16 @@ def _canonicalize(state, control, out):
     out[..., 3] = x8
     out[..., 4] = x1*x5 + x1*x9 + x10*x3 + x3*x6
     out[..., 5] = x1*x10 + x1*x6 - x3*x5 - x3*x9
+    _undefined((x1 == 0) & (x3 == 0), out)
 
 
-def reconstruct(state, delta_bar):
+def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
     """The paper's Delta F: phi_{gamma(x)}^-1(delta_bar + phi_{gamma(x)}(x)) - x.
 
     state (..., 11), delta_bar (..., 11) -> delta (..., 11)
     """
+    state = _checked(state, STATE_NAMES, "reconstruct", "state")
+    delta_bar = _checked(delta_bar, STATE_NAMES, "reconstruct", "delta_bar")
     return _blocked(_reconstruct, (11,), state, delta_bar)[0]
 
 
@@ -332,13 +415,16 @@ def _reconstruct(state, delta_bar, out):
     out[..., 8] = -delta_x10*x3 + delta_x9*x1
     out[..., 9] = delta_x10*x1 + delta_x9*x3
     out[..., 10] = delta_x11
+    _undefined((x1 == 0) & (x3 == 0), out)
 
 
-def reduce_delta(state, delta):
+def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
     """Inverse of ``reconstruct``: phi_{gamma(x)}(x + delta) - phi_{gamma(x)}(x).
 
     state (..., 11), delta (..., 11) -> delta_bar (..., 11)
     """
+    state = _checked(state, STATE_NAMES, "reduce_delta", "state")
+    delta = _checked(delta, STATE_NAMES, "reduce_delta", "delta")
     return _blocked(_reduce_delta, (11,), state, delta)[0]
 
 
@@ -367,3 +453,4 @@ def _reduce_delta(state, delta, out):
     out[..., 8] = delta_x10*x3 + delta_x9*x1
     out[..., 9] = delta_x10*x1 - delta_x9*x3
     out[..., 10] = delta_x11
+    _undefined((x1 == 0) & (x3 == 0), out)

@@ -23,8 +23,22 @@ g1 * g2      = (theta_1 + theta_2, d1_1*cos(theta_2) + d1_2 + d2_1*sin(theta_2),
 
 Singular set (gamma undefined):
     x1 = 0 and x3 = 0
+There (every expression of one line exactly 0) gamma, gamma_inv, rho, canonicalize (its
+computed outputs), reconstruct and reduce_delta return NaN.
 Invariance of rho checked at derive time: symbolic.
+
+Inputs are checked: a wrong last-axis width raises ValueError naming the function, the expected
+shape (..., n) and the components. Inputs must be tensors (anything else raises
+TypeError: convert with torch.as_tensor, choosing dtype and device).
+
+sample_group(n, ...) draws (n, 3) elements column by column: theta (angle) U(-pi, pi); d1
+(real) N(0, scale^2); d2 (real) N(0, scale^2).
 """
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Sequence
 
 import torch
 
@@ -33,9 +47,23 @@ CONTROL_NAMES = ("u1", "u2")
 PARAM_NAMES = ("theta", "d1", "d2")
 PARAM_KINDS = ("angle", "real", "real")
 REDUCED_NAMES = ("x2", "x4", "x7", "x8", "x9", "x10")
+SPEC = "specs/reacher_v5.yaml"
+SPEC_SHA256 = "e1bb66444d19e4b33ad1abddaa4299129f2c2ec44a8770b558009fd0454434e6"
+BACKEND = "torch"
 
 
 _BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _checked(value, names, function, argument) -> torch.Tensor:
+    """``value`` if it is a tensor (..., len(names)); a TypeError or ValueError naming ``function``."""
+    if not isinstance(value, torch.Tensor):
+        raise TypeError(f"{function}: {argument} must be a torch.Tensor; got {type(value).__name__} "
+                        f"(convert it with torch.as_tensor)")
+    if value.shape[-1:] != (len(names),):
+        raise ValueError(f"{function}: {argument} must have shape (..., {len(names)}), its last axis holding "
+                         f"({', '.join(names)}); got shape {tuple(value.shape)}")
+    return value
 
 
 def _blocked(kernel, widths, *args):
@@ -70,11 +98,45 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
-def gamma(state):
+def _undefined(where, *outs):
+    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    for out in outs:
+        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+
+
+def _scales(scale) -> tuple[float, ...]:
+    """``scale`` (one number, or one per parameter) as len(PARAM_NAMES) floats."""
+    if isinstance(scale, numbers.Real):
+        return (float(scale),) * len(PARAM_NAMES)
+    scales = tuple(float(s) for s in scale)
+    if len(scales) != len(PARAM_NAMES):
+        raise ValueError(f"sample_group: scale must be one number or {len(PARAM_NAMES)} (one per parameter "
+                         f"{', '.join(PARAM_NAMES)}); got {len(scales)}")
+    return scales
+
+
+def sample_group(n: int, generator: torch.Generator | None = None, scale: float | Sequence[float] = 1.0,
+                 dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> torch.Tensor:
+    """``n`` random group elements (n, 3) in PARAM_NAMES order (see the module docstring).
+
+    ``generator``: a torch.Generator on ``device`` (default: torch's global one); ``scale``: the
+    standard deviation of the real parameters, one number or one per parameter; ``dtype``
+    (default: torch's default dtype) and ``device`` of the result.
+    """
+    scales = _scales(scale)
+    out = torch.empty((n, 3), dtype=dtype, device=device)
+    out[:, 0].uniform_(-torch.pi, torch.pi, generator=generator)  # theta: angle, U(-pi, pi)
+    out[:, 1].normal_(0.0, scales[1], generator=generator)  # d1: real, N(0, scale^2)
+    out[:, 2].normal_(0.0, scales[2], generator=generator)  # d2: real, N(0, scale^2)
+    return out
+
+
+def gamma(state: torch.Tensor) -> torch.Tensor:
     """Moving frame: the group element that moves ``state`` onto the cross-section.
 
     state (..., 10) -> group (..., 3)
     """
+    state = _checked(state, STATE_NAMES, "gamma", "state")
     return _blocked(_gamma, (3,), state)[0]
 
 
@@ -83,13 +145,15 @@ def _gamma(state, out):
     out[..., 0] = torch.atan2(-x3, x1)
     out[..., 1] = -x5
     out[..., 2] = -x6
+    _undefined((x1 == 0) & (x3 == 0), out)
 
 
-def gamma_inv(state):
+def gamma_inv(state: torch.Tensor) -> torch.Tensor:
     """Group inverse of the moving frame: moves the canonical point back to ``state``.
 
     state (..., 10) -> group (..., 3)
     """
+    state = _checked(state, STATE_NAMES, "gamma_inv", "state")
     return _blocked(_gamma_inv, (3,), state)[0]
 
 
@@ -98,13 +162,15 @@ def _gamma_inv(state, out):
     out[..., 0] = torch.atan2(x3, x1)
     out[..., 1] = x1*x5 + x3*x6
     out[..., 2] = x1*x6 - x3*x5
+    _undefined((x1 == 0) & (x3 == 0), out)
 
 
-def rho(state):
+def rho(state: torch.Tensor) -> torch.Tensor:
     """Invariant reduced coordinates rho(x) = phi^b_{gamma(x)}(x).
 
     state (..., 10) -> reduced (..., 6)
     """
+    state = _checked(state, STATE_NAMES, "rho", "state")
     return _blocked(_rho, (6,), state)[0]
 
 
@@ -116,13 +182,16 @@ def _rho(state, out):
     out[..., 3] = x8
     out[..., 4] = x1*x5 + x1*x9 + x10*x3 + x3*x6
     out[..., 5] = x1*x10 + x1*x6 - x3*x5 - x3*x9
+    _undefined((x1 == 0) & (x3 == 0), out)
 
 
-def phi(group, state):
+def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
     """The group action on states, phi_g(x).
 
     group (..., 3), state (..., 10) -> state (..., 10); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi", "group")
+    state = _checked(state, STATE_NAMES, "phi", "state")
     return _blocked(_phi, (10,), group, state)[0]
 
 
@@ -145,11 +214,13 @@ def _phi(group, state, out):
     out[..., 9] = _t0*x10 + _t1*x9 - _t3
 
 
-def phi_inv(group, state):
+def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
     """The action of the inverse element, phi_{g^-1}(x).
 
     group (..., 3), state (..., 10) -> state (..., 10); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi_inv", "group")
+    state = _checked(state, STATE_NAMES, "phi_inv", "state")
     return _blocked(_phi_inv, (10,), group, state)[0]
 
 
@@ -174,19 +245,23 @@ def _phi_inv(group, state, out):
     out[..., 9] = _t0*x10 - _t1*x9 + _t5
 
 
-def psi(group, control):
+def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
     """The group action on controls, psi_g(u).
 
     group (..., 3), control (..., 2) -> control (..., 2)
     """
+    group = _checked(group, PARAM_NAMES, "psi", "group")
+    control = _checked(control, CONTROL_NAMES, "psi", "control")
     return _broadcast(control, group)
 
 
-def compose(group1, group2):
+def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
     """The group law g1 * g2, with phi_{g1 g2} = phi_{g1} o phi_{g2}.
 
     group1 (..., 3), group2 (..., 3) -> group (..., 3)
     """
+    group1 = _checked(group1, PARAM_NAMES, "compose", "group1")
+    group2 = _checked(group2, PARAM_NAMES, "compose", "group2")
     return _blocked(_compose, (3,), group1, group2)[0]
 
 
@@ -200,11 +275,12 @@ def _compose(group1, group2, out):
     out[..., 2] = _t0*d2_1 - _t1*d1_1 + d2_2
 
 
-def inverse(group):
+def inverse(group: torch.Tensor) -> torch.Tensor:
     """The group inverse g^-1.
 
     group (..., 3) -> group (..., 3)
     """
+    group = _checked(group, PARAM_NAMES, "inverse", "group")
     return _blocked(_inverse, (3,), group)[0]
 
 
@@ -217,11 +293,13 @@ def _inverse(group, out):
     out[..., 2] = -_t0*d2 - _t1*d1
 
 
-def canonicalize(state, control):
+def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The network's input: (rho(x), psi_{gamma(x)}(u)).
 
     state (..., 10), control (..., 2) -> (reduced (..., 6), control (..., 2))
     """
+    state = _checked(state, STATE_NAMES, "canonicalize", "state")
+    control = _checked(control, CONTROL_NAMES, "canonicalize", "control")
     outs = _blocked(_canonicalize, (6,), state, control)
     return outs[0], _broadcast(control, state)
 
@@ -234,13 +312,16 @@ def _canonicalize(state, control, out):
     out[..., 3] = x8
     out[..., 4] = x1*x5 + x1*x9 + x10*x3 + x3*x6
     out[..., 5] = x1*x10 + x1*x6 - x3*x5 - x3*x9
+    _undefined((x1 == 0) & (x3 == 0), out)
 
 
-def reconstruct(state, delta_bar):
+def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
     """The paper's Delta F: phi_{gamma(x)}^-1(delta_bar + phi_{gamma(x)}(x)) - x.
 
     state (..., 10), delta_bar (..., 10) -> delta (..., 10)
     """
+    state = _checked(state, STATE_NAMES, "reconstruct", "state")
+    delta_bar = _checked(delta_bar, STATE_NAMES, "reconstruct", "delta_bar")
     return _blocked(_reconstruct, (10,), state, delta_bar)[0]
 
 
@@ -257,13 +338,16 @@ def _reconstruct(state, delta_bar, out):
     out[..., 7] = delta_x8
     out[..., 8] = -delta_x10*x3 + delta_x9*x1
     out[..., 9] = delta_x10*x1 + delta_x9*x3
+    _undefined((x1 == 0) & (x3 == 0), out)
 
 
-def reduce_delta(state, delta):
+def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
     """Inverse of ``reconstruct``: phi_{gamma(x)}(x + delta) - phi_{gamma(x)}(x).
 
     state (..., 10), delta (..., 10) -> delta_bar (..., 10)
     """
+    state = _checked(state, STATE_NAMES, "reduce_delta", "state")
+    delta = _checked(delta, STATE_NAMES, "reduce_delta", "delta")
     return _blocked(_reduce_delta, (10,), state, delta)[0]
 
 
@@ -280,3 +364,4 @@ def _reduce_delta(state, delta, out):
     out[..., 7] = delta_x8
     out[..., 8] = delta_x10*x3 + delta_x9*x1
     out[..., 9] = delta_x10*x1 - delta_x9*x3
+    _undefined((x1 == 0) & (x3 == 0), out)

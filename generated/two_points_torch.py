@@ -25,10 +25,24 @@ g1 * g2      = (tx_1 + tx_2*cos(theta_1) - ty_2*sin(theta_1), tx_2*sin(theta_1) 
 Singular set (gamma undefined):
     x1 - x2 = 0 and y1 - y2 = 0
     x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 = 0
+There (every expression of one line exactly 0) gamma, gamma_inv, rho, canonicalize (its
+computed outputs), reconstruct and reduce_delta return NaN.
 Domain (gamma exists only where):
     x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 > 0
 Invariance of rho checked at derive time: numerical (300 random states and group elements, max |error| 1.2e-15); symbolic simplification was inconclusive.
+
+Inputs are checked: a wrong last-axis width raises ValueError naming the function, the expected
+shape (..., n) and the components. Inputs must be tensors (anything else raises
+TypeError: convert with torch.as_tensor, choosing dtype and device).
+
+sample_group(n, ...) draws (n, 3) elements column by column: tx (real) N(0, scale^2); ty
+(real) N(0, scale^2); theta (angle) U(-pi, pi).
 """
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Sequence
 
 import torch
 
@@ -37,9 +51,23 @@ CONTROL_NAMES = ()
 PARAM_NAMES = ("tx", "ty", "theta")
 PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ("x2",)
+SPEC = "specs/two_points.yaml"
+SPEC_SHA256 = "7a464fa99defe4a76fcfc5b97193f9948894c3796317e314a29b655a0d534a45"
+BACKEND = "torch"
 
 
 _BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _checked(value, names, function, argument) -> torch.Tensor:
+    """``value`` if it is a tensor (..., len(names)); a TypeError or ValueError naming ``function``."""
+    if not isinstance(value, torch.Tensor):
+        raise TypeError(f"{function}: {argument} must be a torch.Tensor; got {type(value).__name__} "
+                        f"(convert it with torch.as_tensor)")
+    if value.shape[-1:] != (len(names),):
+        raise ValueError(f"{function}: {argument} must have shape (..., {len(names)}), its last axis holding "
+                         f"({', '.join(names)}); got shape {tuple(value.shape)}")
+    return value
 
 
 def _blocked(kernel, widths, *args):
@@ -74,11 +102,45 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
-def gamma(state):
+def _undefined(where, *outs):
+    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    for out in outs:
+        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+
+
+def _scales(scale) -> tuple[float, ...]:
+    """``scale`` (one number, or one per parameter) as len(PARAM_NAMES) floats."""
+    if isinstance(scale, numbers.Real):
+        return (float(scale),) * len(PARAM_NAMES)
+    scales = tuple(float(s) for s in scale)
+    if len(scales) != len(PARAM_NAMES):
+        raise ValueError(f"sample_group: scale must be one number or {len(PARAM_NAMES)} (one per parameter "
+                         f"{', '.join(PARAM_NAMES)}); got {len(scales)}")
+    return scales
+
+
+def sample_group(n: int, generator: torch.Generator | None = None, scale: float | Sequence[float] = 1.0,
+                 dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> torch.Tensor:
+    """``n`` random group elements (n, 3) in PARAM_NAMES order (see the module docstring).
+
+    ``generator``: a torch.Generator on ``device`` (default: torch's global one); ``scale``: the
+    standard deviation of the real parameters, one number or one per parameter; ``dtype``
+    (default: torch's default dtype) and ``device`` of the result.
+    """
+    scales = _scales(scale)
+    out = torch.empty((n, 3), dtype=dtype, device=device)
+    out[:, 0].normal_(0.0, scales[0], generator=generator)  # tx: real, N(0, scale^2)
+    out[:, 1].normal_(0.0, scales[1], generator=generator)  # ty: real, N(0, scale^2)
+    out[:, 2].uniform_(-torch.pi, torch.pi, generator=generator)  # theta: angle, U(-pi, pi)
+    return out
+
+
+def gamma(state: torch.Tensor) -> torch.Tensor:
     """Moving frame: the group element that moves ``state`` onto the cross-section.
 
     state (..., 4) -> group (..., 3)
     """
+    state = _checked(state, STATE_NAMES, "gamma", "state")
     return _blocked(_gamma, (3,), state)[0]
 
 
@@ -91,13 +153,15 @@ def _gamma(state, out):
     out[..., 0] = _t3*(-_t0 - _t1 + _t2)
     out[..., 1] = _t3*(x1*y2 - x2*y1)
     out[..., 2] = torch.atan2(y1 - y2, -x1 + x2)
+    _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
-def gamma_inv(state):
+def gamma_inv(state: torch.Tensor) -> torch.Tensor:
     """Group inverse of the moving frame: moves the canonical point back to ``state``.
 
     state (..., 4) -> group (..., 3)
     """
+    state = _checked(state, STATE_NAMES, "gamma_inv", "state")
     return _blocked(_gamma_inv, (3,), state)[0]
 
 
@@ -106,26 +170,31 @@ def _gamma_inv(state, out):
     out[..., 0] = x1
     out[..., 1] = y1
     out[..., 2] = torch.atan2(-y1 + y2, -x1 + x2)
+    _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
-def rho(state):
+def rho(state: torch.Tensor) -> torch.Tensor:
     """Invariant reduced coordinates rho(x) = phi^b_{gamma(x)}(x).
 
     state (..., 4) -> reduced (..., 1)
     """
+    state = _checked(state, STATE_NAMES, "rho", "state")
     return _blocked(_rho, (1,), state)[0]
 
 
 def _rho(state, out):
     x1, y1, x2, y2 = state.unbind(-1)
     out[..., 0] = torch.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
+    _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
-def phi(group, state):
+def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
     """The group action on states, phi_g(x).
 
     group (..., 3), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi", "group")
+    state = _checked(state, STATE_NAMES, "phi", "state")
     return _blocked(_phi, (4,), group, state)[0]
 
 
@@ -140,11 +209,13 @@ def _phi(group, state, out):
     out[..., 3] = _t0*y2 + _t1*x2 + ty
 
 
-def phi_inv(group, state):
+def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
     """The action of the inverse element, phi_{g^-1}(x).
 
     group (..., 3), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi_inv", "group")
+    state = _checked(state, STATE_NAMES, "phi_inv", "state")
     return _blocked(_phi_inv, (4,), group, state)[0]
 
 
@@ -161,19 +232,23 @@ def _phi_inv(group, state, out):
     out[..., 3] = _t0*y2 - _t1*x2 + _t3
 
 
-def psi(group, control):
+def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
     """The group action on controls, psi_g(u).
 
     group (..., 3), control (..., 0) -> control (..., 0)
     """
+    group = _checked(group, PARAM_NAMES, "psi", "group")
+    control = _checked(control, CONTROL_NAMES, "psi", "control")
     return _broadcast(control, group)
 
 
-def compose(group1, group2):
+def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
     """The group law g1 * g2, with phi_{g1 g2} = phi_{g1} o phi_{g2}.
 
     group1 (..., 3), group2 (..., 3) -> group (..., 3)
     """
+    group1 = _checked(group1, PARAM_NAMES, "compose", "group1")
+    group2 = _checked(group2, PARAM_NAMES, "compose", "group2")
     return _blocked(_compose, (3,), group1, group2)[0]
 
 
@@ -187,11 +262,12 @@ def _compose(group1, group2, out):
     out[..., 2] = theta_1 + theta_2
 
 
-def inverse(group):
+def inverse(group: torch.Tensor) -> torch.Tensor:
     """The group inverse g^-1.
 
     group (..., 3) -> group (..., 3)
     """
+    group = _checked(group, PARAM_NAMES, "inverse", "group")
     return _blocked(_inverse, (3,), group)[0]
 
 
@@ -204,11 +280,13 @@ def _inverse(group, out):
     out[..., 2] = -theta
 
 
-def canonicalize(state, control):
+def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The network's input: (rho(x), psi_{gamma(x)}(u)).
 
     state (..., 4), control (..., 0) -> (reduced (..., 1), control (..., 0))
     """
+    state = _checked(state, STATE_NAMES, "canonicalize", "state")
+    control = _checked(control, CONTROL_NAMES, "canonicalize", "control")
     outs = _blocked(_canonicalize, (1,), state, control)
     return outs[0], _broadcast(control, state)
 
@@ -216,13 +294,16 @@ def canonicalize(state, control):
 def _canonicalize(state, control, out):
     x1, y1, x2, y2 = state.unbind(-1)
     out[..., 0] = torch.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
+    _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
-def reconstruct(state, delta_bar):
+def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
     """The paper's Delta F: phi_{gamma(x)}^-1(delta_bar + phi_{gamma(x)}(x)) - x.
 
     state (..., 4), delta_bar (..., 4) -> delta (..., 4)
     """
+    state = _checked(state, STATE_NAMES, "reconstruct", "state")
+    delta_bar = _checked(delta_bar, STATE_NAMES, "reconstruct", "delta_bar")
     return _blocked(_reconstruct, (4,), state, delta_bar)[0]
 
 
@@ -234,13 +315,16 @@ def _reconstruct(state, delta_bar, out):
     out[..., 1] = _t0*(-delta_x1*y1 + delta_x1*y2 - delta_y1*x1 + delta_y1*x2)
     out[..., 2] = _t0*(-delta_x2*x1 + delta_x2*x2 + delta_y2*y1 - delta_y2*y2)
     out[..., 3] = _t0*(-delta_x2*y1 + delta_x2*y2 - delta_y2*x1 + delta_y2*x2)
+    _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
-def reduce_delta(state, delta):
+def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
     """Inverse of ``reconstruct``: phi_{gamma(x)}(x + delta) - phi_{gamma(x)}(x).
 
     state (..., 4), delta (..., 4) -> delta_bar (..., 4)
     """
+    state = _checked(state, STATE_NAMES, "reduce_delta", "state")
+    delta = _checked(delta, STATE_NAMES, "reduce_delta", "delta")
     return _blocked(_reduce_delta, (4,), state, delta)[0]
 
 
@@ -252,3 +336,4 @@ def _reduce_delta(state, delta, out):
     out[..., 1] = _t0*(delta_x1*y1 - delta_x1*y2 - delta_y1*x1 + delta_y1*x2)
     out[..., 2] = _t0*(-delta_x2*x1 + delta_x2*x2 - delta_y2*y1 + delta_y2*y2)
     out[..., 3] = _t0*(delta_x2*y1 - delta_x2*y2 - delta_y2*x1 + delta_y2*x2)
+    _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)

@@ -24,19 +24,48 @@ g1 * g2      = (tx_1 + tx_2*cos(theta_1) - ty_2*sin(theta_1), tx_2*sin(theta_1) 
 
 Singular set (gamma undefined):
     c = 0 and s = 0
+There (every expression of one line exactly 0) gamma, gamma_inv, rho, canonicalize (its
+computed outputs), reconstruct and reduce_delta return NaN.
 Invariance of rho checked at derive time: symbolic.
+
+Inputs are checked: a wrong last-axis width raises ValueError naming the function, the expected
+shape (..., n) and the components. Any array-like of real numbers is accepted
+(numpy.asarray); other dtypes raise TypeError.
+
+sample_group(n, ...) draws (n, 3) elements column by column: tx (real) N(0, scale^2); ty
+(real) N(0, scale^2); theta (angle) U(-pi, pi).
 """
 
+from __future__ import annotations
+
+import numbers
+from collections.abc import Sequence
+
 import numpy
+from numpy.typing import ArrayLike
 
 STATE_NAMES = ("x", "y", "c", "s")
 CONTROL_NAMES = ("speed", "turn_rate")
 PARAM_NAMES = ("tx", "ty", "theta")
 PARAM_KINDS = ("real", "real", "angle")
 REDUCED_NAMES = ()
+SPEC = "specs/unicycle.yaml"
+SPEC_SHA256 = "eb27980ae837f2d41181a70dbeb1823fb83f8c903fd00280ca1bcc4cde9e4f8f"
+BACKEND = "numpy"
 
 
 _BLOCK_ROWS = 4096  # rows per kernel call for large batches: a block's columns stay in cache
+
+
+def _checked(value, names, function, argument) -> numpy.ndarray:
+    """``value`` as a real array (..., len(names)); a ValueError or TypeError naming ``function``."""
+    value = numpy.asarray(value)
+    if value.shape[-1:] != (len(names),):
+        raise ValueError(f"{function}: {argument} must have shape (..., {len(names)}), its last axis holding "
+                         f"({', '.join(names)}); got shape {value.shape}")
+    if value.dtype.kind not in "iuf":
+        raise TypeError(f"{function}: {argument} must hold real numbers; got dtype {value.dtype}")
+    return value
 
 
 def _blocked(kernel, widths, *args):
@@ -65,11 +94,45 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
-def gamma(state):
+def _undefined(where, *outs):
+    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    for out in outs:
+        numpy.copyto(out, numpy.nan, where=where[..., None])
+
+
+def _scales(scale) -> tuple[float, ...]:
+    """``scale`` (one number, or one per parameter) as len(PARAM_NAMES) floats."""
+    if isinstance(scale, numbers.Real):
+        return (float(scale),) * len(PARAM_NAMES)
+    scales = tuple(float(s) for s in scale)
+    if len(scales) != len(PARAM_NAMES):
+        raise ValueError(f"sample_group: scale must be one number or {len(PARAM_NAMES)} (one per parameter "
+                         f"{', '.join(PARAM_NAMES)}); got {len(scales)}")
+    return scales
+
+
+def sample_group(n: int, rng: numpy.random.Generator | None = None,
+                 scale: float | Sequence[float] = 1.0) -> numpy.ndarray:
+    """``n`` random group elements (n, 3) in PARAM_NAMES order, float64 (see the module docstring).
+
+    ``rng``: a numpy.random.Generator (default: a fresh numpy.random.default_rng()); ``scale``:
+    the standard deviation of the real parameters, one number or one per parameter.
+    """
+    rng = numpy.random.default_rng() if rng is None else rng
+    scales = _scales(scale)
+    out = numpy.empty((n, 3))
+    out[:, 0] = rng.normal(0.0, scales[0], n)  # tx: real, N(0, scale^2)
+    out[:, 1] = rng.normal(0.0, scales[1], n)  # ty: real, N(0, scale^2)
+    out[:, 2] = rng.uniform(-numpy.pi, numpy.pi, n)  # theta: angle, U(-pi, pi)
+    return out
+
+
+def gamma(state: ArrayLike) -> numpy.ndarray:
     """Moving frame: the group element that moves ``state`` onto the cross-section.
 
     state (..., 4) -> group (..., 3)
     """
+    state = _checked(state, STATE_NAMES, "gamma", "state")
     return _blocked(_gamma, (3,), state)[0]
 
 
@@ -81,13 +144,15 @@ def _gamma(state, out):
     out[..., 0] = -c*x - s*y
     out[..., 1] = -c*y + s*x
     out[..., 2] = numpy.arctan2(-s, c)
+    _undefined((c == 0) & (s == 0), out)
 
 
-def gamma_inv(state):
+def gamma_inv(state: ArrayLike) -> numpy.ndarray:
     """Group inverse of the moving frame: moves the canonical point back to ``state``.
 
     state (..., 4) -> group (..., 3)
     """
+    state = _checked(state, STATE_NAMES, "gamma_inv", "state")
     return _blocked(_gamma_inv, (3,), state)[0]
 
 
@@ -99,25 +164,32 @@ def _gamma_inv(state, out):
     out[..., 0] = x
     out[..., 1] = y
     out[..., 2] = numpy.arctan2(s, c)
+    _undefined((c == 0) & (s == 0), out)
 
 
-def rho(state):
+def rho(state: ArrayLike) -> numpy.ndarray:
     """Invariant reduced coordinates rho(x) = phi^b_{gamma(x)}(x).
 
     state (..., 4) -> reduced (..., 0)
     """
+    state = _checked(state, STATE_NAMES, "rho", "state")
     return _blocked(_rho, (0,), state)[0]
 
 
 def _rho(state, out):
+    c = state[..., 2]
+    s = state[..., 3]
+    _undefined((c == 0) & (s == 0), out)
     pass  # zero-width output
 
 
-def phi(group, state):
+def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
     """The group action on states, phi_g(x).
 
     group (..., 3), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi", "group")
+    state = _checked(state, STATE_NAMES, "phi", "state")
     return _blocked(_phi, (4,), group, state)[0]
 
 
@@ -137,11 +209,13 @@ def _phi(group, state, out):
     out[..., 3] = _t0*s + _t1*c
 
 
-def phi_inv(group, state):
+def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
     """The action of the inverse element, phi_{g^-1}(x).
 
     group (..., 3), state (..., 4) -> state (..., 4); batch shapes broadcast
     """
+    group = _checked(group, PARAM_NAMES, "phi_inv", "group")
+    state = _checked(state, STATE_NAMES, "phi_inv", "state")
     return _blocked(_phi_inv, (4,), group, state)[0]
 
 
@@ -161,19 +235,23 @@ def _phi_inv(group, state, out):
     out[..., 3] = _t0*s - _t1*c
 
 
-def psi(group, control):
+def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
     """The group action on controls, psi_g(u).
 
     group (..., 3), control (..., 2) -> control (..., 2)
     """
+    group = _checked(group, PARAM_NAMES, "psi", "group")
+    control = _checked(control, CONTROL_NAMES, "psi", "control")
     return _broadcast(control, group)
 
 
-def compose(group1, group2):
+def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
     """The group law g1 * g2, with phi_{g1 g2} = phi_{g1} o phi_{g2}.
 
     group1 (..., 3), group2 (..., 3) -> group (..., 3)
     """
+    group1 = _checked(group1, PARAM_NAMES, "compose", "group1")
+    group2 = _checked(group2, PARAM_NAMES, "compose", "group2")
     return _blocked(_compose, (3,), group1, group2)[0]
 
 
@@ -191,11 +269,12 @@ def _compose(group1, group2, out):
     out[..., 2] = theta_1 + theta_2
 
 
-def inverse(group):
+def inverse(group: ArrayLike) -> numpy.ndarray:
     """The group inverse g^-1.
 
     group (..., 3) -> group (..., 3)
     """
+    group = _checked(group, PARAM_NAMES, "inverse", "group")
     return _blocked(_inverse, (3,), group)[0]
 
 
@@ -210,24 +289,31 @@ def _inverse(group, out):
     out[..., 2] = -theta
 
 
-def canonicalize(state, control):
+def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
     """The network's input: (rho(x), psi_{gamma(x)}(u)).
 
     state (..., 4), control (..., 2) -> (reduced (..., 0), control (..., 2))
     """
+    state = _checked(state, STATE_NAMES, "canonicalize", "state")
+    control = _checked(control, CONTROL_NAMES, "canonicalize", "control")
     outs = _blocked(_canonicalize, (0,), state, control)
     return outs[0], _broadcast(control, state)
 
 
 def _canonicalize(state, control, out):
+    c = state[..., 2]
+    s = state[..., 3]
+    _undefined((c == 0) & (s == 0), out)
     pass  # zero-width output
 
 
-def reconstruct(state, delta_bar):
+def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
     """The paper's Delta F: phi_{gamma(x)}^-1(delta_bar + phi_{gamma(x)}(x)) - x.
 
     state (..., 4), delta_bar (..., 4) -> delta (..., 4)
     """
+    state = _checked(state, STATE_NAMES, "reconstruct", "state")
+    delta_bar = _checked(delta_bar, STATE_NAMES, "reconstruct", "delta_bar")
     return _blocked(_reconstruct, (4,), state, delta_bar)[0]
 
 
@@ -238,17 +324,20 @@ def _reconstruct(state, delta_bar, out):
     delta_y = delta_bar[..., 1]
     delta_c = delta_bar[..., 2]
     delta_s = delta_bar[..., 3]
-    out[..., 0] = c*delta_x - delta_y*s
-    out[..., 1] = c*delta_y + delta_x*s
-    out[..., 2] = c*delta_c - delta_s*s
-    out[..., 3] = c*delta_s + delta_c*s
+    out[..., 0] = delta_x*c - delta_y*s
+    out[..., 1] = delta_x*s + delta_y*c
+    out[..., 2] = delta_c*c - delta_s*s
+    out[..., 3] = delta_c*s + delta_s*c
+    _undefined((c == 0) & (s == 0), out)
 
 
-def reduce_delta(state, delta):
+def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
     """Inverse of ``reconstruct``: phi_{gamma(x)}(x + delta) - phi_{gamma(x)}(x).
 
     state (..., 4), delta (..., 4) -> delta_bar (..., 4)
     """
+    state = _checked(state, STATE_NAMES, "reduce_delta", "state")
+    delta = _checked(delta, STATE_NAMES, "reduce_delta", "delta")
     return _blocked(_reduce_delta, (4,), state, delta)[0]
 
 
@@ -259,7 +348,8 @@ def _reduce_delta(state, delta, out):
     delta_y = delta[..., 1]
     delta_c = delta[..., 2]
     delta_s = delta[..., 3]
-    out[..., 0] = c*delta_x + delta_y*s
-    out[..., 1] = c*delta_y - delta_x*s
-    out[..., 2] = c*delta_c + delta_s*s
-    out[..., 3] = c*delta_s - delta_c*s
+    out[..., 0] = delta_x*c + delta_y*s
+    out[..., 1] = -delta_x*s + delta_y*c
+    out[..., 2] = delta_c*c + delta_s*s
+    out[..., 3] = -delta_c*s + delta_s*c
+    _undefined((c == 0) & (s == 0), out)
