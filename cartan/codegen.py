@@ -14,10 +14,10 @@ Codegen owns the generated module's namespace and text:
   named ``out0``, ``state``, ``numpy`` or ``delta_y`` can never shadow or alias anything.
   sympy symbols are printed through that table only (Dummies included).
 - Free text from the spec (name, description, reference, group name, the spec's path) reaches
-  the module only through :func:`escape`: runs of whitespace become one space, backslashes and
-  double quotes that could end a literal are escaped, and every non-printable character is
-  written as a ``\\x``/``\\u``/``\\U`` escape, so no text can close the docstring, a string
-  constant or a comment line.
+  the module only through :func:`escape`: backslashes and double quotes that could end a
+  literal are escaped and every non-printable character is written as a ``\\x``/``\\u``/``\\U``
+  escape, so no text can close the docstring, a string constant or a comment line. In the
+  docstring (:func:`prose`) runs of whitespace are also made one space and lines re-wrapped.
 """
 
 from __future__ import annotations
@@ -92,10 +92,9 @@ class Namespace:
 
 def escape(text: str, all_quotes: bool = False) -> str:
     """``text`` as the inside of a double-quoted (or triple-quoted) Python literal, also safe
-    on a comment line: whitespace runs become one space; backslashes are doubled; a double
-    quote is escaped when it is followed by another or ends the text (always, with
-    ``all_quotes``); non-printable characters become ``\\x``, ``\\u`` or ``\\U`` escapes."""
-    text = " ".join(str(text).split())
+    on a comment line: backslashes are doubled; a double quote is escaped when it is followed by
+    another or ends the text (always, with ``all_quotes``); non-printable characters (newlines,
+    NUL, bidi controls, ...) become ``\\x``, ``\\u`` or ``\\U`` escapes."""
     out = []
     for i, ch in enumerate(text):
         if ch == "\\":
@@ -111,18 +110,23 @@ def escape(text: str, all_quotes: bool = False) -> str:
 
 
 def literal(text: str) -> str:
-    """A double-quoted Python string literal holding ``text`` (whitespace-normalised)."""
+    """A double-quoted Python string literal holding exactly ``text``."""
     return f'"{escape(text, all_quotes=True)}"'
 
 
+def prose(text) -> str:
+    """Docstring text: ``text`` with every run of whitespace made one space, escaped."""
+    return escape(" ".join(str(text).split()))
+
+
 def _wrapped(text: str, width: int = WIDTH) -> list[str]:
-    """Escaped ``text`` wrapped at spaces and hyphens (an escape sequence is never split)."""
-    return textwrap.wrap(escape(text), width, break_long_words=False) or [""]
+    """``prose(text)`` wrapped at spaces and hyphens (an escape sequence is never split)."""
+    return textwrap.wrap(prose(text), width, break_long_words=False) or [""]
 
 
 def _reference(text: str) -> list[str]:
     """The docstring's "Reference: ..." lines (none for an empty reference)."""
-    lines = textwrap.wrap(escape(text), WIDTH - 4, break_long_words=False)
+    lines = textwrap.wrap(prose(text), WIDTH - 4, break_long_words=False)
     return [f"Reference: {lines[0]}"] + lines[1:] if lines else []
 
 
@@ -360,20 +364,20 @@ def module_context(frame: Frame, backends=BACKENDS) -> dict:
         "title": _wrapped(f"{s.name}: {s.description}"),
         "reference": _reference(s.reference),
         "shapes": [
-            ("state", n, escape(", ".join(s.state_names))),
-            ("control", m, escape(", ".join(s.control_names) or "(none)")),
-            ("group", r, escape(", ".join(f"{p.name} ({kinds[p.kind]})" for p in s.params))),
-            ("reduced", k, escape(", ".join(frame.reduced_names) or "(none)")),
+            ("state", n, prose(", ".join(s.state_names))),
+            ("control", m, prose(", ".join(s.control_names) or "(none)")),
+            ("group", r, prose(", ".join(f"{p.name} ({kinds[p.kind]})" for p in s.params))),
+            ("reduced", k, prose(", ".join(frame.reduced_names) or "(none)")),
         ],
-        "group_name": escape(s.group_name or "(unnamed)"),
-        "cross_section": escape(", ".join(f"{v.name} = {sp.sstr(c)}" for v, c in s.normalize.items())),
-        "where": [escape(sp.sstr(w) + " > 0") for w in s.where],
-        "formulas": [("gamma(x)", escape(_tuple_text(frame.gamma))), ("gamma(x)^-1", escape(_tuple_text(frame.gamma_inv))),
-                     ("rho(x)", escape(_tuple_text(frame.rho))),
-                     ("g1 * g2", f"{escape(_tuple_text(frame.law))}  [{escape(frame.law_source)}]")],
-        "singular": [escape(singular_text(c)) for c in frame.singular],
-        "domain": [escape(sp.sstr(d) + " > 0") for d in frame.domain],
-        "invariance": escape(frame.invariance),
+        "group_name": prose(s.group_name or "(unnamed)"),
+        "cross_section": prose(", ".join(f"{v.name} = {sp.sstr(c)}" for v, c in s.normalize.items())),
+        "where": [prose(sp.sstr(w) + " > 0") for w in s.where],
+        "formulas": [("gamma(x)", prose(_tuple_text(frame.gamma))), ("gamma(x)^-1", prose(_tuple_text(frame.gamma_inv))),
+                     ("rho(x)", prose(_tuple_text(frame.rho))),
+                     ("g1 * g2", f"{prose(_tuple_text(frame.law))}  [{prose(frame.law_source)}]")],
+        "singular": [prose(singular_text(c)) for c in frame.singular],
+        "domain": [prose(sp.sstr(d) + " > 0") for d in frame.domain],
+        "invariance": prose(frame.invariance),
         "sampler": _wrapped(f"sample_group(n, ...) draws (n, {r}) elements column by column: "
                             + "; ".join(f"{p.name} ({p.kind}) {DISTRIBUTIONS[p.kind]}" for p in s.params) + "."),
     }
