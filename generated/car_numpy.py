@@ -96,8 +96,9 @@ def _broadcast(value, *args):
 
 def _undefined(where, *outs):
     """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
-    for out in outs:
-        numpy.copyto(out, numpy.nan, where=where[..., None])
+    if where.any():  # rarely: a masked copy costs about as much as the kernel
+        for out in outs:
+            numpy.copyto(out, numpy.nan, where=where[..., None])
 
 
 def _scales(scale) -> tuple[float, ...]:
