@@ -45,9 +45,9 @@ WIDTH = 92  # docstring text is wrapped to this many characters
 
 # Names every generated module defines at module level (imports and the templates' helpers),
 # besides the contract's names, the public functions and their kernels ``_<name>``.
-IMPORTS = {"numpy": ("annotations", "numbers", "Sequence", "numpy", "ArrayLike"),
-           "torch": ("annotations", "numbers", "Sequence", "torch")}
-HELPERS = ("_BLOCK_ROWS", "_blocked", "_broadcast", "_checked", "_undefined", "_scales")
+IMPORTS = {"numpy": ("annotations", "math", "numbers", "Sequence", "numpy", "ArrayLike"),
+           "torch": ("annotations", "math", "numbers", "Sequence", "torch")}
+HELPERS = ("_BLOCK_ROWS", "_batch_shape", "_blocked", "_broadcast", "_checked", "_undefined", "_scales")
 # Functions whose value depends on gamma(x): NaN at the singular set.
 FRAME_FUNCTIONS = ("gamma", "gamma_inv", "rho", "canonicalize", "reconstruct", "reduce_delta")
 
