@@ -8,7 +8,10 @@ harness, the benchmarks) relies on these names only.
 All functions are batch-first: ``...`` is any batch shape, broadcast between arguments;
 ``n``, ``m``, ``r``, ``k`` are the lengths of STATE_NAMES, CONTROL_NAMES, PARAM_NAMES and
 REDUCED_NAMES. The numpy module works on numpy arrays (and array-likes), the torch module on
-tensors (dtype, device and autograd of the inputs are kept).
+tensors only (dtype, device and autograd of the inputs are kept). Every function checks the
+last-axis width of its inputs (ValueError naming the function, the shape and the components);
+those derived from gamma (gamma, gamma_inv, rho, canonicalize, reconstruct, reduce_delta) give
+NaN on the singular set listed in the module docstring.
 """
 
 from __future__ import annotations
@@ -68,7 +71,10 @@ class Frame(Protocol):
         """state (..., n), delta (..., n) -> delta_bar (..., n): inverse of ``reconstruct``."""
 
     def sample_group(self, n: int, *args: Any, **kwargs: Any) -> Any:
-        """n random group elements (n, r), in PARAM_NAMES order."""
+        """n random group elements (n, r), in PARAM_NAMES order, by PARAM_KINDS: angle U(-pi, pi),
+        real N(0, scale^2), positive exp(U(-1, 1)). numpy: ``sample_group(n, rng=None, scale=1.0)``
+        (float64; ``rng`` a numpy.random.Generator); torch: ``sample_group(n, generator=None,
+        scale=1.0, dtype=None, device=None)``. ``scale``: one number or one per parameter."""
 
 
 def missing(module: Any) -> list[str]:
