@@ -44,6 +44,28 @@ def _int_list(text: str) -> tuple[int, ...]:
     return values
 
 
+def _float(text: str, minimum: float, strict: bool) -> float:
+    import argparse
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or value < minimum or (strict and value == minimum):
+        kind = "positive" if strict else "non-negative"
+        raise argparse.ArgumentTypeError(f"expected a {kind} number, got {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    return _float(text, 0.0, strict=True)
+
+
+def _nonnegative_float(text: str) -> float:
+    return _float(text, 0.0, strict=False)
+
+
 def _fraction_list(text: str) -> tuple[float, ...]:
     import argparse
 
@@ -58,22 +80,52 @@ def _fraction_list(text: str) -> tuple[float, ...]:
     return values
 
 
+def _json_object(text: str) -> dict:
+    import argparse
+    import json
+
+    try:
+        value = json.loads(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r} ({exc})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object ({{...}}), got {text!r}")
+    return value
+
+
+ENV_HELP = (f"environment: {', '.join(ENV_NAMES)}, or gym:<ID> (any gymnasium environment "
+            "id, with --spec) e.g. gym:HalfCheetah-v5")
+
+
+def _env_arguments(p) -> None:
+    p.add_argument("env", metavar="ENV", help=ENV_HELP)
+    p.add_argument("--spec", default=None, metavar="SPEC",
+                   help="for gym:<ID>: a cartan spec whose state is the environment's "
+                        "observation vector and whose control is its action vector, in order")
+    p.add_argument("--env-kwargs", type=_json_object, default=None, metavar="JSON",
+                   help="for gym:<ID>: keyword arguments of gymnasium.make, a JSON object, e.g. "
+                        "'{\"exclude_current_positions_from_observation\": false}'")
+
+
 def add_parsers(subparsers) -> None:
     """Register ``collect`` and ``experiment`` on an argparse subparsers object."""
     p = subparsers.add_parser(
         "collect", help="collect a transition dataset from an environment",
-        description="Run a behaviour policy in an environment and write the transitions "
-                    "(x, u, x_next, episode, flags, meta) to an .npz file.")
-    p.add_argument("env", metavar="ENV", help=f"environment: {', '.join(ENV_NAMES)}")
+        description="Run a behaviour policy in an environment and write the transitions to an "
+                    ".npz file: arrays x, u, x_next, episode, terminated, truncated and a JSON "
+                    "meta record (format: docs/data.md).")
+    _env_arguments(p)
     p.add_argument("--transitions", "-n", type=_positive_int, default=100_000, metavar="N",
                    help="number of transitions (default: 100000)")
-    p.add_argument("--policy", default="goal", metavar="P",
-                   help="behaviour policy: goal or random (default: goal)")
+    p.add_argument("--policy", default=None, metavar="P",
+                   help="behaviour policy: goal (parking, reacher) or random (default: goal; "
+                        "random for gym:<ID>)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="collection seed (default: 0)")
     p.add_argument("--workers", type=_positive_int, default=1, metavar="W",
                    help="processes running episodes (same data for any W; default: 1)")
     p.add_argument("-o", "--out", default=None, metavar="FILE",
-                   help="output .npz (default: data/<env>_<policy>_<N>_seed<S>.npz)")
+                   help="output .npz (default: data/<env>_<policy>_<N>_seed<S>.npz, the file "
+                        "`cartan experiment` looks for)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_collect)
 
@@ -81,58 +133,124 @@ def add_parsers(subparsers) -> None:
         "experiment", help="the paper's baseline-vs-symmetric experiment grid",
         description="Collect (or reuse a cached) dataset, split it by episode, train the "
                     "baseline and symmetric models (and the joint-frame model for parking) at "
-                    "1-3 hidden layers over several seeds, and write CSVs, plots and Markdown "
-                    "tables under docs/results/<env>/ (or --out).")
-    e.add_argument("env", metavar="ENV", help=f"environment: {', '.join(ENV_NAMES)}")
+                    "1-3 hidden layers over several seeds, and write CSVs, plots, Markdown "
+                    "tables, summary.json and the weights of every run (models/<run>.pt) under "
+                    "docs/results/<env>/ (quick runs and gym:<ID>: runs/<env>[-quick]/; or "
+                    "--out).")
+    _env_arguments(e)
     e.add_argument("--quick", action="store_true",
                    help="a tiny version of the grid (seconds; for smoke tests)")
     e.add_argument("--out", default=None, metavar="DIR",
-                   help="output folder (default: docs/results/<env>/, or .../quick with --quick)")
+                   help="output folder (default: docs/results/<env>/; runs/<env>-quick/ with "
+                        "--quick; runs/gym_<ID>/ for gym:<ID>)")
     e.add_argument("--seeds", type=_positive_int, default=None, metavar="K",
                    help="seeds per configuration (default: 4)")
     e.add_argument("--updates", type=_positive_int, default=None, metavar="N",
-                   help="parameter updates per run (default: per environment)")
+                   help="parameter updates per run (default: 20000)")
     e.add_argument("--transitions", type=_positive_int, default=None, metavar="N",
                    help="dataset size (default: per environment)")
     e.add_argument("--workers", type=_positive_int, default=None, metavar="W",
-                   help="training processes (default: min(2, CPUs); 1 with --quick)")
+                   help="training processes (same results for any W; default: min(2, CPUs); "
+                        "1 with --quick)")
     e.add_argument("--depths", type=_int_list, default=None, metavar="LIST",
                    help="hidden-layer counts, comma-separated (default: 1,2,3)")
+    e.add_argument("--width", type=_positive_int, default=None, metavar="W",
+                   help="hidden units per layer (default: per environment)")
     e.add_argument("--eval-every", type=_positive_int, default=None, metavar="K",
-                   help="evaluate the test error every K updates (default: per environment)")
-    e.add_argument("--batch-size", type=_positive_int, default=256, metavar="B",
+                   help="evaluate the test error every K updates (default: 500, or "
+                        "updates/20 when that is smaller)")
+    e.add_argument("--batch-size", type=_positive_int, default=None, metavar="B",
                    help="minibatch size (default: 256)")
+    e.add_argument("--lr", type=_positive_float, default=None, metavar="LR",
+                   help="Adam learning rate (default: 3e-4)")
+    e.add_argument("--weight-decay", type=_nonnegative_float, default=None, metavar="WD",
+                   help="Adam weight decay (default: 1e-4)")
     e.add_argument("--fractions", type=_fraction_list, default=None, metavar="LIST",
                    help="training-set fractions of the data-efficiency sweep (default: "
                         "0.01,0.1,1; 'none' to skip)")
-    e.add_argument("--efficiency-depths", type=_int_list, default=(1,), metavar="LIST",
+    e.add_argument("--efficiency-depths", type=_int_list, default=None, metavar="LIST",
                    help="depths of the data-efficiency sweep (default: 1)")
     e.add_argument("--data-dir", default="data", metavar="DIR",
                    help="where datasets are cached (default: data/)")
     e.add_argument("--dataset", default=None, metavar="FILE",
-                   help="use this .npz dataset instead of collecting one")
-    e.add_argument("--data-seed", type=int, default=0, metavar="S",
+                   help="use this .npz dataset (e.g. from `cartan collect`) instead of "
+                        "collecting one")
+    e.add_argument("--data-seed", type=int, default=None, metavar="S",
                    help="collection seed of the dataset (default: 0)")
+    e.add_argument("--policy", default=None, metavar="P",
+                   help="behaviour policy of a collected dataset (default: goal; random for "
+                        "gym:<ID>)")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     e.set_defaults(func=cmd_experiment)
 
 
-def _check_env(name: str, valid) -> None:
-    if name not in valid:
-        raise CartanError(f"cartan: unknown environment {name!r}; valid: {', '.join(valid)}")
+class Terminated(Exception):
+    """Raised in the main thread when the process receives SIGTERM."""
 
 
-def cmd_collect(args) -> int:
-    from cartan.harness import data, envs, policies
+def _exits_cleanly_on_sigterm(command):
+    """Run ``command(args)`` with SIGTERM turned into :class:`Terminated`: the command's
+    ``with``/``finally`` blocks then stop worker pools and remove staged files, and the process
+    exits with status 143 and one line on stderr instead of a traceback."""
+    import functools
+    import signal
 
-    _check_env(args.env, envs.env_names())
-    if args.policy not in policies.policy_names():
-        raise CartanError(f"cartan: unknown policy {args.policy!r}; valid: "
-                          f"{', '.join(policies.policy_names())}")
-    out = args.out or f"data/{args.env}_{args.policy}_{args.transitions}_seed{args.seed}.npz"
+    def on_sigterm(signum, frame):
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # one is enough; clean up undisturbed
+        raise Terminated()
+
+    @functools.wraps(command)
+    def run(args) -> int:
+        previous = signal.signal(signal.SIGTERM, on_sigterm)
+        try:
+            return command(args)
+        except Terminated:
+            print(f"cartan: {args.command} terminated (SIGTERM); nothing was written",
+                  file=sys.stderr)
+            return 128 + signal.SIGTERM
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+
+    return run
+
+
+def _env_options(args) -> dict:
+    if args.env.startswith("gym:"):
+        return {"spec": args.spec, "env_kwargs": args.env_kwargs or {}}
+    if args.spec or args.env_kwargs:
+        raise CartanError(f"cartan: --spec and --env-kwargs are for gym:<ID> environments; "
+                          f"{args.env} has its own state")
+    return {}
+
+
+def _check_env(name: str) -> None:
+    from cartan.harness import envs
+
     try:
-        path = data.collect(args.env, args.transitions, args.policy, args.seed, out,
-                            progress=not args.quiet, workers=args.workers)
+        envs.check_env_name(name)
+    except ValueError as exc:
+        raise CartanError(f"cartan: {exc}") from None
+
+
+def _default_policy(env: str) -> str:
+    return "random" if env.startswith("gym:") else "goal"
+
+
+@_exits_cleanly_on_sigterm
+def cmd_collect(args) -> int:
+    from cartan.harness import data, policies
+
+    _check_env(args.env)
+    policy = args.policy or _default_policy(args.env)
+    if policy not in policies.policy_names():
+        raise CartanError(f"cartan: unknown policy {policy!r}; valid: "
+                          f"{', '.join(policies.policy_names())}")
+    options = _env_options(args)
+    out = args.out or (f"data/{args.env.replace(':', '_')}_{policy}_{args.transitions}"
+                       f"_seed{args.seed}.npz")
+    try:
+        path = data.collect(args.env, args.transitions, policy, args.seed, out,
+                            progress=not args.quiet, workers=args.workers, env_options=options)
     except OSError as exc:
         raise CartanError(f"cartan: cannot write {out}: {exc.strerror or exc}") from None
     except ValueError as exc:
@@ -149,10 +267,39 @@ def _command_line(args) -> str:
     return "cartan " + shlex.join(argv) if argv else f"cartan experiment {args.env}"
 
 
+# ExperimentConfig settings the command line sets (argparse dest = field name; None = default)
+CONFIG_ARGUMENTS = ("seeds", "depths", "width", "updates", "eval_every", "batch_size", "lr",
+                    "weight_decay", "fractions", "efficiency_depths", "transitions",
+                    "data_seed", "policy")
+
+
+def experiment_config(args):
+    """The one ExperimentConfig the parsed ``cartan experiment`` arguments describe."""
+    import os
+
+    from cartan.harness import experiment
+
+    _check_env(args.env)
+    _env_options(args)
+    try:
+        config = experiment.ExperimentConfig.for_env(
+            args.env, quick=args.quick, spec=args.spec, env_kwargs=args.env_kwargs,
+            **{name: getattr(args, name) for name in CONFIG_ARGUMENTS})
+    except ValueError as exc:
+        raise CartanError(f"cartan: {exc}") from None
+    workers = args.workers or (1 if args.quick else min(2, os.cpu_count() or 1))
+    options = experiment.RunOptions(
+        out_dir=args.out or experiment.default_out_dir(args.env, args.quick),
+        data_dir=args.data_dir, dataset=args.dataset, workers=workers,
+        progress=not args.quiet, command=_command_line(args))
+    return config, options
+
+
+@_exits_cleanly_on_sigterm
 def cmd_experiment(args) -> int:
     from cartan.harness import data, experiment
 
-    _check_env(args.env, experiment.env_names())
+    config, options = experiment_config(args)
     if args.dataset is not None:
         try:
             ds = data.load(args.dataset)
@@ -164,13 +311,7 @@ def cmd_experiment(args) -> int:
             raise CartanError(f"cartan: dataset {args.dataset} holds {ds.meta.get('env')!r} "
                               f"data, not {args.env!r}")
     try:
-        summary = experiment.run_experiment(
-            args.env, quick=args.quick, out_dir=args.out, seeds=args.seeds,
-            depths=args.depths, updates=args.updates, transitions=args.transitions,
-            workers=args.workers, eval_every=args.eval_every, batch_size=args.batch_size,
-            fractions=args.fractions, efficiency_depths=args.efficiency_depths,
-            data_dir=args.data_dir, dataset=args.dataset, data_seed=args.data_seed,
-            progress=not args.quiet, command=_command_line(args))
+        summary = experiment.run_experiment(config, options)
     except data.DataError as exc:
         raise CartanError(f"cartan: cannot read dataset: {exc}") from None
     except (FileNotFoundError, ValueError) as exc:
@@ -179,5 +320,5 @@ def cmd_experiment(args) -> int:
     if not args.quiet:
         print((out / "results.md").read_text().split("## Equivariance")[0].rstrip())
     print(f"wrote {out}/results.md, runs.csv, learning_curves.png, data_efficiency.csv/.png/.md, "
-          "summary.json", file=sys.stdout)
+          "summary.json, models/", file=sys.stdout)
     return 0

@@ -35,7 +35,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from cartan.harness.envs import ENVS, make_env
+from cartan.harness.envs import check_env_name, make_env
+from cartan.harness.executor import process_pool
 from cartan.harness.policies import POLICIES, make_policy
 
 __all__ = [
@@ -167,16 +168,14 @@ def _worker_episode(args: tuple[int, int]) -> dict:
     return run_episode(_WORKER["env"], _WORKER["policy"], seed, episode)
 
 
-def _pool_context():
+def _start_method() -> str:
     """Process start method for workers: fork where available (no re-import of ``__main__``,
     so scripts without a ``__main__`` guard work), else spawn."""
-    methods = multiprocessing.get_all_start_methods()
-    return multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+    return "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
 
 
 def _check_names(env_name: str, policy_name: str) -> None:
-    if env_name not in ENVS:
-        raise ValueError(f"unknown environment {env_name!r}; valid environments: {', '.join(ENVS)}")
+    check_env_name(env_name)
     if policy_name not in POLICIES:
         raise ValueError(f"unknown policy {policy_name!r}; valid policies: {', '.join(POLICIES)}")
 
@@ -235,10 +234,9 @@ def collect(
         pool = None
         if workers > 1:
             # Start the workers before the progress bar (and its monitor thread) exists.
-            pool = stack.enter_context(_pool_context().Pool(
-                workers, initializer=_worker_init,
-                initargs=(env_name, env_options, policy, policy_options),
-            ))
+            pool = stack.enter_context(process_pool(
+                workers, _start_method(), _worker_init,
+                (env_name, env_options, policy, policy_options)))
         else:
             env.make()
         bar = stack.enter_context(tqdm(

@@ -12,6 +12,8 @@ Each adapter wraps one gymnasium environment behind the small interface the data
 Registered adapters: ``parking`` (highway-env ``parking-v0`` with two controlled cars, state laid
 out as in the paper: car1, car2, goal1, goal2, six numbers each) and ``reacher`` / ``reacher_v5``
 (gymnasium MuJoCo ``Reacher-v4`` with 11 dims, the paper's layout, and ``Reacher-v5`` with 10).
+Any other gymnasium environment is ``gym:<ID>`` with a cartan spec whose state is the
+environment's observation (:class:`GymAdapter`; see docs/own_env.md).
 
 The parking adapter has a numpy fast path: highway-env computes its ``KinematicsGoal``
 observation through pandas four times per step, which dominates the run time. With
@@ -31,13 +33,18 @@ from typing import Callable
 import gymnasium as gym
 import numpy as np
 
+from cartan.errors import CartanError
+
 __all__ = [
     "EnvAdapter",
     "ParkingAdapter",
     "ReacherAdapter",
     "ReacherV5Adapter",
+    "GymAdapter",
+    "GYM_PREFIX",
     "ENVS",
     "env_names",
+    "check_env_name",
     "make_env",
     "PARKING_SCALES",
     "parking_observation",
@@ -264,7 +271,22 @@ class ParkingAdapter(EnvAdapter):
 # --------------------------------------------------------------------------------------------
 
 
-class ReacherAdapter(EnvAdapter):
+class ObservationAdapter(EnvAdapter):
+    """A gymnasium environment whose observation vector is the state (float64)."""
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        env = self._require_env()
+        obs, _ = env.reset(seed=None if seed is None else int(seed))
+        self.info = {}
+        return np.asarray(obs, dtype=np.float64).copy()
+
+    def step(self, u: np.ndarray) -> tuple[np.ndarray, bool, bool]:
+        u = self._check_control(u)
+        obs, _, terminated, truncated, self.info = self._require_env().step(u)
+        return np.asarray(obs, dtype=np.float64).copy(), bool(terminated), bool(truncated)
+
+
+class ReacherAdapter(ObservationAdapter):
     """gymnasium MuJoCo Reacher; the state is the environment's observation vector.
 
     ``Reacher-v4`` (11 dims, the paper's layout): cos q1, cos q2, sin q1, sin q2, target x, y,
@@ -287,18 +309,6 @@ class ReacherAdapter(EnvAdapter):
             warnings.filterwarnings("ignore", message=r".*Reacher-v4 is out of date.*")
             return gym.make(self.env_id)
 
-    def reset(self, seed: int | None = None) -> np.ndarray:
-        env = self._require_env()
-        obs, _ = env.reset(seed=None if seed is None else int(seed))
-        self.info = {}
-        return np.asarray(obs, dtype=np.float64).copy()
-
-    def step(self, u: np.ndarray) -> tuple[np.ndarray, bool, bool]:
-        u = self._check_control(u)
-        obs, _, terminated, truncated, info = self._require_env().step(u)
-        self.info = {"reward_dist": float(info.get("reward_dist", np.nan))}
-        return np.asarray(obs, dtype=np.float64).copy(), bool(terminated), bool(truncated)
-
 
 class ReacherV5Adapter(ReacherAdapter):
     """gymnasium MuJoCo ``Reacher-v5``: the v4 layout without the constant z entry (10 dims)."""
@@ -306,6 +316,79 @@ class ReacherV5Adapter(ReacherAdapter):
     name = "reacher_v5"
     env_id = "Reacher-v5"
     state_names = tuple(f"x{i}" for i in range(1, 11))
+
+
+# --------------------------------------------------------------------------------------------
+# Any gymnasium environment, described by a cartan spec
+# --------------------------------------------------------------------------------------------
+
+GYM_PREFIX = "gym:"
+
+
+class GymAdapter(ObservationAdapter):
+    """Any registered gymnasium environment ``gym:<ID>`` whose observation is a spec's state.
+
+    The spec (a cartan YAML file) names the state components in observation order and the
+    control components in action order. The environment is built right away, ``gym.make(ID,
+    **env_kwargs)``, and its layout checked: a ``Box`` observation of shape
+    ``(len(STATE_NAMES),)`` and a bounded ``Box`` action of shape ``(len(CONTROL_NAMES),)``,
+    else a ``CartanError`` naming the environment, the spec and both sizes. The action box is
+    the environment's own.
+    """
+
+    def __init__(self, env_id: str, spec: str | None = None, env_kwargs: dict | None = None) -> None:
+        from cartan import spec as spec_mod
+
+        if not spec:
+            raise CartanError(f"cartan: environment {GYM_PREFIX}{env_id} needs --spec SPEC, a "
+                              "cartan spec whose state is the observation")
+        system = spec_mod.load(spec)
+        self.name, self.env_id = GYM_PREFIX + env_id, env_id
+        self.spec, self.spec_source, self.spec_digest = str(spec), system.source, system.digest
+        self.state_names, self.control_names = system.state_names, system.control_names
+        self.env_kwargs = dict(env_kwargs or {})
+        super().__init__()
+        self.make()
+
+    @property
+    def config(self) -> dict:
+        return {"env_id": self.env_id, "env_kwargs": self.env_kwargs, "spec": self.spec_source,
+                "spec_sha256": self.spec_digest}
+
+    def _build(self) -> gym.Env:
+        try:
+            env = gym.make(self.env_id, **self.env_kwargs)
+        except (gym.error.Error, TypeError, ValueError, ImportError) as exc:
+            raise CartanError(f"cartan: cannot make gymnasium environment {self.env_id!r} "
+                              f"with {self.env_kwargs}: {exc}") from None
+        try:
+            self._check_layout(env)
+        except CartanError:
+            env.close()
+            raise
+        self.action_low = np.asarray(env.action_space.low, dtype=np.float64).copy()
+        self.action_high = np.asarray(env.action_space.high, dtype=np.float64).copy()
+        return env
+
+    def _check_layout(self, env: gym.Env) -> None:
+        for what, space, names, kind in (("observation", env.observation_space, self.state_names,
+                                          "state"),
+                                         ("action", env.action_space, self.control_names,
+                                          "control")):
+            shape = getattr(space, "shape", None)
+            if not isinstance(space, gym.spaces.Box) or shape != (len(names),):
+                raise CartanError(
+                    f"cartan: {self.env_id} has {what} space {space} ({_size(shape)} numbers) but "
+                    f"{self.spec} declares {len(names)} {kind} components "
+                    f"({', '.join(names) or 'none'}); the {kind} must be the {what} vector, "
+                    f"in order")
+        if not (np.all(np.isfinite(env.action_space.low)) and np.all(np.isfinite(env.action_space.high))):
+            raise CartanError(f"cartan: {self.env_id} has an unbounded action space "
+                              f"{env.action_space}; the behaviour policies need a bounded box")
+
+
+def _size(shape) -> str:
+    return "?" if shape is None else str(int(np.prod(shape)))
 
 
 # --------------------------------------------------------------------------------------------
@@ -320,16 +403,21 @@ ENVS: dict[str, Callable[..., EnvAdapter]] = {
 
 
 def env_names() -> tuple[str, ...]:
-    """Names of the registered environment adapters."""
+    """Names of the registered environment adapters (and ``gym:<ID>`` for any other)."""
     return tuple(ENVS)
 
 
+def check_env_name(name: str) -> None:
+    """Raise ``ValueError`` unless ``name`` is a registered adapter or ``gym:<ID>``."""
+    if name not in ENVS and not (name.startswith(GYM_PREFIX) and len(name) > len(GYM_PREFIX)):
+        raise ValueError(f"unknown environment {name!r}; valid environments: {', '.join(ENVS)}, "
+                         f"or {GYM_PREFIX}<ID> with a spec for any gymnasium environment")
+
+
 def make_env(name: str, **kwargs) -> EnvAdapter:
-    """A fresh adapter for the registered environment ``name`` (not yet built)."""
-    try:
-        factory = ENVS[name]
-    except KeyError:
-        raise ValueError(
-            f"unknown environment {name!r}; valid environments: {', '.join(ENVS)}"
-        ) from None
-    return factory(**kwargs)
+    """A fresh adapter for environment ``name``: a registered one (not yet built), or
+    ``gym:<ID>`` with ``spec=`` and optional ``env_kwargs=`` (built and checked now)."""
+    check_env_name(name)
+    if name.startswith(GYM_PREFIX):
+        return GymAdapter(name[len(GYM_PREFIX):], **kwargs)
+    return ENVS[name](**kwargs)

@@ -1,21 +1,31 @@
 """The paper's experiment grid (Section 4, Figures 4-5): baseline vs symmetric dynamics models.
 
-``run_experiment(env)`` collects (or reuses a cached) transition dataset with the data layer,
-splits it by episode with a fixed seed (the same split for every model), trains every arm at
-every depth for every seed, and writes under ``out_dir`` (default ``docs/results/<env>/``):
+The runner is built in layers, each knowing only the ones before it:
 
-* ``runs.csv``: test observation error vs parameter updates for every run (all sweeps);
-* ``learning_curves.png``: one panel per depth, mean +- std over seeds, log-scale y (Figs 4-5);
-* ``results.md``: final errors (mean +- std over seeds), ratios to the baseline, parameter
-  counts, the equivariance error of every arm under every group, the data-efficiency table,
-  the dataset and the timings;
-* ``data_efficiency.csv`` / ``.png`` / ``.md``: final error vs training-set fraction (subsets of
-  whole training episodes; the 100% point is the main grid's run);
-* ``summary.json``: everything above in machine-readable form.
+* **configuration**: :class:`ExperimentConfig` holds every hyper-parameter of an experiment
+  (the grid, the widths and depths, the seeds, the training settings of
+  :class:`~cartan.harness.train.TrainConfig`, the data-efficiency fractions, the dataset's size,
+  policy and seed, the split, the equivariance probe), each defined once: the per-environment
+  defaults are in ``ENV_DEFAULTS`` (and ``GYM_DEFAULTS`` for ``gym:<ID>``), the quick sizes in
+  ``QUICK``. ``ExperimentConfig.for_env(env, quick, **overrides)`` builds one;
+  ``config.as_dict()`` is recorded in ``summary.json``.
+* **model and trainer**: :func:`run_one` trains and measures one run (:class:`RunSpec`) with
+  :mod:`cartan.harness.models` and :mod:`cartan.harness.train`, and saves its weights.
+* **executor**: :mod:`cartan.harness.executor` runs the :class:`RunTask` list here or in worker
+  processes; every task carries all its arguments and seeds its own random streams (model
+  init, minibatch order, data subset), so the results are the same for any worker count.
+* **reporting**: :mod:`cartan.harness.reporting` writes ``runs.csv``, ``learning_curves.png``,
+  ``results.md``, ``data_efficiency.{csv,md,png}`` and ``summary.json``.
 
-Arms: ``baseline`` (MLP on (x, u)), ``symmetric`` (the paper's Delta F on the spec's per-object
-frame) and, for parking, ``joint`` (Delta F on ``generated.parking_joint_torch``, one SE(2) for
-the whole scene). Widths are the paper's (128 parking, 64 reacher).
+``run_experiment(config, options)`` collects (or reuses a cached) dataset, splits it by episode
+(the same split for every model), trains every arm at every depth for every seed, plus the
+data-efficiency sweep, and writes the reports and ``models/<run>.pt`` (the weights of every
+run) under ``options.out_dir``. Everything is written into a staging folder next to it and
+moved into place at the end: an error or an interrupt leaves no partial output.
+
+Arms: ``baseline`` (MLP on (x, u)), ``symmetric`` (the paper's Delta F on the spec's frame) and,
+for parking, ``joint`` (Delta F on ``generated.parking_joint_torch``, one SE(2) for the whole
+scene). Widths are the paper's (128 parking, 64 reacher).
 
 Defaults and budget (2-core machine, no GPU): parking 50k goal-policy transitions (collected
 in 2 processes, about 4 minutes) and reacher 100k (about 30 s); 20k Adam updates per run, batch
@@ -23,69 +33,71 @@ in 2 processes, about 4 minutes) and reacher 100k (about 30 s); 20k Adam updates
 the episodes). Grid: 4 seeds x depths 1-3 x arms, plus the data-efficiency sweep at depth 1
 (1% and 10% of the training split; 100% is the main grid's run): 60 runs for parking, 40 for
 reacher. One run costs about 0.7 ms (depth 1) to 1.5 ms (depth 3) of one core per update.
-
-Runs execute in ``workers`` processes (spawned, 1 torch thread each); each run is seeded on its
-own (model init, minibatch order, data subset), so results do not depend on the worker count.
 """
 
 from __future__ import annotations
 
-import csv
-import importlib
+import contextlib
+import dataclasses
+import functools
 import json
 import os
 import platform
-import queue as queue_mod
+import shutil
 import sys
+import tempfile
 import time
 import zlib
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["EnvConfig", "ENV_CONFIGS", "RunSpec", "run_experiment", "QUICK", "env_names"]
+from cartan.harness import executor, reporting
+from cartan.harness.envs import GYM_PREFIX, check_env_name
+from cartan.harness.train import TrainConfig
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+__all__ = ["EnvDefaults", "ENV_DEFAULTS", "GYM_DEFAULTS", "QUICK", "ExperimentConfig",
+           "RunOptions", "RunSpec", "RunTask", "run_one", "run_experiment", "env_names",
+           "default_out_dir"]
 
 
 @dataclass(frozen=True)
-class EnvConfig:
-    """Per-environment defaults (the paper's sizes; data/update counts fitted to the budget)."""
+class EnvDefaults:
+    """Per-environment defaults (the paper's widths; data sizes fitted to the budget)."""
 
-    name: str
-    frames: dict  # arm -> generated torch module (name); the baseline has none
+    frames: dict  # arm -> frame: a generated torch module (name or file) or a spec path
     width: int
     policy: str = "goal"
     transitions: int = 60_000
-    updates: int = 20_000
-    eval_every: int = 500
     collect_workers: int = 1  # processes for data collection (parking's simulator is slow)
 
 
-ENV_CONFIGS: dict[str, EnvConfig] = {
-    "parking": EnvConfig("parking", {"symmetric": "generated.parking_torch",
-                                     "joint": "generated.parking_joint_torch"},
-                         width=128, transitions=50_000, updates=20_000, collect_workers=2),
-    "reacher": EnvConfig("reacher", {"symmetric": "generated.reacher_torch"}, width=64,
-                         transitions=100_000, updates=20_000),
-    "reacher_v5": EnvConfig("reacher_v5", {"symmetric": "generated.reacher_v5_torch"}, width=64,
-                            transitions=100_000, updates=20_000),
+ENV_DEFAULTS: dict[str, EnvDefaults] = {
+    "parking": EnvDefaults({"symmetric": "generated.parking_torch",
+                            "joint": "generated.parking_joint_torch"},
+                           width=128, transitions=50_000, collect_workers=2),
+    "reacher": EnvDefaults({"symmetric": "generated.reacher_torch"}, width=64,
+                           transitions=100_000),
+    "reacher_v5": EnvDefaults({"symmetric": "generated.reacher_v5_torch"}, width=64,
+                              transitions=100_000),
 }
+
+# gym:<ID> with a spec: the symmetric arm's frame is the spec (filled in by for_env).
+GYM_DEFAULTS = EnvDefaults({}, width=128, policy="random", transitions=100_000)
 
 # --quick: a tiny version of the whole pipeline (for tests), well under a minute.
 QUICK = {"transitions": 2_000, "updates": 200, "eval_every": 50, "seeds": 2,
-         "depths": (1, 2), "fractions": (0.1, 1.0), "workers": 1}
-
-DEFAULT_FRACTIONS = (0.01, 0.1, 1.0)
-TEST_FRACTION = 0.2
-SPLIT_SEED = 0
-EQUIV_STATES = 256
-EQUIV_GROUPS = 4
+         "depths": (1, 2), "fractions": (0.1, 1.0)}
 
 
 def env_names() -> tuple[str, ...]:
-    return tuple(ENV_CONFIGS)
+    return tuple(ENV_DEFAULTS)
+
+
+def _defaults(env: str) -> EnvDefaults:
+    check_env_name(env)
+    return GYM_DEFAULTS if env.startswith(GYM_PREFIX) else ENV_DEFAULTS[env]
 
 
 @dataclass(frozen=True)
@@ -93,22 +105,24 @@ class RunSpec:
     """One training run of the grid."""
 
     arm: str
-    frame: str | None  # generated module name or file path; None for the baseline
+    frame: str | None  # the arm's frame reference; None for the baseline
     depth: int
     width: int
     seed: int
     fraction: float = 1.0
-    updates: int = 20_000
-    eval_every: int = 500
-    batch_size: int = 256
-    lr: float = 3e-4
-    weight_decay: float = 1e-4
     activation: str = "silu"
+    train: TrainConfig = TrainConfig()
 
     @property
     def label(self) -> str:
         frac = "" if self.fraction >= 1.0 else f" {self.fraction:.0%}"
         return f"{self.arm} d{self.depth} s{self.seed}{frac}"
+
+    @property
+    def file_stem(self) -> str:
+        """``symmetric_d2_s0`` (``..._f0.1`` for a data-efficiency run): its weights' file."""
+        frac = "" if self.fraction >= 1.0 else f"_f{self.fraction:g}"
+        return f"{self.arm}_d{self.depth}_s{self.seed}{frac}"
 
     def subseed(self, what: str) -> int:
         """A stable 32-bit seed for one random stream of this run (crc32, not hash())."""
@@ -116,25 +130,140 @@ class RunSpec:
         return zlib.crc32(key.encode())
 
 
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Every hyper-parameter of one experiment; build it with :meth:`for_env`."""
+
+    env: str
+    frames: dict  # arm -> frame reference, for every symmetric arm (and the equivariance table)
+    arms: tuple[str, ...]
+    width: int
+    depths: tuple[int, ...] = (1, 2, 3)
+    seeds: int = 4
+    activation: str = "silu"
+    train: TrainConfig = TrainConfig()
+    fractions: tuple[float, ...] = (0.01, 0.1, 1.0)  # data-efficiency sweep; () skips it
+    efficiency_depths: tuple[int, ...] = (1,)  # depths of the sweep (a subset of depths)
+    transitions: int = 60_000  # dataset size
+    policy: str = "goal"  # behaviour policy of the dataset
+    data_seed: int = 0  # collection seed of the dataset
+    env_options: dict = field(default_factory=dict)  # adapter options (spec, env_kwargs)
+    test_fraction: float = 0.2  # episodes held out for the test split
+    split_seed: int = 0
+    equiv_states: int = 256  # test states probed for equivariance
+    equiv_groups: int = 4  # random group elements per probed state
+    equiv_seed: int = 12345
+    quick: bool = False
+
+    def __post_init__(self) -> None:
+        unknown = [a for a in self.arms if a != "baseline" and a not in self.frames]
+        if unknown:
+            raise ValueError(f"arms {', '.join(unknown)} have no frame; arms: baseline, "
+                             f"{', '.join(self.frames)}")
+        if self.seeds < 1 or self.width < 1 or not self.depths or min(self.depths) < 1:
+            raise ValueError("seeds, width and depths must be positive")
+        if any(not 0.0 < f <= 1.0 for f in self.fractions):
+            raise ValueError(f"fractions must lie in (0, 1], got {list(self.fractions)}")
+
+    @classmethod
+    def for_env(cls, env: str, quick: bool = False, spec: str | None = None,
+                env_kwargs: dict | None = None, **overrides) -> "ExperimentConfig":
+        """The configuration of ``env``: its defaults, ``QUICK`` sizes when ``quick``, then the
+        ``overrides`` (fields of this class or of ``TrainConfig``; ``None`` means default).
+
+        ``gym:<ID>`` needs ``spec`` (its symmetric arm's frame) and takes ``env_kwargs``."""
+        d = _defaults(env)
+        frames, env_options = dict(d.frames), {}
+        if env.startswith(GYM_PREFIX):
+            if not spec:
+                raise ValueError(f"environment {env} needs a spec (--spec SPEC)")
+            frames = {"symmetric": str(spec)}
+            env_options = {"spec": str(spec), "env_kwargs": dict(env_kwargs or {})}
+        elif spec or env_kwargs:
+            raise ValueError(f"--spec and --env-kwargs are for gym:<ID> environments; "
+                             f"{env} has its own")
+        given = {**(QUICK if quick else {}),
+                 **{k: v for k, v in overrides.items() if v is not None}}
+        train_keys = {f.name for f in dataclasses.fields(TrainConfig)}
+        own_keys = {f.name for f in dataclasses.fields(cls)} - {"train", "env", "quick"}
+        unknown = set(given) - train_keys - own_keys
+        if unknown:
+            raise TypeError(f"unknown experiment settings: {', '.join(sorted(unknown))}")
+        train = {k: v for k, v in given.items() if k in train_keys}
+        if "eval_every" not in train:  # about 20 evaluations for short runs
+            updates = train.get("updates", TrainConfig.updates)
+            train["eval_every"] = min(TrainConfig.eval_every, max(1, updates // 20))
+        own = {k: v for k, v in given.items() if k in own_keys}
+        own.setdefault("frames", frames)
+        own.setdefault("arms", ("baseline",) + tuple(own["frames"]))
+        depths = tuple(own.get("depths", cls.depths))
+        fractions = tuple(own.get("fractions", cls.fractions))
+        eff = tuple(own.get("efficiency_depths", cls.efficiency_depths))
+        own.update(depths=depths, fractions=fractions, arms=tuple(own["arms"]),
+                   efficiency_depths=tuple(x for x in eff if x in depths) if fractions else ())
+        return cls(env=env, quick=quick, train=TrainConfig(**train),
+                   **{"width": d.width, "policy": d.policy, "transitions": d.transitions,
+                      "env_options": env_options, **own})
+
+    def runs(self) -> list[RunSpec]:
+        """The main grid (arms x depths x seeds), then the data-efficiency runs below 100%."""
+        base = dict(width=self.width, activation=self.activation, train=self.train)
+        specs = [RunSpec(arm, self.frames.get(arm), d, seed=s, **base)
+                 for d in self.depths for arm in self.arms for s in range(self.seeds)]
+        specs += [RunSpec(arm, self.frames.get(arm), d, seed=s, fraction=f, **base)
+                  for f in self.fractions if f < 1.0 for d in self.efficiency_depths
+                  for arm in self.arms for s in range(self.seeds)]
+        return specs
+
+    def as_dict(self) -> dict:
+        """JSON-ready: every field, tuples as lists."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Where and how an experiment runs; none of it changes a number of the results."""
+
+    out_dir: str | Path
+    data_dir: str | Path = "data"  # dataset cache
+    dataset: str | None = None  # use this .npz instead of the cache
+    workers: int = 1  # training processes (the results do not depend on it)
+    progress: bool = True
+    command: str | None = None  # recorded in the reports
+
+
+def default_out_dir(env: str, quick: bool) -> Path:
+    """``docs/results/<env>/`` for a shipped environment's full run; ``runs/<env>[-quick]/``
+    (an ignored folder) for quick runs and gym environments."""
+    if env in ENV_DEFAULTS and not quick:
+        return Path("docs/results") / env
+    return Path("runs") / (env.replace(":", "_") + ("-quick" if quick else ""))
+
+
 # ---------------------------------------------------------------------------------------------
-# running one run (in this process or in a worker)
+# the model/trainer layer: one run, everything it needs in its task
 # ---------------------------------------------------------------------------------------------
-_CTX: dict = {}
 
 
-def _init_context(data_path: str, train_idx, test_idx, frames: dict, threads: int,
-                  reporter=None) -> None:
-    import torch
+@dataclass(frozen=True)
+class RunTask:
+    """One run with all its arguments: the run, the dataset file, the configuration (split,
+    equivariance probe) and where to save the trained weights."""
 
+    run: RunSpec
+    data: str
+    config: ExperimentConfig
+    model_path: str
+
+
+@functools.lru_cache(maxsize=2)
+def _split_dataset(path: str, test_fraction: float, split_seed: int):
+    """(x, u, x_next, episode, train_idx, test_idx) of a dataset file, read once per process."""
     from cartan.harness import data as data_mod
 
-    torch.set_num_threads(threads)
-    if str(REPO_ROOT) not in sys.path:
-        sys.path.append(str(REPO_ROOT))
-    ds = data_mod.load(data_path)
-    _CTX.clear()
-    _CTX.update(dataset=ds, train_idx=np.asarray(train_idx), test_idx=np.asarray(test_idx),
-                frames=frames, reporter=reporter)
+    ds = data_mod.load(path)
+    train_idx, test_idx = data_mod.split_by_episode(ds, test_fraction, split_seed)
+    return ds.x, ds.u, ds.x_next, ds.episode, train_idx, test_idx
 
 
 def _subset(train_idx: np.ndarray, episodes: np.ndarray, fraction: float, seed: int) -> np.ndarray:
@@ -167,113 +296,84 @@ def _build_model(spec: RunSpec, n: int, m: int):
     return SymmetricModel(spec.frame, spec.depth, spec.width, spec.activation, generator=gen)
 
 
-def _run(spec: RunSpec) -> dict:
+def run_one(task: RunTask) -> dict:
+    """Train one run, save its weights to ``task.model_path``, and measure it: the evaluation
+    history, and for full-data runs the equivariance error under every group of the
+    experiment (float64, on test states spread over the test episodes)."""
     import torch
 
     from cartan.harness.models import count_parameters, equivariance_error
     from cartan.harness.train import train
 
-    ds = _CTX["dataset"]
-    train_idx = _subset(_CTX["train_idx"], np.asarray(ds.episode), spec.fraction,
+    spec, cfg = task.run, task.config
+    x, u, xn, episode, train_all, test_idx = _split_dataset(task.data, cfg.test_fraction,
+                                                            cfg.split_seed)
+    train_idx = _subset(train_all, episode, spec.fraction,
                         seed=zlib.crc32(f"subset|{spec.fraction}|{spec.seed}".encode()))
-    test_idx = _CTX["test_idx"]
-    x, u, xn = np.asarray(ds.x), np.asarray(ds.u), np.asarray(ds.x_next)
     model = _build_model(spec, x.shape[1], u.shape[1])
-    reporter = _CTX.get("reporter")
-
-    def callback(step, err):
-        if reporter is not None:
-            reporter(spec.label, step, err)
-
     start = time.perf_counter()
     hist = train(model, (x[train_idx], u[train_idx], xn[train_idx]),
-                 (x[test_idx], u[test_idx], xn[test_idx]), updates=spec.updates,
-                 batch_size=spec.batch_size, lr=spec.lr, weight_decay=spec.weight_decay,
-                 eval_every=spec.eval_every,
-                 generator=torch.Generator().manual_seed(spec.subseed("batches")),
-                 progress=False, callback=callback)
+                 (x[test_idx], u[test_idx], xn[test_idx]), spec.train,
+                 generator=torch.Generator().manual_seed(spec.subseed("batches")))
     train_s = time.perf_counter() - start
+    Path(task.model_path).parent.mkdir(parents=True, exist_ok=True)
+    torch.save(model.state_dict(), task.model_path)
 
-    # equivariance of the trained model, in float64, under every group of this environment
     equiv = {}
     if spec.fraction >= 1.0:
         model = model.double()
-        sel = test_idx[np.linspace(0, len(test_idx) - 1, min(EQUIV_STATES, len(test_idx)))
-                       .round().astype(int)]  # spread over the test episodes
-        for arm, frame in _CTX["frames"].items():
-            gen = torch.Generator().manual_seed(12345)
+        sel = test_idx[np.linspace(0, len(test_idx) - 1, min(cfg.equiv_states, len(test_idx)))
+                       .round().astype(int)]
+        for arm, frame in cfg.frames.items():
+            gen = torch.Generator().manual_seed(cfg.equiv_seed)
             equiv[arm] = equivariance_error(model, frame, x[sel], u[sel], gen,
-                                            n_group=EQUIV_GROUPS)
-    return {"spec": asdict(spec), "label": spec.label, "n_train": int(len(train_idx)),
+                                            n_group=cfg.equiv_groups)
+    return {"spec": dataclasses.asdict(spec), "label": spec.label, "n_train": int(len(train_idx)),
             "parameters": count_parameters(model), "history": hist.as_dict(),
-            "final": hist.final, "best": hist.best, "train_s": train_s, "equivariance": equiv}
+            "final": hist.final, "best": hist.best, "train_s": train_s, "equivariance": equiv,
+            "model": f"models/{Path(task.model_path).name}"}
 
 
-def _worker_init(data_path, train_idx, test_idx, frames, q):
-    def reporter(label, step, err):
-        q.put((label, step, err))
+def _one_torch_thread() -> None:
+    import torch
 
-    _init_context(data_path, train_idx, test_idx, frames, threads=1, reporter=reporter)
+    torch.set_num_threads(1)
 
 
-def _execute(specs: list[RunSpec], data_path: str, train_idx, test_idx, frames: dict,
-             workers: int, progress: bool) -> list[dict]:
+@contextlib.contextmanager
+def _torch_threads(n: int):
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _train_all(tasks: list[RunTask], workers: int, progress: bool) -> list[dict]:
+    """Run the tasks (longest first, for load balance), with a progress bar; task order back."""
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=len(specs), desc="runs", unit="run", disable=not progress,
+    order = sorted(range(len(tasks)), key=lambda i: (-tasks[i].run.depth, i))
+    bar = tqdm(total=len(tasks), desc="runs", unit="run", disable=not progress,
                dynamic_ncols=True, file=sys.stderr)
-    latest: dict[str, str] = {}
-    last_refresh = [0.0]
 
-    def show(label, step, err):
-        # the latest test error of each run in flight: "symmetric d2 s0 4000:1.2e-04"
-        latest[label] = f"{step}:{err:.2e}"
-        while len(latest) > max(workers, 1) + 1:
-            latest.pop(next(iter(latest)))
-        bar.set_postfix_str(" | ".join(f"{k} {v}" for k, v in latest.items()), refresh=False)
-        now = time.perf_counter()
-        if now - last_refresh[0] > 1.0:  # at most one redraw a second
-            bar.refresh()
-            last_refresh[0] = now
+    def done(_index: int, result: dict) -> None:
+        bar.set_postfix_str(f"{result['label']}: {result['final']:.2e}", refresh=False)
+        bar.update(1)
 
-    results: list[dict | None] = [None] * len(specs)
     try:
-        if workers <= 1:
-            import torch
-
-            prev_threads = torch.get_num_threads()
-            _init_context(data_path, train_idx, test_idx, frames, threads=1, reporter=show)
-            try:
-                for i, spec in enumerate(specs):
-                    results[i] = _run(spec)
-                    latest.pop(spec.label, None)
-                    bar.update(1)
-            finally:
-                torch.set_num_threads(prev_threads)
-                _CTX.clear()
-        else:
-            import multiprocessing as mp
-
-            ctx = mp.get_context("spawn")
-            q = ctx.Queue()
-            with ctx.Pool(workers, initializer=_worker_init,
-                          initargs=(data_path, list(map(int, train_idx)),
-                                    list(map(int, test_idx)), frames, q)) as pool:
-                pending = {i: pool.apply_async(_run, (spec,)) for i, spec in enumerate(specs)}
-                while pending:
-                    try:  # wait a little for news, then take what is queued
-                        show(*q.get(timeout=0.25))
-                        while True:
-                            show(*q.get_nowait())
-                    except queue_mod.Empty:
-                        pass
-                    for i in [i for i, r in pending.items() if r.ready()]:
-                        results[i] = pending.pop(i).get()
-                        latest.pop(specs[i].label, None)
-                        bar.update(1)
+        with _torch_threads(1):  # one thread per run, here as in the workers: same numbers
+            ran = executor.run_tasks(run_one, [tasks[i] for i in order], workers, done,
+                                     setup=_one_torch_thread)
     finally:
         bar.close()
-    return results  # type: ignore[return-value]
+    results: list[dict] = [None] * len(tasks)  # type: ignore[list-item]
+    for i, r in zip(order, ran):
+        results[i] = r
+    return results
 
 
 # ---------------------------------------------------------------------------------------------
@@ -281,44 +381,70 @@ def _execute(specs: list[RunSpec], data_path: str, train_idx, test_idx, frames: 
 # ---------------------------------------------------------------------------------------------
 
 
-def _frame_ref(name: str) -> str:
-    """A generated module's importable name, or its file path when the name is not importable."""
-    if name.endswith(".py") or os.sep in name:
-        return name
+def _portable(path) -> str:
+    """A path for the reports: relative to the working folder when under it (no absolute
+    paths in committed outputs)."""
+    p = Path(path)
     try:
-        importlib.import_module(name)
-        return name
-    except ImportError:
-        pass
-    rel = Path(*name.split(".")).with_suffix(".py")
-    for root in (Path.cwd(), REPO_ROOT):
-        if (root / rel).exists():
-            return str((root / rel).resolve())
-    raise FileNotFoundError(f"generated module {name} not found (run `cartan derive specs/*.yaml`)")
+        return p.resolve().relative_to(Path.cwd().resolve()).as_posix()
+    except ValueError:
+        return str(path)
 
 
-def _dataset(cfg: EnvConfig, transitions: int, seed: int, data_dir: Path, dataset: str | None,
-             progress: bool, log, workers: int = 1) -> tuple[str, float, bool]:
-    """Path of the dataset (collected now or reused), seconds spent collecting, reused?"""
+def _cache_ok(path: Path, cfg: ExperimentConfig, env_config: dict, log) -> bool:
     from cartan.harness import data as data_mod
 
-    if dataset is not None:
-        return str(dataset), 0.0, True
-    path = data_dir / f"{cfg.name}_{cfg.policy}_{transitions}_seed{seed}.npz"
-    if path.exists():
-        try:
-            ds = data_mod.load(str(path))
-            if ds.meta.get("env") == cfg.name and len(ds.x) == transitions:
-                log(f"reusing {path} ({len(ds.x)} transitions)")
-                return str(path), 0.0, True
-        except Exception as exc:  # a broken cache file is recollected
-            log(f"cached {path} unreadable ({exc}); collecting again")
-    data_dir.mkdir(parents=True, exist_ok=True)
-    log(f"collecting {transitions} {cfg.name} transitions (policy {cfg.policy}, seed {seed}) -> {path}")
+    if not path.exists():
+        return False
+    try:
+        m = data_mod.load(str(path)).meta
+    except Exception as exc:  # a broken cache file is collected again
+        log(f"cached {path} unreadable ({exc}); collecting again")
+        return False
+    return (m["env"], m["transitions"], m["policy"], m["seed"], m["env_config"]) == (
+        cfg.env, cfg.transitions, cfg.policy, cfg.data_seed, env_config)
+
+
+def _dataset(cfg: ExperimentConfig, options: RunOptions, log) -> tuple[str, float, bool]:
+    """Path of the dataset (given, cached or collected now), seconds spent collecting, reused?"""
+    from cartan.harness import data as data_mod
+    from cartan.harness.envs import make_env
+
+    if options.dataset is not None:
+        return str(options.dataset), 0.0, True
+    adapter = make_env(cfg.env, **cfg.env_options)
+    env_config = json.loads(json.dumps(adapter.config))
+    adapter.close()
+    name = f"{cfg.env.replace(':', '_')}_{cfg.policy}_{cfg.transitions}_seed{cfg.data_seed}.npz"
+    path = Path(options.data_dir) / name
+    if _cache_ok(path, cfg, env_config, log):
+        log(f"reusing {path} ({cfg.transitions} transitions)")
+        return str(path), 0.0, True
+    log(f"collecting {cfg.transitions} {cfg.env} transitions (policy {cfg.policy}, seed "
+        f"{cfg.data_seed}) -> {path}")
+    workers = max(1, min(_defaults(cfg.env).collect_workers, options.workers)) \
+        if cfg.transitions > 5000 else 1
     start = time.perf_counter()
-    data_mod.collect(cfg.name, transitions, cfg.policy, seed, str(path), progress=progress,
-                     workers=workers)
+    data_mod.collect(cfg.env, cfg.transitions, cfg.policy, cfg.data_seed, str(path),
+                     progress=options.progress, workers=workers, env_options=cfg.env_options)
     return str(path), time.perf_counter() - start, False
+
+
+def _check_frames(cfg: ExperimentConfig, ds, data_path: str) -> dict:
+    """Every frame fits the dataset's state and control sizes; returns their identities."""
+    from cartan.harness.models import load_frame_module
+
+    out = {}
+    n, m = ds.x.shape[1], ds.u.shape[1]
+    for arm, ref in cfg.frames.items():
+        frame = load_frame_module(ref)
+        fn, fm = len(frame.STATE_NAMES), len(frame.CONTROL_NAMES)
+        if (fn, fm) != (n, m):
+            raise ValueError(f"dataset {data_path} has {n} states and {m} controls, but frame "
+                             f"{ref} ({arm}) has {fn} and {fm}")
+        out[arm] = {"frame": str(ref), "spec": getattr(frame, "SPEC", None),
+                    "spec_sha256": getattr(frame, "SPEC_SHA256", None)}
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -326,356 +452,68 @@ def _dataset(cfg: EnvConfig, transitions: int, seed: int, data_dir: Path, datase
 # ---------------------------------------------------------------------------------------------
 
 
-def run_experiment(env: str, quick: bool = False, out_dir: str | Path | None = None,
-                   seeds: int | None = None, depths=None, updates: int | None = None,
-                   transitions: int | None = None, workers: int | None = None,
-                   eval_every: int | None = None, batch_size: int = 256,
-                   fractions=None, efficiency_depths=(1,), data_dir: str | Path = "data",
-                   dataset: str | None = None, data_seed: int = 0, arms=None,
-                   activation: str = "silu", progress: bool = True, log=None,
-                   command: str | None = None) -> dict:
-    """Run the grid for ``env`` and write the CSVs, plots and tables; returns the summary.
-
-    quick: tiny sizes (QUICK) for a smoke test; explicit arguments still override them.
-    fractions: training-set fractions of the data-efficiency sweep (at ``efficiency_depths``);
-    ``()`` skips it. dataset: use this .npz instead of collecting/caching under ``data_dir``.
-    """
-    if env not in ENV_CONFIGS:
-        raise ValueError(f"unknown environment {env!r}; valid: {', '.join(ENV_CONFIGS)}")
-    cfg = ENV_CONFIGS[env]
-    if log is None:
-        def log(msg):
-            if progress:
-                print(msg, file=sys.stderr, flush=True)
-    q = QUICK if quick else {}
-    seeds = seeds if seeds is not None else q.get("seeds", 4)
-    depths = tuple(depths) if depths is not None else q.get("depths", (1, 2, 3))
-    updates = updates if updates is not None else q.get("updates", cfg.updates)
-    transitions = transitions if transitions is not None else q.get("transitions", cfg.transitions)
-    eval_every = eval_every if eval_every is not None else q.get(
-        "eval_every", min(cfg.eval_every, max(1, updates // 20)))
-    fractions = tuple(fractions) if fractions is not None else q.get("fractions", DEFAULT_FRACTIONS)
-    if workers is None:
-        workers = q.get("workers", min(2, os.cpu_count() or 1))
-    if out_dir is None:
-        out_dir = Path("docs/results") / env / ("quick" if quick else "")
-    out = Path(out_dir)
+def _publish(staging: Path, out: Path) -> None:
+    """Move the staged reports into ``out`` and replace its ``models/`` folder."""
     out.mkdir(parents=True, exist_ok=True)
-    arms = tuple(arms) if arms is not None else ("baseline",) + tuple(cfg.frames)
-    frames = {a: _frame_ref(cfg.frames[a]) for a in cfg.frames}
+    for item in sorted(staging.iterdir()):
+        if item.is_file():
+            os.replace(item, out / item.name)
+    models, old = out / "models", staging / "models.old"
+    if models.exists():
+        os.replace(models, old)
+    os.replace(staging / "models", models)
 
-    t0 = time.perf_counter()
-    collect_workers = max(1, min(cfg.collect_workers, workers)) if transitions > 5000 else 1
-    data_path, collect_s, reused = _dataset(cfg, transitions, data_seed, Path(data_dir), dataset,
-                                            progress, log, collect_workers)
+
+def run_experiment(config: ExperimentConfig, options: RunOptions) -> dict:
+    """Run the grid of ``config`` and write the reports and weights under
+    ``options.out_dir``; returns the summary (with ``results`` and ``out_dir`` added)."""
     from cartan.harness import data as data_mod
 
+    def log(msg: str) -> None:
+        if options.progress:
+            print(msg, file=sys.stderr, flush=True)
+
+    cfg, out = config, Path(options.out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"output {out} exists and is not a folder")
+    t0 = time.perf_counter()
+    data_path, collect_s, reused = _dataset(cfg, options, log)
     ds = data_mod.load(data_path)
-    if ds.meta.get("env", env) != env:
-        raise ValueError(f"dataset {data_path} holds {ds.meta.get('env')!r} data, not {env!r}")
-    train_idx, test_idx = data_mod.split_by_episode(ds, TEST_FRACTION, SPLIT_SEED)
-    train_idx, test_idx = np.asarray(train_idx), np.asarray(test_idx)
-    log(f"{len(ds.x)} transitions, {len(np.unique(ds.episode))} episodes: "
-        f"{len(train_idx)} train / {len(test_idx)} test (split by episode, seed {SPLIT_SEED})")
+    if ds.meta["env"] != cfg.env:
+        raise ValueError(f"dataset {data_path} holds {ds.meta['env']!r} data, not {cfg.env!r}")
+    frames = _check_frames(cfg, ds, data_path)
+    train_idx, test_idx = data_mod.split_by_episode(ds, cfg.test_fraction, cfg.split_seed)
+    log(f"{len(ds)} transitions, {ds.n_episodes} episodes: {len(train_idx)} train / "
+        f"{len(test_idx)} test (split by episode, seed {cfg.split_seed})")
 
-    base = dict(width=cfg.width, updates=updates, eval_every=eval_every, batch_size=batch_size,
-                activation=activation)
-    specs = [RunSpec(arm, frames.get(arm), d, seed=s, **base)
-             for d in depths for arm in arms for s in range(seeds)]
-    eff_depths = tuple(d for d in efficiency_depths if d in depths) if fractions else ()
-    specs += [RunSpec(arm, frames.get(arm), d, seed=s, fraction=f, **base)
-              for f in fractions if f < 1.0 for d in eff_depths for arm in arms
-              for s in range(seeds)]
-    # longest runs first, for load balance across workers
-    order = sorted(range(len(specs)), key=lambda i: (-specs[i].depth, i))
-    log(f"{len(specs)} runs ({len(arms)} arms x depths {list(depths)} x {seeds} seeds"
-        + (f" + data-efficiency at depth {list(eff_depths)}, fractions {list(fractions)}"
-           if eff_depths else "") + f"), {updates} updates each, {workers} worker(s)")
-    t1 = time.perf_counter()
-    ran = _execute([specs[i] for i in order], data_path, train_idx, test_idx, frames, workers,
-                   progress)
-    results: list[dict] = [None] * len(specs)  # type: ignore[list-item]
-    for i, r in zip(order, ran):
-        results[i] = r
-    train_wall = time.perf_counter() - t1
-
-    summary = {
-        "command": command or f"cartan experiment {env}" + (" --quick" if quick else ""),
-        "env": env, "quick": quick, "arms": list(arms), "depths": list(depths), "seeds": seeds,
-        "width": cfg.width, "updates": updates, "eval_every": eval_every,
-        "batch_size": batch_size, "lr": 3e-4, "weight_decay": 1e-4, "activation": activation,
-        "fractions": list(fractions), "efficiency_depths": list(eff_depths), "frames": frames,
-        "dataset": {"path": data_path, "transitions": int(len(ds.x)),
-                    "episodes": int(len(np.unique(ds.episode))), "train": int(len(train_idx)),
-                    "test": int(len(test_idx)), "reused": reused,
-                    "policy": ds.meta.get("policy", cfg.policy), "seed": ds.meta.get("seed")},
-        "timing": {"collect_s": collect_s, "train_wall_s": train_wall,
-                   "total_s": time.perf_counter() - t0, "workers": workers,
-                   "cpu_count": os.cpu_count(), "machine": platform.platform()},
-    }
-    _write_outputs(out, summary, results)
-    summary["timing"]["total_s"] = time.perf_counter() - t0
-    (out / "summary.json").write_text(json.dumps(_summary_json(summary, results), indent=2) + "\n")
-    log(f"wrote {out}/ (runs.csv, learning_curves.png, results.md, data_efficiency.*, "
-        f"summary.json) in {summary['timing']['total_s']:.0f} s")
-    summary["out_dir"] = str(out)
-    summary["results"] = results
-    return summary
-
-
-# ---------------------------------------------------------------------------------------------
-# outputs
-# ---------------------------------------------------------------------------------------------
-
-
-def _frame_label(ref) -> str:
-    """``generated.parking_torch`` or ``/path/to/parking_torch.py`` -> ``parking_torch``."""
-    ref = str(ref)
-    return Path(ref).stem if ref.endswith(".py") else ref.rsplit(".", 1)[-1]
-
-
-def _mean_std(values) -> tuple[float, float]:
-    a = np.asarray(values, dtype=float)
-    return float(a.mean()), float(a.std(ddof=1)) if len(a) > 1 else 0.0
-
-
-def _fmt(v: float) -> str:
-    """Errors and spreads in one format: 3 significant digits, scientific."""
-    return "0" if v == 0 else f"{v:.3e}"
-
-
-def _group(results, fraction=1.0):
-    """{(arm, depth): [results]} for runs at ``fraction``."""
-    out: dict[tuple[str, int], list[dict]] = {}
-    for r in results:
-        s = r["spec"]
-        if abs(s["fraction"] - fraction) < 1e-12:
-            out.setdefault((s["arm"], s["depth"]), []).append(r)
-    return out
-
-
-def _write_outputs(out: Path, summary: dict, results: list[dict]) -> None:
-    # runs.csv: every evaluation point of every run
-    with open(out / "runs.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["env", "arm", "depth", "width", "seed", "fraction", "n_train", "parameters",
-                    "update", "test_error", "train_loss", "wall_s"])
-        for r in results:
-            s, h = r["spec"], r["history"]
-            for k in range(len(h["updates"])):
-                w.writerow([summary["env"], s["arm"], s["depth"], s["width"], s["seed"],
-                            s["fraction"], r["n_train"], r["parameters"], h["updates"][k],
-                            repr(h["test_error"][k]), repr(h["train_loss"][k]),
-                            f"{h['wall_s'][k]:.3f}"])
-
-    main = _group(results, 1.0)
-    _plot_curves(out / "learning_curves.png", summary, main)
-
-    # data efficiency
-    eff_rows = []
-    eff_depths = summary["efficiency_depths"]
-    for f in sorted(summary["fractions"]):
-        grp = _group(results, f)
-        for (arm, d), rs in sorted(grp.items()):
-            if d not in eff_depths:
-                continue
-            for r in rs:
-                eff_rows.append({"arm": arm, "depth": d, "fraction": f, "n_train": r["n_train"],
-                                 "seed": r["spec"]["seed"], "final_error": r["final"],
-                                 "best_error": r["best"]})
-    with open(out / "data_efficiency.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=["arm", "depth", "fraction", "n_train", "seed",
-                                           "final_error", "best_error"])
-        w.writeheader()
-        for row in eff_rows:
-            w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
-    eff_md = _efficiency_table(summary, eff_rows)
-    (out / "data_efficiency.md").write_text(
-        f"# {summary['env']}: data efficiency\n\n" + eff_md + "\n")
-    if eff_rows:
-        _plot_efficiency(out / "data_efficiency.png", summary, eff_rows)
-
-    (out / "results.md").write_text(_results_md(summary, results, main, eff_md))
-
-
-def _thousands(value, _pos=None) -> str:
-    """Tick label: 12000 -> 12k."""
-    return f"{value / 1000:g}k" if abs(value) >= 1000 else f"{value:g}"
-
-
-def _plot_curves(path: Path, summary: dict, main: dict) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    depths, arms = summary["depths"], summary["arms"]
-    fig, axes = plt.subplots(1, len(depths), figsize=(4.6 * len(depths), 3.6), squeeze=False)
-    for ax, d in zip(axes[0], depths):
-        for k, arm in enumerate(arms):
-            rs = main.get((arm, d), [])
-            if not rs:
-                continue
-            steps = np.asarray(rs[0]["history"]["updates"])
-            errs = np.asarray([r["history"]["test_error"] for r in rs])
-            mean, std = errs.mean(axis=0), errs.std(axis=0, ddof=1) if len(rs) > 1 else 0 * errs[0]
-            ax.plot(steps, mean, color=f"C{k}", label=f"{arm}")
-            lo = np.maximum(mean - std, mean * 1e-3)
-            ax.fill_between(steps, lo, mean + std, color=f"C{k}", alpha=0.25, linewidth=0)
-        ax.set_yscale("log")
-        ax.xaxis.set_major_formatter(_thousands)
-        ax.set_title(f"{summary['env']}: {d} hidden layer{'s' if d > 1 else ''} x {summary['width']}")
-        ax.set_xlabel("parameter updates")
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0][0].set_ylabel("test observation error")
-    axes[0][0].legend()
-    fig.suptitle(f"mean $\\pm$ std over {summary['seeds']} seeds", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def _plot_efficiency(path: Path, summary: dict, rows: list[dict]) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5.2, 3.8))
-    styles = ["-", "--", ":"]
-    for k, arm in enumerate(summary["arms"]):
-        for j, d in enumerate(summary["efficiency_depths"]):
-            sel = [r for r in rows if r["arm"] == arm and r["depth"] == d]
-            fr = sorted({r["fraction"] for r in sel})
-            if not fr:
-                continue
-            stats = [_mean_std([r["final_error"] for r in sel if r["fraction"] == f]) for f in fr]
-            n = [np.mean([r["n_train"] for r in sel if r["fraction"] == f]) for f in fr]
-            mean = np.array([s[0] for s in stats])
-            std = np.array([s[1] for s in stats])
-            ax.errorbar(n, mean, yerr=std, color=f"C{k}", linestyle=styles[j % 3], marker="o",
-                        capsize=3, label=f"{arm} (depth {d})")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    from matplotlib.ticker import NullFormatter
-
-    ticks = sorted({(r["fraction"], int(round(np.mean([q["n_train"] for q in rows
-                                                       if q["fraction"] == r["fraction"]]))))
-                    for r in rows})
-    ax.set_xticks([n for _, n in ticks])
-    ax.set_xticklabels([f"{n}\n({f:.0%})" for f, n in ticks])
-    ax.xaxis.set_minor_formatter(NullFormatter())
-    ax.set_xlabel("training transitions (fraction of the training split)")
-    ax.set_ylabel(f"final test observation error ({summary['updates']} updates)")
-    ax.set_title(f"{summary['env']}: data efficiency")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def _efficiency_table(summary: dict, rows: list[dict]) -> str:
-    if not rows:
-        return "(no data-efficiency sweep)\n"
-    arms = summary["arms"]
-    head = "| depth | fraction | train transitions | " + " | ".join(arms)
-    ratios = [a for a in arms if a != "baseline"] if "baseline" in arms else []
-    head += "".join(f" | {a} / baseline" for a in ratios) + " |\n"
-    head += "|" + "---|" * (3 + len(arms) + len(ratios)) + "\n"
-    lines = []
-    for d in summary["efficiency_depths"]:
-        for f in sorted({r["fraction"] for r in rows}):
-            sel = [r for r in rows if r["depth"] == d and r["fraction"] == f]
-            if not sel:
-                continue
-            stats = {a: _mean_std([r["final_error"] for r in sel if r["arm"] == a]) for a in arms
-                     if any(r["arm"] == a for r in sel)}
-            n = int(np.mean([r["n_train"] for r in sel]))
-            cells = [f"{_fmt(stats[a][0])} ± {_fmt(stats[a][1])}" if a in stats else "-"
-                     for a in arms]
-            rcells = [f"{stats[a][0] / stats['baseline'][0]:.3f}"
-                      if a in stats and "baseline" in stats else "-" for a in ratios]
-            lines.append(f"| {d} | {f:.0%} | {n} | " + " | ".join(cells + rcells) + " |")
-    note = (f"\nFinal test observation error after {summary['updates']} updates, mean ± std "
-            f"over {summary['seeds']} seeds; each seed trains on its own random subset of whole "
-            f"training episodes (the same subset for every arm); the test set is always the "
-            f"full held-out split.\n")
-    return head + "\n".join(lines) + "\n" + note
-
-
-def _results_md(summary: dict, results: list[dict], main: dict, eff_md: str) -> str:
-    env, arms, depths = summary["env"], summary["arms"], summary["depths"]
-    ratios = [a for a in arms if a != "baseline"] if "baseline" in arms else []
-    ds, tm = summary["dataset"], summary["timing"]
-    L = [f"# {env}: baseline vs symmetric dynamics models" + (" (quick)" if summary["quick"] else ""),
-         "",
-         f"Test observation error (mean over test transitions of the sum over state dimensions "
-         f"of the squared next-state error) after {summary['updates']} parameter updates, mean ± "
-         f"std over {summary['seeds']} seeds. Width {summary['width']}, Adam lr "
-         f"{summary['lr']:g}, weight decay {summary['weight_decay']:g}, batch "
-         f"{summary['batch_size']}, {summary['activation']} activations, normalization fitted "
-         f"on the training set (reduced coordinates for the symmetric arms).",
-         "",
-         "## Final test error", "",
-         "| hidden layers | " + " | ".join(arms) + "".join(f" | {a} / baseline" for a in ratios)
-         + " | parameters (" + ", ".join(arms) + ") |",
-         "|" + "---|" * (2 + len(arms) + len(ratios))]
-    for d in depths:
-        stats = {a: _mean_std([r["final"] for r in main.get((a, d), [])]) for a in arms
-                 if main.get((a, d))}
-        cells = [f"{_fmt(stats[a][0])} ± {_fmt(stats[a][1])}" if a in stats else "-" for a in arms]
-        rcells = [f"{stats[a][0] / stats['baseline'][0]:.3f}" if a in stats and "baseline" in stats
-                  else "-" for a in ratios]
-        params = [str(main[(a, d)][0]["parameters"]) if main.get((a, d)) else "-" for a in arms]
-        L.append(f"| {d} | " + " | ".join(cells + rcells) + f" | {', '.join(params)} |")
-    L += ["", "Best (minimum over evaluations) test error, mean over seeds: " + "; ".join(
-        f"depth {d}: " + ", ".join(
-            f"{a} {_fmt(float(np.mean([r['best'] for r in main[(a, d)]])))}"
-            for a in arms if main.get((a, d))) for d in depths) + "."]
-
-    # equivariance
-    groups = list(summary["frames"])
-    L += ["", "## Equivariance error", "",
-          "max over state dims of |F(phi_g x, psi_g u) - phi_g F(x, u)|, F the trained model's "
-          f"next-state prediction evaluated in float64, on {EQUIV_STATES} test states x "
-          f"{EQUIV_GROUPS} random group elements each (angles U(-pi, pi), translations N(0, 1)); "
-          "mean and max over those and over all depths and seeds. Each column is one group "
-          "(the generated module that defines it).", "",
-          "| arm | " + " | ".join(f"{g} group ({_frame_label(summary['frames'][g])}): mean, max"
-                                  for g in groups) + " |",
-          "|" + "---|" * (1 + len(groups))]
-    for a in arms:
-        cells = []
-        for g in groups:
-            vals = [r["equivariance"][g] for d in depths for r in main.get((a, d), [])
-                    if g in r["equivariance"]]
-            if vals:
-                cells.append(f"{_fmt(float(np.mean([v['mean'] for v in vals])))}, "
-                             f"{_fmt(float(np.max([v['max'] for v in vals])))}")
-            else:
-                cells.append("-")
-        L.append(f"| {a} | " + " | ".join(cells) + " |")
-
-    L += ["", "## Data efficiency", "", eff_md.rstrip(), "",
-          "## Setup", "",
-          f"- command: `{summary['command']}`",
-          f"- dataset: `{ds['path']}`, {ds['transitions']} transitions in {ds['episodes']} "
-          f"episodes (policy `{ds['policy']}`, seed {ds['seed']}), split by episode "
-          f"({TEST_FRACTION:.0%} test, split seed {SPLIT_SEED}): {ds['train']} train, "
-          f"{ds['test']} test" + (" (reused)" if ds["reused"] else ""),
-          f"- evaluation every {summary['eval_every']} updates on the whole test split",
-          "- frames: " + ", ".join(f"{a} = `{_frame_label(f)}`" for a, f in summary['frames'].items()),
-          f"- timing: collection {tm['collect_s']:.0f} s, training {tm['train_wall_s']:.0f} s "
-          f"wall with {tm['workers']} worker(s) on {tm['cpu_count']} CPU(s), total "
-          f"{tm['total_s']:.0f} s",
-          "", "Files: `runs.csv` (every evaluation of every run), `learning_curves.png`, "
-          "`data_efficiency.csv`/`.png`/`.md`, `summary.json`.", ""]
-    return "\n".join(L)
-
-
-def _summary_json(summary: dict, results: list[dict]) -> dict:
-    s = dict(summary)
-    s["runs"] = [{k: r[k] for k in ("label", "spec", "n_train", "parameters", "final", "best",
-                                    "train_s", "equivariance")} for r in results]
-    return s
+    specs = cfg.runs()
+    log(f"{len(specs)} runs ({len(cfg.arms)} arms x depths {list(cfg.depths)} x {cfg.seeds} "
+        f"seeds" + (f" + data-efficiency at depth {list(cfg.efficiency_depths)}, fractions "
+                    f"{list(cfg.fractions)}" if cfg.efficiency_depths else "")
+        + f"), {cfg.train.updates} updates each, {options.workers} worker(s)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    try:
+        tasks = [RunTask(s, data_path, cfg, str(staging / "models" / f"{s.file_stem}.pt"))
+                 for s in specs]
+        t1 = time.perf_counter()
+        results = _train_all(tasks, options.workers, options.progress)
+        summary = {
+            "command": options.command or f"cartan experiment {cfg.env}"
+                                          + (" --quick" if cfg.quick else ""),
+            "config": cfg.as_dict(),
+            "frames": frames,
+            "dataset": {"path": _portable(data_path), "transitions": len(ds),
+                        "episodes": ds.n_episodes, "train": int(len(train_idx)),
+                        "test": int(len(test_idx)), "reused": reused,
+                        "policy": ds.meta["policy"], "seed": ds.meta["seed"]},
+            "timing": {"collect_s": collect_s, "train_wall_s": time.perf_counter() - t1,
+                       "total_s": time.perf_counter() - t0, "workers": options.workers,
+                       "cpu_count": os.cpu_count(), "machine": platform.platform()},
+        }
+        names = reporting.write_reports(staging, cfg, summary, results)
+        _publish(staging, out)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    log(f"wrote {out}/ ({', '.join(names)}, models/) in {time.perf_counter() - t0:.0f} s")
+    return {**summary, "out_dir": str(out), "results": results}

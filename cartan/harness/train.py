@@ -10,14 +10,17 @@ end):
 The loss is the MSE between the network output and the normalized target, in the model's own
 output space (raw deltas for the baseline, ``reduce_delta`` deltas for the symmetric model).
 
-Defaults: Adam with lr 3e-4 and weight decay 1e-4 (the paper's authors' d3rlpy settings);
-batch size 256 (their code used 100; 256 halves the Python overhead per sample on CPU at
-the paper's network sizes); normalization fitted on the training set before the first update.
-Nothing here touches the global RNG: pass the generator; the caller sets torch's thread count.
+Every training hyper-parameter is a field of :class:`TrainConfig`, defined there once:
+Adam with lr 3e-4 and weight decay 1e-4 (the paper's authors' d3rlpy settings); batch size
+256 (their code used 100; 256 halves the Python overhead per sample on CPU at the paper's
+network sizes); 20,000 updates; an evaluation every 500 updates. Normalization is fitted on
+the training set before the first update. Nothing here touches the global RNG: pass the
+generator; the caller sets torch's thread count.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -26,9 +29,25 @@ import torch
 
 from cartan.harness.models import DynamicsModel
 
-__all__ = ["History", "train", "observation_error", "as_arrays", "DEFAULTS"]
+__all__ = ["TrainConfig", "History", "train", "observation_error", "as_arrays"]
 
-DEFAULTS = {"batch_size": 256, "lr": 3e-4, "weight_decay": 1e-4}
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The hyper-parameters of one training run (the single place their defaults live)."""
+
+    updates: int = 20_000  # Adam parameter updates
+    batch_size: int = 256  # minibatch size (capped at the training-set size)
+    lr: float = 3e-4  # Adam learning rate
+    weight_decay: float = 1e-4  # Adam's L2 weight decay
+    eval_every: int = 500  # updates between evaluations of the test observation error
+
+    def __post_init__(self) -> None:
+        for name in ("updates", "batch_size", "eval_every"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
+        if self.lr <= 0 or self.weight_decay < 0:
+            raise ValueError(f"need lr > 0 and weight_decay >= 0, got {self.lr}, {self.weight_decay}")
 
 
 @dataclass
@@ -91,19 +110,21 @@ def _adam(params, lr: float, weight_decay: float) -> torch.optim.Optimizer:
         return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay)
 
 
-def train(model: DynamicsModel, train_data, test_data, updates: int = 20000,
-          batch_size: int = DEFAULTS["batch_size"], lr: float = DEFAULTS["lr"],
-          weight_decay: float = DEFAULTS["weight_decay"], eval_every: int = 1000,
+def train(model: DynamicsModel, train_data, test_data, config: TrainConfig | None = None,
           generator: torch.Generator | None = None, progress=False, fit_normalization=True,
-          callback=None) -> History:
-    """Train ``model`` for ``updates`` Adam steps; return the evaluation history.
+          callback=None, **overrides) -> History:
+    """Train ``model`` for ``config.updates`` Adam steps; return the evaluation history.
 
     train_data / test_data: Dataset-like (x, u, x_next attributes) or (x, u, x_next) tuples.
+    config: the hyper-parameters (default ``TrainConfig()``); keyword ``overrides`` replace
+    single fields of it (``train(..., updates=400, lr=3e-3)``).
     generator: a seeded ``torch.Generator`` for the minibatch order (required for
     reproducibility; a fresh unseeded one is used when None).
     progress: True for a tqdm bar, or a string used as its description.
     callback(update, test_error): called at every evaluation point (e.g. to report progress).
     """
+    config = dataclasses.replace(config or TrainConfig(), **overrides)
+    updates, eval_every = config.updates, config.eval_every
     if generator is None:
         generator = torch.Generator().manual_seed(0)
     x, u, x_next = as_arrays(train_data)
@@ -114,8 +135,8 @@ def train(model: DynamicsModel, train_data, test_data, updates: int = 20000,
     n = z.shape[0]
     if n == 0:
         raise ValueError("empty training set")
-    batch_size = min(batch_size, n)
-    opt = _adam(model.net.parameters(), lr, weight_decay)
+    batch_size = min(config.batch_size, n)
+    opt = _adam(model.net.parameters(), config.lr, config.weight_decay)
 
     hist = History()
     bar = None
