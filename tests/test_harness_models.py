@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 
+from cartan.errors import CartanError
 from cartan.harness.models import (BaselineModel, MLP, SymmetricModel, equivariance_error,
                                    load_frame_module, sample_group)
 from cartan.harness.train import observation_error, train
@@ -93,7 +94,7 @@ def test_symmetric_model_accepts_module_name_and_path():
     by_name = SymmetricModel("generated.reacher_torch", 1, 8)
     by_path = SymmetricModel(str(GEN_DIR / "reacher_torch.py"), 1, 8)
     assert by_name.net.in_dim == by_path.net.in_dim == 8
-    with pytest.raises(TypeError):
+    with pytest.raises(CartanError):
         SymmetricModel(math, 1, 8)
 
 
