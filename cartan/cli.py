@@ -24,10 +24,12 @@ def _derive_parser(sub):
         "derive", help="solve specs and write generated modules",
         description="Solve each spec's moving frame in closed form, print a summary (dimensions, "
                     "gamma, gamma^-1, rho, the law, the singular set, the invariance check) and write "
-                    "<stem>_numpy.py and <stem>_torch.py. Nothing is written unless every spec is valid.")
+                    "<stem>_numpy.py and <stem>_torch.py. Nothing is written unless every spec is valid; "
+                    "modules and reports are written all or nothing.")
     p.add_argument("specs", nargs="+", metavar="SPEC", help="spec files (YAML), e.g. specs/car.yaml")
     p.add_argument("-o", "--out", default="generated", metavar="DIR",
-                   help="output folder for the generated modules (default: generated/)")
+                   help="output folder for the generated modules, made a package with an __init__.py "
+                        "unless it has one (default: generated/)")
     p.add_argument("--backend", choices=("numpy", "torch", "all"), default="all",
                    help="which modules to write (default: all)")
     p.add_argument("--report", nargs="?", const="docs/specs", default=None, metavar="DIR",
@@ -37,26 +39,31 @@ def _derive_parser(sub):
 
 
 def cmd_derive(args) -> int:
+    from pathlib import Path
+
     import cartan
-    from cartan import codegen
+    from cartan import api, codegen, files, report
 
     backends = codegen.BACKENDS if args.backend == "all" else (args.backend,)
+    for spec_file, stem in api.module_stems(args.specs).items():  # two specs, one stem: refused here
+        if stem != Path(spec_file).stem:
+            print(f"note: {spec_file}: {Path(spec_file).stem!r} is not a Python module name; "
+                  f"writing {stem}_*.py", file=sys.stderr)
     derivations, failed = [], []
-    for path in args.specs:
-        try:
-            derivations.append(cartan.derive(path))
-        except cartan.SpecError as exc:
-            failed.append(exc)
-    if failed:
-        for exc in failed:
-            print(exc.render(), file=sys.stderr)
-        print(f"cartan: {len(failed)} of {len(args.specs)} spec(s) invalid; nothing was written", file=sys.stderr)
-        return 2
-    written = cartan.write(derivations, args.out, backends)
-    if args.report is not None:
-        from cartan import report
-
-        written += report.write_reports(derivations, args.report)
+    with files.Staged() as staged:  # modules and reports: all written, or none
+        for path in args.specs:
+            try:
+                derivations.append(cartan.derive(path))
+            except cartan.SpecError as exc:
+                failed.append(exc)
+        if failed:
+            for exc in failed:
+                print(exc.render(), file=sys.stderr)
+            print(f"cartan: {len(failed)} of {len(args.specs)} spec(s) invalid; nothing was written", file=sys.stderr)
+            return 2
+        written = cartan.write(derivations, args.out, backends, staged)
+        if args.report is not None:
+            written += report.write_reports(derivations, args.report, staged)
     for d in derivations:
         if not args.quiet:
             print(d.summary())
