@@ -184,36 +184,6 @@ def add_parsers(subparsers) -> None:
     e.set_defaults(func=cmd_experiment)
 
 
-class Terminated(Exception):
-    """Raised in the main thread when the process receives SIGTERM."""
-
-
-def _exits_cleanly_on_sigterm(command):
-    """Run ``command(args)`` with SIGTERM turned into :class:`Terminated`: the command's
-    ``with``/``finally`` blocks then stop worker pools and remove staged files, and the process
-    exits with status 143 and one line on stderr instead of a traceback."""
-    import functools
-    import signal
-
-    def on_sigterm(signum, frame):
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # one is enough; clean up undisturbed
-        raise Terminated()
-
-    @functools.wraps(command)
-    def run(args) -> int:
-        previous = signal.signal(signal.SIGTERM, on_sigterm)
-        try:
-            return command(args)
-        except Terminated:
-            print(f"cartan: {args.command} terminated (SIGTERM); nothing was written",
-                  file=sys.stderr)
-            return 128 + signal.SIGTERM
-        finally:
-            signal.signal(signal.SIGTERM, previous)
-
-    return run
-
-
 def _env_options(args) -> dict:
     if args.env.startswith("gym:"):
         return {"spec": args.spec, "env_kwargs": args.env_kwargs or {}}
@@ -236,8 +206,16 @@ def _default_policy(env: str) -> str:
     return "random" if env.startswith("gym:") else "goal"
 
 
-@_exits_cleanly_on_sigterm
 def cmd_collect(args) -> int:
+    """``cartan collect``; SIGTERM at any point (cartan.files.Staged's handler) stops the
+    workers, writes nothing and exits 143 with one line."""
+    from cartan import files
+
+    with files.Staged():
+        return _collect(args)
+
+
+def _collect(args) -> int:
     from cartan.harness import data, policies
 
     _check_env(args.env)
@@ -295,8 +273,15 @@ def experiment_config(args):
     return config, options
 
 
-@_exits_cleanly_on_sigterm
 def cmd_experiment(args) -> int:
+    """``cartan experiment``; SIGTERM at any point as for ``collect`` (exit 143, no output)."""
+    from cartan import files
+
+    with files.Staged():
+        return _experiment(args)
+
+
+def _experiment(args) -> int:
     from cartan.harness import data, experiment
 
     config, options = experiment_config(args)

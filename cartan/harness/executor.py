@@ -7,7 +7,8 @@ worker ran it.
 
 ``process_pool`` is the one place the harness starts worker processes (the experiment's
 training runs and the data layer's episode collection both use it). Workers ignore SIGINT, so
-an interrupt reaches the parent alone; whenever the parent leaves the pool's ``with`` block,
+an interrupt reaches the parent alone, and die on SIGTERM (whatever handler a forked worker
+inherited); whenever the parent leaves the pool's ``with`` block,
 normally or by an exception (an error, ``KeyboardInterrupt``, or the exception the command
 line raises on SIGTERM), the pool is terminated and its workers are joined: no worker outlives
 the call.
@@ -24,6 +25,8 @@ __all__ = ["process_pool", "run_tasks"]
 
 
 def _start_worker(setup: Callable | None, setup_args: Sequence) -> None:
+    # A forked worker inherits the parent's handlers: SIGTERM (pool.terminate) must kill it.
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if setup is not None:
         setup(*setup_args)

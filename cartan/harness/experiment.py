@@ -20,8 +20,8 @@ The runner is built in layers, each knowing only the ones before it:
 ``run_experiment(config, options)`` collects (or reuses a cached) dataset, splits it by episode
 (the same split for every model), trains every arm at every depth for every seed, plus the
 data-efficiency sweep, and writes the reports and ``models/<run>.pt`` (the weights of every
-run) under ``options.out_dir``. Everything is written into a staging folder next to it and
-moved into place at the end: an error or an interrupt leaves no partial output.
+run) under ``options.out_dir``, all or nothing (:class:`cartan.files.Staged`): an error,
+SIGINT or SIGTERM leaves no partial output.
 
 Arms: ``baseline`` (MLP on (x, u)), ``symmetric`` (the paper's Delta F on the spec's frame) and,
 for parking, ``joint`` (Delta F on ``generated.parking_joint_torch``, one SE(2) for the whole
@@ -53,9 +53,12 @@ from pathlib import Path
 
 import numpy as np
 
+from cartan import files
 from cartan.harness import executor, reporting
 from cartan.harness.envs import GYM_PREFIX, check_env_name
 from cartan.harness.train import TrainConfig
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 __all__ = ["EnvDefaults", "ENV_DEFAULTS", "GYM_DEFAULTS", "QUICK", "ExperimentConfig",
            "RunOptions", "RunSpec", "RunTask", "run_one", "run_experiment", "env_names",
@@ -66,7 +69,7 @@ __all__ = ["EnvDefaults", "ENV_DEFAULTS", "GYM_DEFAULTS", "QUICK", "ExperimentCo
 class EnvDefaults:
     """Per-environment defaults (the paper's widths; data sizes fitted to the budget)."""
 
-    frames: dict  # arm -> frame: a generated torch module (name or file) or a spec path
+    frames: dict  # arm -> frame: anything cartan.load_frame takes (relative files: see _frame)
     width: int
     policy: str = "goal"
     transitions: int = 60_000
@@ -74,12 +77,12 @@ class EnvDefaults:
 
 
 ENV_DEFAULTS: dict[str, EnvDefaults] = {
-    "parking": EnvDefaults({"symmetric": "generated.parking_torch",
-                            "joint": "generated.parking_joint_torch"},
+    "parking": EnvDefaults({"symmetric": "generated/parking_torch.py",
+                            "joint": "generated/parking_joint_torch.py"},
                            width=128, transitions=50_000, collect_workers=2),
-    "reacher": EnvDefaults({"symmetric": "generated.reacher_torch"}, width=64,
+    "reacher": EnvDefaults({"symmetric": "generated/reacher_torch.py"}, width=64,
                            transitions=100_000),
-    "reacher_v5": EnvDefaults({"symmetric": "generated.reacher_v5_torch"}, width=64,
+    "reacher_v5": EnvDefaults({"symmetric": "generated/reacher_v5_torch.py"}, width=64,
                               transitions=100_000),
 }
 
@@ -285,15 +288,27 @@ def _subset(train_idx: np.ndarray, episodes: np.ndarray, fraction: float, seed: 
     return train_idx[mask]
 
 
+def _frame(ref: str):
+    """The torch frame module of ``ref`` (``cartan.load_frame``); a relative file or spec
+    that is not under the working folder is looked up in this checkout (``generated/...``)."""
+    from cartan import load_frame
+
+    path = Path(ref)
+    if not path.is_absolute() and not path.exists() and (REPO_ROOT / path).exists():
+        ref = str(REPO_ROOT / path)
+    return load_frame(ref, "torch")
+
+
 def _build_model(spec: RunSpec, n: int, m: int):
     import torch
 
-    from cartan.harness.models import BaselineModel, SymmetricModel
+    from cartan.nn import EquivariantDynamics, PlainDynamics
 
     gen = torch.Generator().manual_seed(spec.subseed("init"))
     if spec.frame is None:
-        return BaselineModel(n, m, spec.depth, spec.width, spec.activation, generator=gen)
-    return SymmetricModel(spec.frame, spec.depth, spec.width, spec.activation, generator=gen)
+        return PlainDynamics(n, m, spec.depth, spec.width, spec.activation, generator=gen)
+    return EquivariantDynamics(_frame(spec.frame), spec.depth, spec.width, spec.activation,
+                               generator=gen)
 
 
 def run_one(task: RunTask) -> dict:
@@ -302,8 +317,8 @@ def run_one(task: RunTask) -> dict:
     experiment (float64, on test states spread over the test episodes)."""
     import torch
 
-    from cartan.harness.models import count_parameters, equivariance_error
     from cartan.harness.train import train
+    from cartan.nn import count_parameters, equivariance_error
 
     spec, cfg = task.run, task.config
     x, u, xn, episode, train_all, test_idx = _split_dataset(task.data, cfg.test_fraction,
@@ -317,7 +332,7 @@ def run_one(task: RunTask) -> dict:
                  generator=torch.Generator().manual_seed(spec.subseed("batches")))
     train_s = time.perf_counter() - start
     Path(task.model_path).parent.mkdir(parents=True, exist_ok=True)
-    torch.save(model.state_dict(), task.model_path)
+    model.save(task.model_path)
 
     equiv = {}
     if spec.fraction >= 1.0:
@@ -326,7 +341,7 @@ def run_one(task: RunTask) -> dict:
                        .round().astype(int)]
         for arm, frame in cfg.frames.items():
             gen = torch.Generator().manual_seed(cfg.equiv_seed)
-            equiv[arm] = equivariance_error(model, frame, x[sel], u[sel], gen,
+            equiv[arm] = equivariance_error(model, _frame(frame), x[sel], u[sel], gen,
                                             n_group=cfg.equiv_groups)
     return {"spec": dataclasses.asdict(spec), "label": spec.label, "n_train": int(len(train_idx)),
             "parameters": count_parameters(model), "history": hist.as_dict(),
@@ -432,18 +447,15 @@ def _dataset(cfg: ExperimentConfig, options: RunOptions, log) -> tuple[str, floa
 
 def _check_frames(cfg: ExperimentConfig, ds, data_path: str) -> dict:
     """Every frame fits the dataset's state and control sizes; returns their identities."""
-    from cartan.harness.models import load_frame_module
-
     out = {}
     n, m = ds.x.shape[1], ds.u.shape[1]
     for arm, ref in cfg.frames.items():
-        frame = load_frame_module(ref)
+        frame = _frame(ref)
         fn, fm = len(frame.STATE_NAMES), len(frame.CONTROL_NAMES)
         if (fn, fm) != (n, m):
             raise ValueError(f"dataset {data_path} has {n} states and {m} controls, but frame "
                              f"{ref} ({arm}) has {fn} and {fm}")
-        out[arm] = {"frame": str(ref), "spec": getattr(frame, "SPEC", None),
-                    "spec_sha256": getattr(frame, "SPEC_SHA256", None)}
+        out[arm] = {"frame": str(ref), "spec": frame.SPEC, "spec_sha256": frame.SPEC_SHA256}
     return out
 
 
@@ -452,30 +464,23 @@ def _check_frames(cfg: ExperimentConfig, ds, data_path: str) -> dict:
 # ---------------------------------------------------------------------------------------------
 
 
-def _publish(staging: Path, out: Path) -> None:
-    """Move the staged reports into ``out`` and replace its ``models/`` folder."""
-    out.mkdir(parents=True, exist_ok=True)
-    for item in sorted(staging.iterdir()):
-        if item.is_file():
-            os.replace(item, out / item.name)
-    models, old = out / "models", staging / "models.old"
-    if models.exists():
-        os.replace(models, old)
-    os.replace(staging / "models", models)
-
-
 def run_experiment(config: ExperimentConfig, options: RunOptions) -> dict:
     """Run the grid of ``config`` and write the reports and weights under
-    ``options.out_dir``; returns the summary (with ``results`` and ``out_dir`` added)."""
+    ``options.out_dir``, all or nothing (:class:`cartan.files.Staged`: an error, SIGINT or
+    SIGTERM leaves no output); returns the summary (with ``results`` and ``out_dir`` added)."""
+    with files.Staged() as staged:
+        return _run(config, options, staged)
+
+
+def _run(cfg: ExperimentConfig, options: RunOptions, staged: files.Staged) -> dict:
     from cartan.harness import data as data_mod
 
     def log(msg: str) -> None:
         if options.progress:
             print(msg, file=sys.stderr, flush=True)
 
-    cfg, out = config, Path(options.out_dir)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"output {out} exists and is not a folder")
+    out = Path(options.out_dir)
+    files.check_target(out / "summary.json")  # a bad output folder fails now, not after training
     t0 = time.perf_counter()
     data_path, collect_s, reused = _dataset(cfg, options, log)
     ds = data_mod.load(data_path)
@@ -491,8 +496,7 @@ def run_experiment(config: ExperimentConfig, options: RunOptions) -> dict:
         f"seeds" + (f" + data-efficiency at depth {list(cfg.efficiency_depths)}, fractions "
                     f"{list(cfg.fractions)}" if cfg.efficiency_depths else "")
         + f"), {cfg.train.updates} updates each, {options.workers} worker(s)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    staging = Path(tempfile.mkdtemp(prefix="cartan-experiment-"))  # the runs write here first
     try:
         tasks = [RunTask(s, data_path, cfg, str(staging / "models" / f"{s.file_stem}.pt"))
                  for s in specs]
@@ -512,8 +516,10 @@ def run_experiment(config: ExperimentConfig, options: RunOptions) -> dict:
                        "cpu_count": os.cpu_count(), "machine": platform.platform()},
         }
         names = reporting.write_reports(staging, cfg, summary, results)
-        _publish(staging, out)
+        names += [r["model"] for r in results]
+        files.write_all({out / name: (staging / name).read_bytes() for name in names}, staged)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-    log(f"wrote {out}/ ({', '.join(names)}, models/) in {time.perf_counter() - t0:.0f} s")
+    log(f"writing {out}/ ({len(names)} files: reports and models/) after "
+        f"{time.perf_counter() - t0:.0f} s")
     return {**summary, "out_dir": str(out), "results": results}
