@@ -455,6 +455,10 @@ def _check_frames(cfg: ExperimentConfig, ds, data_path: str) -> dict:
         if (fn, fm) != (n, m):
             raise ValueError(f"dataset {data_path} has {n} states and {m} controls, but frame "
                              f"{ref} ({arm}) has {fn} and {fm}")
+        if cfg.env.startswith(GYM_PREFIX) and (ds.state_names, ds.control_names) != (
+                tuple(frame.STATE_NAMES), tuple(frame.CONTROL_NAMES)):
+            raise ValueError(f"dataset {data_path} was collected with other state/control names "
+                             f"than {ref} declares (another spec?): {', '.join(ds.state_names)}")
         out[arm] = {"frame": str(ref), "spec": frame.SPEC, "spec_sha256": frame.SPEC_SHA256}
     return out
 
