@@ -283,7 +283,7 @@ def _goal_policy(env: EnvAdapter, **kwargs) -> Policy:
         return ParkingGoalPolicy(env, **kwargs)
     if env.name in ("reacher", "reacher_v5"):
         return ReacherGoalPolicy(env, **kwargs)
-    raise ValueError(f"no goal policy for environment {env.name!r}")
+    raise ValueError(f"no goal policy for environment {env.name!r}; use --policy random")
 
 
 POLICIES: dict[str, Callable[..., Policy]] = {
