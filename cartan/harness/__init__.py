@@ -1,5 +1,8 @@
-"""Dynamics-learning harness: environments, data collection and (later) training.
+"""Dynamics-learning harness: environments, data collection, training and the experiments.
 
-Layering: modules here import numpy, torch, gymnasium, highway_env and tqdm, and nothing from
-the rest of :mod:`cartan` except :mod:`cartan.harness` itself.
+Layering: environments (``envs``) and policies -> data -> the executor -> training (``train``,
+on :mod:`cartan.nn`) -> the experiment runner (``experiment``) -> ``reporting``; ``commands``
+is their command line. Besides numpy, torch, gymnasium, highway_env, matplotlib and tqdm, the
+harness uses only cartan's public layers: :mod:`cartan.nn`, :func:`cartan.load_frame`,
+:mod:`cartan.files` and :mod:`cartan.spec` (for a ``gym:<ID>`` environment's names).
 """
