@@ -14,7 +14,8 @@ modules that make learned dynamics models equivariant by construction.
 
   cartan derive specs/car.yaml              write generated/car_numpy.py and car_torch.py
   cartan derive specs/*.yaml --report       also write docs/specs/<stem>.md (LaTeX derivation)
-  cartan collect parking --transitions 100000 --policy goal --seed 0 -o data/parking.npz
+  cartan collect parking -n 50000 --workers 2   write data/parking_goal_50000_seed0.npz
+  cartan experiment parking --dataset data/parking_goal_50000_seed0.npz
   cartan experiment reacher [--quick]       the paper's Reacher experiment grid
 """
 
