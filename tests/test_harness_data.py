@@ -285,3 +285,38 @@ def test_policies_use_only_the_given_generator():
         b = policy(x, np.random.default_rng(9))
         np.testing.assert_array_equal(a, b)
         assert not np.array_equal(a, policy(x, np.random.default_rng(10)))
+
+
+# ------------------------------------------------------------------ any gymnasium environment
+
+
+def test_gym_environment_with_a_spec(tmp_path):
+    """gym:<ID> + spec: the spec's names, the environment's own box, the observation as state;
+    the data replay through gymnasium directly, and workers give the same data."""
+    import gymnasium as gym
+
+    spec = "specs/half_cheetah.yaml"
+    kwargs = {"exclude_current_positions_from_observation": False, "max_episode_steps": 100}
+    options = {"spec": spec, "env_kwargs": kwargs}
+    one = load(collect("gym:HalfCheetah-v5", 250, "random", 5, tmp_path / "one.npz",
+                       progress=False, env_options=options))
+    two = load(collect("gym:HalfCheetah-v5", 250, "random", 5, tmp_path / "two.npz",
+                       progress=False, workers=2, env_options=options))
+    _check_structure(one, 18, 6)
+    for k in ARRAYS:
+        np.testing.assert_array_equal(getattr(one, k), getattr(two, k))
+    m = one.meta
+    assert (m["env"], m["env_id"], m["episodes"]) == ("gym:HalfCheetah-v5", "HalfCheetah-v5", 3)
+    assert one.state_names[:3] == ("rootx", "rootz", "rooty") and len(one.control_names) == 6
+    assert m["env_config"]["env_kwargs"] == kwargs and len(m["env_config"]["spec_sha256"]) == 64
+    assert np.flatnonzero(one.truncated).tolist() == [99, 199]  # the time limit of env_kwargs
+    # replay episode 1 through gymnasium itself: the stored states are its observations
+    env = gym.make("HalfCheetah-v5", **kwargs)
+    rows = np.flatnonzero(one.episode == 1)
+    rng = episode_generator(5, 1)
+    obs, _ = env.reset(seed=int(rng.integers(0, 2**31 - 1)))
+    np.testing.assert_array_equal(obs, one.x[rows[0]])
+    for i in rows:
+        obs = env.step(one.u[i])[0]
+        np.testing.assert_array_equal(obs, one.x_next[i])
+    env.close()
