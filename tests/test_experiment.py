@@ -107,9 +107,10 @@ def test_bad_input_exits_2(tmp_path, capsys):
 
 
 def test_config_defines_each_setting_once_and_overrides_apply():
-    from cartan.harness.experiment import QUICK, ExperimentConfig
-    from cartan.harness.train import TrainConfig
+    from cartan.harness.config import ENV_DEFAULTS, QUICK, ExperimentConfig, TrainConfig
+    from cartan.harness.envs import ENVS
 
+    assert set(ENV_DEFAULTS) == set(ENVS)  # every adapter has its experiment defaults
     full = ExperimentConfig.for_env("parking")
     assert full.train == TrainConfig() and (full.train.lr, full.train.weight_decay) == (3e-4, 1e-4)
     assert (full.width, full.transitions, full.seeds, full.depths) == (128, 50_000, 4, (1, 2, 3))
@@ -217,7 +218,7 @@ def test_committed_summaries_hold_no_absolute_paths():
 
 
 def test_quick_runs_default_to_the_ignored_runs_folder(tmp_path, monkeypatch):
-    from cartan.harness.experiment import default_out_dir
+    from cartan.harness.config import default_out_dir
 
     assert default_out_dir("reacher", quick=True) == Path("runs/reacher-quick")
     assert default_out_dir("reacher", quick=False) == Path("docs/results/reacher")

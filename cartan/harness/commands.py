@@ -2,7 +2,8 @@
 
 ``add_parsers(subparsers)`` registers both commands on the CLI's subparsers (``cli.py`` calls
 it). Heavy modules (torch, gymnasium, highway-env, matplotlib) are imported inside the command
-functions only, so ``cartan --help`` stays fast. Bad input raises ``CartanError`` (one line,
+functions only, so ``cartan --help`` stays fast; the defaults it shows come from
+:mod:`cartan.harness.config` (standard library only). Bad input raises ``CartanError`` (one line,
 exit status 2 from the CLI).
 """
 
@@ -12,12 +13,15 @@ import sys
 from pathlib import Path
 
 from cartan.errors import CartanError
+from cartan.harness.config import ENV_DEFAULTS, GYM_PREFIX, ExperimentConfig, TrainConfig
 
-__all__ = ["add_parsers", "cmd_collect", "cmd_experiment"]
+__all__ = ["add_parsers", "cmd_collect", "cmd_experiment", "experiment_config"]
 
-# Known names, listed here so that parsing needs no heavy import; the commands check them
-# against the registries again.
-ENV_NAMES = ("parking", "reacher", "reacher_v5")
+E, T = ExperimentConfig, TrainConfig  # --help shows the dataclasses' own defaults
+
+
+def _csv(values) -> str:
+    return ",".join(f"{v:g}" for v in values)
 
 
 def _positive_int(text: str) -> int:
@@ -93,7 +97,7 @@ def _json_object(text: str) -> dict:
     return value
 
 
-ENV_HELP = (f"environment: {', '.join(ENV_NAMES)}, or gym:<ID> (any gymnasium environment "
+ENV_HELP = (f"environment: {', '.join(ENV_DEFAULTS)}, or gym:<ID> (any gymnasium environment "
             "id, with --spec) e.g. gym:HalfCheetah-v5")
 
 
@@ -144,39 +148,39 @@ def add_parsers(subparsers) -> None:
                    help="output folder (default: docs/results/<env>/; runs/<env>-quick/ with "
                         "--quick; runs/gym_<ID>/ for gym:<ID>)")
     e.add_argument("--seeds", type=_positive_int, default=None, metavar="K",
-                   help="seeds per configuration (default: 4)")
+                   help=f"seeds per configuration (default: {E.seeds})")
     e.add_argument("--updates", type=_positive_int, default=None, metavar="N",
-                   help="parameter updates per run (default: 20000)")
+                   help=f"parameter updates per run (default: {T.updates})")
     e.add_argument("--transitions", type=_positive_int, default=None, metavar="N",
                    help="dataset size (default: per environment)")
     e.add_argument("--workers", type=_positive_int, default=None, metavar="W",
                    help="training processes (same results for any W; default: min(2, CPUs); "
                         "1 with --quick)")
     e.add_argument("--depths", type=_int_list, default=None, metavar="LIST",
-                   help="hidden-layer counts, comma-separated (default: 1,2,3)")
+                   help=f"hidden-layer counts, comma-separated (default: {_csv(E.depths)})")
     e.add_argument("--width", type=_positive_int, default=None, metavar="W",
                    help="hidden units per layer (default: per environment)")
     e.add_argument("--eval-every", type=_positive_int, default=None, metavar="K",
-                   help="evaluate the test error every K updates (default: 500, or "
+                   help=f"evaluate the test error every K updates (default: {T.eval_every}, or "
                         "updates/20 when that is smaller)")
     e.add_argument("--batch-size", type=_positive_int, default=None, metavar="B",
-                   help="minibatch size (default: 256)")
+                   help=f"minibatch size (default: {T.batch_size})")
     e.add_argument("--lr", type=_positive_float, default=None, metavar="LR",
-                   help="Adam learning rate (default: 3e-4)")
+                   help=f"Adam learning rate (default: {T.lr:g})")
     e.add_argument("--weight-decay", type=_nonnegative_float, default=None, metavar="WD",
-                   help="Adam weight decay (default: 1e-4)")
+                   help=f"Adam weight decay (default: {T.weight_decay:g})")
     e.add_argument("--fractions", type=_fraction_list, default=None, metavar="LIST",
-                   help="training-set fractions of the data-efficiency sweep (default: "
-                        "0.01,0.1,1; 'none' to skip)")
+                   help=f"training-set fractions of the data-efficiency sweep (default: "
+                        f"{_csv(E.fractions)}; 'none' to skip)")
     e.add_argument("--efficiency-depths", type=_int_list, default=None, metavar="LIST",
-                   help="depths of the data-efficiency sweep (default: 1)")
+                   help=f"depths of the data-efficiency sweep (default: {_csv(E.efficiency_depths)})")
     e.add_argument("--data-dir", default="data", metavar="DIR",
                    help="where datasets are cached (default: data/)")
     e.add_argument("--dataset", default=None, metavar="FILE",
                    help="use this .npz dataset (e.g. from `cartan collect`) instead of "
                         "collecting one")
     e.add_argument("--data-seed", type=int, default=None, metavar="S",
-                   help="collection seed of the dataset (default: 0)")
+                   help=f"collection seed of the dataset (default: {E.data_seed})")
     e.add_argument("--policy", default=None, metavar="P",
                    help="behaviour policy of a collected dataset (default: goal; random for "
                         "gym:<ID>)")
@@ -185,7 +189,7 @@ def add_parsers(subparsers) -> None:
 
 
 def _env_options(args) -> dict:
-    if args.env.startswith("gym:"):
+    if args.env.startswith(GYM_PREFIX):
         return {"spec": args.spec, "env_kwargs": args.env_kwargs or {}}
     if args.spec or args.env_kwargs:
         raise CartanError(f"cartan: --spec and --env-kwargs are for gym:<ID> environments; "
@@ -194,16 +198,16 @@ def _env_options(args) -> dict:
 
 
 def _check_env(name: str) -> None:
-    from cartan.harness import envs
+    from cartan.harness.config import check_env_name
 
     try:
-        envs.check_env_name(name)
+        check_env_name(name)
     except ValueError as exc:
         raise CartanError(f"cartan: {exc}") from None
 
 
 def _default_policy(env: str) -> str:
-    return "random" if env.startswith("gym:") else "goal"
+    return "random" if env.startswith(GYM_PREFIX) else "goal"
 
 
 def cmd_collect(args) -> int:
@@ -255,19 +259,19 @@ def experiment_config(args):
     """The one ExperimentConfig the parsed ``cartan experiment`` arguments describe."""
     import os
 
-    from cartan.harness import experiment
+    from cartan.harness.config import RunOptions, default_out_dir
 
     _check_env(args.env)
     _env_options(args)
     try:
-        config = experiment.ExperimentConfig.for_env(
+        config = ExperimentConfig.for_env(
             args.env, quick=args.quick, spec=args.spec, env_kwargs=args.env_kwargs,
             **{name: getattr(args, name) for name in CONFIG_ARGUMENTS})
     except ValueError as exc:
         raise CartanError(f"cartan: {exc}") from None
     workers = args.workers or (1 if args.quick else min(2, os.cpu_count() or 1))
-    options = experiment.RunOptions(
-        out_dir=args.out or experiment.default_out_dir(args.env, args.quick),
+    options = RunOptions(
+        out_dir=args.out or default_out_dir(args.env, args.quick),
         data_dir=args.data_dir, dataset=args.dataset, workers=workers,
         progress=not args.quiet, command=_command_line(args))
     return config, options

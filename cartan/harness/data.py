@@ -36,7 +36,8 @@ import numpy as np
 from tqdm import tqdm
 
 from cartan import files
-from cartan.harness.envs import check_env_name, make_env
+from cartan.harness.config import check_env_name
+from cartan.harness.envs import make_env
 from cartan.harness.executor import process_pool
 from cartan.harness.policies import POLICIES, make_policy
 

@@ -34,6 +34,7 @@ import gymnasium as gym
 import numpy as np
 
 from cartan.errors import CartanError
+from cartan.harness.config import GYM_PREFIX, check_env_name
 
 __all__ = [
     "EnvAdapter",
@@ -41,10 +42,8 @@ __all__ = [
     "ReacherAdapter",
     "ReacherV5Adapter",
     "GymAdapter",
-    "GYM_PREFIX",
     "ENVS",
     "env_names",
-    "check_env_name",
     "make_env",
     "PARKING_SCALES",
     "parking_observation",
@@ -322,9 +321,6 @@ class ReacherV5Adapter(ReacherAdapter):
 # Any gymnasium environment, described by a cartan spec
 # --------------------------------------------------------------------------------------------
 
-GYM_PREFIX = "gym:"
-
-
 class GymAdapter(ObservationAdapter):
     """Any registered gymnasium environment ``gym:<ID>`` whose observation is a spec's state.
 
@@ -405,13 +401,6 @@ ENVS: dict[str, Callable[..., EnvAdapter]] = {
 def env_names() -> tuple[str, ...]:
     """Names of the registered environment adapters (and ``gym:<ID>`` for any other)."""
     return tuple(ENVS)
-
-
-def check_env_name(name: str) -> None:
-    """Raise ``ValueError`` unless ``name`` is a registered adapter or ``gym:<ID>``."""
-    if name not in ENVS and not (name.startswith(GYM_PREFIX) and len(name) > len(GYM_PREFIX)):
-        raise ValueError(f"unknown environment {name!r}; valid environments: {', '.join(ENVS)}, "
-                         f"or {GYM_PREFIX}<ID> with a spec for any gymnasium environment")
 
 
 def make_env(name: str, **kwargs) -> EnvAdapter:

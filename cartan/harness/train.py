@@ -10,7 +10,8 @@ end):
 The loss is the MSE between the network output and the normalized target, in the model's own
 output space (raw deltas for the baseline, ``reduce_delta`` deltas for the symmetric model).
 
-Every training hyper-parameter is a field of :class:`TrainConfig`, defined there once:
+Every training hyper-parameter is a field of :class:`~cartan.harness.config.TrainConfig`,
+defined there once:
 Adam with lr 3e-4 and weight decay 1e-4 (the paper's authors' d3rlpy settings); batch size
 256 (their code used 100; 256 halves the Python overhead per sample on CPU at the paper's
 network sizes); 20,000 updates; an evaluation every 500 updates. Normalization is fitted on
@@ -27,27 +28,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from cartan.harness.config import TrainConfig
 from cartan.harness.models import DynamicsModel
 
 __all__ = ["TrainConfig", "History", "train", "observation_error", "as_arrays"]
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """The hyper-parameters of one training run (the single place their defaults live)."""
-
-    updates: int = 20_000  # Adam parameter updates
-    batch_size: int = 256  # minibatch size (capped at the training-set size)
-    lr: float = 3e-4  # Adam learning rate
-    weight_decay: float = 1e-4  # Adam's L2 weight decay
-    eval_every: int = 500  # updates between evaluations of the test observation error
-
-    def __post_init__(self) -> None:
-        for name in ("updates", "batch_size", "eval_every"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
-        if self.lr <= 0 or self.weight_decay < 0:
-            raise ValueError(f"need lr > 0 and weight_decay >= 0, got {self.lr}, {self.weight_decay}")
 
 
 @dataclass
