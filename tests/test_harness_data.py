@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -290,12 +291,13 @@ def test_policies_use_only_the_given_generator():
 # ------------------------------------------------------------------ any gymnasium environment
 
 
-def test_gym_environment_with_a_spec(tmp_path):
+def test_gym_environment_with_a_spec(tmp_path, monkeypatch):
     """gym:<ID> + spec: the spec's names, the environment's own box, the observation as state;
     the data replay through gymnasium directly, and workers give the same data."""
     import gymnasium as gym
 
-    spec = "specs/half_cheetah.yaml"
+    spec = str(Path(__file__).resolve().parents[1] / "specs/half_cheetah.yaml")
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes MUJOCO_LOG.TXT into the working folder
     kwargs = {"exclude_current_positions_from_observation": False, "max_episode_steps": 100}
     options = {"spec": spec, "env_kwargs": kwargs}
     one = load(collect("gym:HalfCheetah-v5", 250, "random", 5, tmp_path / "one.npz",

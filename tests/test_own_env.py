@@ -27,7 +27,8 @@ KWARGS = {"exclude_current_positions_from_observation": False}
 
 @pytest.fixture()
 def in_tmp(tmp_path, monkeypatch):
-    """A user's folder holding only the spec; frames derived into a private cache."""
+    """A user's folder holding only the spec; frames derived into a private cache (and MuJoCo's
+    MUJOCO_LOG.TXT written there, not into the checkout)."""
     (tmp_path / "specs").mkdir()
     shutil.copy(ROOT / SPEC, tmp_path / SPEC)
     monkeypatch.chdir(tmp_path)
@@ -35,7 +36,7 @@ def in_tmp(tmp_path, monkeypatch):
     return tmp_path
 
 
-def test_half_cheetah_translation_commutes_with_the_simulator():
+def test_half_cheetah_translation_commutes_with_the_simulator(in_tmp):
     """phi_t (the generated action) of the stepped state == the step of phi_t(state)."""
     import gymnasium as gym
 
@@ -136,4 +137,4 @@ def test_unknown_gym_id_and_misplaced_options(in_tmp, capsys):
     assert "cannot make gymnasium environment 'NoSuchEnv-v0'" in capsys.readouterr().err
     assert main(["experiment", "reacher", "--spec", SPEC, "--quick"]) == 2
     assert "--spec and --env-kwargs are for gym:<ID>" in capsys.readouterr().err
-    assert sorted(p.name for p in in_tmp.iterdir()) == ["specs"]  # nothing made
+    assert not {p.name for p in in_tmp.iterdir()} - {"specs", "MUJOCO_LOG.TXT"}  # nothing made
