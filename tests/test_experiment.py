@@ -271,3 +271,45 @@ def test_sigterm_with_workers_exits_cleanly(command, tmp_path):
     assert not [w for w in workers if _alive(w)], "worker processes outlived the command"
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").rglob("*"))
     assert not list(tmp_path.glob("**/*.tmp"))
+
+
+# ------------------------------------------------------------------ bad experiment input
+
+
+@pytest.fixture(scope="module")
+def parking_data(tmp_path_factory):
+    path = tmp_path_factory.mktemp("pdata") / "parking.npz"
+    assert cli.main(["collect", "parking", "-n", "120", "-o", str(path), "-q"]) == 0
+    return path
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["reacher", "--dataset", "{parking}"], r"holds 'parking' data, not 'reacher'"),
+    (["reacher", "--out", "{file}"], r"cannot write .*: .* is not a folder"),
+    (["reacher", "--spec", "specs/half_cheetah.yaml"], r"--spec and --env-kwargs are for gym:<ID>"),
+    (["gym:HalfCheetah-v5"], r"needs a spec"),
+    (["mars"], r"unknown environment 'mars'.*gym:<ID>"),
+    (["reacher", "--depths", "1", "--arms-typo"], None),
+    (["reacher", "--fractions", "0"], None),
+    (["reacher", "--lr", "-1"], None),
+    (["reacher", "--env-kwargs", "{{oops"], None),
+], ids=["other-env-dataset", "out-is-a-file", "spec-on-shipped-env", "gym-without-spec",
+        "unknown-env", "unknown-option", "zero-fraction", "negative-lr", "kwargs-not-json"])
+def test_bad_experiment_input_exits_2_with_one_message(argv, expected, parking_data, tmp_path,
+                                                       capsys):
+    afile = tmp_path / "a_file"
+    afile.write_text("x")
+    argv = [a.format(parking=parking_data, file=afile) for a in argv]
+    try:
+        code = cli.main(["experiment"] + argv + ["--quick", "-q", "--data-dir", str(tmp_path / "d")]
+                        + ([] if "--out" in argv else ["--out", str(tmp_path / "o")]))
+    except SystemExit as exc:  # argparse's own usage errors
+        code = exc.code
+    err = capsys.readouterr().err.strip()
+    assert code == 2, err
+    assert "Traceback" not in err
+    if expected is None:
+        assert "error: argument" in err or "unrecognized arguments" in err, err
+    else:
+        assert len(err.splitlines()) == 1 and re.search(expected, err), err
+    assert not (tmp_path / "o").exists() and afile.read_text() == "x"
