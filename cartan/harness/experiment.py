@@ -149,7 +149,6 @@ def run_one(task: RunTask) -> dict:
                  (x[test_idx], u[test_idx], xn[test_idx]), spec.train,
                  generator=torch.Generator().manual_seed(spec.subseed("batches")))
     train_s = time.perf_counter() - start
-    Path(task.model_path).parent.mkdir(parents=True, exist_ok=True)
     model.save(task.model_path)
 
     equiv = {}
