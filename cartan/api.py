@@ -75,7 +75,7 @@ class Derivation:
 
     # --- output --------------------------------------------------------------------------
     def sources(self, backends=codegen.BACKENDS) -> dict[str, str]:
-        return codegen.render(self.frame, self.system.file, backends)
+        return codegen.render(self.frame, self.system.source, backends)
 
     def summary(self) -> str:
         f, s = self.frame, self.system

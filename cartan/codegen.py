@@ -8,7 +8,6 @@ strings prepared here. Output is deterministic: no timestamps, no absolute paths
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import jinja2
 import sympy as sp
@@ -18,7 +17,7 @@ from . import __version__
 from .solver import Frame, delta_symbol, singular_text
 from .spec import law_symbols
 
-TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
+TEMPLATES = "templates"  # package data of cartan (cartan/templates links to the top-level folder)
 BACKENDS = ("numpy", "torch")
 
 
@@ -222,7 +221,7 @@ def module_context(frame: Frame, spec_path: str, backends=BACKENDS) -> dict:
 
 def _environment() -> jinja2.Environment:
     return jinja2.Environment(
-        loader=jinja2.FileSystemLoader(str(TEMPLATES)), undefined=jinja2.StrictUndefined,
+        loader=jinja2.PackageLoader("cartan", TEMPLATES), undefined=jinja2.StrictUndefined,
         keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True, autoescape=False,
     )
 

@@ -2,8 +2,9 @@
 
 A frame is a generated module satisfying :class:`cartan.contract.Frame`. ``load_frame`` takes
 
-* a spec (``.yaml``/``.yml``): derived once into a cache folder keyed by cartan's version and the
-  spec's content digest (blocks included), then imported from there;
+* a spec (``.yaml``/``.yml``): derived once into a cache folder keyed by cartan's version, the
+  spec's content digest (blocks included) and its project-relative name, then imported from
+  there;
 * a generated file (``.py``, or any path that exists): imported by file;
 * an importable module name (``mypkg.frames.car_torch``);
 * a module object (checked and returned).
@@ -106,7 +107,9 @@ def _derived(path: Path, backend: str) -> Path:
     from . import api, spec
 
     system = spec.load(path)
-    folder = cache_dir() / __version__ / system.digest[:32]
+    # the module's text depends on the spec's content and on its name (in the header and SPEC)
+    key = hashlib.sha256(f"{system.digest}\n{system.source}".encode()).hexdigest()[:32]
+    folder = cache_dir() / __version__ / key
     target = folder / f"{system.stem}_{backend}.py"
     if not target.is_file():
         api.write(api.derive(path), folder)
