@@ -177,13 +177,16 @@ class Dynamics(nn.Module):
         z, t = self.prepare(x, u, x_next)
         return torch.mean((self.net(z) - t) ** 2)
 
-    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    def forward(self, x, u) -> torch.Tensor:
         """Predicted state change ``delta = x' - x``; x (..., n), u (..., m) -> (..., n)."""
+        x, u = self._cast(x, u)
         z = (self._features(x, u) - self.in_mean) / self.in_std
         out = self.net(z) * self.out_std + self.out_mean
         return self._to_delta(x, out)
 
-    def predict_next(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    def predict_next(self, x, u) -> torch.Tensor:
+        """Predicted next state ``x + delta``."""
+        x, u = self._cast(x, u)
         return x + self.forward(x, u)
 
     def describe(self) -> dict:

@@ -34,9 +34,10 @@ def _trained(model, data):
 
 
 def _same_predictions(a, b, data):
-    x, u = (torch.as_tensor(v) for v in data[:2])
+    x, u = data[:2]  # numpy arrays: cast to the model's dtype
     with torch.no_grad():
         torch.testing.assert_close(a.predict_next(x, u), b.predict_next(x, u), rtol=0, atol=0)
+        assert a.predict_next(x, u).dtype == a.in_mean.dtype
 
 
 def test_plain_model_round_trip(tmp_path):
