@@ -9,8 +9,9 @@ A frame is a generated module satisfying :class:`cartan.contract.Frame`. ``load_
 * an importable module name (``mypkg.frames.car_torch``);
 * a module object (checked and returned).
 
-Files are imported under a name made of their stem and a hash of their content, so two files
-with the same stem never collide and an edited file is imported afresh. Whatever the source,
+Files are imported under a name made of their stem and a hash of their location and content,
+so two files with the same stem never collide, an unchanged file is imported once and an edited
+one afresh. Whatever the source,
 the module is checked against the contract and a :class:`~cartan.errors.CartanError` lists the
 names it lacks.
 
@@ -87,8 +88,8 @@ def _import_name(name: str) -> ModuleType:
 
 
 def _import_file(path: Path) -> ModuleType:
-    source = path.read_bytes()
-    name = f"_cartan_frame_{path.stem}_{hashlib.sha256(source).hexdigest()[:16]}"
+    key = hashlib.sha256(str(path.resolve()).encode() + b"\0" + path.read_bytes())
+    name = f"_cartan_frame_{path.stem}_{key.hexdigest()[:16]}"
     if name in sys.modules:
         return sys.modules[name]
     spec = importlib.util.spec_from_file_location(name, path)

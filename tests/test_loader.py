@@ -28,7 +28,10 @@ def test_loads_a_file_and_the_module_works(tmp_path):
     assert isinstance(mod, cartan.Frame) and mod.STATE_NAMES == ("p", "v")
     x = torch.tensor([[2.0, 3.0]])
     torch.testing.assert_close(mod.phi(mod.gamma(x), x), torch.tensor([[0.0, 3.0]]))
-    assert cartan.load_frame(str(tmp_path / "line_torch.py")) is mod  # same content, same module
+    assert cartan.load_frame(str(tmp_path / "line_torch.py")) is mod  # unchanged: same module
+    (tmp_path / "copy").mkdir()
+    copy = fake_frame.write(tmp_path / "copy")
+    assert cartan.load_frame(copy) is not mod and cartan.load_frame(copy).__file__ == str(copy)
     assert cartan.load_frame(mod) is mod
 
 
@@ -94,15 +97,17 @@ def test_bad_references(tmp_path, case):
 
 def test_spec_is_derived_once_into_a_content_keyed_cache(tmp_path, monkeypatch):
     monkeypatch.setenv("CARTAN_CACHE", str(tmp_path / "cache"))
-    spec = tmp_path / "car.yaml"
+    (tmp_path / "pyproject.toml").write_text("")  # a user's project holding specs/car.yaml
+    (tmp_path / "specs").mkdir()
+    spec = tmp_path / "specs" / "car.yaml"
     spec.write_text((ROOT / "specs" / "car.yaml").read_text())
     target = loader._derived(spec, "torch")
     assert target.parent.parent == tmp_path / "cache" / cartan.__version__
     assert target.name == "car_torch.py"
     assert target.with_name("car_numpy.py").is_file()
-    # the generated text is the committed module's (headers do not depend on where one stands)
-    body = target.read_text().split("\n", 2)[2]
-    assert body == (ROOT / "generated" / "car_torch.py").read_text().split("\n", 2)[2]
+    # the committed module, byte for byte (its spec has the same name in its project)
+    assert target.read_bytes() == (ROOT / "generated" / "car_torch.py").read_bytes()
+    assert cartan.load_frame(spec).__file__ == str(target)
     # found again without deriving
     monkeypatch.setattr(cartan.api, "derive", lambda *a: pytest.fail("derived twice"))
     assert loader._derived(spec, "torch") == target

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from cartan import cli, contract
+from cartan import cli
 from cartan import nn as cnn
-from conftest import ROOT, load_generated
+from conftest import ROOT
 
 FENCE = re.compile(r"^```(\w*)\n(.*?)^```", re.S | re.M)
 
@@ -32,10 +32,6 @@ def one_thread():
     torch.set_num_threads(threads)
 
 
-# Transitional, until the generator emits the whole Frame contract (SPEC, SPEC_SHA256, BACKEND,
-# sample_group): cartan.load_frame refuses older modules. Strict, so it fails loudly once they do.
-@pytest.mark.xfail(bool(contract.missing(load_generated("car", "torch"))), strict=True,
-                   reason="generated modules predate the Frame contract")
 def test_your_own_system_walkthrough(tmp_path, monkeypatch, one_thread):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("CARTAN_CACHE", str(tmp_path / "cache"))
