@@ -32,15 +32,11 @@ from __future__ import annotations
 import json
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import sympy as sp
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from cartan import spec as cspec  # noqa: E402
+from cartan import spec as cspec
 
 
 def emit(**kw):

@@ -22,7 +22,6 @@ for _v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXP
 
 import argparse  # noqa: E402
 import gc  # noqa: E402
-import importlib.util  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
 import re  # noqa: E402
@@ -46,13 +45,11 @@ except RuntimeError:
     pass
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import cartan  # noqa: E402
 from cartan.solver import delta_symbol  # noqa: E402
 
-import reference  # noqa: E402
+import reference  # noqa: E402  (benchmarks/, the script's own folder)
 
 T_START = time.perf_counter()
 
@@ -308,11 +305,7 @@ CODE_SPECS = ["car", "parking", "reacher"]
 
 
 def load_generated(stem, backend):
-    path = ROOT / "generated" / f"{stem}_{backend}.py"
-    spec = importlib.util.spec_from_file_location(f"_bench_{stem}_{backend}", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return cartan.load_frame(ROOT / "generated" / f"{stem}_{backend}.py", backend)
 
 
 def lambdify_route(frame, backend):

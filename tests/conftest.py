@@ -1,13 +1,12 @@
 """Shared helpers for cartan's property and paper-regression tests.
 
 Everything here is written independently of cartan's implementation: the generated modules are
-imported by file path, and what a spec *means* (names, cross-section constants, the action, the
+imported by file path (through cartan.load_frame, the loader users get), and what a spec *means* (names, cross-section constants, the action, the
 constraints) is read straight from the YAML with pyyaml and sympy, following docs/spec.md.
 """
 
 from __future__ import annotations
 
-import importlib.util
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -58,10 +57,9 @@ def load_generated(stem: str, backend: str):
     if not path.exists():
         pytest.fail(f"generated module {path.relative_to(ROOT)} is missing "
                     f"(run the generator for specs/{stem}.yaml)")
-    modname = f"_cartan_generated_{stem}_{backend}"
-    spec = importlib.util.spec_from_file_location(modname, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    import cartan
+
+    module = cartan.load_frame(path, backend)  # also checks the cartan.Frame contract
     _MODULES[key] = module
     return module
 

@@ -14,8 +14,9 @@ import pytest
 import torch
 
 from cartan.errors import CartanError
+from cartan import load_frame
 from cartan.harness.models import (BaselineModel, MLP, SymmetricModel, equivariance_error,
-                                   load_frame_module, sample_group)
+                                   sample_group)
 from cartan.harness.train import observation_error, train
 
 from conftest import GEN_DIR
@@ -28,7 +29,7 @@ FRAMES = {
 
 
 def frame(stem):
-    return load_frame_module(str(GEN_DIR / f"{stem}_torch.py"))
+    return load_frame(GEN_DIR / f"{stem}_torch.py")
 
 
 def states(stem, rng, n):

@@ -8,15 +8,12 @@ Every expected value here is written out by hand from the paper; test states are
 from __future__ import annotations
 
 import re
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import sympy
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from conftest import (  # noqa: E402
+from conftest import (
     BACKENDS,
     GEN_DIR,
     Backend,

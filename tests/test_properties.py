@@ -8,8 +8,6 @@ Theorem 1 (a model built with `reconstruct` from ANY reduced function is G-equiv
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,8 +15,7 @@ import sympy
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from conftest import (  # noqa: E402
+from conftest import (
     BACKENDS,
     POOL,
     Backend,

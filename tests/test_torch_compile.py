@@ -1,12 +1,13 @@
 """The generated torch code works under torch.compile (the default inductor backend)."""
 
-import importlib
-
 import torch
+
+import cartan
+from conftest import GEN_DIR
 
 
 def test_generated_torch_module_compiles_and_matches_eager():
-    car = importlib.import_module("generated.car_torch")
+    car = cartan.load_frame(GEN_DIR / "car_torch.py")
     gen = torch.Generator().manual_seed(0)
     x = torch.randn(64, 6, generator=gen, dtype=torch.float64)
     u = torch.randn(64, 2, generator=gen, dtype=torch.float64)

@@ -31,7 +31,6 @@ own (model init, minibatch order, data subset), so results do not depend on the 
 from __future__ import annotations
 
 import csv
-import importlib
 import json
 import os
 import platform
@@ -129,8 +128,6 @@ def _init_context(data_path: str, train_idx, test_idx, frames: dict, threads: in
     from cartan.harness import data as data_mod
 
     torch.set_num_threads(threads)
-    if str(REPO_ROOT) not in sys.path:
-        sys.path.append(str(REPO_ROOT))
     ds = data_mod.load(data_path)
     _CTX.clear()
     _CTX.update(dataset=ds, train_idx=np.asarray(train_idx), test_idx=np.asarray(test_idx),
@@ -282,19 +279,13 @@ def _execute(specs: list[RunSpec], data_path: str, train_idx, test_idx, frames: 
 
 
 def _frame_ref(name: str) -> str:
-    """A generated module's importable name, or its file path when the name is not importable."""
-    if name.endswith(".py") or os.sep in name:
-        return name
-    try:
-        importlib.import_module(name)
-        return name
-    except ImportError:
-        pass
-    rel = Path(*name.split(".")).with_suffix(".py")
-    for root in (Path.cwd(), REPO_ROOT):
-        if (root / rel).exists():
-            return str((root / rel).resolve())
-    raise FileNotFoundError(f"generated module {name} not found (run `cartan derive specs/*.yaml`)")
+    """The file of a frame, which the workers load with :func:`cartan.load_frame`: a generated
+    module of this checkout by name (``generated.parking_torch``), else anything ``load_frame``
+    accepts (a file, an importable module, a spec)."""
+    from cartan import load_frame
+
+    in_checkout = REPO_ROOT / Path(*name.split(".")).with_suffix(".py")
+    return load_frame(in_checkout if in_checkout.is_file() else name).__file__
 
 
 def _dataset(cfg: EnvConfig, transitions: int, seed: int, data_dir: Path, dataset: str | None,
