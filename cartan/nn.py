@@ -305,7 +305,7 @@ class EquivariantDynamics(Dynamics):
 
     # pickling (torch.save(model)): the frame travels as a reference and is re-loaded
     def __getstate__(self):
-        state = self.__dict__.copy()
+        state = super().__getstate__()
         state["frame"] = getattr(self.frame, "__file__", None) or self.frame.__name__
         state["_frame_identity_saved"] = frame_identity(self.frame)
         return state

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -97,6 +98,13 @@ def test_torch_save_of_the_whole_model(tmp_path):
     back = torch.load(tmp_path / "whole.pt", weights_only=False)
     assert back.frame is model.frame  # re-loaded through cartan.load_frame: the same module
     _same_predictions(model, back, data)
+    # a generated module too (and a copy survives pickling in one piece: multiprocessing)
+    reacher = load_generated("reacher", "torch")
+    data = _data(len(reacher.STATE_NAMES), len(reacher.CONTROL_NAMES))
+    eq = _trained(cnn.EquivariantDynamics(reacher, 1, 8), data)
+    copy = pickle.loads(pickle.dumps(eq))
+    assert copy.frame is reacher
+    _same_predictions(eq, copy, data)
     # the frame file changed to another spec after saving: refused on load
     fake_frame.write(tmp_path, sha="c" * 64)
     with pytest.raises(cartan.CartanError, match="trained on the frame of"):
