@@ -2,14 +2,16 @@
 
 A frame is a generated module satisfying :class:`cartan.contract.Frame`. ``load_frame`` takes
 
-* a spec (``.yaml``/``.yml``): derived once into a cache folder keyed by cartan's version and the
-  spec's content digest (blocks included), then imported from there;
+* a spec (``.yaml``/``.yml``): derived once into a cache folder keyed by cartan's version, the
+  spec's content digest (blocks included) and its project-relative name, then imported from
+  there;
 * a generated file (``.py``, or any path that exists): imported by file;
 * an importable module name (``mypkg.frames.car_torch``);
 * a module object (checked and returned).
 
-Files are imported under a name made of their stem and a hash of their content, so two files
-with the same stem never collide and an edited file is imported afresh. Whatever the source,
+Files are imported under a name made of their stem and a hash of their location and content,
+so two files with the same stem never collide, an unchanged file is imported once and an edited
+one afresh. Whatever the source,
 the module is checked against the contract and a :class:`~cartan.errors.CartanError` lists the
 names it lacks.
 
@@ -86,8 +88,8 @@ def _import_name(name: str) -> ModuleType:
 
 
 def _import_file(path: Path) -> ModuleType:
-    source = path.read_bytes()
-    name = f"_cartan_frame_{path.stem}_{hashlib.sha256(source).hexdigest()[:16]}"
+    key = hashlib.sha256(str(path.resolve()).encode() + b"\0" + path.read_bytes())
+    name = f"_cartan_frame_{path.stem}_{key.hexdigest()[:16]}"
     if name in sys.modules:
         return sys.modules[name]
     spec = importlib.util.spec_from_file_location(name, path)
@@ -106,7 +108,9 @@ def _derived(path: Path, backend: str) -> Path:
     from . import api, spec
 
     system = spec.load(path)
-    folder = cache_dir() / __version__ / system.digest[:32]
+    # the module's text depends on the spec's content and on its name (in the header and SPEC)
+    key = hashlib.sha256(f"{system.digest}\n{system.source}".encode()).hexdigest()[:32]
+    folder = cache_dir() / __version__ / key
     target = folder / f"{system.stem}_{backend}.py"
     if not target.is_file():
         api.write(api.derive(path), folder)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -34,9 +35,10 @@ def _trained(model, data):
 
 
 def _same_predictions(a, b, data):
-    x, u = (torch.as_tensor(v) for v in data[:2])
+    x, u = data[:2]  # numpy arrays: cast to the model's dtype
     with torch.no_grad():
         torch.testing.assert_close(a.predict_next(x, u), b.predict_next(x, u), rtol=0, atol=0)
+        assert a.predict_next(x, u).dtype == a.in_mean.dtype
 
 
 def test_plain_model_round_trip(tmp_path):
@@ -96,6 +98,13 @@ def test_torch_save_of_the_whole_model(tmp_path):
     back = torch.load(tmp_path / "whole.pt", weights_only=False)
     assert back.frame is model.frame  # re-loaded through cartan.load_frame: the same module
     _same_predictions(model, back, data)
+    # a generated module too (and a copy survives pickling in one piece: multiprocessing)
+    reacher = load_generated("reacher", "torch")
+    data = _data(len(reacher.STATE_NAMES), len(reacher.CONTROL_NAMES))
+    eq = _trained(cnn.EquivariantDynamics(reacher, 1, 8), data)
+    copy = pickle.loads(pickle.dumps(eq))
+    assert copy.frame is reacher
+    _same_predictions(eq, copy, data)
     # the frame file changed to another spec after saving: refused on load
     fake_frame.write(tmp_path, sha="c" * 64)
     with pytest.raises(cartan.CartanError, match="trained on the frame of"):
