@@ -27,7 +27,6 @@ import keyword
 import shlex
 import textwrap
 from dataclasses import dataclass
-from pathlib import Path
 
 import jinja2
 import sympy as sp
@@ -40,7 +39,7 @@ from .files import module_stem
 from .solver import Frame, delta_symbol, singular_text
 from .spec import law_symbols
 
-TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
+TEMPLATES = "templates"  # package data of cartan (cartan/templates links to the top-level folder)
 BACKENDS = ("numpy", "torch")
 WIDTH = 92  # docstring text is wrapped to this many characters
 
@@ -397,7 +396,7 @@ def module_context(frame: Frame, backends=BACKENDS) -> dict:
 
 def _environment() -> jinja2.Environment:
     return jinja2.Environment(
-        loader=jinja2.FileSystemLoader(str(TEMPLATES)), undefined=jinja2.StrictUndefined,
+        loader=jinja2.PackageLoader("cartan", TEMPLATES), undefined=jinja2.StrictUndefined,
         keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True, autoescape=False,
     )
 

@@ -235,6 +235,11 @@ def write_all(files: dict, staged: Staged | None = None) -> list[Path]:
         return write_all(files, st)
 
 
+def write_atomic(path: str | os.PathLike, data: Data) -> Path:
+    """Write one file all or nothing (``write_all`` of one file); returns its path."""
+    return write_all({Path(path): data})[0]
+
+
 def module_stem(file_stem: str) -> str:
     """The stem of the module names ``<stem>_numpy`` / ``<stem>_torch`` for a spec file's stem.
 

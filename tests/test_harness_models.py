@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 import torch
 
+from cartan.errors import CartanError
+from cartan import load_frame
 from cartan.harness.models import (BaselineModel, MLP, SymmetricModel, equivariance_error,
-                                   load_frame_module, sample_group)
+                                   sample_group)
 from cartan.harness.train import observation_error, train
 
 from conftest import GEN_DIR
@@ -27,7 +29,7 @@ FRAMES = {
 
 
 def frame(stem):
-    return load_frame_module(str(GEN_DIR / f"{stem}_torch.py"))
+    return load_frame(GEN_DIR / f"{stem}_torch.py")
 
 
 def states(stem, rng, n):
@@ -93,7 +95,7 @@ def test_symmetric_model_accepts_module_name_and_path():
     by_name = SymmetricModel("generated.reacher_torch", 1, 8)
     by_path = SymmetricModel(str(GEN_DIR / "reacher_torch.py"), 1, 8)
     assert by_name.net.in_dim == by_path.net.in_dim == 8
-    with pytest.raises(TypeError):
+    with pytest.raises(CartanError):
         SymmetricModel(math, 1, 8)
 
 

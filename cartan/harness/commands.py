@@ -2,7 +2,8 @@
 
 ``add_parsers(subparsers)`` registers both commands on the CLI's subparsers (``cli.py`` calls
 it). Heavy modules (torch, gymnasium, highway-env, matplotlib) are imported inside the command
-functions only, so ``cartan --help`` stays fast. Bad input raises ``CartanError`` (one line,
+functions only, so ``cartan --help`` stays fast; the defaults it shows come from
+:mod:`cartan.harness.config` (standard library only). Bad input raises ``CartanError`` (one line,
 exit status 2 from the CLI).
 """
 
@@ -12,12 +13,15 @@ import sys
 from pathlib import Path
 
 from cartan.errors import CartanError
+from cartan.harness.config import ENV_DEFAULTS, GYM_PREFIX, ExperimentConfig, TrainConfig
 
-__all__ = ["add_parsers", "cmd_collect", "cmd_experiment"]
+__all__ = ["add_parsers", "cmd_collect", "cmd_experiment", "experiment_config"]
 
-# Known names, listed here so that parsing needs no heavy import; the commands check them
-# against the registries again.
-ENV_NAMES = ("parking", "reacher", "reacher_v5")
+E, T = ExperimentConfig, TrainConfig  # --help shows the dataclasses' own defaults
+
+
+def _csv(values) -> str:
+    return ",".join(f"{v:g}" for v in values)
 
 
 def _positive_int(text: str) -> int:
@@ -44,6 +48,28 @@ def _int_list(text: str) -> tuple[int, ...]:
     return values
 
 
+def _float(text: str, minimum: float, strict: bool) -> float:
+    import argparse
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or value < minimum or (strict and value == minimum):
+        kind = "positive" if strict else "non-negative"
+        raise argparse.ArgumentTypeError(f"expected a {kind} number, got {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    return _float(text, 0.0, strict=True)
+
+
+def _nonnegative_float(text: str) -> float:
+    return _float(text, 0.0, strict=False)
+
+
 def _fraction_list(text: str) -> tuple[float, ...]:
     import argparse
 
@@ -58,22 +84,52 @@ def _fraction_list(text: str) -> tuple[float, ...]:
     return values
 
 
+def _json_object(text: str) -> dict:
+    import argparse
+    import json
+
+    try:
+        value = json.loads(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r} ({exc})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object ({{...}}), got {text!r}")
+    return value
+
+
+ENV_HELP = (f"environment: {', '.join(ENV_DEFAULTS)}, or gym:<ID> (any gymnasium environment "
+            "id, with --spec) e.g. gym:HalfCheetah-v5")
+
+
+def _env_arguments(p) -> None:
+    p.add_argument("env", metavar="ENV", help=ENV_HELP)
+    p.add_argument("--spec", default=None, metavar="SPEC",
+                   help="for gym:<ID>: a cartan spec whose state is the environment's "
+                        "observation vector and whose control is its action vector, in order")
+    p.add_argument("--env-kwargs", type=_json_object, default=None, metavar="JSON",
+                   help="for gym:<ID>: keyword arguments of gymnasium.make, a JSON object, e.g. "
+                        "'{\"exclude_current_positions_from_observation\": false}'")
+
+
 def add_parsers(subparsers) -> None:
     """Register ``collect`` and ``experiment`` on an argparse subparsers object."""
     p = subparsers.add_parser(
         "collect", help="collect a transition dataset from an environment",
-        description="Run a behaviour policy in an environment and write the transitions "
-                    "(x, u, x_next, episode, flags, meta) to an .npz file.")
-    p.add_argument("env", metavar="ENV", help=f"environment: {', '.join(ENV_NAMES)}")
+        description="Run a behaviour policy in an environment and write the transitions to an "
+                    ".npz file: arrays x, u, x_next, episode, terminated, truncated and a JSON "
+                    "meta record (format: docs/data.md).")
+    _env_arguments(p)
     p.add_argument("--transitions", "-n", type=_positive_int, default=100_000, metavar="N",
                    help="number of transitions (default: 100000)")
-    p.add_argument("--policy", default="goal", metavar="P",
-                   help="behaviour policy: goal or random (default: goal)")
+    p.add_argument("--policy", default=None, metavar="P",
+                   help="behaviour policy: goal (parking, reacher) or random (default: goal; "
+                        "random for gym:<ID>)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="collection seed (default: 0)")
     p.add_argument("--workers", type=_positive_int, default=1, metavar="W",
                    help="processes running episodes (same data for any W; default: 1)")
     p.add_argument("-o", "--out", default=None, metavar="FILE",
-                   help="output .npz (default: data/<env>_<policy>_<N>_seed<S>.npz)")
+                   help="output .npz (default: data/<env>_<policy>_<N>_seed<S>.npz, the file "
+                        "`cartan experiment` looks for)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_collect)
 
@@ -81,58 +137,102 @@ def add_parsers(subparsers) -> None:
         "experiment", help="the paper's baseline-vs-symmetric experiment grid",
         description="Collect (or reuse a cached) dataset, split it by episode, train the "
                     "baseline and symmetric models (and the joint-frame model for parking) at "
-                    "1-3 hidden layers over several seeds, and write CSVs, plots and Markdown "
-                    "tables under docs/results/<env>/ (or --out).")
-    e.add_argument("env", metavar="ENV", help=f"environment: {', '.join(ENV_NAMES)}")
+                    "1-3 hidden layers over several seeds, and write CSVs, plots, Markdown "
+                    "tables, summary.json and the weights of every run (models/<run>.pt) under "
+                    "docs/results/<env>/ (quick runs and gym:<ID>: runs/<env>[-quick]/; or "
+                    "--out).")
+    _env_arguments(e)
     e.add_argument("--quick", action="store_true",
                    help="a tiny version of the grid (seconds; for smoke tests)")
     e.add_argument("--out", default=None, metavar="DIR",
-                   help="output folder (default: docs/results/<env>/, or .../quick with --quick)")
+                   help="output folder (default: docs/results/<env>/; runs/<env>-quick/ with "
+                        "--quick; runs/gym_<ID>/ for gym:<ID>)")
     e.add_argument("--seeds", type=_positive_int, default=None, metavar="K",
-                   help="seeds per configuration (default: 4)")
+                   help=f"seeds per configuration (default: {E.seeds})")
     e.add_argument("--updates", type=_positive_int, default=None, metavar="N",
-                   help="parameter updates per run (default: per environment)")
+                   help=f"parameter updates per run (default: {T.updates})")
     e.add_argument("--transitions", type=_positive_int, default=None, metavar="N",
                    help="dataset size (default: per environment)")
     e.add_argument("--workers", type=_positive_int, default=None, metavar="W",
-                   help="training processes (default: min(2, CPUs); 1 with --quick)")
+                   help="training processes (same results for any W; default: min(2, CPUs); "
+                        "1 with --quick)")
     e.add_argument("--depths", type=_int_list, default=None, metavar="LIST",
-                   help="hidden-layer counts, comma-separated (default: 1,2,3)")
+                   help=f"hidden-layer counts, comma-separated (default: {_csv(E.depths)})")
+    e.add_argument("--width", type=_positive_int, default=None, metavar="W",
+                   help="hidden units per layer (default: per environment)")
     e.add_argument("--eval-every", type=_positive_int, default=None, metavar="K",
-                   help="evaluate the test error every K updates (default: per environment)")
-    e.add_argument("--batch-size", type=_positive_int, default=256, metavar="B",
-                   help="minibatch size (default: 256)")
+                   help=f"evaluate the test error every K updates (default: {T.eval_every}, or "
+                        "updates/20 when that is smaller)")
+    e.add_argument("--batch-size", type=_positive_int, default=None, metavar="B",
+                   help=f"minibatch size (default: {T.batch_size})")
+    e.add_argument("--lr", type=_positive_float, default=None, metavar="LR",
+                   help=f"Adam learning rate (default: {T.lr:g})")
+    e.add_argument("--weight-decay", type=_nonnegative_float, default=None, metavar="WD",
+                   help=f"Adam weight decay (default: {T.weight_decay:g})")
     e.add_argument("--fractions", type=_fraction_list, default=None, metavar="LIST",
-                   help="training-set fractions of the data-efficiency sweep (default: "
-                        "0.01,0.1,1; 'none' to skip)")
-    e.add_argument("--efficiency-depths", type=_int_list, default=(1,), metavar="LIST",
-                   help="depths of the data-efficiency sweep (default: 1)")
+                   help=f"training-set fractions of the data-efficiency sweep (default: "
+                        f"{_csv(E.fractions)}; 'none' to skip)")
+    e.add_argument("--efficiency-depths", type=_int_list, default=None, metavar="LIST",
+                   help=f"depths of the data-efficiency sweep (default: {_csv(E.efficiency_depths)})")
     e.add_argument("--data-dir", default="data", metavar="DIR",
                    help="where datasets are cached (default: data/)")
     e.add_argument("--dataset", default=None, metavar="FILE",
-                   help="use this .npz dataset instead of collecting one")
-    e.add_argument("--data-seed", type=int, default=0, metavar="S",
-                   help="collection seed of the dataset (default: 0)")
+                   help="use this .npz dataset (e.g. from `cartan collect`) instead of "
+                        "collecting one")
+    e.add_argument("--data-seed", type=int, default=None, metavar="S",
+                   help=f"collection seed of the dataset (default: {E.data_seed})")
+    e.add_argument("--policy", default=None, metavar="P",
+                   help="behaviour policy of a collected dataset (default: goal; random for "
+                        "gym:<ID>)")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     e.set_defaults(func=cmd_experiment)
 
 
-def _check_env(name: str, valid) -> None:
-    if name not in valid:
-        raise CartanError(f"cartan: unknown environment {name!r}; valid: {', '.join(valid)}")
+def _env_options(args) -> dict:
+    if args.env.startswith(GYM_PREFIX):
+        return {"spec": args.spec, "env_kwargs": args.env_kwargs or {}}
+    if args.spec or args.env_kwargs:
+        raise CartanError(f"cartan: --spec and --env-kwargs are for gym:<ID> environments; "
+                          f"{args.env} has its own state")
+    return {}
+
+
+def _check_env(name: str) -> None:
+    from cartan.harness.config import check_env_name
+
+    try:
+        check_env_name(name)
+    except ValueError as exc:
+        raise CartanError(f"cartan: {exc}") from None
+
+
+def _default_policy(env: str) -> str:
+    return "random" if env.startswith(GYM_PREFIX) else "goal"
 
 
 def cmd_collect(args) -> int:
-    from cartan.harness import data, envs, policies
+    """``cartan collect``; SIGTERM at any point (cartan.files.Staged's handler) stops the
+    workers, writes nothing and exits 143 with one line."""
+    from cartan import files
 
-    _check_env(args.env, envs.env_names())
-    if args.policy not in policies.policy_names():
-        raise CartanError(f"cartan: unknown policy {args.policy!r}; valid: "
+    with files.Staged():
+        return _collect(args)
+
+
+def _collect(args) -> int:
+    from cartan.harness import data, policies
+
+    _check_env(args.env)
+    policy = args.policy or _default_policy(args.env)
+    if policy not in policies.policy_names():
+        raise CartanError(f"cartan: unknown policy {policy!r}; valid: "
                           f"{', '.join(policies.policy_names())}")
-    out = args.out or f"data/{args.env}_{args.policy}_{args.transitions}_seed{args.seed}.npz"
+    options = _env_options(args)
+    out = args.out or (f"data/{args.env.replace(':', '_')}_{policy}_{args.transitions}"
+                       f"_seed{args.seed}.npz")
     try:
-        path = data.collect(args.env, args.transitions, args.policy, args.seed, out,
-                            progress=not args.quiet, workers=args.workers)
+        path = data.collect(args.env, args.transitions, policy, args.seed, out,
+                            progress=not args.quiet, workers=args.workers, env_options=options)
     except OSError as exc:
         raise CartanError(f"cartan: cannot write {out}: {exc.strerror or exc}") from None
     except ValueError as exc:
@@ -149,10 +249,46 @@ def _command_line(args) -> str:
     return "cartan " + shlex.join(argv) if argv else f"cartan experiment {args.env}"
 
 
+# ExperimentConfig settings the command line sets (argparse dest = field name; None = default)
+CONFIG_ARGUMENTS = ("seeds", "depths", "width", "updates", "eval_every", "batch_size", "lr",
+                    "weight_decay", "fractions", "efficiency_depths", "transitions",
+                    "data_seed", "policy")
+
+
+def experiment_config(args):
+    """The one ExperimentConfig the parsed ``cartan experiment`` arguments describe."""
+    import os
+
+    from cartan.harness.config import RunOptions, default_out_dir
+
+    _check_env(args.env)
+    _env_options(args)
+    try:
+        config = ExperimentConfig.for_env(
+            args.env, quick=args.quick, spec=args.spec, env_kwargs=args.env_kwargs,
+            **{name: getattr(args, name) for name in CONFIG_ARGUMENTS})
+    except ValueError as exc:
+        raise CartanError(f"cartan: {exc}") from None
+    workers = args.workers or (1 if args.quick else min(2, os.cpu_count() or 1))
+    options = RunOptions(
+        out_dir=args.out or default_out_dir(args.env, args.quick),
+        data_dir=args.data_dir, dataset=args.dataset, workers=workers,
+        progress=not args.quiet, command=_command_line(args))
+    return config, options
+
+
 def cmd_experiment(args) -> int:
+    """``cartan experiment``; SIGTERM at any point as for ``collect`` (exit 143, no output)."""
+    from cartan import files
+
+    with files.Staged():
+        return _experiment(args)
+
+
+def _experiment(args) -> int:
     from cartan.harness import data, experiment
 
-    _check_env(args.env, experiment.env_names())
+    config, options = experiment_config(args)
     if args.dataset is not None:
         try:
             ds = data.load(args.dataset)
@@ -164,13 +300,7 @@ def cmd_experiment(args) -> int:
             raise CartanError(f"cartan: dataset {args.dataset} holds {ds.meta.get('env')!r} "
                               f"data, not {args.env!r}")
     try:
-        summary = experiment.run_experiment(
-            args.env, quick=args.quick, out_dir=args.out, seeds=args.seeds,
-            depths=args.depths, updates=args.updates, transitions=args.transitions,
-            workers=args.workers, eval_every=args.eval_every, batch_size=args.batch_size,
-            fractions=args.fractions, efficiency_depths=args.efficiency_depths,
-            data_dir=args.data_dir, dataset=args.dataset, data_seed=args.data_seed,
-            progress=not args.quiet, command=_command_line(args))
+        summary = experiment.run_experiment(config, options)
     except data.DataError as exc:
         raise CartanError(f"cartan: cannot read dataset: {exc}") from None
     except (FileNotFoundError, ValueError) as exc:
@@ -179,5 +309,5 @@ def cmd_experiment(args) -> int:
     if not args.quiet:
         print((out / "results.md").read_text().split("## Equivariance")[0].rstrip())
     print(f"wrote {out}/results.md, runs.csv, learning_curves.png, data_efficiency.csv/.png/.md, "
-          "summary.json", file=sys.stdout)
+          "summary.json, models/", file=sys.stdout)
     return 0
