@@ -38,6 +38,7 @@ sample_group(n, ...) draws (n, 1) elements column by column: t (real) N(0, scale
 
 from __future__ import annotations
 
+import math
 import numbers
 from collections.abc import Sequence
 
@@ -68,16 +69,24 @@ def _checked(value, names, function, argument) -> numpy.ndarray:
     return value
 
 
+def _batch_shape(*arrays):
+    """The joint batch shape (all axes but the last) of ``arrays``; one shared shape is the fast path."""
+    first = arrays[0].shape[:-1]
+    if all(a.shape[:-1] == first for a in arrays[1:]):
+        return first
+    return numpy.broadcast_shapes(*(a.shape[:-1] for a in arrays))
+
+
 def _blocked(kernel, widths, *args):
     """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
 
     Integer inputs give float64 outputs; float32 inputs give float32 outputs. Batches of more
     than _BLOCK_ROWS rows whose arguments share one batch shape are processed block by block.
     """
-    batch = numpy.broadcast_shapes(*(a.shape[:-1] for a in args))
+    batch = _batch_shape(*args)
     dtype = numpy.result_type(*args, numpy.float16)  # the inputs' float type, at least float16
     outs = tuple(numpy.empty(batch + (w,), dtype) for w in widths)
-    rows = int(numpy.prod(batch))
+    rows = math.prod(batch)
     if rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args):
         kernel(*args, *outs)
         return outs
@@ -90,14 +99,15 @@ def _blocked(kernel, widths, *args):
 
 def _broadcast(value, *args):
     """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
-    shape = numpy.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    shape = _batch_shape(value, *args)
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
 def _undefined(where, *outs):
     """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
-    for out in outs:
-        numpy.copyto(out, numpy.nan, where=where[..., None])
+    if where.any():  # rarely: a masked copy costs about as much as the kernel
+        for out in outs:
+            numpy.copyto(out, numpy.nan, where=where[..., None])
 
 
 def _scales(scale) -> tuple[float, ...]:

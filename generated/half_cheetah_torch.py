@@ -38,6 +38,7 @@ sample_group(n, ...) draws (n, 1) elements column by column: t (real) N(0, scale
 
 from __future__ import annotations
 
+import math
 import numbers
 from collections.abc import Sequence
 
@@ -67,6 +68,14 @@ def _checked(value, names, function, argument) -> torch.Tensor:
     return value
 
 
+def _batch_shape(*arrays):
+    """The joint batch shape (all axes but the last) of ``arrays``; one shared shape is the fast path."""
+    first = arrays[0].shape[:-1]
+    if all(a.shape[:-1] == first for a in arrays[1:]):
+        return first
+    return torch.broadcast_shapes(*(a.shape[:-1] for a in arrays))
+
+
 def _blocked(kernel, widths, *args):
     """Allocate outputs (..., w) at the joint batch shape of ``args`` and fill them with ``kernel``.
 
@@ -74,14 +83,14 @@ def _blocked(kernel, widths, *args):
     through the column assignments. Large batches whose arguments share one batch shape and
     need no gradient are processed block by block.
     """
-    batch = torch.broadcast_shapes(*(a.shape[:-1] for a in args))
+    batch = _batch_shape(*args)
     dtype = args[0].dtype
     for a in args[1:]:
         dtype = torch.promote_types(dtype, a.dtype)
     if not dtype.is_floating_point:
         dtype = torch.get_default_dtype()
     outs = tuple(torch.empty(batch + (w,), dtype=dtype, device=args[0].device) for w in widths)
-    rows = batch.numel()
+    rows = math.prod(batch)
     if (rows <= _BLOCK_ROWS or any(a.shape[:-1] != batch for a in args)
             or (torch.is_grad_enabled() and any(a.requires_grad for a in args))):
         kernel(*args, *outs)
@@ -95,7 +104,7 @@ def _blocked(kernel, widths, *args):
 
 def _broadcast(value, *args):
     """``value`` (..., k) at the joint batch shape of ``value`` and ``args`` (a view, never a copy)."""
-    shape = torch.broadcast_shapes(value.shape[:-1], *(a.shape[:-1] for a in args))
+    shape = _batch_shape(value, *args)
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
