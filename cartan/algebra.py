@@ -86,9 +86,9 @@ class Sampler:
         self.symbols = tuple(symbols)
         self.scale = scale
         cons = [c for c in constraints if c.free_symbols & set(self.symbols)]
-        self.residual = sp.lambdify(self.symbols, cons, "numpy") if cons else None
+        self.residual = sp.lambdify(self.symbols, cons, "numpy", dummify=True) if cons else None
         jac = [[sp.diff(c, s) for s in self.symbols] for c in cons]
-        self.jacobian = sp.lambdify(self.symbols, jac, "numpy") if cons else None
+        self.jacobian = sp.lambdify(self.symbols, jac, "numpy", dummify=True) if cons else None
         self.n_cons = len(cons)
 
     def __call__(self, rng: np.random.Generator, n: int) -> np.ndarray:
@@ -118,7 +118,9 @@ def evaluate(exprs, symbols, points: np.ndarray) -> np.ndarray:
     """Evaluate expressions at points (N, len(symbols)) -> (N, len(exprs)); NaN where undefined."""
     if not exprs:
         return np.zeros((len(points), 0))
-    fn = sp.lambdify(tuple(symbols), list(exprs), "numpy")
+    # dummify: arguments are bound by identity, never by name (a state named like a numpy name,
+    # or two symbols sharing a name, cannot change a number).
+    fn = sp.lambdify(tuple(symbols), list(exprs), "numpy", dummify=True)
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore")
         out = fn(*points.T)
@@ -141,6 +143,11 @@ class Unknown:
     """One unknown of a system: a scalar, or a rotation pair (c, s) with c**2 + s**2 = 1."""
 
     symbols: tuple  # (u,) or (c, s)
+    name: str = ""  # the group parameter it stands for, for messages
+
+    @property
+    def label(self) -> str:
+        return self.name or ", ".join(map(str, self.symbols))
 
     @property
     def is_pair(self) -> bool:
@@ -176,9 +183,9 @@ def solve_system(equations, unknowns, knowns, known_constraints, sampler, rng, m
         unknown = unknowns[k]
         later_unsolved = set(s for u in unknowns[:k] for s in u.symbols)
         relevant = [b for b in basis if (b.free_symbols & set(unknown.symbols)) and not (b.free_symbols & later_unsolved)]
-        undetermined = [str(s) for s in unknown.symbols if not any(b.has(s) for b in relevant)]
+        undetermined = [s for s in unknown.symbols if not any(b.has(s) for b in relevant)]
         if undetermined and not (unknown.is_pair and len(undetermined) < 2):
-            raise NoSolution(f"{', '.join(undetermined)} is not determined by the equations (infinitely many "
+            raise NoSolution(f"{unknown.label} is not determined by the equations (infinitely many "
                              f"solutions: normalize components that this parameter moves)")
         new = []
         for sol in branches:
@@ -190,7 +197,7 @@ def solve_system(equations, unknowns, knowns, known_constraints, sampler, rng, m
                     new.append(full)
         branches = _dedupe(new, knowns, points)
         if not branches:
-            raise NoSolution(f"no closed-form solution found for {', '.join(map(str, unknown.symbols))}")
+            raise NoSolution(f"no closed-form solution found for {unknown.label}")
         if len(branches) > max_branches:
             raise NoSolution(f"too many solution branches ({len(branches)})")
     return branches

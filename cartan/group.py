@@ -27,15 +27,28 @@ class Element:
 
 
 def coordinate_symbols(params, tag=""):
-    """Solver coordinates of parameters: (p,) for real/positive, (c_p, s_p) for angles."""
+    """Solver coordinates of parameters: (p,) for real/positive, (c, s) for angles.
+
+    Untagged, a real or positive parameter is its own coordinate; every other coordinate (the
+    cos/sin pair of an angle, and the copies tagged for g1, g2 or g in the law and inverse
+    solves) is a fresh sympy Dummy, so that no spec name (``c_theta``, ``ty_1``, ``ty_g``) can
+    ever be mistaken for one. The Dummies' names only help debugging.
+    """
     out = []
     for p in params:
         if p.kind == "angle":
-            out.append((sp.Symbol(f"c_{p.name}{tag}", real=True), sp.Symbol(f"s_{p.name}{tag}", real=True)))
+            out.append((sp.Dummy(f"c_{p.name}{tag}", real=True), sp.Dummy(f"s_{p.name}{tag}", real=True)))
+        elif not tag:
+            out.append((p.symbol,))
         else:
-            out.append((sp.Symbol(f"{p.name}{tag}", positive=True) if p.kind == "positive"
-                        else sp.Symbol(f"{p.name}{tag}", real=True),))
+            out.append((sp.Dummy(f"{p.name}{tag}", **p.symbol.assumptions0),))
     return tuple(out)
+
+
+def unknowns_of(params, coords) -> list[Unknown]:
+    """The unknowns of a solve for a group element: scalars first, then rotation pairs."""
+    pairs = [Unknown(cs, p.name) for p, cs in zip(params, coords)]
+    return [u for u in pairs if not u.is_pair] + [u for u in pairs if u.is_pair]
 
 
 def sample_params(kinds, rng: np.random.Generator, n: int) -> np.ndarray:
@@ -243,7 +256,7 @@ class GroupModel:
         """
         known = tuple(s for cs in known_groups for s in cs)
         copies = len(known_groups) // len(self.coords)
-        unknowns = [Unknown(cs) for cs in self.coords if len(cs) == 1] + [Unknown(cs) for cs in self.coords if len(cs) == 2]
+        unknowns = unknowns_of(self.params, self.coords)
 
         def sampler(rng, n):  # random known elements, in coordinates
             return np.concatenate([self.coords_numeric(self.sample_params(rng, n)) for _ in range(copies)], axis=1)

@@ -14,14 +14,27 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import sympy as sp
 
-from .algebra import Ideal, NoSolution, Sampler, Unknown, evaluate, real_values, solve_system
+from .algebra import Ideal, NoSolution, Sampler, evaluate, real_values, solve_system
 from .errors import Collector
-from .group import GroupModel, coordinate_symbols
+from .group import GroupModel, coordinate_symbols, unknowns_of
 from .spec import Param, System, law_symbols
 
 
+class DeltaSymbol(sp.Symbol):
+    """The increment delta_x of a state component x (in ``reconstruct`` and ``reduce_delta``).
+
+    Printed as ``delta_<x>`` but never equal to a spec symbol: sympy symbols of different
+    classes are different, so a state that is itself named ``delta_y`` stays distinct. It sorts
+    among plain symbols by name, so printed expressions read as they would with plain symbols.
+    """
+
+    @classmethod
+    def class_key(cls):
+        return sp.Symbol.class_key()
+
+
 def delta_symbol(x: sp.Symbol) -> sp.Symbol:
-    return sp.Symbol(f"delta_{x.name}", real=True)
+    return DeltaSymbol(f"delta_{x.name}", real=True)
 
 
 @dataclass
@@ -83,8 +96,7 @@ def solve_frame(system: System, rng: np.random.Generator) -> Frame:
     c = system.collector()
     norm = system.normalize
     eqs = [group.phi[system.state.index(x)] - v for x, v in norm.items()]
-    unknowns = ([Unknown(cs) for cs in group.coords if len(cs) == 1]
-                + [Unknown(cs) for cs in group.coords if len(cs) == 2])
+    unknowns = unknowns_of(system.params, group.coords)
     eq_text = "; ".join(f"{x.name}' = {sp.sstr(v)}" for x, v in norm.items())
     try:
         branches = solve_system(eqs, unknowns, system.state, system.constraints, group.state_sampler, rng)
@@ -345,18 +357,19 @@ def _rename(frame: Frame, rename: dict, prefix: str) -> Frame:
     new_params = tuple(Param(rename[p.symbol].name, p.kind, rename[p.symbol]) for p in sys_.params)
     ren = dict(rename)
     ren.update({delta_symbol(x): delta_symbol(rename[x]) for x in sys_.state})
-    for old, new in zip(law_symbols(sys_.params), law_symbols(new_params)):
-        ren.update(zip(old, new))
     for old, new in zip(frame.coords, coordinate_symbols(new_params)):
         ren.update(zip(old, new))
+    # The law is in law symbols only: renamed on its own, so no law name can meet a state name.
+    law_ren = {old: new for g_old, g_new in zip(law_symbols(sys_.params), law_symbols(new_params))
+               for old, new in zip(g_old, g_new)}
 
-    def r(exprs):
-        return tuple(sp.sympify(e).xreplace(ren) for e in exprs)
+    def r(exprs, table=ren):
+        return tuple(sp.sympify(e).xreplace(table) for e in exprs)
 
     new_system = replace(sys_, state=r(sys_.state), control=r(sys_.control), params=new_params, blocks=())
     return replace(
         frame, system=new_system, coords=tuple(r(cs) for cs in frame.coords), phi=r(frame.phi), psi=r(frame.psi),
-        law=r(frame.law), inverse=r(frame.inverse), inverse_coords=r(frame.inverse_coords),
+        law=r(frame.law, law_ren), inverse=r(frame.inverse), inverse_coords=r(frame.inverse_coords),
         equations=r(frame.equations), gamma=r(frame.gamma), gamma_coords=r(frame.gamma_coords),
         gamma_inv=r(frame.gamma_inv), gamma_inv_coords=r(frame.gamma_inv_coords), rho=r(frame.rho),
         reduced=r(frame.reduced), canonical_control=r(frame.canonical_control), reconstruct=r(frame.reconstruct),

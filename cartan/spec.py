@@ -52,7 +52,12 @@ def state_symbol(name: str) -> sp.Symbol:
 
 
 def law_symbols(params) -> tuple[tuple[sp.Symbol, ...], tuple[sp.Symbol, ...]]:
-    """The symbols p_1 (of g1) and p_2 (of g2) that a composition law is written in."""
+    """The symbols p_1 (of g1) and p_2 (of g2) that a composition law is written in.
+
+    They are plain symbols, printed by name in the generated ``compose``: a law's text and its
+    expressions contain nothing else (the solver works on Dummy copies), and the names of
+    distinct parameters never coincide (``<param>_<digit>``).
+    """
     return tuple(tuple(param_symbol(f"{p.name}_{k}", p.kind) for p in params) for k in (1, 2))
 
 
