@@ -27,7 +27,7 @@ Singular set (gamma undefined):
     x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 = 0
 Domain (gamma exists only where):
     x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 > 0
-Invariance of rho checked at derive time: numerical (300 random states and group elements, max |error| 1.2e-15); symbolic simplification was inconclusive.
+Invariance of rho checked at derive time: numerical (300 random states and group elements, max |error| 1.0e-15); symbolic simplification was inconclusive.
 """
 
 import torch
