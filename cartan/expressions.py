@@ -3,14 +3,30 @@
 sympy's own ``parse_expr`` ends in Python's ``eval``; a spec is data, so cartan parses it with
 Python's ``ast`` module and builds the sympy expression node by node from a short whitelist of
 operators, functions and names. Anything else is refused with a message saying what is allowed.
+
+Bounded: an expression has at most MAX_LENGTH characters and MAX_DEPTH levels of nesting; sums
+and products of any length are built without recursion; numbers, literal or folded, have at
+most MAX_DIGITS digits; exponents are numbers of at most MAX_EXPONENT in numerator and
+denominator, so ``10**10**10`` is refused before anything is computed.
 """
 
 from __future__ import annotations
 
 import ast
+import math
+import re
 from fractions import Fraction
 
 import sympy as sp
+
+from .errors import CartanError
+
+MAX_LENGTH = 10_000
+MAX_DEPTH = 100
+MAX_DIGITS = 100
+MAX_EXPONENT = 64
+_MAX_BITS = math.ceil(MAX_DIGITS * math.log2(10))
+_LONG_NUMBER = re.compile(r"\d{%d,}" % (MAX_DIGITS + 1))
 
 FUNCTIONS = {
     "sin": sp.sin,
@@ -26,7 +42,7 @@ CONSTANTS = {"pi": sp.pi, "E": sp.E}
 _ARITY = {name: (2 if name == "atan2" else 1) for name in FUNCTIONS}
 
 
-class ExpressionError(ValueError):
+class ExpressionError(CartanError, ValueError):
     """The text is not an expression cartan accepts; the message says why."""
 
 
@@ -34,11 +50,46 @@ def _number(value) -> sp.Expr:
     if isinstance(value, bool):
         raise ExpressionError(f"{value!r} is not a number")
     if isinstance(value, int):
-        return sp.Integer(value)
+        return _bounded(sp.Integer(value))
     if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ExpressionError(f"{value!r} is not a finite number")
         # Read decimals exactly: 0.5 -> 1/2, 0.1 -> 1/10 (through the decimal text).
-        return sp.Rational(str(Fraction(repr(value))))
+        fraction = Fraction(repr(value))
+        return _bounded(sp.Rational(fraction.numerator, fraction.denominator))
     raise ExpressionError(f"{value!r} is not a number")
+
+
+def _too_big(value: sp.Rational) -> bool:
+    return max(abs(value.p).bit_length(), value.q.bit_length()) > _MAX_BITS
+
+
+def _bounded(value: sp.Rational) -> sp.Rational:
+    if _too_big(value):
+        raise ExpressionError(f"a number with more than {MAX_DIGITS} digits; expected numbers of at most "
+                              f"{MAX_DIGITS} digits")
+    return value
+
+
+def _tree(text: str, mode_hint: str):
+    """Python's syntax tree of ``text``, within the size limits."""
+    if len(text) > MAX_LENGTH:
+        raise ExpressionError(f"the {mode_hint} has {len(text)} characters; at most {MAX_LENGTH} are allowed")
+    if "\0" in text:
+        raise ExpressionError(f"the {mode_hint} contains a NUL character")
+    if _LONG_NUMBER.search(text):
+        raise ExpressionError(f"a number with more than {MAX_DIGITS} digits; expected numbers of at most "
+                              f"{MAX_DIGITS} digits")
+    try:
+        return ast.parse(text.strip(), mode="eval")
+    except SyntaxError as exc:
+        raise ExpressionError(f"cannot parse {_short(text)}: {exc.msg}") from None
+    except (RecursionError, MemoryError, ValueError):
+        raise ExpressionError(f"cannot parse {_short(text)}: too long or nested too deeply") from None
+
+
+def _short(text: str) -> str:
+    return repr(text) if len(text) <= 80 else repr(text[:77] + "...")
 
 
 def parse_expression(text, symbols: dict[str, sp.Symbol]) -> sp.Expr:
@@ -46,13 +97,10 @@ def parse_expression(text, symbols: dict[str, sp.Symbol]) -> sp.Expr:
     if isinstance(text, (int, float)) and not isinstance(text, bool):
         return _number(text)
     if not isinstance(text, str):
-        raise ExpressionError(f"expected an expression as text, got {type(text).__name__} {text!r}")
+        raise ExpressionError(f"expected an expression as text, got {type(text).__name__} {_short(repr(text))}")
     if not text.strip():
         raise ExpressionError("the expression is empty")
-    try:
-        tree = ast.parse(text.strip(), mode="eval")
-    except SyntaxError as exc:
-        raise ExpressionError(f"cannot parse {text!r}: {exc.msg}") from None
+    tree = _tree(text, "expression")
     return _Builder(symbols, text).visit(tree.body)
 
 
@@ -63,7 +111,7 @@ def parse_equation(text, symbols: dict[str, sp.Symbol]) -> sp.Expr:
             if sep in text:
                 parts = text.split(sep)
                 if len(parts) != 2 or any(c in text for c in "<>!"):
-                    raise ExpressionError(f"expected one equation 'lhs = rhs', got {text!r}")
+                    raise ExpressionError(f"expected one equation 'lhs = rhs', got {_short(text)}")
                 return parse_expression(parts[0], symbols) - parse_expression(parts[1], symbols)
     return parse_expression(text, symbols)
 
@@ -74,12 +122,8 @@ _COMPARE = {ast.Gt: sp.StrictGreaterThan, ast.Lt: sp.StrictLessThan}
 def parse_condition(text, symbols: dict[str, sp.Symbol]) -> sp.Expr:
     """Parse a strict inequality ``a > b`` or ``a < b``; returns an expression that must be > 0."""
     if not isinstance(text, str):
-        raise ExpressionError(f"expected a condition like 'x2 > 0' as text, got {text!r}")
-    try:
-        tree = ast.parse(text.strip(), mode="eval")
-    except SyntaxError as exc:
-        raise ExpressionError(f"cannot parse {text!r}: {exc.msg}") from None
-    node = tree.body
+        raise ExpressionError(f"expected a condition like 'x2 > 0' as text, got {_short(repr(text))}")
+    node = _tree(text, "condition").body
     if not (isinstance(node, ast.Compare) and len(node.ops) == 1 and type(node.ops[0]) in _COMPARE):
         raise ExpressionError(f"expected one strict inequality 'a > b' or 'a < b', got {text!r}")
     builder = _Builder(symbols, text)
@@ -87,14 +131,37 @@ def parse_condition(text, symbols: dict[str, sp.Symbol]) -> sp.Expr:
     return lhs - rhs if isinstance(node.ops[0], ast.Gt) else rhs - lhs
 
 
+_FOLD = {ast.Add: (sp.Add, lambda v: v), ast.Sub: (sp.Add, lambda v: -v),
+         ast.Mult: (sp.Mul, lambda v: v), ast.Div: (sp.Mul, lambda v: sp.Pow(v, -1))}
+
+
 class _Builder(ast.NodeVisitor):
     def __init__(self, symbols: dict[str, sp.Symbol], text: str):
         self.symbols = symbols
         self.text = text
+        self.depth = 0
+
+    def visit(self, node):
+        self.depth += 1
+        try:
+            if self.depth > MAX_DEPTH:
+                raise ExpressionError(f"{_short(self.text)} is nested more than {MAX_DEPTH} levels deep")
+            return self._checked(super().visit(node))
+        finally:
+            self.depth -= 1
+
+    def _checked(self, value):
+        if value.has(sp.zoo, sp.nan, sp.oo, -sp.oo):
+            raise ExpressionError(f"{_short(self.text)} divides by zero or is undefined")
+        if value.is_number and value.is_extended_real is False:
+            raise ExpressionError(f"{_short(self.text)} is not real ({sp.sstr(value)})")
+        if any(_too_big(r) for r in value.atoms(sp.Rational)):
+            raise ExpressionError(f"{_short(self.text)} folds to a number with more than {MAX_DIGITS} digits")
+        return value
 
     def generic_visit(self, node):
         raise ExpressionError(
-            f"{ast.unparse(node)!r} is not allowed in an expression (allowed: numbers, names, "
+            f"{_short(ast.unparse(node))} is not allowed in an expression (allowed: numbers, names, "
             f"+ - * / **, parentheses and the functions {', '.join(FUNCTIONS)})"
         )
 
@@ -119,25 +186,37 @@ class _Builder(ast.NodeVisitor):
 
     def visit_BinOp(self, node):
         if isinstance(node.op, ast.BitXor):
-            raise ExpressionError(f"'^' in {self.text!r}: write powers with '**'")
-        left, right = self.visit(node.left), self.visit(node.right)
-        ops = {
-            ast.Add: lambda a, b: a + b,
-            ast.Sub: lambda a, b: a - b,
-            ast.Mult: lambda a, b: a * b,
-            ast.Div: lambda a, b: a / b,
-            ast.Pow: lambda a, b: a**b,
-        }
-        for kind, fn in ops.items():
-            if isinstance(node.op, kind):
-                return fn(left, right)
-        return self.generic_visit(node)
+            raise ExpressionError(f"'^' in {_short(self.text)}: write powers with '**'")
+        if isinstance(node.op, ast.Pow):
+            return self._power(self.visit(node.left), self.visit(node.right))
+        if type(node.op) not in _FOLD:
+            return self.generic_visit(node)
+        # A chain a + b - c + ... (or a * b / c ...) is a left-deep tree: walk it in a loop, so
+        # that a sum of thousands of terms needs no recursion, and build it in one step.
+        combine = _FOLD[type(node.op)][0]
+        operands = []
+        while isinstance(node, ast.BinOp) and type(node.op) in _FOLD and _FOLD[type(node.op)][0] is combine:
+            operands.append((_FOLD[type(node.op)][1], node.right))
+            node = node.left
+        operands.append((lambda v: v, node))
+        return combine(*(sign(self.visit(operand)) for sign, operand in reversed(operands)))
+
+    def _power(self, base, exp):
+        if not exp.is_Rational:
+            raise ExpressionError(f"the exponent {sp.sstr(exp)} in {_short(self.text)} is not a number; expected "
+                                  f"a number like 2, -1 or 1/2 (use exp() for exponentials)")
+        if abs(exp.p) > MAX_EXPONENT or exp.q > MAX_EXPONENT:
+            raise ExpressionError(f"the exponent {sp.sstr(exp)} in {_short(self.text)} is too large; expected at most "
+                                  f"{MAX_EXPONENT} in numerator and denominator")
+        if base.is_Rational and max(abs(base.p).bit_length(), base.q.bit_length()) * abs(exp.p) > _MAX_BITS:
+            raise ExpressionError(f"{_short(self.text)} folds to a number with more than {MAX_DIGITS} digits")
+        return base**exp
 
     def visit_Call(self, node):
         name = node.func.id if isinstance(node.func, ast.Name) else None
         if name not in FUNCTIONS:
             shown = name or ast.unparse(node.func)
-            raise ExpressionError(f"unknown function {shown!r}; allowed: {', '.join(FUNCTIONS)}")
+            raise ExpressionError(f"unknown function {_short(shown)}; allowed: {', '.join(FUNCTIONS)}")
         if node.keywords or len(node.args) != _ARITY[name]:
             raise ExpressionError(f"{name}() takes {_ARITY[name]} positional argument(s)")
         return FUNCTIONS[name](*(self.visit(a) for a in node.args))

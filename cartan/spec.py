@@ -11,6 +11,7 @@ import hashlib
 import keyword
 import os
 import re
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -128,44 +129,126 @@ def source_name(path: Path) -> str:
     return path.name
 
 
-def _read_yaml(path: Path, shown: str):
+MAX_BYTES = 1 << 20  # one spec file
+MAX_YAML_DEPTH = 32  # nesting of YAML mappings and lists
+MAX_INCLUDE_DEPTH = 16  # blocks including blocks
+MAX_COMPONENTS = 1000  # states, controls and parameters of one system, blocks included
+
+
+def _refuse(shown, message, line=None, key=""):
+    raise SpecError([Problem(shown, key, message, line)])
+
+
+def _read_bytes(path: Path, shown: str) -> bytes:
+    """The file's bytes; anything but a regular file of at most MAX_BYTES is refused unopened."""
+    expected = "expected a YAML spec file"
     try:
-        raw = path.read_bytes()
-        text = raw.decode("utf-8")
+        info = os.stat(path)
     except FileNotFoundError:
-        raise SpecError([Problem(shown, "", "file not found; expected a YAML spec file")]) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SpecError([Problem(shown, "", f"cannot read the file ({exc}); expected a UTF-8 YAML file")]) from None
-    loader = yaml.SafeLoader(text)
+        _refuse(shown, f"file not found; {expected}")
+    except OSError as exc:
+        _refuse(shown, f"cannot read the file ({exc.strerror or exc}); {expected}")
+    if stat.S_ISDIR(info.st_mode):
+        _refuse(shown, f"is a folder; {expected}")
+    if not stat.S_ISREG(info.st_mode):
+        _refuse(shown, f"is not a regular file (a pipe, device or socket); {expected}")
+    if info.st_size > MAX_BYTES:
+        _refuse(shown, f"the file has {info.st_size} bytes; a spec may have at most {MAX_BYTES}")
+    try:
+        # O_NONBLOCK: should the path turn into a pipe after the check, opening it cannot block.
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+        try:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                _refuse(shown, f"is not a regular file; {expected}")
+            with os.fdopen(fd, "rb", closefd=False) as fh:
+                raw = fh.read(MAX_BYTES + 1)
+        finally:
+            os.close(fd)
+    except OSError as exc:
+        _refuse(shown, f"cannot read the file ({exc.strerror or exc}); {expected}")
+    if len(raw) > MAX_BYTES:
+        _refuse(shown, f"the file has more than {MAX_BYTES} bytes; a spec may have at most {MAX_BYTES}")
+    return raw
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, refusing anchors, aliases and nesting deeper than MAX_YAML_DEPTH
+    while the document is composed (so an alias bomb is never expanded)."""
+
+    def __init__(self, text):
+        super().__init__(text)
+        self.depth = 0
+
+    def compose_node(self, parent, index):
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
+            raise yaml.composer.ComposerError(None, None, "YAML anchors and aliases (&name, *name) are not "
+                                              "allowed in a spec; write the value out", event.start_mark)
+        self.depth += 1
+        try:
+            if self.depth > MAX_YAML_DEPTH:
+                raise yaml.composer.ComposerError(None, None, f"the document is nested more than {MAX_YAML_DEPTH} "
+                                                  f"levels deep", event.start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self.depth -= 1
+
+
+def _read_yaml(path: Path, shown: str):
+    raw = _read_bytes(path, shown)
+    if b"\0" in raw:
+        _refuse(shown, "the file contains a NUL byte; expected a UTF-8 text file", raw[:raw.index(b"\0")].count(b"\n") + 1)
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        _refuse(shown, f"the file is not UTF-8 text ({exc.reason} at byte {exc.start}); expected a UTF-8 YAML file",
+                raw[:exc.start].count(b"\n") + 1)
+    loader = _StrictLoader(text)
     try:
         node = loader.get_single_node()
         if node is None:
-            raise SpecError([Problem(shown, "", "the file is empty; expected a mapping of spec keys")])
+            _refuse(shown, "the file is empty; expected a mapping of spec keys")
         lines: dict[tuple, int] = {}
-        data = _construct(loader, node, (), lines)
+        problems: list[Problem] = []
+        data = _construct(loader, node, (), lines, lambda path, msg, line: problems.append(
+            Problem(shown, ".".join(map(str, path)), msg, line)))
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
         line = mark.line + 1 if mark is not None else None
         what = getattr(exc, "problem", None) or str(exc)
-        raise SpecError([Problem(shown, "", f"invalid YAML: {what}", line)]) from None
+        _refuse(shown, f"invalid YAML: {what}", line)
     finally:
         loader.dispose()
+    if problems:
+        raise SpecError(problems)
     return data, lines, hashlib.sha256(raw).hexdigest()
 
 
-def _construct(loader, node, path, lines):
+def _construct(loader, node, path, lines, problem):
     lines[path] = node.start_mark.line + 1
     if isinstance(node, yaml.MappingNode):
         out = {}
         for key_node, value_node in node.value:
-            key = loader.construct_object(key_node, deep=True)
-            key = str(key)
-            out[key] = _construct(loader, value_node, path + (key,), lines)
-            lines[path + (key,)] = key_node.start_mark.line + 1
+            key = str(_scalar(loader, key_node, path, problem))
+            line = key_node.start_mark.line + 1
+            if key in out:
+                problem(path + (key,), f"duplicate key {key!r} (first at line {lines[path + (key,)]}); "
+                                       f"each key may appear once", line)
+                continue
+            out[key] = _construct(loader, value_node, path + (key,), lines, problem)
+            lines[path + (key,)] = line
         return out
     if isinstance(node, yaml.SequenceNode):
-        return [_construct(loader, item, path + (i,), lines) for i, item in enumerate(node.value)]
-    return loader.construct_object(node, deep=True)
+        return [_construct(loader, item, path + (i,), lines, problem) for i, item in enumerate(node.value)]
+    return _scalar(loader, node, path, problem)
+
+
+def _scalar(loader, node, path, problem):
+    try:
+        return loader.construct_object(node, deep=True)
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        problem(path, f"cannot read the value ({exc})", node.start_mark.line + 1)
+        return None
 
 
 # --------------------------------------------------------------------------- validation helpers
@@ -250,9 +333,29 @@ def _component_map(c: Collector, value: dict, path, names: list[str], what: str,
 
 # --------------------------------------------------------------------------- loading
 
-def load(path: str | os.PathLike, _stack: tuple = ()) -> System:
-    """Read and validate one spec file (atomic or composite). Raises SpecError."""
-    path = Path(path)
+def load(path: str | os.PathLike) -> System:
+    """Read and validate one spec file (atomic or composite). Raises SpecError.
+
+    Each file is read once per call, however often blocks include it; include cycles, include
+    chains deeper than MAX_INCLUDE_DEPTH and systems of more than MAX_COMPONENTS components are
+    refused.
+    """
+    return _load(Path(path), (), {})
+
+
+def _load(path: Path, stack: tuple, cache: dict) -> System:
+    key = path.resolve()
+    if key not in cache:
+        try:
+            cache[key] = _load_file(path, stack, cache)
+        except SpecError as exc:
+            cache[key] = exc
+    if isinstance(cache[key], SpecError):
+        raise cache[key]
+    return cache[key]
+
+
+def _load_file(path: Path, stack: tuple, cache: dict) -> System:
     shown = _shown_path(path)
     data, lines, digest = _read_yaml(path, shown)
     c = Collector(shown, lines)
@@ -261,12 +364,19 @@ def load(path: str | os.PathLike, _stack: tuple = ()) -> System:
                    f"{', '.join(ATOMIC_REQUIRED)}")
         c.raise_if_any()
     if "blocks" in data:
-        system = _load_composite(path, shown, data, lines, c, _stack)
+        system = _load_composite(path, shown, data, lines, c, stack, cache)
         digest = hashlib.sha256((digest + "".join(b.system.digest for b in system.blocks)).encode()).hexdigest()
     else:
         system = _load_atomic(path, shown, data, lines, c)
     system.source, system.digest = source_name(path), digest
     return system
+
+
+def _check_size(c: Collector, path: tuple, count: int):
+    if count > MAX_COMPONENTS:
+        c.add(path, f"the system has {count} state, control and parameter components; at most "
+                    f"{MAX_COMPONENTS} are allowed")
+        c.raise_if_any()
 
 
 def _shown_path(path: Path) -> str:
@@ -322,6 +432,7 @@ def _load_atomic(path: Path, shown: str, data: dict, lines: dict, c: Collector) 
             params.append(Param(name, kind, param_symbol(name, kind)))
     if "group" in data and not params and not c.problems:
         c.add(("group", "params"), "the group has no parameters; expected at least one")
+    _check_size(c, (), len(state_names) + len(control_names) + len(params))
     psyms = {p.name: p.symbol for p in params}
 
     action = _mapping(c, data.get("action"), ("action",), "action keys")
@@ -383,34 +494,49 @@ def _load_atomic(path: Path, shown: str, data: dict, lines: dict, c: Collector) 
     )
 
 
-def _load_composite(path: Path, shown: str, data: dict, lines: dict, c: Collector, stack: tuple) -> System:
+def _load_composite(path: Path, shown: str, data: dict, lines: dict, c: Collector, stack: tuple,
+                    cache: dict) -> System:
     _check_keys(c, data, (), {"name", "description", "reference", "blocks"}, COMPOSITE_REQUIRED)
     raw = data.get("blocks")
     if not isinstance(raw, list) or not raw:
         c.add(("blocks",), "expected a non-empty list of {name, spec[, group]} entries")
         c.raise_if_any()
+    stack = stack + (path.resolve(),)
+    if len(stack) > MAX_INCLUDE_DEPTH:
+        c.add(("blocks",), f"blocks are included more than {MAX_INCLUDE_DEPTH} levels deep")
+        c.raise_if_any()
     blocks: list[Block] = []
     names: dict[str, str] = {}
-    resolved = path.resolve()
     for i, entry in enumerate(raw):
         p = ("blocks", i)
         if not isinstance(entry, dict):
             c.add(p, "expected a mapping {name: ..., spec: other.yaml}")
             continue
         _check_keys(c, entry, p, BLOCK_KEYS, ("name", "spec"))
-        name, spec = entry.get("name"), entry.get("spec")
-        if name is None or spec is None or not _valid_name(c, name, p + ("name",), "block", names):
+        name, spec, leader = entry.get("name"), entry.get("spec"), entry.get("group")
+        ok = "name" in entry and "spec" in entry
+        if "spec" in entry and (not isinstance(spec, str) or not spec.strip()):
+            c.add(p + ("spec",), f"expected the path of a spec file as text, got {_kind(spec)}")
+            ok = False
+        if leader is not None and not isinstance(leader, str):
+            c.add(p + ("group",), f"expected the name of an earlier block as text, got {_kind(leader)}")
+            ok = False
+        if "name" in entry and name is None:
+            c.add(p + ("name",), "the block has no name; expected a name such as car1")
+            ok = False
+        elif "name" in entry and not _valid_name(c, name, p + ("name",), "block", names):
+            ok = False
+        if not ok:
             continue
-        leader = entry.get("group")
         if leader is not None and leader not in {b.name for b in blocks}:
             c.add(p + ("group",), f"{leader!r} is not an earlier block; expected the name of a block listed above")
             continue
-        sub_path = (path.parent / str(spec))
-        if sub_path.resolve() in stack + (resolved,):
+        sub_path = path.parent / spec
+        if sub_path.resolve() in stack:
             c.add(p + ("spec",), f"{spec!r} includes itself (a cycle of blocks)")
             continue
         try:
-            sub = load(sub_path, stack + (resolved,))
+            sub = _load(sub_path, stack, cache)
         except SpecError as exc:
             # The block's own file is named in each problem; say where it was included from.
             c.add(p + ("spec",), f"block {name!r} ({spec}) is not a valid spec:")
@@ -427,7 +553,31 @@ def _load_composite(path: Path, shown: str, data: dict, lines: dict, c: Collecto
                 continue
         blocks.append(Block(name, sub, leader, {}))
     c.raise_if_any()
+    _check_size(c, ("blocks",), sum(len(b.system.state) + len(b.system.control)
+                                    + (len(b.system.params) if b.leader is None else 0) for b in blocks))
+    _check_renaming(c, blocks)
     return _merge(path, shown, data, lines, c, blocks)
+
+
+def _kind(value) -> str:
+    return "nothing (null)" if value is None else f"{type(value).__name__} {value!r}"[:80]
+
+
+def _check_renaming(c: Collector, blocks):
+    """Refuse two components that the <block>_<name> renaming would give the same name."""
+    seen: dict[str, tuple] = {}
+    for i, b in enumerate(blocks):
+        own = [("parameter", q.name) for q in b.system.params] if b.leader is None else []
+        for what, local in [("state", x) for x in b.system.state_names] + \
+                [("control", u) for u in b.system.control_names] + own:
+            new = f"{b.name}_{local}"
+            if new in seen:
+                j, other, other_what, other_local = seen[new]
+                c.add(("blocks", i, "name"), f"block {b.name!r} {what} {local!r} and block {other!r} {other_what} "
+                      f"{other_local!r} would both be named {new!r}; rename one of the blocks")
+            else:
+                seen[new] = (i, b.name, what, local)
+    c.raise_if_any()
 
 
 def _merge(path, shown, data, lines, c, blocks) -> System:
