@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import sympy as sp
 
-from . import codegen, solver, spec
-from .errors import CartanError, SpecError
+from . import budget, codegen, solver, spec
+from .errors import CartanError, Collector, SpecError
 from .files import write_atomic
 from .group import sample_params
 
@@ -100,15 +100,43 @@ def _tup(exprs):
     return "(" + ", ".join(sp.sstr(e) for e in exprs) + ")"
 
 
-def derive(path: str | os.PathLike, seed: int = 0) -> Derivation:
+DEFAULT_TIMEOUT = 120.0  # seconds per spec
+
+# What sympy raises when a spec asks for more than it can do (not a bug in cartan): reported as
+# a problem with the spec, at the step that failed.
+SYMPY_LIMITS = (sp.polys.polyerrors.BasePolynomialError, NotImplementedError, RecursionError, OverflowError)
+
+
+def derive(path: str | os.PathLike, seed: int = 0, timeout: float | None = DEFAULT_TIMEOUT) -> Derivation:
     """Parse, solve and check one spec. Writes nothing; raises :class:`SpecError` on bad input.
 
     ``seed`` fixes the random points of the numerical checks, so results are reproducible.
+    ``timeout`` (seconds, None for none) bounds the whole derivation; running out raises a
+    SpecError naming the step that was running. The limit needs the main thread (SIGALRM);
+    elsewhere the derivation runs unbounded.
     """
     start = time.perf_counter()
-    system = spec.load(path)
-    frame = solver.solve_frame(system, np.random.default_rng(seed))
+    system = None
+    try:
+        with budget.limit(timeout):
+            with budget.step("reading the spec"):
+                system = spec.load(path)
+            frame = solver.solve_frame(system, np.random.default_rng(seed))
+    except budget.OutOfTime as exc:
+        raise _step_error(path, system, exc, f"ran out of its time budget ({timeout:g} s)",
+                          "raise it with --timeout SECONDS (timeout= in cartan.derive)") from None
+    except SYMPY_LIMITS as exc:
+        raise _step_error(path, system, exc, f"sympy could not complete it ({type(exc).__name__}: "
+                          f"{str(exc)[:200]})", "the spec may be outside what cartan can solve in closed form") from None
     return Derivation(system, frame, time.perf_counter() - start)
+
+
+def _step_error(path, system, exc, what, advice) -> SpecError:
+    where = budget.step_of(exc) or budget.Step("the derivation")
+    hint = f"; {where.hint}" if where.hint else ""
+    c = system.collector() if system is not None else Collector(spec.shown_path(Path(path)))
+    c.add(where.key, f"the derivation {what} in {where.what}{hint}; {advice}")
+    return SpecError(c.problems)
 
 
 def write(derivations, out_dir: str | os.PathLike, backends=codegen.BACKENDS) -> list[Path]:

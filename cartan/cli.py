@@ -7,6 +7,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+import traceback
+
+DEFAULT_TIMEOUT = 120.0  # seconds per spec (cartan.api.DEFAULT_TIMEOUT; not imported: --help stays fast)
 
 HELP = """\
 cartan derives Cartan moving frames from a YAML symmetry spec and generates numpy and torch
@@ -33,7 +36,20 @@ def _derive_parser(sub):
     p.add_argument("--report", nargs="?", const="docs/specs", default=None, metavar="DIR",
                    help="also write a Markdown derivation report per spec (default folder: docs/specs/)")
     p.add_argument("-q", "--quiet", action="store_true", help="print only the files written")
+    p.add_argument("--timeout", type=_seconds, default=DEFAULT_TIMEOUT, metavar="SECONDS",
+                   help=f"time budget per spec (default: {DEFAULT_TIMEOUT:g}; 0: none); a spec that runs out "
+                        f"is refused, naming the step that was running")
     return p
+
+
+def _seconds(text):
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not (value >= 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, got {text!r}")
+    return value
 
 
 def cmd_derive(args) -> int:
@@ -44,7 +60,7 @@ def cmd_derive(args) -> int:
     derivations, failed = [], []
     for path in args.specs:
         try:
-            derivations.append(cartan.derive(path))
+            derivations.append(cartan.derive(path, timeout=args.timeout or None))
         except cartan.SpecError as exc:
             failed.append(exc)
     if failed:
@@ -66,7 +82,10 @@ def cmd_derive(args) -> int:
 
 
 def main(argv=None) -> int:
+    """Run one command. Exit status: 0 done, 2 a user mistake (a message naming file, key and
+    line), 1 an internal error (one line; the traceback only with --debug), 130 interrupted."""
     parser = argparse.ArgumentParser(prog="cartan", description=HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an internal error")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _derive_parser(sub)
     try:
@@ -90,6 +109,21 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("cartan: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # the file system refused something: not a bug, say what and where
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"cartan: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 2
+    except Exception as exc:
+        if args.debug:
+            traceback.print_exc()
+        print(f"cartan: internal error ({type(exc).__name__}: {_one_line(exc)}), please report it; "
+              f"rerun with --debug for the traceback", file=sys.stderr)
+        return 1
+
+
+def _one_line(exc) -> str:
+    text = " ".join(str(exc).split())
+    return text if len(text) <= 200 else text[:197] + "..."
 
 
 if __name__ == "__main__":

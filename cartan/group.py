@@ -14,6 +14,7 @@ import numpy as np
 import sympy as sp
 
 from .algebra import Ideal, NoSolution, Sampler, Unknown, angle_expression, evaluate, real_values, solve_system
+from .budget import step
 from .errors import Collector
 from .spec import IDENTITY, System, law_symbols
 
@@ -74,41 +75,76 @@ class GroupModel:
         self.coords = coordinate_symbols(self.params)
         self.flat = tuple(s for cs in self.coords for s in cs)
         self.circles = tuple(cs[0] ** 2 + cs[1] ** 2 - 1 for cs in self.coords if len(cs) == 2)
+        self.rng = rng
+        # The freeness and constraint checks draw from their own stream: adding a check never
+        # changes the random points (and so the reported numbers) of the others.
+        self.check_rng = rng.spawn(1)[0]
         c = system.collector()
-        self.phi = tuple(self._to_coords(e, self.params, self.coords, c, ("action", "state", x.name))
-                         for e, x in zip(system.action_state, system.state))
-        self.psi = tuple(self._to_coords(e, self.params, self.coords, c, ("action", "control", u.name))
-                         for e, u in zip(system.action_control, system.control))
-        c.raise_if_any()
+        with step("reading the action", ("action",)):
+            self.phi = tuple(self._to_coords(e, c, ("action", "state", x.name))
+                             for e, x in zip(system.action_state, system.state))
+            self.psi = tuple(self._to_coords(e, c, ("action", "control", u.name))
+                             for e, u in zip(system.action_control, system.control))
+            for i, e in enumerate(system.constraints):
+                if not _is_polynomial(e, system.state):
+                    c.add(("constraints", i), f"{sp.sstr(e)} = 0 is not a polynomial equation in the state; "
+                          f"expected polynomial constraints such as h_y**2 + h_z**2 = 1")
+            c.raise_if_any()
         self.identity = Element(tuple(sp.Integer(IDENTITY[p.kind]) for p in self.params),
                                 self.coords_of([sp.Integer(IDENTITY[p.kind]) for p in self.params]))
-        self.state_ideal = Ideal(system.constraints, system.state)
-        self.state_sampler = Sampler(system.state, system.constraints)
-        self.rng = rng
-        self._check_identity()
+        with step("the constraints' normal forms", ("constraints",)):
+            self.state_ideal = Ideal(system.constraints, system.state)
+            self.state_sampler = Sampler(system.state, system.constraints)
+        with step("the identity check", ("action", "state")):
+            self._check_identity()
+        with step("the freeness check", ("action", "state")):
+            self._check_free()
+        with step("the constraint check", ("constraints",)):
+            self._check_constraints()
         self.law_source = "spec" if system.law is not None else "derived"
-        self.law = self._law_from_spec() if system.law is not None else self._derive_law()
-        self._check_composition()
-        self.inverse = self._derive_inverse()
+        if system.law is not None:
+            with step("reading the composition law", ("group", "law")):
+                self.law = self._law_from_spec()
+        else:
+            with step("the composition law", ("action", "state"),
+                      "state it under group.law, so that cartan only has to check it"):
+                self.law = self._derive_law()
+        with step("the composition check", ("group", "law") if system.law is not None else ("action", "state"),
+                  "a group with many parameters acting on many components is slow to check; split the "
+                  "system into blocks if parts of it move independently"):
+            self._check_composition()
+        with step("the inverse", ("action", "state"), "split the system into blocks if parts of it move independently"):
+            self.inverse = self._derive_inverse()
 
     # ----------------------------------------------------------------- coordinates
 
-    @staticmethod
-    def _to_coords(expr, params, coords, c: Collector, path):
-        """Rewrite cos/sin of angle parameters as their coordinates; refuse other uses."""
+    def _to_coords(self, expr, c: Collector, path):
+        """Rewrite cos/sin of angle parameters as their coordinates; refuse other uses, and
+        anything not rational in the state and the coordinates (exp, log, sqrt of a parameter,
+        a real parameter inside cos/sin, ...)."""
         expr = sp.expand_trig(sp.expand(expr))
         rep = {}
-        for p, cs in zip(params, coords):
+        for p, cs in zip(self.params, self.coords):
             if p.kind == "angle":
                 rep[sp.cos(p.symbol)] = cs[0]
                 rep[sp.sin(p.symbol)] = cs[1]
-            else:
-                rep[p.symbol] = cs[0]
         out = sp.expand(expr.xreplace(rep))
-        bad = [p.name for p in params if p.kind == "angle" and out.has(p.symbol)]
+        bad = [p.name for p in self.params if p.kind == "angle" and out.has(p.symbol)]
         if bad:
             c.add(path, f"angle parameter(s) {', '.join(bad)} must appear only inside cos() and sin() "
                         f"(as in a rotation), found {sp.sstr(expr)}")
+        elif not out.is_rational_function(*(self.flat + tuple(self.system.state) + tuple(self.system.control))):
+            culprit = _non_rational_part(out, self.flat + tuple(self.system.state) + tuple(self.system.control))
+            params = {p.symbol for p in self.params}
+            if culprit.free_symbols & params and isinstance(culprit, (sp.cos, sp.sin, sp.tan)):
+                why = "a parameter that is not an angle inside a trigonometric function"
+            elif culprit.free_symbols & params:
+                why = "not polynomial in the group parameters"
+            else:
+                why = "not a rational function of the state"
+            c.add(path, f"{sp.sstr(culprit)} in {sp.sstr(expr)} is {why}; cartan solves actions that are "
+                        f"rational in the state and polynomial in real and positive parameters and in cos() and "
+                        f"sin() of angle parameters")
         return out
 
     def coords_of(self, values) -> dict:
@@ -168,6 +204,77 @@ class GroupModel:
             if sp.expand(image - u) != 0:
                 c.add(("action", "control", u.name), f"the action at the identity ({self._identity_text()}) "
                       f"is not the identity: {u.name} becomes {sp.sstr(image)}")
+        c.raise_if_any()
+
+    def _check_free(self):
+        """Refuse an action whose generic stabiliser is non-trivial (no unique frame exists).
+
+        The columns of J(x) = d phi_g(x)/dg at the identity are the action's infinitesimal
+        generators at x; rank J < r at generic states means a direction v of parameters with
+        J(x) v = 0, whose one-parameter subgroup fixes x. A v that works at every state is a
+        combination of parameters that moves nothing at all (the action is not effective).
+        """
+        tangent = [cs[-1] for cs in self.coords]  # d/dt at the identity: the parameter, or sin of an angle
+        at_identity = self.identity.coords
+        # Column k: fix every other coordinate at the identity first (small expressions), then differentiate.
+        jac = [[sp.diff(e.xreplace({s: v for s, v in at_identity.items() if s != t}), t).xreplace(at_identity)
+                for t in tangent] for e in self.phi]
+        xs = self.state_sampler(self.check_rng, 16)
+        if not len(xs) or not self.params:
+            return
+        values = real_values(evaluate([e for row in jac for e in row], self.system.state, xs))
+        values = values.reshape(len(xs), len(self.phi), len(tangent))
+        values = values[np.isfinite(values).all(axis=(1, 2))]
+        if not len(values):
+            return
+        sv = np.linalg.svd(values, compute_uv=False)
+        tol = 1e-9 * np.maximum(1.0, sv[:, :1])
+        deficient = np.flatnonzero((sv > tol).sum(axis=1) < len(tangent))
+        if len(deficient) < len(values) / 2:
+            return
+        k = int(deficient[0])
+        v = np.linalg.svd(values[k])[2][-1]
+        v = v / v[np.argmax(np.abs(v))]
+        names = ", ".join(f"{p.name} = {t:.3g}" for p, t in zip(self.params, v) if abs(t) > 1e-9)
+        everywhere = np.abs(values @ v).max() < 1e-9 * (1 + np.abs(values).max())
+        c = self.system.collector()
+        if everywhere:
+            c.add(("action", "state"), f"the action is not effective: moving the parameters along ({names}) "
+                  f"from the identity moves no state at all, so different group elements act the same; "
+                  f"remove the redundant parameter(s) (the stabiliser of every state is non-trivial)")
+        else:
+            x = ", ".join(f"{s.name} = {t:.4g}" for s, t in zip(self.system.state, xs[k]))
+            c.add(("action", "state"), f"the action is not free: the stabiliser of a generic state is "
+                  f"non-trivial, e.g. at x = ({x}) moving the parameters along ({names}) from the identity "
+                  f"leaves x fixed; a moving frame needs the group element that moves a generic state to be "
+                  f"unique: remove a parameter or let the group act on more components")
+        c.raise_if_any()
+
+    def _check_constraints(self):
+        """Every constraint still holds after the action (else canonical states are not states).
+
+        Checked numerically, at random states on the constraint set moved by random group
+        elements: a polynomial that vanishes at 100 random points of the set vanishes on it."""
+        if not self.system.constraints:
+            return
+        moved = dict(zip(self.system.state, self.phi))
+        gens = tuple(self.system.state) + self.flat
+        images = [e.xreplace(moved) for e in self.system.constraints]
+        xs = self.state_sampler(self.check_rng, 100)
+        params = self.sample_params(self.check_rng, len(xs))
+        pts = np.concatenate([xs, self.coords_numeric(params)], axis=1)
+        values = real_values(evaluate(images, gens, pts))
+        scale = 1 + np.abs(pts).max(axis=1)
+        c = self.system.collector()
+        fmt = lambda v: "(" + ", ".join(f"{t:.4g}" for t in v) + ")"
+        for i, constraint in enumerate(self.system.constraints):
+            err = np.nan_to_num(np.abs(values[:, i]), nan=np.inf) / scale
+            worst = int(np.argmax(err))
+            if err[worst] > 1e-9:
+                c.add(("constraints", i), f"the action does not preserve the constraint {sp.sstr(constraint)} = 0: "
+                      f"at x = {fmt(xs[worst])}, g = {fmt(params[worst])} (parameters "
+                      f"{', '.join(self.system.param_names)}) the moved state gives {values[worst, i]:.4g} instead "
+                      f"of 0; expected an action that maps states satisfying the constraints to states that do")
         c.raise_if_any()
 
     def _identity_text(self):
@@ -318,6 +425,19 @@ class GroupModel:
                 msg += ". Fix group.law, or omit it and let cartan derive the law"
         c.add(("group", "law") if self.law_source == "spec" else ("action", "state"), msg)
         c.raise_if_any()
+
+
+def _is_polynomial(expr, symbols) -> bool:
+    return sp.numer(sp.together(expr)).is_polynomial(*symbols)
+
+
+def _non_rational_part(expr, symbols):
+    """The smallest subexpression that makes ``expr`` non-rational in ``symbols``."""
+    found = expr
+    for node in sp.preorder_traversal(expr):
+        if node.free_symbols & set(symbols) and not node.is_rational_function(*symbols):
+            found = node
+    return found
 
 
 def _circles(coord_groups):

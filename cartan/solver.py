@@ -15,6 +15,7 @@ import numpy as np
 import sympy as sp
 
 from .algebra import Ideal, NoSolution, Sampler, evaluate, real_values, solve_system
+from .budget import step
 from .errors import Collector
 from .group import GroupModel, coordinate_symbols, unknowns_of
 from .spec import Param, System, law_symbols
@@ -95,48 +96,72 @@ def solve_frame(system: System, rng: np.random.Generator) -> Frame:
     group = GroupModel(system, rng)
     c = system.collector()
     norm = system.normalize
+    _check_section_point(system, c)
     eqs = [group.phi[system.state.index(x)] - v for x, v in norm.items()]
     unknowns = unknowns_of(system.params, group.coords)
     eq_text = "; ".join(f"{x.name}' = {sp.sstr(v)}" for x, v in norm.items())
-    try:
-        branches = solve_system(eqs, unknowns, system.state, system.constraints, group.state_sampler, rng)
-    except NoSolution as exc:
-        c.add(("cross_section", "normalize"), f"the cross-section equations ({eq_text}) have no unique solution: "
-              f"{exc}; expected exactly one group element moving a generic state onto the cross-section")
-        c.raise_if_any()
+    with step("the cross-section solve", ("cross_section", "normalize"),
+              "normalize components that the group moves simply (translations, rotations), or split the "
+              "system into blocks that move independently"):
+        try:
+            branches = solve_system(eqs, unknowns, system.state, system.constraints, group.state_sampler, rng)
+        except NoSolution as exc:
+            c.add(("cross_section", "normalize"), f"the cross-section equations ({eq_text}) have no unique "
+                  f"solution: {exc}; expected exactly one group element moving a generic state onto the "
+                  f"cross-section")
+            c.raise_if_any()
     n_branches = len(branches)
-    chosen, domain = _pick_branch(system, group, branches, c, eq_text)
-    gamma_c = {k: group.state_ideal.simplify(v) for k, v in chosen.items()}
-    moved = group.act(gamma_c)
-    idx_reduced = [i for i, x in enumerate(system.state) if x not in norm]
-    reduced = tuple(system.state[i] for i in idx_reduced)
-    rho = tuple(group.state_ideal.simplify(moved[i]) for i in idx_reduced)
-    gi_c = {k: group.state_ideal.simplify(v) for k, v in group.inverse.apply(gamma_c).items()}
-    gamma = group.params_of(gamma_c, simplify=group.state_ideal.simplify)
-    gamma_inv = group.params_of(gi_c, simplify=group.state_ideal.simplify)
-    canon_u = tuple(group.state_ideal.simplify(e) for e in group.act_control(gamma_c))
-    # The canonical point phi_{gamma(x)}(x): constants where normalized, rho elsewhere.
-    canon = {}
-    for i, x in enumerate(system.state):
-        canon[x] = norm[x] if x in norm else rho[idx_reduced.index(i)]
-    deltas = {x: delta_symbol(x) for x in system.state}
-    back = group.act(gi_c, {x: deltas[x] + canon[x] for x in system.state})
-    reconstruct = tuple(group.state_ideal.simplify(b - x) for b, x in zip(back, system.state))
-    fwd = group.act(gamma_c, {x: x + deltas[x] for x in system.state})
-    reduce_delta = tuple(group.state_ideal.simplify(f - canon[x]) for f, x in zip(fwd, system.state))
+    with step("choosing a solution branch", ("cross_section", "where")):
+        chosen, domain = _pick_branch(system, group, branches, c, eq_text)
+    with step("the simplification of gamma, rho and the deltas", ("cross_section",),
+              "a smaller cross-section (fewer coupled components) gives simpler closed forms"):
+        simplify = group.state_ideal.simplify
+        gamma_c = {k: simplify(v) for k, v in chosen.items()}
+        moved = group.act(gamma_c)
+        idx_reduced = [i for i, x in enumerate(system.state) if x not in norm]
+        reduced = tuple(system.state[i] for i in idx_reduced)
+        rho = tuple(simplify(moved[i]) for i in idx_reduced)
+        gi_c = {k: simplify(v) for k, v in group.inverse.apply(gamma_c).items()}
+        gamma = group.params_of(gamma_c, simplify=simplify)
+        gamma_inv = group.params_of(gi_c, simplify=simplify)
+        canon_u = tuple(simplify(e) for e in group.act_control(gamma_c))
+        # The canonical point phi_{gamma(x)}(x): constants where normalized, rho elsewhere.
+        canon = {}
+        for i, x in enumerate(system.state):
+            canon[x] = norm[x] if x in norm else rho[idx_reduced.index(i)]
+        deltas = {x: delta_symbol(x) for x in system.state}
+        back = group.act(gi_c, {x: deltas[x] + canon[x] for x in system.state})
+        reconstruct = tuple(simplify(b - x) for b, x in zip(back, system.state))
+        fwd = group.act(gamma_c, {x: x + deltas[x] for x in system.state})
+        reduce_delta = tuple(simplify(f - canon[x]) for f, x in zip(fwd, system.state))
+        law, inverse, inverse_coords = group.law.param_exprs(), group.inverse.param_exprs(), _inverse_coords(group)
+    with step("the singular set", ("cross_section",)):
+        singular = _singular_set(group, gamma_c, [rho, tuple(gi_c.values())])
     frame = Frame(
         system=system, param_kinds=tuple(p.kind for p in system.params), coords=group.coords,
-        phi=group.phi, psi=group.psi, law=group.law.param_exprs(), inverse=group.inverse.param_exprs(),
-        inverse_coords=tuple(_inverse_coords(group)),
+        phi=group.phi, psi=group.psi, law=law, inverse=inverse, inverse_coords=tuple(inverse_coords),
         equations=tuple(sp.Eq(system.action_state[system.state.index(x)], v) for x, v in norm.items()),
         gamma=gamma, gamma_coords=tuple(gamma_c[s] for cs in group.coords for s in cs),
         gamma_inv=gamma_inv, gamma_inv_coords=tuple(gi_c[s] for cs in group.coords for s in cs),
         rho=rho, reduced=reduced, canonical_control=canon_u, reconstruct=reconstruct, reduce_delta=reduce_delta,
-        singular=tuple(_singular_set(group, gamma_c, [rho, tuple(gi_c.values())])), domain=tuple(domain),
+        singular=tuple(singular), domain=tuple(domain),
         invariance="", law_source=group.law_source, branches=n_branches, clusters=(system.name,),
     )
-    frame.invariance = _check_invariance(frame, group, rng)
+    with step("the invariance check", ("cross_section",)):
+        frame.invariance = _check_invariance(frame, group, rng)
     return frame
+
+
+def _check_section_point(system: System, c: Collector):
+    """The normalized values must be able to satisfy the constraints: a constraint on normalized
+    components only must hold at their values (else no state lies on the cross-section)."""
+    norm = system.normalize
+    for i, e in enumerate(system.constraints):
+        if e.free_symbols and e.free_symbols <= set(norm) and sp.simplify(e.xreplace(norm)) != 0:
+            values = ", ".join(f"{x.name} = {sp.sstr(norm[x])}" for x in system.state if x in e.free_symbols)
+            c.add(("cross_section", "normalize"), f"the cross-section point ({values}) does not satisfy constraint "
+                  f"{i} ({sp.sstr(e)} = 0); expected normalized values that a valid state can take")
+    c.raise_if_any()
 
 
 def _inverse_coords(group: GroupModel):

@@ -356,7 +356,7 @@ def _load(path: Path, stack: tuple, cache: dict) -> System:
 
 
 def _load_file(path: Path, stack: tuple, cache: dict) -> System:
-    shown = _shown_path(path)
+    shown = shown_path(path)
     data, lines, digest = _read_yaml(path, shown)
     c = Collector(shown, lines)
     if not isinstance(data, dict):
@@ -379,7 +379,7 @@ def _check_size(c: Collector, path: tuple, count: int):
         c.raise_if_any()
 
 
-def _shown_path(path: Path) -> str:
+def shown_path(path: Path) -> str:
     """The path as people should see it: relative to the working directory when inside it."""
     try:
         rel = os.path.relpath(path)
