@@ -137,7 +137,7 @@ class GroupModel:
             culprit = _non_rational_part(out, self.flat + tuple(self.system.state) + tuple(self.system.control))
             params = {p.symbol for p in self.params}
             if culprit.free_symbols & params and isinstance(culprit, (sp.cos, sp.sin, sp.tan)):
-                why = "a parameter that is not an angle inside a trigonometric function"
+                why = "a trigonometric function of a parameter that is not an angle"
             elif culprit.free_symbols & params:
                 why = "not polynomial in the group parameters"
             else:

@@ -203,7 +203,10 @@ def _read_yaml(path: Path, shown: str):
     except UnicodeDecodeError as exc:
         _refuse(shown, f"the file is not UTF-8 text ({exc.reason} at byte {exc.start}); expected a UTF-8 YAML file",
                 raw[:exc.start].count(b"\n") + 1)
-    loader = _StrictLoader(text)
+    try:
+        loader = _StrictLoader(text)
+    except yaml.reader.ReaderError as exc:
+        _refuse(shown, f"invalid YAML: {exc.reason} (character U+{exc.character:04X})", text[:exc.position].count("\n") + 1)
     try:
         node = loader.get_single_node()
         if node is None:
@@ -247,7 +250,7 @@ def _scalar(loader, node, path, problem):
     try:
         return loader.construct_object(node, deep=True)
     except ValueError as exc:  # e.g. an integer of more than 4300 digits
-        problem(path, f"cannot read the value ({exc})", node.start_mark.line + 1)
+        problem(path, f"cannot read the value ({str(exc).split(';')[0]})", node.start_mark.line + 1)
         return None
 
 

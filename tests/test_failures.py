@@ -3,6 +3,7 @@ expected, no traceback, and nothing written or overwritten in the output folder.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -71,18 +72,126 @@ CASES = [
 ]
 
 
+# ---- issue 8: the strict loader (duplicate keys, YAML anchors and aliases, depth, size, bytes)
+SECOND_STATE = CAR + "state: [a, b]\n"
+DUP_COMPONENT = _edit(CAR, "    z: sin(theta)*y", "    y: y\n    z: sin(theta)*y")
+BOMB = "a: &a [x, x, x, x, x, x, x, x, x]\nb: &b [*a, *a, *a, *a, *a, *a, *a, *a, *a]\nc: [*b, *b, *b, *b, *b]\n"
+LOADER = [
+    ("second-state-key", SECOND_STATE,
+     [f"bad.yaml:{len(CAR.splitlines()) + 1}: state: duplicate key 'state' (first at line {_line(CAR, 'state:')})"]),
+    ("duplicate-component", DUP_COMPONENT,
+     [f"bad.yaml:{_line(DUP_COMPONENT, '    y: y')}: action.state.y: duplicate key 'y'"]),
+    ("second-normalize-key", CAR + "  normalize: {y: 0}\n", ["cross_section.normalize: duplicate key 'normalize'"]),
+    ("yaml-anchor", CAR + "x: &a 1\n", [f"bad.yaml:{len(CAR.splitlines()) + 1}:", "anchors and aliases"]),
+    ("alias-bomb", BOMB, ["bad.yaml:1:", "anchors and aliases"]),
+    ("deep-nesting", "name: " + "[" * 100 + "]" * 100 + "\n", ["bad.yaml:1:", "nested more than 32 levels"]),
+    ("nul-byte", _edit(CAR, "control:", "\0control:"), [f"bad.yaml:{_line(CAR, 'control:')}:", "NUL byte"]),
+    ("too-large", CAR + "#" * (1 << 20) + "\n", ["bad.yaml", "at most 1048576"]),
+    ("not-utf8", CAR.encode() + b"# \xff\n", [f"bad.yaml:{len(CAR.splitlines()) + 1}:", "not UTF-8"]),
+    ("integer-over-4300-digits", _edit(CAR, "{y: 0, z: 0,", "{y: 1" + "0" * 5000 + ", z: 0,"),
+     [f"bad.yaml:{_line(CAR, 'normalize:')}: cross_section.normalize.y: cannot read the value"]),
+    ("too-many-components", _edit(CAR, "state: [y, z, v_y, v_z, h_y, h_z]",
+                                  "state: [y, z, v_y, v_z, h_y, h_z, " + ", ".join(f"w{i}" for i in range(1000)) + "]"),
+     ["at most 1000"]),
+]
+
+# ---- issue 8: the expression parser (bounded folding, limits) and non-polynomial actions
+Y_ACTION = "y: cos(theta)*y - sin(theta)*z + ty"
+Y_LINE = _line(CAR, Y_ACTION)
+EXPRESSIONS = [
+    ("power-tower", _edit(CAR, Y_ACTION, Y_ACTION + " + 10**10**10"),
+     [f"bad.yaml:{Y_LINE}: action.state.y: the exponent 10000000000", "too large"]),
+    ("long-number", _edit(CAR, "{y: 0, z: 0,", "{y: '" + "9" * 120 + "', z: 0,"),
+     ["cross_section.normalize.y", "more than 100 digits"]),
+    ("folded-number", _edit(CAR, Y_ACTION, Y_ACTION + " + " + "*".join(["1" + "0" * 60] * 3) + "*y"),
+     [f"bad.yaml:{Y_LINE}: action.state.y", "folds to a number with more than 100 digits"]),
+    ("deep-parentheses", _edit(CAR, Y_ACTION, Y_ACTION + " + " + "sin(" * 150 + "y" + ")" * 150),
+     [f"bad.yaml:{Y_LINE}: action.state.y", "nested more than 100 levels"]),
+    ("too-long", _edit(CAR, Y_ACTION, Y_ACTION + " + y" * 6000), [f"bad.yaml:{Y_LINE}: action.state.y", "at most 10000"]),
+    ("division-by-zero", _edit(CAR, Y_ACTION, Y_ACTION + " + y/0"), ["action.state.y", "divides by zero"]),
+    ("not-real", _edit(CAR, Y_ACTION, Y_ACTION + " + sqrt(-1)"), ["action.state.y", "is not real"]),
+    ("symbolic-exponent", _edit(CAR, Y_ACTION, Y_ACTION + " + 2**ty"), ["action.state.y", "exponent ty", "not a number"]),
+    ("exp-of-parameter", _edit(CAR, Y_ACTION, "y: cos(theta)*y - sin(theta)*z + exp(ty)"),
+     [f"bad.yaml:{Y_LINE}: action.state.y: exp(ty) in", "not polynomial in the group parameters"]),
+    ("log-of-parameter", _edit(CAR, Y_ACTION, Y_ACTION + " + log(1 + tz**2)"),
+     ["action.state.y: log(tz**2 + 1) in", "not polynomial in the group parameters"]),
+    ("sqrt-of-parameter", _edit(CAR, Y_ACTION, Y_ACTION + " + sqrt(1 + ty**2) - 1"),
+     ["action.state.y: sqrt(ty**2 + 1) in", "not polynomial in the group parameters"]),
+    ("real-parameter-in-cos", _edit(CAR, Y_ACTION, "y: cos(ty)*y - sin(theta)*z"),
+     ["action.state.y: cos(ty) in", "trigonometric function of a parameter that is not an angle"]),
+    ("state-not-rational", _edit(CAR, Y_ACTION, Y_ACTION + " + sqrt(h_y**2 + h_z**2) - 1"),
+     ["action.state.y: sqrt(h_y**2 + h_z**2) in", "not a rational function of the state"]),
+]
+
+# ---- issue 8: mathematical validity (constraints preserved, cross-section point, free action)
+CIRCLE = """name: circle
+description: a point on the unit circle, translated
+state: [c, s, y]
+constraints:
+  - c**2 + s**2 = 1
+group:
+  params: [{name: a, kind: real}]
+action:
+  state: {c: c + a, s: s, y: y + a}
+cross_section:
+  normalize: {y: 0}
+"""
+POINT = """name: point
+description: SE(2) on one point and a quantity it does not move
+state: [x, y, w]
+group:
+  params: [{name: tx, kind: real}, {name: ty, kind: real}, {name: theta, kind: angle}]
+action:
+  state: {x: cos(theta)*x - sin(theta)*y + tx, y: sin(theta)*x + cos(theta)*y + ty, w: w}
+cross_section:
+  normalize: {x: 0, y: 0, w: 0}
+"""
+VALIDITY = [
+    ("constraint-not-preserved", CIRCLE,
+     [f"bad.yaml:{_line(CIRCLE, 'c**2')}: constraints.0: the action does not preserve the constraint c**2 + s**2 - 1 = 0",
+      "at x = (", "instead of 0"]),
+    ("cross-section-violates-constraint", _edit(CAR, "h_y: 1, h_z: 0}", "h_y: 2, h_z: 0}"),
+     ["cross_section.normalize: the cross-section point (h_y = 2, h_z = 0) does not satisfy constraint 0"]),
+    ("not-effective", _edit(_edit(CAR, "    - {name: theta, kind: angle}", "    - {name: theta, kind: angle}\n    - {name: b, kind: real}"),
+                            Y_ACTION, Y_ACTION + " + b").replace("{y: 0, z: 0, h_y: 1, h_z: 0}", "{y: 0, z: 0, h_y: 1, h_z: 0, v_y: 0}"),
+     ["action.state", "not effective", "ty = ", "b = ", "stabiliser"]),
+    ("not-free", POINT, ["action.state", "not free", "stabiliser of a generic state is non-trivial", "at x = (x = "]),
+]
+
+# ---- issue 8: composite specs (null or non-text block entries, cycles, renaming collisions)
+BLOCKS = "name: p\ndescription: d\nblocks:\n"
+BLOCK_CASES = [
+    ("block-null-name", BLOCKS + "  - {name: a, spec: car.yaml}\n  - {name: null, spec: car.yaml}\n",
+     ["bad.yaml:5: blocks.1.name: the block has no name"]),
+    ("block-null-spec", BLOCKS + "  - {name: a, spec: car.yaml}\n  - {name: b, spec: null}\n",
+     ["bad.yaml:5: blocks.1.spec: expected the path of a spec file as text, got nothing (null)"]),
+    ("block-group-list", BLOCKS + "  - {name: a, spec: car.yaml}\n  - {name: b, spec: car.yaml, group: [a]}\n",
+     ["bad.yaml:5: blocks.1.group: expected the name of an earlier block as text, got list"]),
+    ("block-renaming-collision", BLOCKS + "  - {name: a, spec: car.yaml}\n  - {name: a_v, spec: car.yaml}\n",
+     ["blocks.1.name: block 'a_v' state 'y' and block 'a' state 'v_y' would both be named 'a_v_y'"]),
+    ("block-cycle", BLOCKS + "  - {name: a, spec: bad.yaml}\n", ["blocks.0.spec", "includes itself"]),
+    ("block-is-a-folder", BLOCKS + "  - {name: a, spec: sub}\n", ["sub: is a folder"]),
+    ("block-is-a-pipe", BLOCKS + "  - {name: a, spec: pipe.yaml}\n", ["pipe.yaml: is not a regular file"]),
+    ("block-is-dev-zero", BLOCKS + "  - {name: a, spec: /dev/zero}\n", ["is not a regular file"]),
+]
+
+CASES += LOADER + EXPRESSIONS + VALIDITY + BLOCK_CASES
+
+
 @pytest.mark.parametrize("text,fragments", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
 def test_bad_spec_is_refused_cleanly(tmp_path, capsys, text, fragments):
     spec = tmp_path / "bad.yaml"
     if text is not None:
-        spec.write_text(text)
+        spec.write_bytes(text if isinstance(text, bytes) else text.encode())
+    # What the block cases include: a valid spec, a folder and a named pipe.
+    (tmp_path / "car.yaml").write_text(CAR)
+    (tmp_path / "sub").mkdir()
+    os.mkfifo(tmp_path / "pipe.yaml")
     out = tmp_path / "out"
     out.mkdir()
     sentinel = out / "bad_numpy.py"
     sentinel.write_text("# existing file\n")
     # Run from tmp_path so the file is reported as 'bad.yaml'.
-    import os
-
     cwd = os.getcwd()
     os.chdir(tmp_path)
     try:

@@ -70,3 +70,187 @@ def _param_map(d, table):
 
     renamed = [cartan.spec.Param(table.get(p.name, p.name), p.kind, p.symbol) for p in d.system.params]
     return {a: b for g, h in zip(law_symbols(d.system.params), law_symbols(renamed)) for a, b in zip(g, h)}
+
+
+# --------------------------------------------------------------------------- the loader
+
+def test_each_included_file_is_read_once_per_load(tmp_path, monkeypatch):
+    """A diamond of includes (top -> left, right -> car) reads car.yaml once, not once per use."""
+    from cartan import spec
+
+    (tmp_path / "car.yaml").write_text(CAR)
+    for side in ("left", "right"):
+        (tmp_path / f"{side}.yaml").write_text(f"name: {side}\ndescription: d\nblocks:\n"
+                                               f"  - {{name: c1, spec: car.yaml}}\n  - {{name: c2, spec: car.yaml}}\n")
+    (tmp_path / "top.yaml").write_text("name: top\ndescription: d\nblocks:\n"
+                                       "  - {name: l, spec: left.yaml}\n  - {name: r, spec: right.yaml}\n")
+    reads = []
+    real = spec._read_bytes
+    monkeypatch.setattr(spec, "_read_bytes", lambda path, shown: reads.append(Path(path).name) or real(path, shown))
+    system = spec.load(tmp_path / "top.yaml")
+    assert sorted(reads) == ["car.yaml", "left.yaml", "right.yaml", "top.yaml"]
+    assert len(system.state) == 4 * 6
+    assert system.state_names[:2] == ("l_c1_y", "l_c1_z") and system.state_names[-1] == "r_c2_h_z"
+
+
+def test_include_chain_deeper_than_the_limit_is_refused(tmp_path):
+    from cartan import spec
+
+    (tmp_path / "b0.yaml").write_text(CAR)
+    for k in range(1, spec.MAX_INCLUDE_DEPTH + 2):
+        (tmp_path / f"b{k}.yaml").write_text(f"name: b{k}\ndescription: d\nblocks:\n  - {{name: a, spec: b{k - 1}.yaml}}\n")
+    with pytest.raises(cartan.SpecError, match="levels deep"):
+        spec.load(tmp_path / f"b{spec.MAX_INCLUDE_DEPTH + 1}.yaml")
+
+
+# --------------------------------------------------------------------------- the parser
+
+def test_long_sums_and_products_parse_without_recursion():
+    from cartan.expressions import parse_expression
+
+    x = {f"x{i}": sp.Symbol(f"x{i}", real=True) for i in range(20)}
+    text = " + ".join(f"{i % 5 + 1}*x{i % 20}" for i in range(1000)) + " - " + " * ".join(["x0"] * 60)
+    expected = sum((i % 5 + 1) * x[f"x{i % 20}"] for i in range(1000)) - x["x0"] ** 60
+    assert parse_expression(text, x) == expected
+
+
+# --------------------------------------------------------------------------- errors and the CLI
+
+def test_internal_error_is_one_line_and_exit_1(monkeypatch, capsys):
+    import cli
+    from cartan import solver
+
+    def broken(system, rng):
+        raise KeyError("a bug")
+
+    monkeypatch.setattr(solver, "solve_frame", broken)
+    assert cli.main(["derive", str(ROOT / "specs" / "point_mass.yaml"), "-o", "/nonexistent/never"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert "cartan: internal error (KeyError: 'a bug'), please report it; rerun with --debug" in err
+    assert cli.main(["--debug", "derive", str(ROOT / "specs" / "point_mass.yaml"), "-o", "/nonexistent/never"]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "KeyError: 'a bug'" in err
+
+
+def test_sympy_giving_up_is_a_spec_error_naming_the_step(monkeypatch):
+    from cartan import algebra
+
+    def gives_up(*args, **kwargs):
+        raise sp.PolynomialError("cannot do that")
+
+    monkeypatch.setattr(algebra.sp, "groebner", gives_up)
+    with pytest.raises(cartan.SpecError) as info:
+        cartan.derive(ROOT / "specs" / "point_mass.yaml")
+    assert "sympy could not complete it (PolynomialError: cannot do that)" in str(info.value)
+    assert " in the " in str(info.value)
+
+
+# --------------------------------------------------------------------------- the time budget
+
+SLOW = ROOT / "tests" / "slow_specs"
+
+
+@pytest.mark.parametrize("stem", ["affine_three_points", "rotation_chain"])
+def test_slow_spec_runs_out_of_time_naming_the_step(stem, tmp_path, capsys):
+    import time
+
+    import cli
+
+    start = time.monotonic()
+    code = cli.main(["derive", str(SLOW / f"{stem}.yaml"), "--timeout", "2", "-o", str(tmp_path / "out")])
+    elapsed = time.monotonic() - start
+    err = capsys.readouterr().err
+    assert code == 2
+    assert elapsed < 2 + 3, f"took {elapsed:.1f} s with --timeout 2"
+    assert "ran out of its time budget (2 s) in the " in err and "--timeout" in err
+    assert f"{stem}.yaml:" in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_alarm_is_not_swallowed_by_except_exception():
+    import time
+
+    from cartan import budget
+
+    start = time.monotonic()
+    with pytest.raises(budget.OutOfTime):
+        with budget.limit(0.3):
+            while True:
+                try:
+                    sp.expand((sp.Symbol("a") + 1) ** 30)
+                except Exception:  # what sympy does internally: must not catch the alarm
+                    pass
+    assert time.monotonic() - start < 2
+
+
+def test_no_alarm_outside_the_main_thread():
+    import threading
+
+    from cartan import budget
+
+    seen = []
+    thread = threading.Thread(target=lambda: seen.append(budget.can_interrupt()))
+    thread.start()
+    thread.join()
+    assert seen == [False] and budget.can_interrupt()
+
+
+# --------------------------------------------------------------------------- fuzzing
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+TOKENS = ["x", "y", "theta", "pi", "E", "0", "1", "2", "10", "0.5", "1e308", "9" * 30, "+", "-", "*", "/", "**",
+          "(", ")", ",", " ", "sin(", "cos(", "exp(", "log(", "sqrt(", "atan2(", "Abs(", "tan(", "__import__(",
+          "lambda", "[", "]", "=", "==", ">", "<", "^", ".", "'", "\\", "\n", "\0", "_", "é"]
+
+
+@settings(max_examples=300, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
+@given(st.one_of(st.lists(st.sampled_from(TOKENS), max_size=40).map("".join), st.text(max_size=60)))
+def test_parser_raises_only_expression_errors(text):
+    from cartan.expressions import ExpressionError, parse_condition, parse_equation, parse_expression
+
+    symbols = {"x": sp.Symbol("x", real=True), "y": sp.Symbol("y", real=True), "theta": sp.Symbol("theta", real=True)}
+    for parser in (parse_expression, parse_equation, parse_condition):
+        try:
+            result = parser(text, symbols)
+        except ExpressionError:
+            continue
+        assert isinstance(result, sp.Expr)
+        assert result.free_symbols <= set(symbols.values())
+
+
+YAML_TOKENS = ["name: ", "description: ", "state: ", "group: ", "params: ", "action: ", "cross_section: ",
+               "normalize: ", "blocks: ", "spec: ", "car.yaml", "law: ", "constraints: ", "where: ", "kind: ",
+               "real", "angle", "{", "}", "[", "]", ", ", "\n", "  ", "- ", "&a ", "*a", "!!python/object ", "y",
+               "z", "y + a", "cos(theta)", "0", "1", "null", "~", "'", '"', "#", ":", "\t", "? ", "|", ">", "%"]
+
+
+@settings(max_examples=200, deadline=5000, suppress_health_check=[HealthCheck.too_slow,
+                                                                   HealthCheck.function_scoped_fixture])
+@given(st.one_of(st.lists(st.sampled_from(YAML_TOKENS), max_size=60).map("".join), st.binary(max_size=200)))
+def test_loader_raises_only_spec_errors(tmp_path, content):
+    from cartan import spec
+
+    (tmp_path / "car.yaml").write_text(CAR)
+    path = tmp_path / "fuzz.yaml"
+    path.write_bytes(content.encode() if isinstance(content, str) else content)
+    try:
+        spec.load(path)
+    except cartan.SpecError:
+        pass
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                  HealthCheck.function_scoped_fixture])
+@given(st.sampled_from(["y", "z", "h_y", "ty", "theta", "1", "2"]), st.sampled_from(["+", "*", "-", "/"]),
+       st.sampled_from(["y", "z", "h_y", "tz", "sin(theta)", "cos(theta)", "exp(ty)", "1", "0"]))
+def test_derive_of_perturbed_action_raises_only_spec_errors(tmp_path, a, op, b):
+    """Mutated actions are solved or refused as SpecErrors; never any other exception."""
+    path = tmp_path / "car.yaml"
+    path.write_text(CAR.replace("    z: sin(theta)*y + cos(theta)*z + tz", f"    z: sin(theta)*y + cos(theta)*z + tz + {a}{op}{b}"))
+    try:
+        cartan.derive(path, timeout=30)
+    except cartan.SpecError:
+        pass
