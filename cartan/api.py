@@ -123,19 +123,20 @@ def derive(path: str | os.PathLike, seed: int = 0, timeout: float | None = DEFAU
                 system = spec.load(path)
             frame = solver.solve_frame(system, np.random.default_rng(seed))
     except budget.OutOfTime as exc:
-        raise _step_error(path, system, exc, f"ran out of its time budget ({timeout:g} s)",
+        raise _step_error(path, system, exc, f"the derivation ran out of its time budget ({timeout:g} s) in", "",
                           "raise it with --timeout SECONDS (timeout= in cartan.derive)") from None
     except SYMPY_LIMITS as exc:
-        raise _step_error(path, system, exc, f"sympy could not complete it ({type(exc).__name__}: "
-                          f"{str(exc)[:200]})", "the spec may be outside what cartan can solve in closed form") from None
+        raise _step_error(path, system, exc, "sympy could not complete", f" ({type(exc).__name__}: {str(exc)[:200]})",
+                          "the spec may be outside what cartan can solve in closed form") from None
     return Derivation(system, frame, time.perf_counter() - start)
 
 
-def _step_error(path, system, exc, what, advice) -> SpecError:
+def _step_error(path, system, exc, head, tail, advice) -> SpecError:
+    """``head <the step> tail; <the step's hint>; advice``, at the step's key in the spec."""
     where = budget.step_of(exc) or budget.Step("the derivation")
     hint = f"; {where.hint}" if where.hint else ""
     c = system.collector() if system is not None else Collector(spec.shown_path(Path(path)))
-    c.add(where.key, f"the derivation {what} in {where.what}{hint}; {advice}")
+    c.add(where.key, f"{head} {where.what}{tail}{hint}; {advice}")
     return SpecError(c.problems)
 
 

@@ -139,12 +139,12 @@ class GroupModel:
             if culprit.free_symbols & params and isinstance(culprit, (sp.cos, sp.sin, sp.tan)):
                 why = "a trigonometric function of a parameter that is not an angle"
             elif culprit.free_symbols & params:
-                why = "not polynomial in the group parameters"
+                why = "not a rational function of the group parameters"
             else:
                 why = "not a rational function of the state"
             c.add(path, f"{sp.sstr(culprit)} in {sp.sstr(expr)} is {why}; cartan solves actions that are "
-                        f"rational in the state and polynomial in real and positive parameters and in cos() and "
-                        f"sin() of angle parameters")
+                        f"rational functions of the state, of real and positive parameters and of cos() and sin() "
+                        f"of angle parameters")
         return out
 
     def coords_of(self, values) -> dict:

@@ -142,8 +142,8 @@ def test_sympy_giving_up_is_a_spec_error_naming_the_step(monkeypatch):
     monkeypatch.setattr(algebra.sp, "groebner", gives_up)
     with pytest.raises(cartan.SpecError) as info:
         cartan.derive(ROOT / "specs" / "point_mass.yaml")
-    assert "sympy could not complete it (PolynomialError: cannot do that)" in str(info.value)
-    assert " in the " in str(info.value)
+    assert "sympy could not complete the " in str(info.value)
+    assert "(PolynomialError: cannot do that)" in str(info.value)
 
 
 # --------------------------------------------------------------------------- the time budget
