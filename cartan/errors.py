@@ -37,11 +37,14 @@ class SpecError(CartanError):
         self.problems = list(problems)
         super().__init__(self.render())
 
-    def render(self) -> str:
+    def render(self, limit: int = 20) -> str:
+        """The problems, one a line; at most ``limit`` of them, then how many more there are."""
         if len(self.problems) == 1:
             return f"error: {self.problems[0]}"
         head = f"error: {len(self.problems)} problems in {self.problems[0].file}"
-        return "\n".join([head] + [f"  {p}" for p in self.problems])
+        shown = [f"  {p}" for p in self.problems[:limit]]
+        more = [f"  ... and {len(self.problems) - limit} more"] if len(self.problems) > limit else []
+        return "\n".join([head] + shown + more)
 
 
 class Collector:

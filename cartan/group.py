@@ -87,7 +87,7 @@ class GroupModel:
                              for e, u in zip(system.action_control, system.control))
             for i, e in enumerate(system.constraints):
                 if not _is_polynomial(e, system.state):
-                    c.add(("constraints", i), f"{sp.sstr(e)} = 0 is not a polynomial equation in the state; "
+                    c.add(("constraints", i), f"{brief(e)} = 0 is not a polynomial equation in the state; "
                           f"expected polynomial constraints such as h_y**2 + h_z**2 = 1")
             c.raise_if_any()
         self.identity = Element(tuple(sp.Integer(IDENTITY[p.kind]) for p in self.params),
@@ -132,7 +132,7 @@ class GroupModel:
         bad = [p.name for p in self.params if p.kind == "angle" and out.has(p.symbol)]
         if bad:
             c.add(path, f"angle parameter(s) {', '.join(bad)} must appear only inside cos() and sin() "
-                        f"(as in a rotation), found {sp.sstr(expr)}")
+                        f"(as in a rotation), found {brief(expr)}")
         elif not out.is_rational_function(*(self.flat + tuple(self.system.state) + tuple(self.system.control))):
             culprit = _non_rational_part(out, self.flat + tuple(self.system.state) + tuple(self.system.control))
             params = {p.symbol for p in self.params}
@@ -142,7 +142,7 @@ class GroupModel:
                 why = "not a rational function of the group parameters"
             else:
                 why = "not a rational function of the state"
-            c.add(path, f"{sp.sstr(culprit)} in {sp.sstr(expr)} is {why}; cartan solves actions that are "
+            c.add(path, f"{brief(culprit)} in {brief(expr)} is {why}; cartan solves actions that are "
                         f"rational functions of the state, of real and positive parameters and of cos() and sin() "
                         f"of angle parameters")
         return out
@@ -198,12 +198,12 @@ class GroupModel:
         for x, image in zip(self.system.state, moved):
             if not self.state_ideal.is_zero(image - x):
                 c.add(("action", "state", x.name), f"the action at the identity "
-                      f"({self._identity_text()}) is not the identity: {x.name} becomes {sp.sstr(image)}; "
+                      f"({self._identity_text()}) is not the identity: {x.name} becomes {brief(image)}; "
                       f"expected {x.name} (a group action must satisfy phi_e(x) = x)")
         for u, image in zip(self.system.control, self.act_control(self.identity.coords)):
             if sp.expand(image - u) != 0:
                 c.add(("action", "control", u.name), f"the action at the identity ({self._identity_text()}) "
-                      f"is not the identity: {u.name} becomes {sp.sstr(image)}")
+                      f"is not the identity: {u.name} becomes {brief(image)}")
         c.raise_if_any()
 
     def _check_free(self):
@@ -271,7 +271,7 @@ class GroupModel:
             err = np.nan_to_num(np.abs(values[:, i]), nan=np.inf) / scale
             worst = int(np.argmax(err))
             if err[worst] > 1e-9:
-                c.add(("constraints", i), f"the action does not preserve the constraint {sp.sstr(constraint)} = 0: "
+                c.add(("constraints", i), f"the action does not preserve the constraint {brief(constraint)} = 0: "
                       f"at x = {fmt(xs[worst])}, g = {fmt(params[worst])} (parameters "
                       f"{', '.join(self.system.param_names)}) the moved state gives {values[worst, i]:.4g} instead "
                       f"of 0; expected an action that maps states satisfying the constraints to states that do")
@@ -425,6 +425,12 @@ class GroupModel:
                 msg += ". Fix group.law, or omit it and let cartan derive the law"
         c.add(("group", "law") if self.law_source == "spec" else ("action", "state"), msg)
         c.raise_if_any()
+
+
+def brief(expr, limit: int = 160) -> str:
+    """An expression as text for a message, cut to ``limit`` characters."""
+    text = sp.sstr(expr)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def _is_polynomial(expr, symbols) -> bool:

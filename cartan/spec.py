@@ -129,7 +129,7 @@ def source_name(path: Path) -> str:
     return path.name
 
 
-MAX_BYTES = 1 << 20  # one spec file
+MAX_BYTES = 256 * 1024  # one spec file (100 times the largest spec in specs/)
 MAX_YAML_DEPTH = 32  # nesting of YAML mappings and lists
 MAX_INCLUDE_DEPTH = 16  # blocks including blocks
 MAX_COMPONENTS = 1000  # states, controls and parameters of one system, blocks included
@@ -281,6 +281,9 @@ def _names(c: Collector, value, path: tuple, what: str, taken: dict) -> list[str
         return []
     if not isinstance(value, list):
         c.add(path, f"expected a list of {what} names, got {type(value).__name__}")
+        return []
+    if len(value) > MAX_COMPONENTS:
+        c.add(path, f"{len(value)} {what} names; at most {MAX_COMPONENTS} components are allowed")
         return []
     out = []
     for i, name in enumerate(value):

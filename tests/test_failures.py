@@ -86,13 +86,15 @@ LOADER = [
     ("alias-bomb", BOMB, ["bad.yaml:1:", "anchors and aliases"]),
     ("deep-nesting", "name: " + "[" * 100 + "]" * 100 + "\n", ["bad.yaml:1:", "nested more than 32 levels"]),
     ("nul-byte", _edit(CAR, "control:", "\0control:"), [f"bad.yaml:{_line(CAR, 'control:')}:", "NUL byte"]),
-    ("too-large", CAR + "#" * (1 << 20) + "\n", ["bad.yaml", "at most 1048576"]),
+    ("too-large", CAR + "#" * (256 * 1024) + "\n", ["bad.yaml", "at most 262144"]),
     ("not-utf8", CAR.encode() + b"# \xff\n", [f"bad.yaml:{len(CAR.splitlines()) + 1}:", "not UTF-8"]),
     ("integer-over-4300-digits", _edit(CAR, "{y: 0, z: 0,", "{y: 1" + "0" * 5000 + ", z: 0,"),
      [f"bad.yaml:{_line(CAR, 'normalize:')}: cross_section.normalize.y: cannot read the value"]),
     ("too-many-components", _edit(CAR, "state: [y, z, v_y, v_z, h_y, h_z]",
                                   "state: [y, z, v_y, v_z, h_y, h_z, " + ", ".join(f"w{i}" for i in range(1000)) + "]"),
-     ["at most 1000"]),
+     ["state: 1006 state names; at most 1000"]),
+    ("many-problems", _edit(CAR, "h_y, h_z]", "h_y, h_z, " + ", ".join(["y"] * 50) + "]"),
+     ["error: 50 problems in bad.yaml", "'y' is already used as a state name", "  ... and 30 more"]),
 ]
 
 # ---- issue 8: the expression parser (bounded folding, limits) and non-polynomial actions
@@ -152,8 +154,8 @@ VALIDITY = [
       "at x = (", "instead of 0"]),
     ("cross-section-violates-constraint", _edit(CAR, "h_y: 1, h_z: 0}", "h_y: 2, h_z: 0}"),
      ["cross_section.normalize: the cross-section point (h_y = 2, h_z = 0) does not satisfy constraint 0"]),
-    ("not-effective", _edit(_edit(CAR, "    - {name: theta, kind: angle}", "    - {name: theta, kind: angle}\n    - {name: b, kind: real}"),
-                            Y_ACTION, Y_ACTION + " + b").replace("{y: 0, z: 0, h_y: 1, h_z: 0}", "{y: 0, z: 0, h_y: 1, h_z: 0, v_y: 0}"),
+    ("not-effective", _edit(_edit(_edit(CAR, "{name: theta, kind: angle}", "{name: theta, kind: angle}\n    - {name: b, kind: real}"),
+                                  Y_ACTION, Y_ACTION + " + b"), "h_y: 1, h_z: 0}", "h_y: 1, h_z: 0, v_y: 0}"),
      ["action.state", "not effective", "ty = ", "b = ", "stabiliser"]),
     ("not-free", POINT, ["action.state", "not free", "stabiliser of a generic state is non-trivial", "at x = (x = "]),
 ]

@@ -249,7 +249,8 @@ def test_loader_raises_only_spec_errors(tmp_path, content):
 def test_derive_of_perturbed_action_raises_only_spec_errors(tmp_path, a, op, b):
     """Mutated actions are solved or refused as SpecErrors; never any other exception."""
     path = tmp_path / "car.yaml"
-    path.write_text(CAR.replace("    z: sin(theta)*y + cos(theta)*z + tz", f"    z: sin(theta)*y + cos(theta)*z + tz + {a}{op}{b}"))
+    z_action = "    z: sin(theta)*y + cos(theta)*z + tz"
+    path.write_text(CAR.replace(z_action, f"{z_action} + {a}{op}{b}"))
     try:
         cartan.derive(path, timeout=30)
     except cartan.SpecError:
