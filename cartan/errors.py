@@ -21,7 +21,12 @@ class Problem:
     def __str__(self) -> str:
         where = self.file if self.line is None else f"{self.file}:{self.line}"
         key = f" {self.key}:" if self.key else ""
-        return f"{where}:{key} {self.message}"
+        return _printable(f"{where}:{key} {self.message}")
+
+
+def _printable(text: str) -> str:
+    """One line per problem: control characters (a newline in a file name or a key) escaped."""
+    return "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in text)
 
 
 class CartanError(Exception):

@@ -82,6 +82,7 @@ LOADER = [
     ("duplicate-component", DUP_COMPONENT,
      [f"bad.yaml:{_line(DUP_COMPONENT, '    y: y')}: action.state.y: duplicate key 'y'"]),
     ("second-normalize-key", CAR + "  normalize: {y: 0}\n", ["cross_section.normalize: duplicate key 'normalize'"]),
+    ("key-with-newline", CAR + '"a\\nb": 1\n', [f"bad.yaml:{len(CAR.splitlines()) + 1}: a\\nb: unknown key 'a\\nb'"]),
     ("yaml-anchor", CAR + "x: &a 1\n", [f"bad.yaml:{len(CAR.splitlines()) + 1}:", "anchors and aliases"]),
     ("alias-bomb", BOMB, ["bad.yaml:1:", "anchors and aliases"]),
     ("deep-nesting", "name: " + "[" * 100 + "]" * 100 + "\n", ["bad.yaml:1:", "nested more than 32 levels"]),
