@@ -21,7 +21,12 @@ class Problem:
     def __str__(self) -> str:
         where = self.file if self.line is None else f"{self.file}:{self.line}"
         key = f" {self.key}:" if self.key else ""
-        return f"{where}:{key} {self.message}"
+        return _printable(f"{where}:{key} {self.message}")
+
+
+def _printable(text: str) -> str:
+    """One line per problem: control characters (a newline in a file name or a key) escaped."""
+    return "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in text)
 
 
 class CartanError(Exception):
@@ -37,11 +42,14 @@ class SpecError(CartanError):
         self.problems = list(problems)
         super().__init__(self.render())
 
-    def render(self) -> str:
+    def render(self, limit: int = 20) -> str:
+        """The problems, one a line; at most ``limit`` of them, then how many more there are."""
         if len(self.problems) == 1:
             return f"error: {self.problems[0]}"
         head = f"error: {len(self.problems)} problems in {self.problems[0].file}"
-        return "\n".join([head] + [f"  {p}" for p in self.problems])
+        shown = [f"  {p}" for p in self.problems[:limit]]
+        more = [f"  ... and {len(self.problems) - limit} more"] if len(self.problems) > limit else []
+        return "\n".join([head] + shown + more)
 
 
 class Collector:

@@ -319,6 +319,6 @@ def _reduce_delta(state, delta, out):
     delta_x1 = delta[..., 0]
     delta_x2 = delta[..., 1]
     _t0 = 1/x1
-    out[..., 0] = delta_x1*_t0
-    out[..., 1] = delta_x2*_t0
+    out[..., 0] = _t0*delta_x1
+    out[..., 1] = _t0*delta_x2
     _undefined((x1 == 0), out)

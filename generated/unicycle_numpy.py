@@ -334,10 +334,10 @@ def _reconstruct(state, delta_bar, out):
     delta_y = delta_bar[..., 1]
     delta_c = delta_bar[..., 2]
     delta_s = delta_bar[..., 3]
-    out[..., 0] = delta_x*c - delta_y*s
-    out[..., 1] = delta_x*s + delta_y*c
-    out[..., 2] = delta_c*c - delta_s*s
-    out[..., 3] = delta_c*s + delta_s*c
+    out[..., 0] = c*delta_x - delta_y*s
+    out[..., 1] = c*delta_y + delta_x*s
+    out[..., 2] = c*delta_c - delta_s*s
+    out[..., 3] = c*delta_s + delta_c*s
     _undefined((c == 0) & (s == 0), out)
 
 
@@ -358,8 +358,8 @@ def _reduce_delta(state, delta, out):
     delta_y = delta[..., 1]
     delta_c = delta[..., 2]
     delta_s = delta[..., 3]
-    out[..., 0] = delta_x*c + delta_y*s
-    out[..., 1] = -delta_x*s + delta_y*c
-    out[..., 2] = delta_c*c + delta_s*s
-    out[..., 3] = -delta_c*s + delta_s*c
+    out[..., 0] = c*delta_x + delta_y*s
+    out[..., 1] = c*delta_y - delta_x*s
+    out[..., 2] = c*delta_c + delta_s*s
+    out[..., 3] = c*delta_s - delta_c*s
     _undefined((c == 0) & (s == 0), out)

@@ -310,10 +310,10 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 def _reconstruct(state, delta_bar, out):
     _, _, c, s = state.unbind(-1)
     delta_x, delta_y, delta_c, delta_s = delta_bar.unbind(-1)
-    out[..., 0] = delta_x*c - delta_y*s
-    out[..., 1] = delta_x*s + delta_y*c
-    out[..., 2] = delta_c*c - delta_s*s
-    out[..., 3] = delta_c*s + delta_s*c
+    out[..., 0] = c*delta_x - delta_y*s
+    out[..., 1] = c*delta_y + delta_x*s
+    out[..., 2] = c*delta_c - delta_s*s
+    out[..., 3] = c*delta_s + delta_c*s
     _undefined((c == 0) & (s == 0), out)
 
 
@@ -330,8 +330,8 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 def _reduce_delta(state, delta, out):
     _, _, c, s = state.unbind(-1)
     delta_x, delta_y, delta_c, delta_s = delta.unbind(-1)
-    out[..., 0] = delta_x*c + delta_y*s
-    out[..., 1] = -delta_x*s + delta_y*c
-    out[..., 2] = delta_c*c + delta_s*s
-    out[..., 3] = -delta_c*s + delta_s*c
+    out[..., 0] = c*delta_x + delta_y*s
+    out[..., 1] = c*delta_y - delta_x*s
+    out[..., 2] = c*delta_c + delta_s*s
+    out[..., 3] = c*delta_s - delta_c*s
     _undefined((c == 0) & (s == 0), out)
