@@ -113,7 +113,12 @@ def _derived(path: Path, backend: str) -> Path:
     folder = cache_dir() / __version__ / key
     target = folder / f"{system.stem}_{backend}.py"
     if not target.is_file():
-        api.write(api.derive(path), folder)
+        derivation = api.derive(path)
+        try:
+            api.write(derivation, folder)
+        except OSError as exc:
+            raise CartanError(f"error: cannot write the derived frame of {path} into the cache "
+                              f"{folder} ({exc}); set CARTAN_CACHE to a writable folder") from None
     return target
 
 

@@ -126,6 +126,15 @@ def test_bad_spec_is_a_spec_error_and_leaves_no_cache(tmp_path, monkeypatch):
     assert not (tmp_path / "cache").exists()
 
 
+def test_unwritable_cache_is_a_clear_error(tmp_path, monkeypatch):
+    blocker = tmp_path / "not_a_folder"
+    blocker.write_text("")
+    monkeypatch.setenv("CARTAN_CACHE", str(blocker))
+    with pytest.raises(cartan.CartanError, match="cannot write the derived frame of .*point_mass"
+                                                 ".*set CARTAN_CACHE to a writable folder"):
+        cartan.load_frame(ROOT / "specs" / "point_mass.yaml")
+
+
 def test_cache_folder_follows_the_environment(monkeypatch, tmp_path):
     monkeypatch.delenv("CARTAN_CACHE", raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
