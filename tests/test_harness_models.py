@@ -91,10 +91,14 @@ def test_output_shapes(stem):
         assert model(x.reshape(7, 1, n), u.reshape(7, 1, m)).shape == (7, 1, n)
 
 
-def test_symmetric_model_accepts_module_name_and_path():
+def test_symmetric_model_accepts_module_name_path_and_spec(monkeypatch, tmp_path):
+    monkeypatch.syspath_prepend(str(GEN_DIR.parent))  # `generated` importable, as in a checkout
+    monkeypatch.setenv("CARTAN_CACHE", str(tmp_path))
     by_name = SymmetricModel("generated.reacher_torch", 1, 8)
     by_path = SymmetricModel(str(GEN_DIR / "reacher_torch.py"), 1, 8)
-    assert by_name.net.in_dim == by_path.net.in_dim == 8
+    by_spec = SymmetricModel(GEN_DIR.parent / "specs" / "reacher.yaml", 1, 8)
+    assert by_name.net.in_dim == by_path.net.in_dim == by_spec.net.in_dim == 8
+    assert by_spec.frame.SPEC_SHA256 == by_path.frame.SPEC_SHA256
     with pytest.raises(CartanError):
         SymmetricModel(math, 1, 8)
 
