@@ -29,10 +29,10 @@ from pathlib import Path
 from types import ModuleType
 
 from . import __version__, contract
+from .codegen import BACKENDS
 from .errors import CartanError
 
 SPEC_SUFFIXES = (".yaml", ".yml")
-BACKENDS = ("numpy", "torch")
 
 
 def cache_dir() -> Path:
