@@ -152,8 +152,11 @@ def test_save_is_atomic(tmp_path, monkeypatch):
     path = model.save(tmp_path / "m.pt")
     before = path.read_bytes()
 
-    def boom(*args, **kwargs):
-        raise RuntimeError("disk full")
+    real_save = torch.save
+
+    def boom(obj, f):
+        real_save(obj, f)  # a partial file ...
+        raise RuntimeError("disk full")  # ... then the failure
 
     monkeypatch.setattr(torch, "save", boom)
     with pytest.raises(RuntimeError, match="disk full"):
