@@ -67,11 +67,11 @@ def cmd_derive(args) -> int:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="cartan", description=HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    _derive_parser(sub)
     from cartan import __version__
 
     parser.add_argument("--version", action="version", version=f"cartan {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    _derive_parser(sub)
     try:
         from cartan.harness import commands
     except ImportError:  # the harness needs the optional environment packages
