@@ -36,10 +36,10 @@ from __future__ import annotations
 
 import hashlib
 import inspect
+import io
 import math
 import os
 import pickle
-import secrets
 from pathlib import Path
 from types import ModuleType
 
@@ -48,6 +48,7 @@ from torch import nn
 
 from . import __version__
 from .errors import CartanError
+from .files import write_atomic
 from .loader import load_frame
 
 __all__ = [
@@ -204,14 +205,9 @@ class Dynamics(nn.Module):
         payload = {"format": FORMAT, "cartan": __version__, "class": saved_as,
                    "config": self.config(), "frame": self._frame_identity(),
                    "state_dict": {k: v.detach().cpu() for k, v in self.state_dict().items()}}
-        path = Path(path)
-        tmp = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")  # renamed into place
-        try:
-            torch.save(payload, tmp)
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
-        return path
+        buffer = io.BytesIO()
+        torch.save(payload, buffer)
+        return write_atomic(path, buffer.getvalue())
 
     @classmethod
     def load(cls, path: str | os.PathLike, frame=None) -> "Dynamics":
