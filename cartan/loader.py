@@ -31,6 +31,7 @@ from types import ModuleType
 from . import __version__, contract
 from .codegen import BACKENDS
 from .errors import CartanError
+from .files import module_stem
 
 SPEC_SUFFIXES = (".yaml", ".yml")
 
@@ -111,14 +112,14 @@ def _derived(path: Path, backend: str) -> Path:
     # the module's text depends on the spec's content and on its name (in the header and SPEC)
     key = hashlib.sha256(f"{system.digest}\n{system.source}".encode()).hexdigest()[:32]
     folder = cache_dir() / __version__ / key
-    target = folder / f"{system.stem}_{backend}.py"
+    target = folder / f"{module_stem(system.stem)}_{backend}.py"
     if not target.is_file():
         derivation = api.derive(path)
         try:
             api.write(derivation, folder)
-        except OSError as exc:
+        except (OSError, CartanError) as exc:  # the file system's refusal, or cartan.files' check
             raise CartanError(f"error: cannot write the derived frame of {path} into the cache "
-                              f"{folder} ({exc}); set CARTAN_CACHE to a writable folder") from None
+                              f"{folder} ({str(exc).removeprefix('error: ')}); set CARTAN_CACHE to a writable folder") from None
     return target
 
 
