@@ -136,7 +136,7 @@ def _step_error(path, system, exc, head, tail, advice) -> SpecError:
     where = budget.step_of(exc) or budget.Step("the derivation")
     hint = f"; {where.hint}" if where.hint else ""
     c = system.collector() if system is not None else Collector(spec.shown_path(Path(path)))
-    c.add(where.key, f"{head} {where.what}{tail}{hint}; {advice}")
+    c.add(where.key, f"{head} {where.describe()}{tail}{hint}; {advice}")
     return SpecError(c.problems)
 
 

@@ -28,6 +28,10 @@ class Step:
     what: str  # "the composition law", "the cross-section solve", ...
     key: tuple = ()  # the spec key it concerns
     hint: str = ""  # what the user can change
+    block: str = ""  # the block of a composite spec it ran for
+
+    def describe(self) -> str:
+        return f"{self.what} of block {self.block!r}" if self.block else self.what
 
 
 @contextmanager
@@ -41,6 +45,19 @@ def step(what: str, key: tuple = (), hint: str = ""):
                 exc.cartan_step = Step(what, key, hint)
             except AttributeError:  # exceptions without a __dict__ stay untagged
                 pass
+        raise
+
+
+@contextmanager
+def block(name: str, key: tuple):
+    """Solve one block of a composite spec: a step that fails inside says which block, and points
+    at the block's entry (``key``) in the composite spec."""
+    try:
+        yield
+    except BaseException as exc:
+        inner = step_of(exc)
+        if inner is not None and not inner.block:
+            exc.cartan_step = Step(inner.what, key, inner.hint, name)
         raise
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import sympy as sp
 
 from .algebra import Ideal, NoSolution, Sampler, evaluate, real_values, solve_system
-from .budget import step
+from .budget import block, step
 from .errors import Collector
 from .group import GroupModel, coordinate_symbols, unknowns_of
 from .spec import Param, System, law_symbols
@@ -346,13 +346,14 @@ def _solve_composite(system: System, rng) -> Frame:
         if lead.leader is not None:
             continue
         members = [lead] + [b for b in system.blocks if b.leader == lead.name]
-        if len(members) == 1:
-            key = str(lead.system.file)
-            if key not in cache:
-                cache[key] = solve_frame(lead.system, rng)
-            parts.append(_rename(cache[key], lead.rename, lead.name))
-        else:
-            parts.append(solve_frame(_cluster_system(system, members), rng))
+        with block(lead.name, ("blocks", system.blocks.index(lead))):
+            if len(members) == 1:
+                key = str(lead.system.file)
+                if key not in cache:
+                    cache[key] = solve_frame(lead.system, rng)
+                parts.append(_rename(cache[key], lead.rename, lead.name))
+            else:
+                parts.append(solve_frame(_cluster_system(system, members), rng))
     return _assemble(system, parts)
 
 

@@ -255,3 +255,15 @@ def test_derive_of_perturbed_action_raises_only_spec_errors(tmp_path, a, op, b):
         cartan.derive(path, timeout=30)
     except cartan.SpecError:
         pass
+
+
+def test_time_budget_in_a_composite_names_the_block(tmp_path):
+    (tmp_path / "car.yaml").write_text(CAR)
+    (tmp_path / "chain.yaml").write_text((SLOW / "rotation_chain.yaml").read_text())
+    (tmp_path / "scene.yaml").write_text("name: scene\ndescription: d\nblocks:\n"
+                                         "  - {name: car1, spec: car.yaml}\n  - {name: arm, spec: chain.yaml}\n")
+    with pytest.raises(cartan.SpecError) as info:
+        cartan.derive(tmp_path / "scene.yaml", timeout=2)
+    (problem,) = info.value.problems
+    assert problem.key == "blocks.1" and problem.line == 5
+    assert "ran out of its time budget (2 s) in the " in problem.message and "of block 'arm'" in problem.message
