@@ -157,6 +157,10 @@ def test_slow_spec_runs_out_of_time_naming_the_step(stem, tmp_path, capsys):
 
     import cli
 
+    try:  # what cli.main imports before it derives: not part of the time measured
+        import cartan.harness.commands  # noqa: F401
+    except ImportError:
+        pass
     start = time.monotonic()
     code = cli.main(["derive", str(SLOW / f"{stem}.yaml"), "--timeout", "2", "-o", str(tmp_path / "out")])
     elapsed = time.monotonic() - start
@@ -260,10 +264,11 @@ def test_derive_of_perturbed_action_raises_only_spec_errors(tmp_path, a, op, b):
 def test_time_budget_in_a_composite_names_the_block(tmp_path):
     (tmp_path / "car.yaml").write_text(CAR)
     (tmp_path / "chain.yaml").write_text((SLOW / "rotation_chain.yaml").read_text())
+    # The slow block first: however loaded the machine, the time runs out inside it.
     (tmp_path / "scene.yaml").write_text("name: scene\ndescription: d\nblocks:\n"
-                                         "  - {name: car1, spec: car.yaml}\n  - {name: arm, spec: chain.yaml}\n")
+                                         "  - {name: arm, spec: chain.yaml}\n  - {name: car1, spec: car.yaml}\n")
     with pytest.raises(cartan.SpecError) as info:
         cartan.derive(tmp_path / "scene.yaml", timeout=2)
     (problem,) = info.value.problems
-    assert problem.key == "blocks.1" and problem.line == 5
+    assert problem.key == "blocks.0" and problem.line == 4
     assert "ran out of its time budget (2 s) in the " in problem.message and "of block 'arm'" in problem.message
