@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import sympy as sp
 
+from . import angles
 from .algebra import Ideal, NoSolution, Sampler, evaluate, real_values, solve_system
 from .budget import step
 from .errors import Collector
@@ -93,6 +94,9 @@ def solve_frame(system: System, rng: np.random.Generator) -> Frame:
     """Derive the frame of an atomic system (one group acting on all of its state)."""
     if system.blocks:
         return _solve_composite(system, rng)
+    if system.angles:
+        lifted, pairs = angles.lift(system)
+        return angles.lower(solve_frame(lifted, rng), system, pairs, delta_symbol)
     group = GroupModel(system, rng)
     c = system.collector()
     norm = system.normalize
@@ -318,6 +322,8 @@ def sample_states(frame: Frame, rng: np.random.Generator, n: int) -> np.ndarray:
         xs = sampler(rng, max(2 * n, 64))
         if not len(xs):
             continue
+        for x in system.angles:  # the whole circle, seam included
+            xs[:, system.state.index(x)] = rng.uniform(-np.pi, np.pi, len(xs))
         ok = np.ones(len(xs), dtype=bool)
         if frame.domain:
             d = real_values(evaluate(list(frame.domain), system.state, xs))

@@ -94,6 +94,7 @@ class System:
     blocks: tuple = ()  # of Block, for composite specs
     source: str = ""  # the spec relative to its project root (see source_name): same from any folder
     digest: str = ""  # sha256 of the spec's bytes and, for composites, of its blocks' digests
+    angles: tuple = ()  # state symbols declared {name: ..., kind: angle} (radians, modulo 2 pi)
 
     @property
     def state_names(self):
@@ -260,7 +261,7 @@ def _check_keys(c: Collector, data: dict, path: tuple, allowed: set, required=()
             c.add(path + (key,), f"unknown key {key!r}; expected one of: {', '.join(sorted(allowed))}")
     for key in required:
         if key not in data:
-            where = ".".join(path) or "the top level"
+            where = ".".join(map(str, path)) or "the top level"
             c.add(path, f"missing key {key!r} in {where}")
 
 
@@ -398,7 +399,8 @@ def shown_path(path: Path) -> str:
 def _load_atomic(path: Path, shown: str, data: dict, lines: dict, c: Collector) -> System:
     _check_keys(c, data, (), TOP_KEYS - {"blocks"}, ATOMIC_REQUIRED)
     taken: dict[str, str] = {}
-    state_names = _names(c, data.get("state"), ("state",), "state", taken)
+    raw_state, angle_names = _state_entries(c, data.get("state"))
+    state_names = _names(c, raw_state, ("state",), "state", taken)
     if "state" in data and not state_names and isinstance(data.get("state"), list):
         c.add(("state",), "the state is empty; expected at least one component")
     control_names = _names(c, data.get("control"), ("control",), "control", taken)
@@ -498,7 +500,35 @@ def _load_atomic(path: Path, shown: str, data: dict, lines: dict, c: Collector) 
         state=state, control=control, params=tuple(params), constraints=tuple(constraints),
         action_state=tuple(action_state), action_control=tuple(action_control),
         law=None if law is None else tuple(law), normalize=normalize, where=tuple(where), lines=lines,
+        angles=tuple(xsyms[n] for n in angle_names if n in xsyms),
     )
+
+
+STATE_KINDS = ("real", "angle")
+
+
+def _state_entries(c: Collector, value):
+    """The state list with ``{name: theta, kind: angle}`` entries replaced by their names, and
+    the names declared as angles. Other entries pass through for ``_names`` to check."""
+    if not isinstance(value, list):
+        return value, []
+    names, angles = [], []
+    for i, entry in enumerate(value):
+        if not isinstance(entry, dict):
+            names.append(entry)
+            continue
+        p = ("state", i)
+        _check_keys(c, entry, p, {"name", "kind"}, ("name", "kind"))
+        kind = entry.get("kind")
+        if "kind" in entry and kind not in STATE_KINDS:
+            c.add(p + ("kind",), f"unknown state kind {kind!r}; expected one of: {', '.join(STATE_KINDS)} "
+                                 f"(angle: radians, theta and theta + 2 pi are the same state)")
+        if "name" not in entry:
+            continue
+        names.append(entry["name"])
+        if kind == "angle":
+            angles.append(entry.get("name"))
+    return names, angles
 
 
 def _load_composite(path: Path, shown: str, data: dict, lines: dict, c: Collector, stack: tuple,
@@ -548,6 +578,11 @@ def _load_composite(path: Path, shown: str, data: dict, lines: dict, c: Collecto
             # The block's own file is named in each problem; say where it was included from.
             c.add(p + ("spec",), f"block {name!r} ({spec}) is not a valid spec:")
             c.problems.extend(exc.problems)
+            continue
+        if sub.angles:
+            c.add(p + ("spec",), f"block {name!r} ({spec}) declares angle-valued state components "
+                                 f"({', '.join(a.name for a in sub.angles)}); blocks of angle states are not "
+                                 f"supported yet: write each angle there as a (cos, sin) pair with a constraint")
             continue
         if leader is not None:
             lead = next(b for b in blocks if b.name == leader)

@@ -179,6 +179,7 @@ class SpecInfo:
     where: list[sympy.Expr] = field(default_factory=list)  # relations on the moved state
     constraints: list[sympy.Expr] = field(default_factory=list)  # expressions equal to 0
     law: dict[str, sympy.Expr] | None = None  # only for a flat spec that writes group.law
+    angles: list[str] = field(default_factory=list)  # states declared {name: ..., kind: angle}
 
     @property
     def param_names(self):
@@ -199,6 +200,15 @@ class SpecInfo:
     @property
     def angle_mask(self):
         return np.array([k == "angle" for k in self.param_kinds], dtype=bool)
+
+    @property
+    def state_angle_mask(self):
+        """States compared modulo 2 pi (angle states)."""
+        return np.array([s in self.angles for s in self.state], dtype=bool)
+
+    @property
+    def reduced_angle_mask(self):
+        return np.array([s in self.angles for s in self.reduced], dtype=bool)
 
 
 def _rename(expr, mapping):
@@ -222,7 +232,8 @@ def read_spec(path: Path) -> SpecInfo:
 
 
 def _read_flat(data) -> SpecInfo:
-    state = [str(s) for s in data["state"]]
+    state = [str(s["name"]) if isinstance(s, dict) else str(s) for s in data["state"]]
+    angles = [str(s["name"]) for s in data["state"] if isinstance(s, dict) and s.get("kind") == "angle"]
     control = [str(c) for c in (data.get("control") or [])]
     params = [(str(p["name"]), str(p["kind"])) for p in data["group"]["params"]]
     pnames = [p for p, _ in params]
@@ -242,7 +253,7 @@ def _read_flat(data) -> SpecInfo:
         lnames = [f"{p}_{i}" for p in pnames for i in (1, 2)]
         law = {str(k): parse_expr(v, lnames) for k, v in data["group"]["law"].items()}
     return SpecInfo(state, control, params, action_state, action_control, normalize, where,
-                    constraints, law)
+                    constraints, law, angles)
 
 
 def _read_composite(path: Path, data) -> SpecInfo:

@@ -229,3 +229,41 @@ def test_real_process_exit_status_and_no_traceback(tmp_path):
     assert "undefined symbol 'hz'" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "o").exists()
+
+
+# ---- issue 10: angle-valued state components
+UNICYCLE_ANGLE = (ROOT / "specs" / "unicycle_angle.yaml").read_text()
+THETA = "    theta: theta + alpha"
+ANGLE_CASES = [
+    ("state-kind-unknown", _edit(UNICYCLE_ANGLE, "{name: theta, kind: angle}", "{name: theta, kind: heading}"),
+     [f"bad.yaml:{_line(UNICYCLE_ANGLE, 'state: [')}: state.2.kind: unknown state kind 'heading'"]),
+    ("state-entry-no-name", _edit(UNICYCLE_ANGLE, "{name: theta, kind: angle}", "{kind: angle}"),
+     ["state.2: missing key 'name'"]),
+    ("state-entry-extra-key", _edit(UNICYCLE_ANGLE, "{name: theta, kind: angle}", "{name: theta, kind: angle, unit: rad}"),
+     ["state.2.unit: unknown key 'unit'"]),
+    ("angle-action-scaled", _edit(UNICYCLE_ANGLE, THETA, "    theta: 2*theta + alpha"),
+     [f"bad.yaml:{_line(UNICYCLE_ANGLE, THETA)}: action.state.theta: the action on the angle state theta must be "
+      "theta plus a sum of angle parameters", "found alpha + 2*theta"]),
+    ("angle-action-state-dependent", _edit(UNICYCLE_ANGLE, THETA, "    theta: theta + alpha + x"),
+     ["action.state.theta: the action on the angle state theta must be", "depending on no state"]),
+    ("angle-action-real-parameter", _edit(UNICYCLE_ANGLE, THETA, "    theta: theta + tx"),
+     ["action.state.theta: the action on the angle state theta must be", "found theta + tx"]),
+    ("angle-action-half-turn", _edit(UNICYCLE_ANGLE, THETA, "    theta: theta + alpha/2"),
+     ["action.state.theta", "integer coefficients"]),
+    ("angle-action-constant", _edit(UNICYCLE_ANGLE, THETA, "    theta: theta + alpha + 1"),
+     ["action.state.theta", "found alpha + theta + 1"]),
+    ("angle-state-outside-trig", _edit(UNICYCLE_ANGLE, "x: cos(alpha)*x - sin(alpha)*y + tx",
+                                       "x: cos(alpha)*x - sin(alpha)*y + tx + theta"),
+     ["action.state.x: the angle state(s) theta may appear in the action only inside cos() and sin()"]),
+    ("angle-state-in-where", UNICYCLE_ANGLE + "  where:\n    - theta > 0\n",
+     ["cross_section.where.0: the angle state(s) theta may appear in a condition only inside cos() and sin()"]),
+    ("angle-state-in-block", BLOCKS + "  - {name: a, spec: unicycle_angle.yaml}\n",
+     ["blocks.0.spec: block 'a' (unicycle_angle.yaml) declares angle-valued state components (theta)",
+      "not supported yet"]),
+]
+
+
+@pytest.mark.parametrize("text,fragments", [c[1:] for c in ANGLE_CASES], ids=[c[0] for c in ANGLE_CASES])
+def test_bad_angle_spec_is_refused_cleanly(tmp_path, capsys, text, fragments):
+    (tmp_path / "unicycle_angle.yaml").write_text(UNICYCLE_ANGLE)
+    test_bad_spec_is_refused_cleanly(tmp_path, capsys, text, fragments)

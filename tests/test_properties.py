@@ -116,7 +116,8 @@ def test_rho_invariant(stem, backend, seed):
     gx = B("phi", g, x)
     r1, r2 = B("rho", x), B("rho", gx)
     assert r1.shape == (BATCH, len(info.reduced))
-    assert_close(r2, r1, scale=scale_of(x, gx), tol=TOL, what="rho(phi_g x) vs rho(x)")
+    assert_close(r2, r1, scale=scale_of(x, gx), tol=TOL, angle_mask=info.reduced_angle_mask,
+                 what="rho(phi_g x) vs rho(x)")
 
 
 @per_spec
@@ -132,12 +133,12 @@ def test_frame_lands_on_cross_section(stem, backend, seed):
     for name, value in info.normalize.items():
         i = info.state.index(name)
         assert_close(moved[:, i], np.full(BATCH, value), scale=sc, tol=TOL,
-                     what=f"normalized component {name}")
+                     angle_mask=name in info.angles, what=f"normalized component {name}")
     if info.where:
         ok = eval_on_state(info, info.where, moved)
         assert np.all(ok.astype(bool)), f"`where` conditions fail at the moved state: {ok}"
     red = [info.state.index(s) for s in info.reduced]
-    assert_close(B("rho", x), moved[:, red], scale=sc, tol=TOL,
+    assert_close(B("rho", x), moved[:, red], scale=sc, tol=TOL, angle_mask=info.reduced_angle_mask,
                  what="rho(x) vs reduced components of phi_gamma(x)(x)")
 
 
@@ -167,7 +168,7 @@ def test_gamma_inv(stem, backend, seed):
     assert_close(gin, B("inverse", gam), scale=sc, tol=TOL, angle_mask=info.angle_mask,
                  what="gamma_inv(x) vs inverse(gamma(x))")
     assert_close(B("phi", gin, B("phi", gam, x)), x, scale=sc, tol=TOL,
-                 what="phi(gamma_inv, phi(gamma, x)) vs x")
+                 angle_mask=info.state_angle_mask, what="phi(gamma_inv, phi(gamma, x)) vs x")
     assert_close(B("compose", gin, gam), np.broadcast_to(info.identity, gam.shape), scale=sc,
                  tol=TOL, angle_mask=info.angle_mask, what="gamma_inv * gamma vs identity")
 
@@ -185,15 +186,16 @@ def test_action_axioms(stem, backend, seed):
     e = np.broadcast_to(info.identity, g1.shape)
     gx = B("phi", g1, x)
     sc = scale_of(x, g1, g2, gx)
-    am = info.angle_mask
-    assert_close(B("phi_inv", g1, gx), x, scale=sc, what="phi_inv(g, phi(g, x))")
-    assert_close(B("phi", g1, B("phi_inv", g1, x)), x, scale=sc, what="phi(g, phi_inv(g, x))")
-    assert_close(B("phi_inv", g1, x), B("phi", B("inverse", g1), x), scale=sc,
+    am, xm = info.angle_mask, info.state_angle_mask
+    assert_close(B("phi_inv", g1, gx), x, scale=sc, angle_mask=xm, what="phi_inv(g, phi(g, x))")
+    assert_close(B("phi", g1, B("phi_inv", g1, x)), x, scale=sc, angle_mask=xm,
+                 what="phi(g, phi_inv(g, x))")
+    assert_close(B("phi_inv", g1, x), B("phi", B("inverse", g1), x), scale=sc, angle_mask=xm,
                  what="phi_inv(g, x) vs phi(inverse(g), x)")
     g12 = B("compose", g1, g2)
     assert_close(B("phi", g12, x), B("phi", g1, B("phi", g2, x)), scale=scale_of(sc, g12),
-                 what="phi(g1 g2, x) vs phi(g1, phi(g2, x))")
-    assert_close(B("phi", e, x), x, scale=sc, what="phi(identity, x)")
+                 angle_mask=xm, what="phi(g1 g2, x) vs phi(g1, phi(g2, x))")
+    assert_close(B("phi", e, x), x, scale=sc, angle_mask=xm, what="phi(identity, x)")
     assert_close(B("compose", g1, B("inverse", g1)), e, scale=sc, angle_mask=am,
                  what="g * g^-1")
     assert_close(B("compose", B("inverse", g1), g1), e, scale=sc, angle_mask=am,
@@ -215,7 +217,8 @@ def test_action_matches_yaml(stem, backend, seed):
     B, info, rng, x, g, u = setup(stem, backend, seed)
     want_x, want_u = eval_action(info, g, x, u)
     sc = scale_of(x, g, u, want_x)
-    assert_close(B("phi", g, x), want_x, scale=sc, what="phi vs YAML action.state")
+    assert_close(B("phi", g, x), want_x, scale=sc, angle_mask=info.state_angle_mask,
+                 what="phi vs YAML action.state")
     assert_close(B("psi", g, u), want_u, scale=sc, what="psi vs YAML action.control")
 
 
@@ -263,7 +266,8 @@ def test_canonicalize_and_deltas(stem, backend, seed):
     # the paper's Delta F written out with the module's own phi / gamma
     gam = B("gamma", x)
     want = B("phi_inv", gam, dbar + B("phi", gam, x)) - x
-    assert_close(delta, want, scale=scale_of(sc, delta), what="reconstruct vs Delta F formula")
+    assert_close(delta, want, scale=scale_of(sc, delta), angle_mask=info.state_angle_mask,
+                 what="reconstruct vs Delta F formula")
     d2 = 0.3 * rng.standard_normal((BATCH, n))
     assert_close(B("reconstruct", x, B("reduce_delta", x, d2)), d2, scale=scale_of(sc, d2),
                  what="reconstruct(x, reduce_delta(x, d)) vs d")
@@ -303,7 +307,7 @@ def test_theorem1_model_is_equivariant(stem, backend, seed):
     gx, gu = B("phi", g, x), B("psi", g, u)
     lhs = F(gx, gu)
     rhs = B("phi", g, F(x, u))
-    assert_close(lhs, rhs, scale=scale_of(x, gx, g, lhs), tol=TOL,
+    assert_close(lhs, rhs, scale=scale_of(x, gx, g, lhs), tol=TOL, angle_mask=info.state_angle_mask,
                  what="F(phi_g x, psi_g u) vs phi_g F(x, u)")
 
 
@@ -330,6 +334,14 @@ def out_width(info, fname):
     }[fname]
 
 
+def angles_of(info, fname):
+    """Per output of ``fname``: which columns are angles (compared modulo 2 pi), or None."""
+    group, state, reduced = info.angle_mask, info.state_angle_mask, info.reduced_angle_mask
+    return {"gamma": (group,), "gamma_inv": (group,), "compose": (group,), "inverse": (group,),
+            "phi": (state,), "phi_inv": (state,), "rho": (reduced,),
+            "canonicalize": (reduced, None)}.get(fname, (None,))
+
+
 @per_spec
 @given(seed=SEEDS)
 @settings(max_examples=10, deadline=None, database=None)
@@ -344,8 +356,7 @@ def test_numpy_and_torch_agree(stem, seed):
             pairs = list(zip(a, b))
         else:
             pairs = [(a, b)]
-        am = info.angle_mask if fname in ("gamma", "gamma_inv", "compose", "inverse") else None
-        for p, q in pairs:
+        for (p, q), am in zip(pairs, angles_of(info, fname)):
             assert_close(q, p, scale=scale_of(*args, p), tol=1e-12, angle_mask=am,
                          what=f"{fname}: torch vs numpy")
 
@@ -391,8 +402,7 @@ def test_torch_float32_in_float32_out(stem):
         outs = out if fname == "canonicalize" else (out,)
         refs = B64(fname, *args)
         refs = refs if fname == "canonicalize" else (refs,)
-        am = info.angle_mask if fname in ("gamma", "gamma_inv", "compose", "inverse") else None
-        for o, r in zip(outs, refs):
+        for o, r, am in zip(outs, refs, angles_of(info, fname)):
             assert isinstance(o, torch.Tensor), f"{fname} returned {type(o)}"
             assert o.dtype == torch.float32, f"{fname}: dtype {o.dtype} for float32 input"
             assert_close(o.double().numpy(), r, scale=scale_of(*args), tol=2e-4,
