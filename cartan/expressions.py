@@ -33,6 +33,8 @@ FUNCTIONS = {
     "cos": sp.cos,
     "tan": sp.tan,
     "exp": sp.exp,
+    "cosh": sp.cosh,
+    "sinh": sp.sinh,
     "log": sp.log,
     "sqrt": sp.sqrt,
     "atan2": sp.atan2,

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import sympy as sp
 
-from . import angles
+from . import angles, exponentials
 from .algebra import Ideal, NoSolution, Sampler, evaluate, real_values, solve_system
 from .budget import step
 from .errors import Collector
@@ -97,6 +97,9 @@ def solve_frame(system: System, rng: np.random.Generator) -> Frame:
     if system.angles:
         lifted, pairs = angles.lift(system)
         return angles.lower(solve_frame(lifted, rng), system, pairs, delta_symbol)
+    exponential = exponentials.exponential_params(system)
+    if exponential:
+        return exponentials.lower(solve_frame(exponentials.lift(system, exponential), rng), system)
     group = GroupModel(system, rng)
     c = system.collector()
     norm = system.normalize

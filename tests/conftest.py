@@ -144,7 +144,7 @@ def scale_of(*arrays) -> float:
 # --------------------------------------------------------------------------------------------
 _FUNCS = {
     "sin": sympy.sin, "cos": sympy.cos, "tan": sympy.tan, "exp": sympy.exp, "log": sympy.log,
-    "sqrt": sympy.sqrt, "atan2": sympy.atan2, "Abs": sympy.Abs, "pi": sympy.pi, "E": sympy.E,
+    "sqrt": sympy.sqrt, "cosh": sympy.cosh, "sinh": sympy.sinh, "atan2": sympy.atan2, "Abs": sympy.Abs, "pi": sympy.pi, "E": sympy.E,
 }
 
 

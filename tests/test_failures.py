@@ -114,8 +114,19 @@ EXPRESSIONS = [
     ("division-by-zero", _edit(CAR, Y_ACTION, Y_ACTION + " + y/0"), ["action.state.y", "divides by zero"]),
     ("not-real", _edit(CAR, Y_ACTION, Y_ACTION + " + sqrt(-1)"), ["action.state.y", "is not real"]),
     ("symbolic-exponent", _edit(CAR, Y_ACTION, Y_ACTION + " + 2**ty"), ["action.state.y", "exponent ty", "not a number"]),
+    # issue 10: a real parameter used only inside exp() is solved as P = exp(ty) (here the
+    # action is then not the identity at ty = 0); used inside and outside exp() it is refused
     ("exp-of-parameter", _edit(CAR, Y_ACTION, "y: cos(theta)*y - sin(theta)*z + exp(ty)"),
+     [f"bad.yaml:{Y_LINE}: action.state.y: the action at the identity (exp(ty)=1, tz=0, theta=0) is not the "
+      "identity: y becomes y + 1"]),
+    ("exp-of-parameter-and-parameter", _edit(CAR, Y_ACTION, Y_ACTION + " + exp(ty) - 1"),
      [f"bad.yaml:{Y_LINE}: action.state.y: exp(ty) in", "not a rational function of the group parameters"]),
+    ("exp-of-parameter-times-state", _edit(CAR, Y_ACTION, "y: cos(theta)*exp(ty*z)*y - sin(theta)*z"),
+     [f"bad.yaml:{Y_LINE}: action.state.y: exp(ty*z) in", "not a rational function of the group parameters"]),
+    ("cosh-of-angle", _edit(CAR, Y_ACTION, "y: cosh(theta)*y - sin(theta)*z + ty"),
+     [f"bad.yaml:{Y_LINE}: action.state.y: angle parameter(s) theta must appear only inside cos() and sin()"]),
+    ("cosh-of-parameter-and-parameter", _edit(CAR, Y_ACTION, "y: cosh(ty)*y - sin(theta)*z + ty"),
+     [f"bad.yaml:{Y_LINE}: action.state.y: cosh(ty) in", "not a rational function of the group parameters"]),
     ("log-of-parameter", _edit(CAR, Y_ACTION, Y_ACTION + " + log(1 + tz**2)"),
      ["action.state.y: log(tz**2 + 1) in", "not a rational function of the group parameters"]),
     ("sqrt-of-parameter", _edit(CAR, Y_ACTION, Y_ACTION + " + sqrt(1 + ty**2) - 1"),
@@ -266,4 +277,22 @@ ANGLE_CASES = [
 @pytest.mark.parametrize("text,fragments", [c[1:] for c in ANGLE_CASES], ids=[c[0] for c in ANGLE_CASES])
 def test_bad_angle_spec_is_refused_cleanly(tmp_path, capsys, text, fragments):
     (tmp_path / "unicycle_angle.yaml").write_text(UNICYCLE_ANGLE)
+    test_bad_spec_is_refused_cleanly(tmp_path, capsys, text, fragments)
+
+
+# ---- issue 10: exp(), cosh(), sinh() of real parameters
+EXP_SCALING = (ROOT / "specs" / "exp_scaling.yaml").read_text()
+BOOST = (ROOT / "specs" / "boost.yaml").read_text()
+EXP_CASES = [
+    ("exp-law-wrong", _edit(EXP_SCALING, "  name: (R, +) by exp\n", "  name: (R, +) by exp\n  law: {s: s_1 - s_2}\n"),
+     ["group.law", "not a group action", "Counterexample"]),
+    ("cosh-is-reserved", _edit(BOOST, "state: [t, x, t2, x2]", "state: [t, x, t2, cosh]"),
+     ["state.3", "'cosh' is a reserved word"]),
+    ("boost-not-a-boost", _edit(BOOST, "t: cosh(b)*t + sinh(b)*x", "t: cosh(b)*t - sinh(b)*x"),
+     ["action.state: the composition phi_{g1}(phi_{g2}(x)) is not phi_h(x) for any h"]),
+]
+
+
+@pytest.mark.parametrize("text,fragments", [c[1:] for c in EXP_CASES], ids=[c[0] for c in EXP_CASES])
+def test_bad_exponential_spec_is_refused_cleanly(tmp_path, capsys, text, fragments):
     test_bad_spec_is_refused_cleanly(tmp_path, capsys, text, fragments)
