@@ -125,8 +125,10 @@ def test_deltas_are_wrapped(stem, backend):
     step = np.zeros((64, n))
     step[:, angles] = 0.2
     after = x + B("reconstruct", x, step)
-    assert_close(B("reduce_delta", x, wrap_angle(after - x) * angles + (after - x) * ~angles), step, scale=10.0,
-                 tol=1e-9, what="the step across the seam")
+    after[:, angles] = wrap_angle(after[:, angles])  # as a simulator reports it: in (-pi, pi]
+    assert np.abs(after - x)[:, angles].max() > 6, "the fixture must cross the seam"
+    assert_close(B("reduce_delta", x, after - x), step, scale=10.0, tol=1e-9,
+                 what="the step across the seam, its delta not wrapped first")
 
 
 @per_backend
