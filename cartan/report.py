@@ -51,7 +51,8 @@ def render_report(derivation) -> str:
     lines += [
         "## System",
         "",
-        f"- state $x = ({', '.join(_tex(x) for x in s.state)})$, $n = {len(s.state)}$",
+        f"- state $x = ({', '.join(_tex(x) for x in s.state)})$, $n = {len(s.state)}$"
+        + (f" (angles, modulo $2\\pi$: {', '.join(f'${_tex(x)}$' for x in s.angles)})" if s.angles else ""),
         f"- control $u = ({', '.join(_tex(u) for u in s.control)})$" if s.control else "- no control",
         f"- group {s.group_name or ''}: $g = ({params})$, $r = {len(s.params)}$ "
         f"(kinds: {', '.join(f'{p.name} {p.kind}' for p in s.params)})",
