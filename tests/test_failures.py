@@ -114,8 +114,19 @@ EXPRESSIONS = [
     ("division-by-zero", _edit(CAR, Y_ACTION, Y_ACTION + " + y/0"), ["action.state.y", "divides by zero"]),
     ("not-real", _edit(CAR, Y_ACTION, Y_ACTION + " + sqrt(-1)"), ["action.state.y", "is not real"]),
     ("symbolic-exponent", _edit(CAR, Y_ACTION, Y_ACTION + " + 2**ty"), ["action.state.y", "exponent ty", "not a number"]),
+    # issue 10: a real parameter used only inside exp() is solved as P = exp(ty) (here the
+    # action is then not the identity at ty = 0); used inside and outside exp() it is refused
     ("exp-of-parameter", _edit(CAR, Y_ACTION, "y: cos(theta)*y - sin(theta)*z + exp(ty)"),
+     [f"bad.yaml:{Y_LINE}: action.state.y: the action at the identity (exp(ty)=1, tz=0, theta=0) is not the "
+      "identity: y becomes y + 1"]),
+    ("exp-of-parameter-and-parameter", _edit(CAR, Y_ACTION, Y_ACTION + " + exp(ty) - 1"),
      [f"bad.yaml:{Y_LINE}: action.state.y: exp(ty) in", "not a rational function of the group parameters"]),
+    ("exp-of-parameter-times-state", _edit(CAR, Y_ACTION, "y: cos(theta)*exp(ty*z)*y - sin(theta)*z"),
+     [f"bad.yaml:{Y_LINE}: action.state.y: exp(ty*z) in", "not a rational function of the group parameters"]),
+    ("cosh-of-angle", _edit(CAR, Y_ACTION, "y: cosh(theta)*y - sin(theta)*z + ty"),
+     [f"bad.yaml:{Y_LINE}: action.state.y: angle parameter(s) theta must appear only inside cos() and sin()"]),
+    ("cosh-of-parameter-and-parameter", _edit(CAR, Y_ACTION, "y: cosh(ty)*y - sin(theta)*z + ty"),
+     [f"bad.yaml:{Y_LINE}: action.state.y: cosh(ty) in", "not a rational function of the group parameters"]),
     ("log-of-parameter", _edit(CAR, Y_ACTION, Y_ACTION + " + log(1 + tz**2)"),
      ["action.state.y: log(tz**2 + 1) in", "not a rational function of the group parameters"]),
     ("sqrt-of-parameter", _edit(CAR, Y_ACTION, Y_ACTION + " + sqrt(1 + ty**2) - 1"),
@@ -229,3 +240,59 @@ def test_real_process_exit_status_and_no_traceback(tmp_path):
     assert "undefined symbol 'hz'" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "o").exists()
+
+
+# ---- issue 10: angle-valued state components
+UNICYCLE_ANGLE = (ROOT / "specs" / "unicycle_angle.yaml").read_text()
+THETA = "    theta: theta + alpha"
+ANGLE_CASES = [
+    ("state-kind-unknown", _edit(UNICYCLE_ANGLE, "{name: theta, kind: angle}", "{name: theta, kind: heading}"),
+     [f"bad.yaml:{_line(UNICYCLE_ANGLE, 'state: [')}: state.2.kind: unknown state kind 'heading'"]),
+    ("state-entry-no-name", _edit(UNICYCLE_ANGLE, "{name: theta, kind: angle}", "{kind: angle}"),
+     ["state.2: missing key 'name'"]),
+    ("state-entry-extra-key", _edit(UNICYCLE_ANGLE, "{name: theta, kind: angle}", "{name: theta, kind: angle, unit: rad}"),
+     ["state.2.unit: unknown key 'unit'"]),
+    ("angle-action-scaled", _edit(UNICYCLE_ANGLE, THETA, "    theta: 2*theta + alpha"),
+     [f"bad.yaml:{_line(UNICYCLE_ANGLE, THETA)}: action.state.theta: the action on the angle state theta must be "
+      "theta plus a sum of angle parameters", "found alpha + 2*theta"]),
+    ("angle-action-state-dependent", _edit(UNICYCLE_ANGLE, THETA, "    theta: theta + alpha + x"),
+     ["action.state.theta: the action on the angle state theta must be", "depending on no state"]),
+    ("angle-action-real-parameter", _edit(UNICYCLE_ANGLE, THETA, "    theta: theta + tx"),
+     ["action.state.theta: the action on the angle state theta must be", "found theta + tx"]),
+    ("angle-action-half-turn", _edit(UNICYCLE_ANGLE, THETA, "    theta: theta + alpha/2"),
+     ["action.state.theta", "integer coefficients"]),
+    ("angle-action-constant", _edit(UNICYCLE_ANGLE, THETA, "    theta: theta + alpha + 1"),
+     ["action.state.theta", "found alpha + theta + 1"]),
+    ("angle-state-outside-trig", _edit(UNICYCLE_ANGLE, "x: cos(alpha)*x - sin(alpha)*y + tx",
+                                       "x: cos(alpha)*x - sin(alpha)*y + tx + theta"),
+     ["action.state.x: the angle state(s) theta may appear in the action only inside cos() and sin()"]),
+    ("angle-state-in-where", UNICYCLE_ANGLE + "  where:\n    - theta > 0\n",
+     ["cross_section.where.0: the angle state(s) theta may appear in a condition only inside cos() and sin()"]),
+    ("angle-state-in-block", BLOCKS + "  - {name: a, spec: unicycle_angle.yaml}\n",
+     ["blocks.0.spec: block 'a' (unicycle_angle.yaml) declares angle-valued state components (theta)",
+      "not supported yet"]),
+]
+
+
+@pytest.mark.parametrize("text,fragments", [c[1:] for c in ANGLE_CASES], ids=[c[0] for c in ANGLE_CASES])
+def test_bad_angle_spec_is_refused_cleanly(tmp_path, capsys, text, fragments):
+    (tmp_path / "unicycle_angle.yaml").write_text(UNICYCLE_ANGLE)
+    test_bad_spec_is_refused_cleanly(tmp_path, capsys, text, fragments)
+
+
+# ---- issue 10: exp(), cosh(), sinh() of real parameters
+EXP_SCALING = (ROOT / "specs" / "exp_scaling.yaml").read_text()
+BOOST = (ROOT / "specs" / "boost.yaml").read_text()
+EXP_CASES = [
+    ("exp-law-wrong", _edit(EXP_SCALING, "  name: (R, +) by exp\n", "  name: (R, +) by exp\n  law: {s: s_1 - s_2}\n"),
+     ["group.law", "not a group action", "Counterexample"]),
+    ("cosh-is-reserved", _edit(BOOST, "state: [t, x, t2, x2]", "state: [t, x, t2, cosh]"),
+     ["state.3", "'cosh' is a reserved word"]),
+    ("boost-not-a-boost", _edit(BOOST, "t: cosh(b)*t + sinh(b)*x", "t: cosh(b)*t - sinh(b)*x"),
+     ["action.state: the composition phi_{g1}(phi_{g2}(x)) is not phi_h(x) for any h"]),
+]
+
+
+@pytest.mark.parametrize("text,fragments", [c[1:] for c in EXP_CASES], ids=[c[0] for c in EXP_CASES])
+def test_bad_exponential_spec_is_refused_cleanly(tmp_path, capsys, text, fragments):
+    test_bad_spec_is_refused_cleanly(tmp_path, capsys, text, fragments)
