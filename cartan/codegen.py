@@ -37,7 +37,7 @@ from . import __version__
 from .contract import FUNCTIONS, IDENTITY, NAMES
 from .files import module_stem
 from .solver import Frame, delta_symbol, singular_text
-from .spec import law_symbols
+from .spec import law_symbols, quaternion_groups
 
 TEMPLATES = "templates"  # package data of cartan (cartan/templates links to the top-level folder)
 BACKENDS = ("numpy", "torch")
@@ -293,13 +293,40 @@ SAMPLERS = {
               "real": "out[:, {k}].normal_(0.0, scales[{k}], generator=generator)",
               "positive": "out[:, {k}].uniform_(-1.0, 1.0, generator=generator).exp_()"},
 }
-DISTRIBUTIONS = {"angle": "U(-pi, pi)", "real": "N(0, scale^2)", "positive": "exp(U(-1, 1))"}
+# A quaternion fills four columns k..k+3 (w, x, y, z): a normalized Gaussian 4-vector is uniform
+# on the unit sphere, so on SO(3); the sign is then chosen so that w >= 0 (q, -q: one rotation).
+QUATERNION_SAMPLERS = {
+    "numpy": ("out[:, {k}:{e}] = rng.normal(0.0, 1.0, (n, 4))",
+              "out[:, {k}:{e}] /= numpy.linalg.norm(out[:, {k}:{e}], axis=1, keepdims=True)",
+              "out[:, {k}:{e}] = numpy.where(out[:, {k}:{w}] < 0, -out[:, {k}:{e}], out[:, {k}:{e}])"),
+    "torch": ("out[:, {k}:{e}].normal_(0.0, 1.0, generator=generator)",
+              "out[:, {k}:{e}] /= out[:, {k}:{e}].norm(dim=1, keepdim=True)",
+              "out[:, {k}:{e}] = torch.where(out[:, {k}:{w}] < 0, -out[:, {k}:{e}], out[:, {k}:{e}])"),
+}
+DISTRIBUTIONS = {"angle": "U(-pi, pi)", "real": "N(0, scale^2)", "positive": "exp(U(-1, 1))",
+                 "quaternion": "uniform on SO(3) with w >= 0"}
 
 
 def _sampler(backend, params) -> list[str]:
-    """The lines of ``sample_group`` that fill column k with parameter k's distribution."""
-    return [SAMPLERS[backend][p.kind].format(k=k) + f"  # {p.name}: {p.kind}, {DISTRIBUTIONS[p.kind]}"
-            for k, p in enumerate(params)]
+    """The lines of ``sample_group`` that fill column k with parameter k's distribution (four
+    columns at once for a quaternion)."""
+    starts = {q[0]: q for q in quaternion_groups(params)}
+    lines = []
+    for k, p in enumerate(params):
+        if k in starts:
+            names = ", ".join(params[i].name for i in starts[k])
+            first, *rest = [t.format(k=k, e=k + 4, w=k + 1) for t in QUATERNION_SAMPLERS[backend]]
+            lines += [first + f"  # {names}: {p.kind}, {DISTRIBUTIONS[p.kind]}"] + rest
+        elif p.kind != "quaternion":
+            lines.append(SAMPLERS[backend][p.kind].format(k=k) + f"  # {p.name}: {p.kind}, {DISTRIBUTIONS[p.kind]}")
+    return lines
+
+
+def _described_params(params) -> list[tuple[str, str]]:
+    """(names, kind) per parameter, a quaternion's four components as one entry "q_w, ..., q_z"."""
+    starts = {q[0]: q for q in quaternion_groups(params)}
+    return [(", ".join(params[i].name for i in starts[k]) if k in starts else p.name, p.kind)
+            for k, p in enumerate(params) if k in starts or p.kind != "quaternion"]
 
 
 def _tuple_text(exprs):
@@ -359,14 +386,14 @@ def module_context(frame: Frame, backends=BACKENDS) -> dict:
                   for name, (inputs, outputs, summary, shapes) in spec.items()]
         for backend in backends
     }
-    kinds = {"real": "real", "angle": "angle, radians", "positive": "positive"}
+    kinds = {"real": "real", "angle": "angle, radians", "positive": "positive", "quaternion": "unit quaternion"}
     doc = {
         "title": _wrapped(f"{s.name}: {s.description}"),
         "reference": _reference(s.reference),
         "shapes": [
             ("state", n, prose(", ".join(s.state_names))),
             ("control", m, prose(", ".join(s.control_names) or "(none)")),
-            ("group", r, prose(", ".join(f"{p.name} ({kinds[p.kind]})" for p in s.params))),
+            ("group", r, prose(", ".join(f"{names} ({kinds[kind]})" for names, kind in _described_params(s.params)))),
             ("reduced", k, prose(", ".join(frame.reduced_names) or "(none)")),
         ],
         "group_name": prose(s.group_name or "(unnamed)"),
@@ -379,7 +406,8 @@ def module_context(frame: Frame, backends=BACKENDS) -> dict:
         "domain": [prose(sp.sstr(d) + " > 0") for d in frame.domain],
         "invariance": prose(frame.invariance),
         "sampler": _wrapped(f"sample_group(n, ...) draws (n, {r}) elements column by column: "
-                            + "; ".join(f"{p.name} ({p.kind}) {DISTRIBUTIONS[p.kind]}" for p in s.params) + "."),
+                            + "; ".join(f"{names} ({kind}) {DISTRIBUTIONS[kind]}"
+                                        for names, kind in _described_params(s.params)) + "."),
     }
     return {
         "version": escape(__version__), "source": escape(s.source), "command": escape(shlex.quote(s.source)),

@@ -16,7 +16,7 @@ import sympy as sp
 from .algebra import Ideal, NoSolution, Sampler, Unknown, angle_expression, evaluate, real_values, solve_system
 from .budget import step
 from .errors import Collector
-from .spec import IDENTITY, System, law_symbols
+from .spec import System, identity_values, law_symbols, quaternion_groups, quaternion_product
 
 
 @dataclass(frozen=True)
@@ -52,12 +52,35 @@ def unknowns_of(params, coords) -> list[Unknown]:
     return [u for u in pairs if not u.is_pair] + [u for u in pairs if u.is_pair]
 
 
+def unit_constraints(params, coord_groups) -> list:
+    """c**2 + s**2 - 1 per angle and w**2 + x**2 + y**2 + z**2 - 1 per quaternion, for one or more
+    copies of ``coordinate_symbols(params, tag)`` concatenated."""
+    out = []
+    for start in range(0, len(coord_groups), max(len(params), 1)):
+        coords = coord_groups[start:start + len(params)]
+        out += [cs[0] ** 2 + cs[1] ** 2 - 1 for cs in coords if len(cs) == 2]
+        out += [sum(coords[k][0] ** 2 for k in group) - 1 for group in quaternion_groups(params)]
+    return out
+
+
+def uniform_quaternions(rng: np.random.Generator, n: int) -> np.ndarray:
+    """(n, 4) unit quaternions (w, x, y, z), uniform on SO(3): normalized Gaussian 4-vectors,
+    with the sign that makes w >= 0 (q and -q are the same rotation)."""
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return q * np.where(q[:, :1] < 0, -1.0, 1.0)
+
+
 def sample_params(kinds, rng: np.random.Generator, n: int) -> np.ndarray:
     """Random group elements (n, r): angles uniform on (-pi, pi), reals N(0, 2^2), positives
-    exp(U(-1, 1))."""
+    exp(U(-1, 1)), quaternions (four consecutive columns) uniform on SO(3) with w >= 0."""
     cols = []
-    for kind in kinds:
-        if kind == "angle":
+    kinds = list(kinds)
+    while len(cols) < len(kinds):
+        kind = kinds[len(cols)]
+        if kind == "quaternion":
+            cols += list(uniform_quaternions(rng, n).T)
+        elif kind == "angle":
             cols.append(rng.uniform(-np.pi, np.pi, n))
         elif kind == "positive":
             cols.append(np.exp(rng.uniform(-1.0, 1.0, n)))
@@ -74,7 +97,7 @@ class GroupModel:
         self.params = system.params
         self.coords = coordinate_symbols(self.params)
         self.flat = tuple(s for cs in self.coords for s in cs)
-        self.circles = tuple(cs[0] ** 2 + cs[1] ** 2 - 1 for cs in self.coords if len(cs) == 2)
+        self.circles = tuple(unit_constraints(self.params, self.coords))  # circles of angles, spheres of quaternions
         self.rng = rng
         # The freeness and constraint checks draw from their own stream: adding a check never
         # changes the random points (and so the reported numbers) of the others.
@@ -90,8 +113,7 @@ class GroupModel:
                     c.add(("constraints", i), f"{brief(e)} = 0 is not a polynomial equation in the state; "
                           f"expected polynomial constraints such as h_y**2 + h_z**2 = 1")
             c.raise_if_any()
-        self.identity = Element(tuple(sp.Integer(IDENTITY[p.kind]) for p in self.params),
-                                self.coords_of([sp.Integer(IDENTITY[p.kind]) for p in self.params]))
+        self.identity = Element(identity_values(self.params), self.coords_of(identity_values(self.params)))
         with step("the constraints' normal forms", ("constraints",)):
             self.state_ideal = Ideal(system.constraints, system.state)
             self.state_sampler = Sampler(system.state, system.constraints)
@@ -214,7 +236,9 @@ class GroupModel:
         J(x) v = 0, whose one-parameter subgroup fixes x. A v that works at every state is a
         combination of parameters that moves nothing at all (the action is not effective).
         """
-        tangent = [cs[-1] for cs in self.coords]  # d/dt at the identity: the parameter, or sin of an angle
+        # d/dt at the identity: the parameter, sin of an angle, x, y, z of a quaternion (w is 1 to first order).
+        w_of_quaternions = {self.coords[group[0]][0] for group in quaternion_groups(self.params)}
+        tangent = [cs[-1] for cs in self.coords if cs[-1] not in w_of_quaternions]
         at_identity = self.identity.coords
         # Column k: fix every other coordinate at the identity first (small expressions), then differentiate.
         jac = [[sp.diff(e.xreplace({s: v for s, v in at_identity.items() if s != t}), t).xreplace(at_identity)
@@ -278,7 +302,7 @@ class GroupModel:
         c.raise_if_any()
 
     def _identity_text(self):
-        return ", ".join(f"{p.name}={IDENTITY[p.kind]}" for p in self.params)
+        return ", ".join(f"{p.name}={v}" for p, v in zip(self.params, identity_values(self.params)))
 
     def _law_from_spec(self):
         """The spec's law as coordinates of g1*g2 in terms of the coordinates of g1, g2."""
@@ -322,9 +346,11 @@ class GroupModel:
         outer = self.act(c1, dict(zip(self.system.state, inner)))
         inner_u = self.act_control(c2)
         outer_u = self.act_control(c1, dict(zip(self.system.control, inner_u)))
-        eqs = self._coefficient_equations(self.phi, outer, self.system.state)
-        eqs += self._coefficient_equations(self.psi, outer_u, self.system.control)
-        sols = self._solve_elements(eqs, k1 + k2)
+        known = self._quaternion_parts([quaternion_product([k1[k][0] for k in group], [k2[k][0] for k in group])
+                                        for group in quaternion_groups(self.params)])
+        eqs = self._coefficient_equations(self.phi, outer, self.system.state, known)
+        eqs += self._coefficient_equations(self.psi, outer_u, self.system.control, known)
+        sols = self._solve_elements(eqs, k1 + k2, known)
         if sols is None:
             self._refuse("the composition phi_{g1}(phi_{g2}(x)) is not phi_h(x) for any h", None)
         return Law(self, sols, k1, k2)
@@ -335,41 +361,53 @@ class GroupModel:
         cg = dict(zip(self.flat, (s for cs in kg for s in cs)))
         moved = self.act(cg)
         back = self.act({}, dict(zip(self.system.state, moved)))
-        eqs = self._coefficient_equations(back, self.system.state, self.system.state)
+        known = self._quaternion_parts([(kg[w][0], -kg[x][0], -kg[y][0], -kg[z][0])  # the conjugate
+                                        for w, x, y, z in quaternion_groups(self.params)])
+        eqs = self._coefficient_equations(back, self.system.state, self.system.state, known)
         moved_u = self.act_control(cg)
         back_u = self.act_control({}, dict(zip(self.system.control, moved_u)))
-        eqs += self._coefficient_equations(back_u, self.system.control, self.system.control)
-        sols = self._solve_elements(eqs, kg)
+        eqs += self._coefficient_equations(back_u, self.system.control, self.system.control, known)
+        sols = self._solve_elements(eqs, kg, known)
         if sols is None:
             self._refuse("phi_g has no inverse of the form phi_h", None)
         return Inverse(self, sols, kg)
 
+    def _quaternion_parts(self, values) -> dict:
+        """{coordinate of h: value} for the quaternion parameters, one (w, x, y, z) value each:
+        the parts of a product or an inverse that are known in closed form (never solved for)."""
+        return {self.coords[k][0]: v for group, q in zip(quaternion_groups(self.params), values)
+                for k, v in zip(group, q)}
+
     @staticmethod
-    def _coefficient_equations(lhs, rhs, variables):
+    def _coefficient_equations(lhs, rhs, variables, known=None):
         eqs = []
         for a, b in zip(lhs, rhs):
-            num = sp.numer(sp.together(sp.expand(a - b)))
+            num = sp.numer(sp.together(sp.expand((a - b).xreplace(known or {}))))
             try:
                 eqs += sp.Poly(num, *variables).coeffs() if variables else [num]
             except sp.PolynomialError:
                 raise NoSolution("the action is not polynomial in the state; state group.law explicitly") from None
         return [e for e in eqs if e != 0]
 
-    def _solve_elements(self, eqs, known_groups):
+    def _solve_elements(self, eqs, known_groups, given):
         """Solve for the coordinates of h given the coordinates of known elements.
 
         ``known_groups`` holds one or more copies of ``coordinate_symbols(params, tag)``
-        concatenated (g1 and g2 for the law, g for the inverse); their circles are constraints.
+        concatenated (g1 and g2 for the law, g for the inverse); their circles and spheres are
+        constraints. ``given``: coordinates of h already known (quaternions), not solved for.
         """
         known = tuple(s for cs in known_groups for s in cs)
         copies = len(known_groups) // len(self.coords)
-        unknowns = unknowns_of(self.params, self.coords)
+        unknowns = [u for u in unknowns_of(self.params, self.coords) if u.symbols[0] not in given]
+        if not unknowns:
+            return dict(given)
 
         def sampler(rng, n):  # random known elements, in coordinates
             return np.concatenate([self.coords_numeric(self.sample_params(rng, n)) for _ in range(copies)], axis=1)
 
         try:
-            branches = solve_system(eqs, unknowns, known, _circles(known_groups), sampler, self.rng)
+            branches = solve_system(eqs, unknowns, known, unit_constraints(self.params, known_groups), sampler,
+                                    self.rng)
         except NoSolution:
             return None
         positive = [cs[0] for p, cs in zip(self.params, self.coords) if p.kind == "positive"]
@@ -381,7 +419,7 @@ class GroupModel:
                 if np.all(vals > 0):
                     keep.append(b)
             branches = keep
-        return branches[0] if len(branches) == 1 else None
+        return {**given, **branches[0]} if len(branches) == 1 else None
 
     def _check_composition(self):
         """phi_{g1}(phi_{g2}(x)) = phi_{g1*g2}(x): symbolically, else numerically with a counterexample."""
@@ -392,7 +430,8 @@ class GroupModel:
         lhs = self.act(c1, dict(zip(self.system.state, self.act(c2))))
         rhs = self.act(self.law.coords)
         known = tuple(s for cs in g1 + g2 for s in cs)
-        ideal = Ideal(list(self.system.constraints) + _circles(g1 + g2), tuple(self.system.state) + known)
+        ideal = Ideal(list(self.system.constraints) + unit_constraints(self.params, g1 + g2),
+                      tuple(self.system.state) + known)
         if all(ideal.is_zero(a - b) for a, b in zip(lhs, rhs)):
             return
         # Inconclusive or false: look for a counterexample numerically.
@@ -444,10 +483,6 @@ def _non_rational_part(expr, symbols):
         if node.free_symbols & set(symbols) and not node.is_rational_function(*symbols):
             found = node
     return found
-
-
-def _circles(coord_groups):
-    return [cs[0] ** 2 + cs[1] ** 2 - 1 for cs in coord_groups if len(cs) == 2]
 
 
 class Law:

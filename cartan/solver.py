@@ -18,7 +18,7 @@ from .algebra import Ideal, NoSolution, Sampler, evaluate, real_values, solve_sy
 from .budget import step
 from .errors import Collector
 from .group import GroupModel, coordinate_symbols, unknowns_of
-from .spec import Param, System, law_symbols
+from .spec import Param, System, law_symbols, quaternion_groups
 
 
 class DeltaSymbol(sp.Symbol):
@@ -98,6 +98,8 @@ def solve_frame(system: System, rng: np.random.Generator) -> Frame:
     norm = system.normalize
     _check_section_point(system, c)
     eqs = [group.phi[system.state.index(x)] - v for x, v in norm.items()]
+    _check_quaternion_linear(system, group, eqs, c)
+    eqs += [sum(group.coords[k][0] ** 2 for k in q) - 1 for q in quaternion_groups(system.params)]  # |q| = 1
     unknowns = unknowns_of(system.params, group.coords)
     eq_text = "; ".join(f"{x.name}' = {sp.sstr(v)}" for x, v in norm.items())
     with step("the cross-section solve", ("cross_section", "normalize"),
@@ -152,6 +154,28 @@ def solve_frame(system: System, rng: np.random.Generator) -> Frame:
     return frame
 
 
+def _check_quaternion_linear(system: System, group: GroupModel, eqs, c: Collector):
+    """Refuse, at once, cross-section equations of higher degree in a quaternion's coordinates.
+
+    Linear equations (a quaternion-valued state moved by q * p) have one closed-form solution.
+    Quadratic ones (vectors moved by the rotation matrix R(q)) have the two solutions +-q and a
+    Groebner basis that sympy does not reach within any reasonable budget (the Gram-Schmidt frame
+    of two vectors ran past 60 s), so they are refused with a hint rather than left to time out.
+    """
+    for q in quaternion_groups(system.params):
+        coords = [group.coords[k][0] for k in q]
+        degree = max((sp.Poly(sp.numer(sp.together(e)), *coords).total_degree() for e in eqs if e.has(*coords)),
+                     default=0)
+        if degree > 1:
+            name = system.params[q[0]].name[:-2]
+            c.add(("cross_section", "normalize"), f"the cross-section equations have degree {degree} in the "
+                  f"quaternion {name} (the action moves vectors by its rotation matrix R({name})); cartan solves "
+                  f"quaternion frames from equations linear in {name} only: add the body's attitude as a "
+                  f"quaternion-valued state p (kind: quaternion, moved by {name} * p) and normalize it to "
+                  f"(1, 0, 0, 0), so that gamma is the inverse attitude")
+    c.raise_if_any()
+
+
 def _check_section_point(system: System, c: Collector):
     """The normalized values must be able to satisfy the constraints: a constraint on normalized
     components only must hold at their values (else no state lies on the cross-section)."""
@@ -177,11 +201,18 @@ def _inverse_coords(group: GroupModel):
 
 
 def _pick_branch(system: System, group: GroupModel, branches, c: Collector, eq_text):
-    """Keep the branch that satisfies positivity of positive parameters and the where-conditions."""
+    """Keep the branch that satisfies positivity of positive parameters and the where-conditions.
+
+    Where the equations cannot tell q from -q (an action that moves only vectors: both are the
+    same rotation), the quaternion's sign is chosen by w > 0.
+    """
     conds = []
     for p, cs in zip(system.params, group.coords):
         if p.kind == "positive":
             conds.append(("positive", cs[0], f"{p.name} > 0"))
+    if len(branches) > 1:
+        conds += [("positive", group.coords[q[0]][0], f"{system.params[q[0]].name} > 0")
+                  for q in quaternion_groups(system.params)]
     for k, w in enumerate(system.where):
         conds.append(("where", w, f"where[{k}]"))
     if not conds:

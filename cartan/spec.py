@@ -21,8 +21,9 @@ import yaml
 from .errors import Collector, Problem, SpecError
 from .expressions import CONSTANTS, FUNCTIONS, ExpressionError, parse_condition, parse_equation, parse_expression
 
-KINDS = ("real", "angle", "positive")
+KINDS = ("real", "angle", "positive", "quaternion")
 IDENTITY = {"real": 0, "angle": 0, "positive": 1}
+QUATERNION_PARTS = ("w", "x", "y", "z")  # a quaternion named q has components q_w, q_x, q_y, q_z
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 
 TOP_KEYS = {"name", "description", "reference", "state", "control", "constraints", "group", "action",
@@ -40,6 +41,30 @@ class Param:
     name: str
     kind: str
     symbol: sp.Symbol
+
+
+def quaternion_groups(params) -> list[tuple[int, int, int, int]]:
+    """Indices (w, x, y, z) of each quaternion parameter's four components: a quaternion
+    parameter is four consecutive Params of kind "quaternion" (renaming keeps them together)."""
+    index = [k for k, p in enumerate(params) if p.kind == "quaternion"]
+    return [tuple(index[i:i + 4]) for i in range(0, len(index), 4)]
+
+
+def identity_values(params) -> tuple:
+    """The identity element's parameter values: 0, 1 for positive, (1, 0, 0, 0) for a quaternion."""
+    values = [sp.Integer(IDENTITY.get(p.kind, 0)) for p in params]
+    for w, *_ in quaternion_groups(params):
+        values[w] = sp.Integer(1)
+    return tuple(values)
+
+
+def quaternion_product(a, b) -> tuple:
+    """The Hamilton product a * b of quaternions given as (w, x, y, z)."""
+    (aw, ax, ay, az), (bw, bx, by, bz) = a, b
+    return (aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw)
 
 
 def param_symbol(name: str, kind: str) -> sp.Symbol:
@@ -274,7 +299,7 @@ def _text(c: Collector, data: dict, key: str, default=None) -> str:
     return str(value).strip()
 
 
-def _names(c: Collector, value, path: tuple, what: str, taken: dict) -> list[str]:
+def _names(c: Collector, value, path: tuple, what: str, taken: dict, quaternions=None) -> list[str]:
     if value is None:
         return []
     if not isinstance(value, list):
@@ -285,9 +310,28 @@ def _names(c: Collector, value, path: tuple, what: str, taken: dict) -> list[str
         return []
     out = []
     for i, name in enumerate(value):
-        if _valid_name(c, name, path + (i,), what, taken):
+        if isinstance(name, dict) and quaternions is not None:
+            out += _quaternion_names(c, name, path + (i,), what, taken, quaternions)
+        elif _valid_name(c, name, path + (i,), what, taken):
             out.append(name)
     return out
+
+
+def _quaternion_names(c: Collector, entry: dict, path, what, taken, quaternions: list) -> list[str]:
+    """The components <name>_w, _x, _y, _z of a {name, kind: quaternion} entry (appended, as a
+    tuple, to ``quaternions`` too); [] after a problem."""
+    _check_keys(c, entry, path, {"name", "kind"}, ("name", "kind"))
+    name, kind = entry.get("name"), entry.get("kind")
+    if "kind" in entry and kind != "quaternion":
+        c.add(path + ("kind",), f"unknown {what} kind {kind!r}; expected quaternion (or write the name alone)")
+        return []
+    if "name" not in entry or not _valid_name(c, name, path + ("name",), what, taken):
+        return []
+    names = [f"{name}_{part}" for part in QUATERNION_PARTS]
+    if not all([_valid_name(c, n, path + ("name",), f"{what} (component of quaternion {name!r})", taken) for n in names]):
+        return []
+    quaternions.append(tuple(names))
+    return names
 
 
 def _valid_name(c: Collector, name, path, what, taken) -> bool:
@@ -398,7 +442,8 @@ def shown_path(path: Path) -> str:
 def _load_atomic(path: Path, shown: str, data: dict, lines: dict, c: Collector) -> System:
     _check_keys(c, data, (), TOP_KEYS - {"blocks"}, ATOMIC_REQUIRED)
     taken: dict[str, str] = {}
-    state_names = _names(c, data.get("state"), ("state",), "state", taken)
+    unit_states: list[tuple] = []
+    state_names = _names(c, data.get("state"), ("state",), "state", taken, unit_states)
     if "state" in data and not state_names and isinstance(data.get("state"), list):
         c.add(("state",), "the state is empty; expected at least one component")
     control_names = _names(c, data.get("control"), ("control",), "control", taken)
@@ -416,6 +461,7 @@ def _load_atomic(path: Path, shown: str, data: dict, lines: dict, c: Collector) 
         e = _expr(c, text, xsyms, ("constraints", i), parse_equation)
         if e is not None:
             constraints.append(e)
+    constraints += [sum(xsyms[n] ** 2 for n in names) - 1 for names in unit_states]  # |p| = 1
 
     group = _mapping(c, data.get("group"), ("group",), "group keys")
     _check_keys(c, group, ("group",), GROUP_KEYS, ("params",) if "group" in data else ())
@@ -430,12 +476,15 @@ def _load_atomic(path: Path, shown: str, data: dict, lines: dict, c: Collector) 
             _check_keys(c, entry, p, {"name", "kind"}, ("name", "kind"))
             name, kind = entry.get("name"), entry.get("kind")
         else:
-            c.add(p, "expected a mapping {name: ..., kind: real|angle|positive}")
+            c.add(p, "expected a mapping {name: ..., kind: real|angle|positive|quaternion}")
             continue
         if kind is not None and kind not in KINDS:
             c.add(p + ("kind",), f"unknown parameter kind {kind!r}; expected one of: {', '.join(KINDS)}")
             continue
-        if name is not None and kind is not None and _valid_name(c, name, p + ("name",), "group parameter", taken):
+        if kind == "quaternion":
+            params += [Param(n, kind, param_symbol(n, kind))
+                       for n in _quaternion_names(c, entry, p, "group parameter", taken, [])]
+        elif name is not None and kind is not None and _valid_name(c, name, p + ("name",), "group parameter", taken):
             params.append(Param(name, kind, param_symbol(name, kind)))
     if "group" in data and not params and not c.problems:
         c.add(("group", "params"), "the group has no parameters; expected at least one")
@@ -457,13 +506,23 @@ def _load_atomic(path: Path, shown: str, data: dict, lines: dict, c: Collector) 
                       for n in control_names]
 
     law = None
+    stated = [p.name for p in params if p.kind != "quaternion"]  # a quaternion's law is built in
     if "law" in group:
         law_map = _mapping(c, group["law"], ("group", "law"), "parameters to expressions")
         g1, g2 = law_symbols(params)
         lsyms = {s.name: s for s in g1 + g2}
-        _component_map(c, law_map, ("group", "law"), [p.name for p in params], "group parameter", complete=True)
+        quaternion = {p.name for p in params if p.kind == "quaternion"}
+        quaternion |= {n[:-2] for n in quaternion if n.endswith("_w")}
+        for key in law_map:
+            if key in quaternion:
+                c.add(("group", "law", key), f"{key!r} is (a component of) a quaternion parameter, whose law "
+                      f"(the quaternion product) is built in; state the law of the other parameters only")
+        _component_map(c, {k: v for k, v in law_map.items() if k not in quaternion},
+                       ("group", "law"), stated, "group parameter", complete=True)
         law = [_expr(c, law_map.get(p.name), lsyms, ("group", "law", p.name)) if p.name in law_map else None
                for p in params]
+    if (law is not None or not stated) and params:
+        law = _with_quaternion_law(params, law or [None] * len(params))
 
     section = _mapping(c, data.get("cross_section"), ("cross_section",), "cross-section keys")
     _check_keys(c, section, ("cross_section",), SECTION_KEYS, ("normalize",) if "cross_section" in data else ())
@@ -487,10 +546,11 @@ def _load_atomic(path: Path, shown: str, data: dict, lines: dict, c: Collector) 
         if e is not None:
             where.append(e)
 
-    if params and norm_raw and len(norm_raw) < len(params) and not c.problems:
+    dimension = len(params) - len(quaternion_groups(params))  # a unit quaternion has 3 degrees of freedom
+    if params and norm_raw and len(norm_raw) < dimension and not c.problems:
         c.add(("cross_section", "normalize"),
-              f"normalizes {len(norm_raw)} component(s) but the group has {len(params)} parameters; "
-              f"expected at least {len(params)} so that the frame is unique")
+              f"normalizes {len(norm_raw)} component(s) but the group has dimension {dimension}; "
+              f"expected at least {dimension} so that the frame is unique")
     c.raise_if_any()
     return System(
         file=shown, stem=path.stem, name=_text(c, data, "name"), description=_text(c, data, "description"),
@@ -499,6 +559,17 @@ def _load_atomic(path: Path, shown: str, data: dict, lines: dict, c: Collector) 
         action_state=tuple(action_state), action_control=tuple(action_control),
         law=None if law is None else tuple(law), normalize=normalize, where=tuple(where), lines=lines,
     )
+
+
+def _with_quaternion_law(params, law: list) -> list:
+    """``law`` with the quaternion product filled in for every quaternion parameter."""
+    g1, g2 = law_symbols(params)
+    law = list(law)
+    for group in quaternion_groups(params):
+        product = quaternion_product([g1[k] for k in group], [g2[k] for k in group])
+        for k, value in zip(group, product):
+            law[k] = value
+    return law
 
 
 def _load_composite(path: Path, shown: str, data: dict, lines: dict, c: Collector, stack: tuple,

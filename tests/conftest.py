@@ -194,7 +194,9 @@ class SpecInfo:
 
     @property
     def identity(self):
-        return np.array([1.0 if k == "positive" else 0.0 for k in self.param_kinds])
+        # positive: 1; a quaternion q: (1, 0, 0, 0) for its components (q_w, q_x, q_y, q_z)
+        return np.array([1.0 if k == "positive" or (k == "quaternion" and n.endswith("_w")) else 0.0
+                         for n, k in self.params])
 
     @property
     def angle_mask(self):
@@ -221,10 +223,24 @@ def read_spec(path: Path) -> SpecInfo:
     return info
 
 
+def _quaternion(name):
+    """The components a {name, kind: quaternion} entry stands for (docs/spec.md)."""
+    return [f"{name}_{part}" for part in "wxyz"]
+
+
 def _read_flat(data) -> SpecInfo:
-    state = [str(s) for s in data["state"]]
+    state, units = [], []
+    for s in data["state"]:
+        if isinstance(s, dict):  # {name: p, kind: quaternion}: p_w, p_x, p_y, p_z with |p| = 1
+            units.append(_quaternion(s["name"]))
+            state += units[-1]
+        else:
+            state.append(str(s))
     control = [str(c) for c in (data.get("control") or [])]
-    params = [(str(p["name"]), str(p["kind"])) for p in data["group"]["params"]]
+    params = []
+    for p in data["group"]["params"]:
+        names = _quaternion(p["name"]) if p["kind"] == "quaternion" else [str(p["name"])]
+        params += [(n, str(p["kind"])) for n in names]
     pnames = [p for p, _ in params]
     names = state + control + pnames
     act = data["action"]
@@ -237,10 +253,18 @@ def _read_flat(data) -> SpecInfo:
     normalize = {str(k): float(parse_expr(v, []).evalf()) for k, v in cs["normalize"].items()}
     where = [parse_expr(w, state) for w in (cs.get("where") or [])]
     constraints = [parse_equation(c, state) for c in (data.get("constraints") or [])]
+    constraints += [parse_equation(" + ".join(f"{n}**2" for n in names) + " = 1", state) for names in units]
     law = None
     if data["group"].get("law"):
         lnames = [f"{p}_{i}" for p in pnames for i in (1, 2)]
         law = {str(k): parse_expr(v, lnames) for k, v in data["group"]["law"].items()}
+    quaternions = [p["name"] for p in data["group"]["params"] if p["kind"] == "quaternion"]
+    if quaternions and (law is not None or len(quaternions) == len(data["group"]["params"])):
+        law = dict(law or {})
+        for q in quaternions:  # the Hamilton product, written out independently of cartan
+            (aw, ax, ay, az), (bw, bx, by, bz) = ([sympy.Symbol(f"{n}_{i}") for n in _quaternion(q)] for i in (1, 2))
+            law.update(zip(_quaternion(q), (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                                            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)))
     return SpecInfo(state, control, params, action_state, action_control, normalize, where,
                     constraints, law)
 

@@ -35,7 +35,7 @@ def test_module_satisfies_the_protocol(stem, backend):
         assert m.SPEC_SHA256 == hashlib.sha256(raw).hexdigest()
     else:
         assert len(m.SPEC_SHA256) == 64 and int(m.SPEC_SHA256, 16) >= 0
-    assert set(m.PARAM_KINDS) <= {"real", "angle", "positive"} and len(m.PARAM_KINDS) == len(m.PARAM_NAMES)
+    assert set(m.PARAM_KINDS) <= {"real", "angle", "positive", "quaternion"} and len(m.PARAM_KINDS) == len(m.PARAM_NAMES)
     for name in contract.NAMES:
         assert isinstance(getattr(m, name), tuple) and all(isinstance(v, str) for v in getattr(m, name))
 
@@ -56,7 +56,16 @@ def test_sample_group_distribution(stem, backend):
     np.testing.assert_array_equal(g, _sample(m, backend, n, 0, scale=3.0))  # seeded: reproducible
     for k, kind in enumerate(m.PARAM_KINDS):
         col = g[:, k]
-        if kind == "angle":
+        if kind == "quaternion" and m.PARAM_NAMES[k].endswith("_w"):
+            # unit quaternions uniform on SO(3), sign w >= 0: each component's square has mean
+            # 1/4 on the uniform 3-sphere, x, y, z are symmetric about 0; scale does not apply
+            q = g[:, k:k + 4]
+            np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, rtol=1e-12)
+            assert col.min() >= 0 and np.all(np.abs((q**2).mean(axis=0) - 0.25) < 0.02)
+            assert np.all(np.abs(q[:, 1:].mean(axis=0)) < 0.03)
+        elif kind == "quaternion":
+            pass  # checked with its w component
+        elif kind == "angle":
             assert col.min() >= -np.pi and col.max() <= np.pi and abs(col.mean()) < 0.15
             assert abs(col.std() - np.pi / np.sqrt(3)) < 0.1
         elif kind == "positive":

@@ -65,7 +65,7 @@ def test_names_match_yaml(stem, backend):
     for t in (mod.STATE_NAMES, mod.CONTROL_NAMES, mod.PARAM_NAMES, mod.PARAM_KINDS,
               mod.REDUCED_NAMES):
         assert isinstance(t, tuple) and all(isinstance(s, str) for s in t)
-    assert set(mod.PARAM_KINDS) <= {"real", "angle", "positive"}
+    assert set(mod.PARAM_KINDS) <= {"real", "angle", "positive", "quaternion"}
 
 
 @per_spec
