@@ -155,24 +155,29 @@ def solve_frame(system: System, rng: np.random.Generator) -> Frame:
 
 
 def _check_quaternion_linear(system: System, group: GroupModel, eqs, c: Collector):
-    """Refuse, at once, cross-section equations of higher degree in a quaternion's coordinates.
+    """Refuse, at once, a cross-section that does not fix each quaternion by linear equations.
 
-    Linear equations (a quaternion-valued state moved by q * p) have one closed-form solution.
-    Quadratic ones (vectors moved by the rotation matrix R(q)) have the two solutions +-q and a
-    Groebner basis that sympy does not reach within any reasonable budget (the Gram-Schmidt frame
-    of two vectors ran past 60 s), so they are refused with a hint rather than left to time out.
+    Equations linear in q and free of the other parameters (a quaternion-valued state moved by
+    q * p, normalized) have one closed-form solution, and the rest (translations, ...) follow
+    from it. Without at least three of them q is fixed only by quadratic equations (vectors
+    moved by the rotation matrix R(q)): two solutions +-q and a Groebner basis that sympy does
+    not reach within any reasonable budget (the Gram-Schmidt frame of two vectors ran past
+    60 s), so such a spec is refused with a hint rather than left to time out.
     """
+    flat = set(group.flat)
     for q in quaternion_groups(system.params):
         coords = [group.coords[k][0] for k in q]
-        degree = max((sp.Poly(sp.numer(sp.together(e)), *coords).total_degree() for e in eqs if e.has(*coords)),
-                     default=0)
-        if degree > 1:
+        others = flat - set(coords)
+        linear = [e for e in eqs if e.has(*coords) and not e.has(*others)
+                  and sp.Poly(sp.numer(sp.together(e)), *coords).total_degree() == 1]
+        if len(linear) < 3:
             name = system.params[q[0]].name[:-2]
-            c.add(("cross_section", "normalize"), f"the cross-section equations have degree {degree} in the "
-                  f"quaternion {name} (the action moves vectors by its rotation matrix R({name})); cartan solves "
-                  f"quaternion frames from equations linear in {name} only: add the body's attitude as a "
-                  f"quaternion-valued state p (kind: quaternion, moved by {name} * p) and normalize it to "
-                  f"(1, 0, 0, 0), so that gamma is the inverse attitude")
+            c.add(("cross_section", "normalize"), f"the cross-section fixes the quaternion {name} by "
+                  f"{len(linear)} equation(s) linear in it, not 3 (the action moves vectors by its rotation "
+                  f"matrix R({name}): the equations are quadratic in {name}, which cartan does not solve in "
+                  f"closed form within the time budget); add the body's attitude as a quaternion-valued "
+                  f"state p (kind: quaternion, moved by {name} * p) and normalize it to (1, 0, 0, 0), so "
+                  f"that gamma is the inverse attitude")
     c.raise_if_any()
 
 
@@ -201,18 +206,11 @@ def _inverse_coords(group: GroupModel):
 
 
 def _pick_branch(system: System, group: GroupModel, branches, c: Collector, eq_text):
-    """Keep the branch that satisfies positivity of positive parameters and the where-conditions.
-
-    Where the equations cannot tell q from -q (an action that moves only vectors: both are the
-    same rotation), the quaternion's sign is chosen by w > 0.
-    """
+    """Keep the branch that satisfies positivity of positive parameters and the where-conditions."""
     conds = []
     for p, cs in zip(system.params, group.coords):
         if p.kind == "positive":
             conds.append(("positive", cs[0], f"{p.name} > 0"))
-    if len(branches) > 1:
-        conds += [("positive", group.coords[q[0]][0], f"{system.params[q[0]].name} > 0")
-                  for q in quaternion_groups(system.params)]
     for k, w in enumerate(system.where):
         conds.append(("where", w, f"where[{k}]"))
     if not conds:

@@ -285,7 +285,7 @@ def _check_keys(c: Collector, data: dict, path: tuple, allowed: set, required=()
             c.add(path + (key,), f"unknown key {key!r}; expected one of: {', '.join(sorted(allowed))}")
     for key in required:
         if key not in data:
-            where = ".".join(path) or "the top level"
+            where = ".".join(map(str, path)) or "the top level"
             c.add(path, f"missing key {key!r} in {where}")
 
 
@@ -311,6 +311,7 @@ def _names(c: Collector, value, path: tuple, what: str, taken: dict, quaternions
     out = []
     for i, name in enumerate(value):
         if isinstance(name, dict) and quaternions is not None:
+            _check_keys(c, name, path + (i,), {"name", "kind"}, ("name", "kind"))
             out += _quaternion_names(c, name, path + (i,), what, taken, quaternions)
         elif _valid_name(c, name, path + (i,), what, taken):
             out.append(name)
@@ -318,9 +319,8 @@ def _names(c: Collector, value, path: tuple, what: str, taken: dict, quaternions
 
 
 def _quaternion_names(c: Collector, entry: dict, path, what, taken, quaternions: list) -> list[str]:
-    """The components <name>_w, _x, _y, _z of a {name, kind: quaternion} entry (appended, as a
-    tuple, to ``quaternions`` too); [] after a problem."""
-    _check_keys(c, entry, path, {"name", "kind"}, ("name", "kind"))
+    """The components <name>_w, _x, _y, _z of a {name, kind: quaternion} entry (its keys checked
+    by the caller), appended as a tuple to ``quaternions`` too; [] after a problem."""
     name, kind = entry.get("name"), entry.get("kind")
     if "kind" in entry and kind != "quaternion":
         c.add(path + ("kind",), f"unknown {what} kind {kind!r}; expected quaternion (or write the name alone)")

@@ -178,7 +178,44 @@ BLOCK_CASES = [
     ("block-is-dev-zero", BLOCKS + "  - {name: a, spec: /dev/zero}\n", ["is not a regular file"]),
 ]
 
-CASES += LOADER + EXPRESSIONS + VALIDITY + BLOCK_CASES
+# ---- issue 10: the quaternion kind (SO(3) as unit quaternions)
+ATTITUDE = (ROOT / "specs" / "attitude.yaml").read_text()
+POSE = (ROOT / "specs" / "pose.yaml").read_text()
+TWO_VECTORS = """name: two_vectors
+description: SO(3) on two vectors, the Gram-Schmidt frame (equations quadratic in q).
+state: [ax, ay, az, bx, by, bz]
+group:
+  params:
+    - {name: q, kind: quaternion}
+action:
+  state:
+    ax: (1 - 2*(q_y**2 + q_z**2))*ax + 2*(q_x*q_y - q_w*q_z)*ay + 2*(q_x*q_z + q_w*q_y)*az
+    ay: 2*(q_x*q_y + q_w*q_z)*ax + (1 - 2*(q_x**2 + q_z**2))*ay + 2*(q_y*q_z - q_w*q_x)*az
+    az: 2*(q_x*q_z - q_w*q_y)*ax + 2*(q_y*q_z + q_w*q_x)*ay + (1 - 2*(q_x**2 + q_y**2))*az
+    bx: (1 - 2*(q_y**2 + q_z**2))*bx + 2*(q_x*q_y - q_w*q_z)*by + 2*(q_x*q_z + q_w*q_y)*bz
+    by: 2*(q_x*q_y + q_w*q_z)*bx + (1 - 2*(q_x**2 + q_z**2))*by + 2*(q_y*q_z - q_w*q_x)*bz
+    bz: 2*(q_x*q_z - q_w*q_y)*bx + 2*(q_y*q_z + q_w*q_x)*by + (1 - 2*(q_x**2 + q_y**2))*bz
+cross_section:
+  normalize: {ay: 0, az: 0, bz: 0}
+  where: [ax > 0, by > 0]
+"""
+QUATERNION = [
+    ("quaternion-state-kind", _edit(ATTITUDE, "{name: p, kind: quaternion}", "{name: p, kind: matrix}"),
+     [f"bad.yaml:{_line(ATTITUDE, '{name: p, kind')}: state.0.kind: unknown state kind 'matrix'"]),
+    ("quaternion-without-name", _edit(ATTITUDE, "{name: q, kind: quaternion}", "{kind: quaternion}"),
+     ["group.params.0", "missing key 'name'"]),
+    ("quaternion-component-clash", _edit(ATTITUDE, "  - {name: p, kind: quaternion}\n", "  - {name: p, kind: quaternion}\n  - q_x\n")
+     .replace("p_z: q_w*p_z", "q_x: q_x\n    p_z: q_w*p_z"),
+     ["group.params.0.name", "'q_x' is already used as a state name"]),
+    ("quaternion-law-stated", _edit(POSE, "  law:", "  law:\n    q_w: q_w_1*q_w_2"),
+     ["group.law.q_w", "quaternion product) is built in"]),
+    ("quaternion-too-few-normalized", _edit(ATTITUDE, "{p_w: 1, p_x: 0, p_y: 0, p_z: 0}", "{p_x: 0, p_y: 0}"),
+     ["cross_section.normalize", "dimension 3", "expected at least 3"]),
+    ("quaternion-quadratic-frame", TWO_VECTORS,
+     [f"bad.yaml:{_line(TWO_VECTORS, 'normalize:')}: cross_section.normalize", "quadratic in q",
+      "quaternion-valued state"]),
+]
+CASES += LOADER + EXPRESSIONS + VALIDITY + BLOCK_CASES + QUATERNION
 
 
 @pytest.mark.parametrize("text,fragments", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
