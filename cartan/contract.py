@@ -31,7 +31,8 @@ class Frame(Protocol):
     STATE_NAMES: tuple[str, ...]
     CONTROL_NAMES: tuple[str, ...]
     PARAM_NAMES: tuple[str, ...]
-    PARAM_KINDS: tuple[str, ...]  # "real", "angle" (radians) or "positive", per parameter
+    PARAM_KINDS: tuple[str, ...]  # "real", "angle" (radians), "positive" or "quaternion", per entry;
+    # a unit quaternion q is four consecutive entries q_w, q_x, q_y, q_z, each of kind "quaternion"
     REDUCED_NAMES: tuple[str, ...]
     SPEC: str  # the spec's name relative to its project (deterministic, no absolute path)
     SPEC_SHA256: str  # sha256 of the spec's content, included block files too
@@ -72,7 +73,8 @@ class Frame(Protocol):
 
     def sample_group(self, n: int, *args: Any, **kwargs: Any) -> Any:
         """n random group elements (n, r), in PARAM_NAMES order, by PARAM_KINDS: angle U(-pi, pi),
-        real N(0, scale^2), positive exp(U(-1, 1)). numpy: ``sample_group(n, rng=None, scale=1.0)``
+        real N(0, scale^2), positive exp(U(-1, 1)), quaternion (four columns) uniform on SO(3)
+        with w >= 0. numpy: ``sample_group(n, rng=None, scale=1.0)``
         (float64; ``rng`` a numpy.random.Generator); torch: ``sample_group(n, generator=None,
         scale=1.0, dtype=None, device=None)``. ``scale``: one number or one per parameter."""
 

@@ -369,9 +369,16 @@ def load(path: str | os.PathLike, frame=None) -> Dynamics:
 def sample_group(frame, batch: int, generator: torch.Generator, scale: float = 1.0,
                  dtype=torch.float64) -> torch.Tensor:
     """Random group elements per the frame's ``PARAM_KINDS``: angle ~ U(-pi, pi), real ~
-    N(0, scale^2), positive ~ exp(U(-1, 1)). Returns (batch, len(PARAM_NAMES))."""
+    N(0, scale^2), positive ~ exp(U(-1, 1)), a quaternion (four columns) uniform on SO(3) with
+    w >= 0. Returns (batch, len(PARAM_NAMES))."""
     cols = []
-    for kind in frame.PARAM_KINDS:
+    while len(cols) < len(frame.PARAM_KINDS):
+        kind = frame.PARAM_KINDS[len(cols)]
+        if kind == "quaternion":
+            q = torch.randn(batch, 4, generator=generator, dtype=dtype)
+            q = q / q.norm(dim=1, keepdim=True)
+            cols += torch.where(q[:, :1] < 0, -q, q).unbind(-1)
+            continue
         r = torch.rand(batch, generator=generator, dtype=dtype)
         if kind == "angle":
             cols.append((2 * r - 1) * math.pi)

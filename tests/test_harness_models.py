@@ -141,6 +141,12 @@ def test_group_sampler_kinds():
     assert g[:, 0].abs().max() <= math.pi and g[:, 0].abs().max() > 3.0
     assert abs(float(g[:, 1].std()) - 2.0) < 0.15
     assert float(g[:, 2].min()) >= math.exp(-1) - 1e-12 and float(g[:, 2].max()) <= math.e + 1e-12
+    fake.PARAM_KINDS = ("real",) + ("quaternion",) * 4  # a unit quaternion: 4 columns, w >= 0
+    g = sample_group(fake, 4000, torch.Generator().manual_seed(0), scale=2.0)
+    q = g[:, 1:]
+    assert g.shape == (4000, 5) and abs(float(g[:, 0].std()) - 2.0) < 0.15
+    torch.testing.assert_close(q.norm(dim=1), torch.ones(4000, dtype=torch.float64))
+    assert float(q[:, 0].min()) >= 0 and float((q**2).mean(0).sub(0.25).abs().max()) < 0.02
 
 
 @pytest.mark.parametrize("stem", sorted(FRAMES))
