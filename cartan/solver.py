@@ -19,7 +19,7 @@ from .algebra import Ideal, NoSolution, Sampler, evaluate, real_values, solve_sy
 from .budget import block, step
 from .errors import Collector
 from .group import GroupModel, coordinate_symbols, unknowns_of
-from .spec import Param, System, law_symbols
+from .spec import Param, System, law_symbols, quaternion_groups
 
 
 class DeltaSymbol(sp.Symbol):
@@ -105,6 +105,8 @@ def solve_frame(system: System, rng: np.random.Generator) -> Frame:
     norm = system.normalize
     _check_section_point(system, c)
     eqs = [group.phi[system.state.index(x)] - v for x, v in norm.items()]
+    _check_quaternion_linear(system, group, eqs, c)
+    eqs += [sum(group.coords[k][0] ** 2 for k in q) - 1 for q in quaternion_groups(system.params)]  # |q| = 1
     unknowns = unknowns_of(system.params, group.coords)
     eq_text = "; ".join(f"{x.name}' = {sp.sstr(v)}" for x, v in norm.items())
     with step("the cross-section solve", ("cross_section", "normalize"),
@@ -157,6 +159,33 @@ def solve_frame(system: System, rng: np.random.Generator) -> Frame:
     with step("the invariance check", ("cross_section",)):
         frame.invariance = _check_invariance(frame, group, rng)
     return frame
+
+
+def _check_quaternion_linear(system: System, group: GroupModel, eqs, c: Collector):
+    """Refuse, at once, a cross-section that does not fix each quaternion by linear equations.
+
+    Equations linear in q and free of the other parameters (a quaternion-valued state moved by
+    q * p, normalized) have one closed-form solution, and the rest (translations, ...) follow
+    from it. Without at least three of them q is fixed only by quadratic equations (vectors
+    moved by the rotation matrix R(q)): two solutions +-q and a Groebner basis that sympy does
+    not reach within any reasonable budget (the Gram-Schmidt frame of two vectors ran past
+    60 s), so such a spec is refused with a hint rather than left to time out.
+    """
+    flat = set(group.flat)
+    for q in quaternion_groups(system.params):
+        coords = [group.coords[k][0] for k in q]
+        others = flat - set(coords)
+        linear = [e for e in eqs if e.has(*coords) and not e.has(*others)
+                  and sp.Poly(sp.numer(sp.together(e)), *coords).total_degree() == 1]
+        if len(linear) < 3:
+            name = system.params[q[0]].name[:-2]
+            c.add(("cross_section", "normalize"), f"the cross-section fixes the quaternion {name} by "
+                  f"{len(linear)} equation(s) linear in it, not 3 (the action moves vectors by its rotation "
+                  f"matrix R({name}): the equations are quadratic in {name}, which cartan does not solve in "
+                  f"closed form within the time budget); add the body's attitude as a quaternion-valued "
+                  f"state p (kind: quaternion, moved by {name} * p) and normalize it to (1, 0, 0, 0), so "
+                  f"that gamma is the inverse attitude")
+    c.raise_if_any()
 
 
 def _check_section_point(system: System, c: Collector):
