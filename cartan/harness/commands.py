@@ -1,6 +1,7 @@
-"""``cartan collect`` and ``cartan experiment``: the harness's command-line entry points.
+"""``cartan collect``, ``cartan experiment`` and ``cartan check-symmetry``: the harness's
+command-line entry points.
 
-``add_parsers(subparsers)`` registers both commands on the CLI's subparsers (``cli.py`` calls
+``add_parsers(subparsers)`` registers the commands on the CLI's subparsers (``cli.py`` calls
 it). Heavy modules (torch, gymnasium, highway-env, matplotlib) are imported inside the command
 functions only, so ``cartan --help`` stays fast; the defaults it shows come from
 :mod:`cartan.harness.config` (standard library only). Bad input raises ``CartanError`` (one line,
@@ -15,7 +16,8 @@ from pathlib import Path
 from cartan.errors import CartanError
 from cartan.harness.config import ENV_DEFAULTS, GYM_PREFIX, ExperimentConfig, TrainConfig
 
-__all__ = ["add_parsers", "cmd_collect", "cmd_experiment", "experiment_config"]
+__all__ = ["add_parsers", "cmd_collect", "cmd_experiment", "cmd_check_symmetry",
+           "experiment_config"]
 
 E, T = ExperimentConfig, TrainConfig  # --help shows the dataclasses' own defaults
 
@@ -84,6 +86,22 @@ def _fraction_list(text: str) -> tuple[float, ...]:
     return values
 
 
+def _scale_list(text: str) -> dict:
+    import argparse
+
+    scales = {}
+    for item in (t.strip() for t in text.split(",") if t.strip()):
+        name, _, value = (part.strip() for part in item.partition("="))
+        try:
+            if not name:
+                raise argparse.ArgumentTypeError(item)
+            scales[name] = _nonnegative_float(value)
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(f"expected NAME=SCALE items with a non-negative "
+                                             f"scale, got {item!r}") from None
+    return scales
+
+
 def _json_object(text: str) -> dict:
     import argparse
     import json
@@ -112,7 +130,8 @@ def _env_arguments(p) -> None:
 
 
 def add_parsers(subparsers) -> None:
-    """Register ``collect`` and ``experiment`` on an argparse subparsers object."""
+    """Register ``collect``, ``experiment`` and ``check-symmetry`` on an argparse subparsers
+    object."""
     p = subparsers.add_parser(
         "collect", help="collect a transition dataset from an environment",
         description="Run a behaviour policy in an environment and write the transitions to an "
@@ -187,6 +206,35 @@ def add_parsers(subparsers) -> None:
     e.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     e.set_defaults(func=cmd_experiment)
 
+    c = subparsers.add_parser(
+        "check-symmetry", help="check a spec's symmetry against the simulator",
+        description="Sample states with a random policy, move each by a random group element "
+                    "of SPEC, step the simulator from both states (the moved one with the "
+                    "transformed controls) and report the commutation error "
+                    "|phi_g(step(x, u)) - step(phi_g(x), psi_g(u))| per state component. Exit "
+                    "status 0 when every component is within --tol, 1 when some component "
+                    "breaks the symmetry (they are marked BROKEN), 2 on bad input.")
+    c.add_argument("env", metavar="ENV", help=ENV_HELP)
+    c.add_argument("spec", metavar="SPEC",
+                   help="the spec (or a generated numpy module) whose action is checked; for "
+                        "gym:<ID> also the spec that describes the environment's layout")
+    c.add_argument("--env-kwargs", type=_json_object, default=None, metavar="JSON",
+                   help="for gym:<ID>: keyword arguments of gymnasium.make, a JSON object")
+    c.add_argument("--states", type=_positive_int, default=100, metavar="N",
+                   help="states checked, one random group element each (default: 100)")
+    c.add_argument("--rollout-steps", type=_positive_int, default=20, metavar="K",
+                   help="random-policy steps (at most) from a reset to a sampled state "
+                        "(default: 20)")
+    c.add_argument("--horizon", type=_positive_int, default=1, metavar="H",
+                   help="steps compared from each pair of states (default: 1)")
+    c.add_argument("--tol", type=_positive_float, default=1e-6, metavar="TOL",
+                   help="largest commutation error accepted (default: 1e-06)")
+    c.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default: 0)")
+    c.add_argument("--scale", type=_scale_list, default=None, metavar="NAME=S,...",
+                   help="sample_group scales of some group parameters instead of the data's "
+                        "spread (0 keeps a real parameter at the identity), e.g. goal1_d6=0")
+    c.set_defaults(func=cmd_check_symmetry)
+
 
 def _env_options(args) -> dict:
     if args.env.startswith(GYM_PREFIX):
@@ -195,6 +243,31 @@ def _env_options(args) -> dict:
         raise CartanError(f"cartan: --spec and --env-kwargs are for gym:<ID> environments; "
                           f"{args.env} has its own state")
     return {}
+
+
+def cmd_check_symmetry(args) -> int:
+    """``cartan check-symmetry``: 0 when the symmetry holds within --tol, 1 when it breaks."""
+    from cartan import load_frame
+    from cartan.harness.envs import make_env
+    from cartan.harness.symmetry import check_symmetry
+
+    _check_env(args.env)
+    frame = load_frame(args.spec, "numpy")
+    if args.env.startswith(GYM_PREFIX):
+        adapter = make_env(args.env, spec=args.spec, env_kwargs=args.env_kwargs or {})
+    elif args.env_kwargs:
+        raise CartanError(f"cartan: --env-kwargs is for gym:<ID> environments; {args.env} has "
+                          f"its own configuration")
+    else:
+        adapter = make_env(args.env)
+    try:
+        report = check_symmetry(adapter, frame, states=args.states,
+                                rollout_steps=args.rollout_steps, horizon=args.horizon,
+                                seed=args.seed, tol=args.tol, spec=args.spec, scale=args.scale)
+    finally:
+        adapter.close()
+    print(report.format())
+    return 0 if report.passed else 1
 
 
 def _check_env(name: str) -> None:

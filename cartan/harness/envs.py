@@ -7,7 +7,11 @@ Each adapter wraps one gymnasium environment behind the small interface the data
 * ``reset(seed) -> x`` starts an episode and returns the state as a float64 vector;
 * ``step(u) -> (x_next, terminated, truncated)`` applies one control vector;
 * ``config`` is a JSON-serialisable dict recorded next to the data;
-* ``info`` holds extra facts about the last step (e.g. ``is_success``).
+* ``info`` holds extra facts about the last step (e.g. ``is_success``);
+* ``set_state(x) -> x_observed`` puts the simulator in state ``x`` (after a ``reset``) and
+  returns what it then observes; ``admissible(x)`` says whether ``x`` is a state the simulator
+  can be put in without leaving its free region (walls, joint ranges). ``cartan
+  check-symmetry`` uses both (:mod:`cartan.harness.symmetry`).
 
 Registered adapters: ``parking`` (highway-env ``parking-v0`` with two controlled cars, state laid
 out as in the paper: car1, car2, goal1, goal2, six numbers each) and ``reacher`` / ``reacher_v5``
@@ -42,6 +46,7 @@ __all__ = [
     "ReacherAdapter",
     "ReacherV5Adapter",
     "GymAdapter",
+    "set_mujoco_state",
     "ENVS",
     "env_names",
     "make_env",
@@ -109,6 +114,14 @@ class EnvAdapter:
         if self.env is not None:
             self.env.close()
             self.env = None
+
+    def set_state(self, x: np.ndarray) -> np.ndarray:
+        """Put the simulator in state ``x`` (after a ``reset``); return the state it observes."""
+        raise CartanError(f"cartan: {self.name} cannot set its simulator state from an observation")
+
+    def admissible(self, x: np.ndarray) -> bool:
+        """Whether the simulator can be put in state ``x`` (default: always)."""
+        return True
 
     def _check_control(self, u: np.ndarray) -> np.ndarray:
         u = np.asarray(u, dtype=np.float64)
@@ -264,6 +277,32 @@ class ParkingAdapter(EnvAdapter):
         self.info = {"is_success": success, "crashed": crashed}
         return x, terminated, truncated
 
+    # The lot's walls are at x = +-35 m and y = +-21 m; a car is 5 m long.
+    FREE_HALF_EXTENT = np.array([29.0, 15.0])  # metres: a car's centre stays this far in
+    FREE_DISTANCE = 8.0  # metres between the two cars' centres
+
+    def set_state(self, x: np.ndarray) -> np.ndarray:
+        """Each car's position, heading and speed, each goal's position and heading, from the
+        24-dim state; the crash flags are cleared."""
+        core = self.core
+        if core.road is None or not core.controlled_vehicles:
+            raise RuntimeError("parking: call reset() before set_state()")
+        blocks = np.asarray(x, dtype=np.float64).reshape(4, 6) * PARKING_SCALES
+        for car, b, g in zip(core.controlled_vehicles, blocks[:2], blocks[2:]):
+            car.position = b[0:2].copy()
+            car.heading = float(np.arctan2(b[5], b[4]))
+            car.speed = float(b[2] * np.cos(car.heading) + b[3] * np.sin(car.heading))
+            car.crashed, car.impact = False, None
+            car.goal.position = g[0:2].copy()
+            car.goal.heading = float(np.arctan2(g[5], g[4]))
+        return parking_observation(core)
+
+    def admissible(self, x: np.ndarray) -> bool:
+        """Both cars well inside the walls and apart from each other (no collision in a step)."""
+        cars = np.asarray(x, dtype=np.float64).reshape(4, 6)[:2, :2] * PARKING_SCALES[:2]
+        inside = bool(np.all(np.abs(cars) < self.FREE_HALF_EXTENT))
+        return inside and float(np.linalg.norm(cars[0] - cars[1])) > self.FREE_DISTANCE
+
 
 # --------------------------------------------------------------------------------------------
 # gymnasium MuJoCo Reacher
@@ -307,6 +346,31 @@ class ReacherAdapter(ObservationAdapter):
             # Only the "Reacher-v4 is out of date" notice: v4 is the paper's layout on purpose.
             warnings.filterwarnings("ignore", message=r".*Reacher-v4 is out of date.*")
             return gym.make(self.env_id)
+
+
+    TARGET_RANGE = 0.27  # the target's slide joints are limited to +-0.27 (reacher.xml)
+
+    def set_state(self, x: np.ndarray) -> np.ndarray:
+        """qpos = (the two joint angles from their cos and sin, the target), qvel = (the joint
+        velocities, 0, 0); the fingertip entries follow from these."""
+        x = np.asarray(x, dtype=np.float64)
+        qpos = np.array([np.arctan2(x[2], x[0]), np.arctan2(x[3], x[1]), x[4], x[5]])
+        qvel = np.array([x[6], x[7], 0.0, 0.0])
+        return set_mujoco_state(self._require_env(), qpos, qvel)
+
+    def admissible(self, x: np.ndarray) -> bool:
+        """The target inside its joints' range."""
+        return bool(np.all(np.abs(np.asarray(x, dtype=np.float64)[4:6]) < self.TARGET_RANGE))
+
+
+def set_mujoco_state(env: gym.Env, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+    """``set_state(qpos, qvel)`` on a gymnasium MuJoCo environment, with the constraint solver's
+    warm start cleared (so the step from a state does not depend on the step before); returns
+    the environment's observation of that state."""
+    core = env.unwrapped
+    core.set_state(qpos, qvel)
+    core.data.qacc_warmstart[:] = 0.0
+    return np.asarray(core._get_obs(), dtype=np.float64).copy()
 
 
 class ReacherV5Adapter(ReacherAdapter):
@@ -365,6 +429,18 @@ class GymAdapter(ObservationAdapter):
         self.action_low = np.asarray(env.action_space.low, dtype=np.float64).copy()
         self.action_high = np.asarray(env.action_space.high, dtype=np.float64).copy()
         return env
+
+    def set_state(self, x: np.ndarray) -> np.ndarray:
+        """For a MuJoCo environment whose observation is qpos followed by qvel (e.g.
+        HalfCheetah-v5 or Ant-v5 with their current positions included)."""
+        core = self._require_env().unwrapped
+        model = getattr(core, "model", None)
+        x = np.asarray(x, dtype=np.float64)
+        if model is None or not hasattr(core, "set_state") or model.nq + model.nv != x.shape[-1]:
+            raise CartanError(f"cartan: cannot set the state of {self.env_id} from its observation: "
+                              f"only MuJoCo environments that observe qpos followed by qvel can "
+                              f"(e.g. with exclude_current_positions_from_observation=False)")
+        return set_mujoco_state(self.env, x[:model.nq], x[model.nq:])
 
     def _check_layout(self, env: gym.Env) -> None:
         for what, space, names, kind in (("observation", env.observation_space, self.state_names,
