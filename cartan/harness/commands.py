@@ -142,7 +142,7 @@ def add_parsers(subparsers) -> None:
                    help="number of transitions (default: 100000)")
     p.add_argument("--policy", default=None, metavar="P",
                    help="behaviour policy: goal (parking, reacher) or random (default: goal; "
-                        "random for gym:<ID>)")
+                        "random for ant and gym:<ID>)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="collection seed (default: 0)")
     p.add_argument("--workers", type=_positive_int, default=1, metavar="W",
                    help="processes running episodes (same data for any W; default: 1)")
@@ -202,7 +202,7 @@ def add_parsers(subparsers) -> None:
                    help=f"collection seed of the dataset (default: {E.data_seed})")
     e.add_argument("--policy", default=None, metavar="P",
                    help="behaviour policy of a collected dataset (default: goal; random for "
-                        "gym:<ID>)")
+                        "ant and gym:<ID>)")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     e.set_defaults(func=cmd_experiment)
 
@@ -280,7 +280,9 @@ def _check_env(name: str) -> None:
 
 
 def _default_policy(env: str) -> str:
-    return "random" if env.startswith(GYM_PREFIX) else "goal"
+    from cartan.harness.config import env_defaults
+
+    return env_defaults(env).policy
 
 
 def cmd_collect(args) -> int:

@@ -68,6 +68,8 @@ ENV_DEFAULTS: dict[str, EnvDefaults] = {
                            transitions=100_000),
     "reacher_v5": EnvDefaults({"symmetric": "generated/reacher_v5_torch.py"}, width=64,
                               transitions=100_000),
+    "ant": EnvDefaults({"symmetric": "generated/ant_torch.py"}, width=128, policy="random",
+                       transitions=100_000),
 }
 
 # gym:<ID> with a spec: the symmetric arm's frame is the spec (filled in by for_env).

@@ -15,7 +15,9 @@ Each adapter wraps one gymnasium environment behind the small interface the data
 
 Registered adapters: ``parking`` (highway-env ``parking-v0`` with two controlled cars, state laid
 out as in the paper: car1, car2, goal1, goal2, six numbers each) and ``reacher`` / ``reacher_v5``
-(gymnasium MuJoCo ``Reacher-v4`` with 11 dims, the paper's layout, and ``Reacher-v5`` with 10).
+(gymnasium MuJoCo ``Reacher-v4`` with 11 dims, the paper's layout, and ``Reacher-v5`` with 10)
+and ``ant`` (gymnasium MuJoCo ``Ant-v5`` observing its 29-number qpos and qvel; a 3D body with a
+quaternion attitude, symmetric under yaw and planar translation, specs/ant.yaml).
 Any other gymnasium environment is ``gym:<ID>`` with a cartan spec whose state is the
 environment's observation (:class:`GymAdapter`; see docs/own_env.md).
 
@@ -45,6 +47,7 @@ __all__ = [
     "ParkingAdapter",
     "ReacherAdapter",
     "ReacherV5Adapter",
+    "AntAdapter",
     "GymAdapter",
     "set_mujoco_state",
     "ENVS",
@@ -373,12 +376,63 @@ def set_mujoco_state(env: gym.Env, qpos: np.ndarray, qvel: np.ndarray) -> np.nda
     return np.asarray(core._get_obs(), dtype=np.float64).copy()
 
 
+def set_observed_mujoco_state(env: gym.Env, x: np.ndarray) -> np.ndarray:
+    """:func:`set_mujoco_state` from an observation that is qpos followed by qvel;
+    ``CartanError`` for an environment that does not observe its state that way."""
+    core = env.unwrapped
+    model = getattr(core, "model", None)
+    x = np.asarray(x, dtype=np.float64)
+    if model is None or not hasattr(core, "set_state") or model.nq + model.nv != x.shape[-1]:
+        raise CartanError(f"cartan: cannot set the state of {env.spec.id} from its observation: "
+                          f"only MuJoCo environments that observe qpos followed by qvel can "
+                          f"(e.g. with exclude_current_positions_from_observation=False)")
+    return set_mujoco_state(env, x[:model.nq], x[model.nq:])
+
+
 class ReacherV5Adapter(ReacherAdapter):
     """gymnasium MuJoCo ``Reacher-v5``: the v4 layout without the constant z entry (10 dims)."""
 
     name = "reacher_v5"
     env_id = "Reacher-v5"
     state_names = tuple(f"x{i}" for i in range(1, 11))
+
+
+# --------------------------------------------------------------------------------------------
+# gymnasium MuJoCo Ant
+# --------------------------------------------------------------------------------------------
+
+ANT_LEGS = ("hip_1", "ankle_1", "hip_2", "ankle_2", "hip_3", "ankle_3", "hip_4", "ankle_4")
+
+
+class AntAdapter(ObservationAdapter):
+    """gymnasium MuJoCo ``Ant-v5`` observing its full state: 29 numbers, qpos (torso x, y, z,
+    torso quaternion qw, qx, qy, qz, the 8 leg angles) then qvel (torso linear velocity in the
+    world frame, angular velocity in the body frame, the 8 leg velocities); no contact forces.
+
+    Control: the 8 torques in [-1, 1], in the model's actuator order (leg 4 first). Episodes end
+    when the torso leaves the healthy height range (0.2 to 1 m) and are truncated after
+    ``MAX_EPISODE_STEPS`` steps (shorter than gymnasium's 1000, for more varied data).
+    """
+
+    name = "ant"
+    env_id = "Ant-v5"
+    state_names = (("x", "y", "z", "qw", "qx", "qy", "qz") + ANT_LEGS
+                   + ("vx", "vy", "vz", "wx", "wy", "wz") + tuple(f"v_{n}" for n in ANT_LEGS))
+    control_names = tuple(f"tau_{n}" for n in ANT_LEGS[6:] + ANT_LEGS[:6])
+    ENV_KWARGS = {"exclude_current_positions_from_observation": False,
+                  "include_cfrc_ext_in_observation": False}
+    MAX_EPISODE_STEPS = 200
+
+    @property
+    def config(self) -> dict:
+        return {"env_id": self.env_id, "env_kwargs": dict(self.ENV_KWARGS),
+                "max_episode_steps": self.MAX_EPISODE_STEPS}
+
+    def _build(self) -> gym.Env:
+        return gym.make(self.env_id, max_episode_steps=self.MAX_EPISODE_STEPS, **self.ENV_KWARGS)
+
+    def set_state(self, x: np.ndarray) -> np.ndarray:
+        return set_observed_mujoco_state(self._require_env(), x)
 
 
 # --------------------------------------------------------------------------------------------
@@ -433,14 +487,7 @@ class GymAdapter(ObservationAdapter):
     def set_state(self, x: np.ndarray) -> np.ndarray:
         """For a MuJoCo environment whose observation is qpos followed by qvel (e.g.
         HalfCheetah-v5 or Ant-v5 with their current positions included)."""
-        core = self._require_env().unwrapped
-        model = getattr(core, "model", None)
-        x = np.asarray(x, dtype=np.float64)
-        if model is None or not hasattr(core, "set_state") or model.nq + model.nv != x.shape[-1]:
-            raise CartanError(f"cartan: cannot set the state of {self.env_id} from its observation: "
-                              f"only MuJoCo environments that observe qpos followed by qvel can "
-                              f"(e.g. with exclude_current_positions_from_observation=False)")
-        return set_mujoco_state(self.env, x[:model.nq], x[model.nq:])
+        return set_observed_mujoco_state(self._require_env(), x)
 
     def _check_layout(self, env: gym.Env) -> None:
         for what, space, names, kind in (("observation", env.observation_space, self.state_names,
@@ -471,6 +518,7 @@ ENVS: dict[str, Callable[..., EnvAdapter]] = {
     "parking": ParkingAdapter,
     "reacher": ReacherAdapter,
     "reacher_v5": ReacherV5Adapter,
+    "ant": AntAdapter,
 }
 
 
