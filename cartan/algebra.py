@@ -168,6 +168,9 @@ def solve_system(equations, unknowns, knowns, known_constraints, sampler, rng, m
     polys = [sp.expand(sp.numer(sp.together(e))) for e in equations]
     polys = [p for p in polys if p != 0]
     known_ideal = Ideal(known_constraints, knowns)
+    linear = _solve_linear(polys, unknowns, known_ideal)
+    if linear is not None:
+        return [linear]
     gens = tuple(flat) + tuple(knowns)
     basis = list(sp.groebner(polys + circles + list(known_ideal.constraints), *gens, order="lex").exprs)
     if basis == [1]:
@@ -201,6 +204,26 @@ def solve_system(equations, unknowns, knowns, known_constraints, sampler, rng, m
         if len(branches) > max_branches:
             raise NoSolution(f"too many solution branches ({len(branches)})")
     return branches
+
+
+def _solve_linear(polys, unknowns, known_ideal: Ideal):
+    """The unique solution of equations linear in scalar unknowns (an affine action's law,
+    inverse and frame: products and inverses of its matrices), by exact elimination over the
+    field of rational functions of the knowns, far faster than a lex Groebner basis. None when
+    the shortcut does not apply (a rotation pair, a nonlinear equation) or the solution is not
+    unique for generic knowns: the Groebner path then finds the branches or says why not."""
+    if any(u.is_pair for u in unknowns) or not polys:
+        return None
+    flat = [u.symbols[0] for u in unknowns]
+    if any(sp.Poly(p, *flat).total_degree() > 1 for p in polys):
+        return None
+    solutions = sp.linsolve(polys, flat)
+    if not isinstance(solutions, sp.FiniteSet) or len(solutions) != 1:
+        return None
+    (values,) = solutions
+    if any(v.free_symbols & set(flat) for v in values):
+        return None  # not unique: some unknowns are free
+    return {u: known_ideal.simplify(v) for u, v in zip(flat, values)}
 
 
 def circles_of(unknown: Unknown):

@@ -528,7 +528,11 @@ class Inverse:
         for cs, o_cs in zip(self.model.coords, self.of):
             for s, os_ in zip(cs, o_cs):
                 sub[os_] = a[s]
-        return {k: sp.expand(v.xreplace(sub)) for k, v in self.coords.items()}
+        # A rational inverse (an affine group's, through A^-1) of rational coordinates is
+        # cancelled: expanding would multiply out nested fractions.
+        of = [s for cs in self.of for s in cs]
+        return {k: sp.expand(v.xreplace(sub)) if v.is_polynomial(*of) else sp.cancel(v.xreplace(sub))
+                for k, v in self.coords.items()}
 
     def param_exprs(self):
         back = {}
