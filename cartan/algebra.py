@@ -26,6 +26,13 @@ def ops(expr) -> int:
     return sp.count_ops(expr, visual=False)
 
 
+def numerator(expr):
+    """The numerator of ``expr`` over a common denominator, expanded. A polynomial is its own
+    numerator: ``together`` (slow on large sums: it factors out common terms) only runs where
+    there are denominators."""
+    return sp.expand(expr) if expr.is_polynomial() else sp.expand(sp.numer(sp.together(expr)))
+
+
 class Ideal:
     """The ideal of polynomial constraints on some symbols; reduces expressions modulo it."""
 
@@ -165,7 +172,7 @@ def solve_system(equations, unknowns, knowns, known_constraints, sampler, rng, m
     """
     flat = [s for u in unknowns for s in u.symbols]
     circles = [u.symbols[0] ** 2 + u.symbols[1] ** 2 - 1 for u in unknowns if u.is_pair]
-    polys = [sp.expand(sp.numer(sp.together(e))) for e in equations]
+    polys = [numerator(e) for e in equations]
     polys = [p for p in polys if p != 0]
     known_ideal = Ideal(known_constraints, knowns)
     linear = _solve_linear(polys, unknowns, known_ideal)

@@ -8,12 +8,14 @@ composition law and the inverse when the spec does not state them.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
 import sympy as sp
 
-from .algebra import Ideal, NoSolution, Sampler, Unknown, angle_expression, evaluate, real_values, solve_system
+from .algebra import (Ideal, NoSolution, Sampler, Unknown, angle_expression, evaluate, numerator, real_values,
+                      solve_system)
 from .budget import step
 from .errors import Collector
 from .spec import System, identity_values, law_symbols, quaternion_groups, quaternion_product
@@ -119,6 +121,8 @@ class GroupModel:
             self.state_sampler = Sampler(system.state, system.constraints)
         with step("the identity check", ("action", "state")):
             self._check_identity()
+        with step("the rotation check", ("group", "params")):
+            self._check_commuting_angles()
         with step("the freeness check", ("action", "state")):
             self._check_free()
         with step("the constraint check", ("constraints",)):
@@ -228,6 +232,44 @@ class GroupModel:
                       f"is not the identity: {u.name} becomes {brief(image)}")
         c.raise_if_any()
 
+    def _generators(self):
+        """The tangent coordinates at the identity (the parameter, sin of an angle, x, y, z of a
+        quaternion: w is 1 to first order) and J(x) = d phi_g(x)/d tangent there, a list of rows."""
+        w_of_quaternions = {self.coords[group[0]][0] for group in quaternion_groups(self.params)}
+        tangent = [cs[-1] for cs in self.coords if cs[-1] not in w_of_quaternions]
+        at_identity = self.identity.coords
+        # Column k: fix every other coordinate at the identity first (small expressions), then differentiate.
+        jac = [[sp.diff(e.xreplace({s: v for s, v in at_identity.items() if s != t}), t).xreplace(at_identity)
+                for t in tangent] for e in self.phi]
+        return tangent, jac
+
+    def _check_commuting_angles(self):
+        """Refuse angle parameters whose rotations do not commute (SO(3) by Euler angles).
+
+        The infinitesimal generators V_a, V_b of two angles (columns of J) have the Lie bracket
+        [V_a, V_b] = 0 exactly when the rotations commute (a chain of planar rotations). When they
+        do not, the angles of a product are not rational in the cos and sin of the factors' angles
+        (square roots, undefined at gimbal lock): the law and inverse solves cannot find them, and
+        the Groebner bases they try run for many minutes. Checked before any of that, in moments.
+        """
+        tangent, jac = self._generators()
+        angles = [(p, tangent.index(cs[1])) for p, cs in zip(self.params, self.coords) if p.kind == "angle"]
+        state = self.system.state
+
+        def bracket(a, b):  # component i of [V_a, V_b] = sum_j V_a^j d V_b^i / dx_j - V_b^j d V_a^i / dx_j
+            return [sum(jac[j][a] * sp.diff(jac[i][b], x) - jac[j][b] * sp.diff(jac[i][a], x)
+                        for j, x in enumerate(state)) for i in range(len(state))]
+
+        for (p, a), (q, b) in itertools.combinations(angles, 2):
+            if not all(self.state_ideal.is_zero(e) for e in bracket(a, b)):
+                c = self.system.collector()
+                c.add(("group", "params"), f"the rotations of the angle parameters {p.name} and {q.name} do not "
+                      f"commute (as with Euler angles of SO(3)): the composition law of such angles is not "
+                      f"rational in their cos and sin (it needs square roots and is undefined at gimbal lock), "
+                      f"so cartan cannot derive it; write a 3D rotation as one parameter of kind quaternion "
+                      f"(docs/spec.md, 'Rotations in 3D'), whose product is built in")
+                c.raise_if_any()
+
     def _check_free(self):
         """Refuse an action whose generic stabiliser is non-trivial (no unique frame exists).
 
@@ -236,13 +278,7 @@ class GroupModel:
         J(x) v = 0, whose one-parameter subgroup fixes x. A v that works at every state is a
         combination of parameters that moves nothing at all (the action is not effective).
         """
-        # d/dt at the identity: the parameter, sin of an angle, x, y, z of a quaternion (w is 1 to first order).
-        w_of_quaternions = {self.coords[group[0]][0] for group in quaternion_groups(self.params)}
-        tangent = [cs[-1] for cs in self.coords if cs[-1] not in w_of_quaternions]
-        at_identity = self.identity.coords
-        # Column k: fix every other coordinate at the identity first (small expressions), then differentiate.
-        jac = [[sp.diff(e.xreplace({s: v for s, v in at_identity.items() if s != t}), t).xreplace(at_identity)
-                for t in tangent] for e in self.phi]
+        tangent, jac = self._generators()
         xs = self.state_sampler(self.check_rng, 16)
         if not len(xs) or not self.params:
             return
@@ -382,7 +418,7 @@ class GroupModel:
     def _coefficient_equations(lhs, rhs, variables, known=None):
         eqs = []
         for a, b in zip(lhs, rhs):
-            num = sp.numer(sp.together(sp.expand((a - b).xreplace(known or {}))))
+            num = numerator(sp.expand((a - b).xreplace(known or {})))
             try:
                 eqs += sp.Poly(num, *variables).coeffs() if variables else [num]
             except sp.PolynomialError:

@@ -226,7 +226,30 @@ QUATERNION = [
      [f"bad.yaml:{_line(TWO_VECTORS, 'normalize:')}: cross_section.normalize", "quadratic in q",
       "quaternion-valued state"]),
 ]
-CASES += LOADER + EXPRESSIONS + VALIDITY + BLOCK_CASES + QUATERNION
+ZYX = ["cos(a)*cos(b)*{x} + (sin(b)*sin(c)*cos(a) - sin(a)*cos(c))*{y} + (sin(a)*sin(c) + sin(b)*cos(a)*cos(c))*{z}",
+       "sin(a)*cos(b)*{x} + (sin(a)*sin(b)*sin(c) + cos(a)*cos(c))*{y} + (sin(a)*sin(b)*cos(c) - sin(c)*cos(a))*{z}",
+       "-sin(b)*{x} + sin(c)*cos(b)*{y} + cos(b)*cos(c)*{z}"]
+ZYZ = ["(cos(a)*cos(b)*cos(c) - sin(a)*sin(c))*{x} - (sin(a)*cos(c) + sin(c)*cos(a)*cos(b))*{y} + sin(b)*cos(a)*{z}",
+       "(sin(a)*cos(b)*cos(c) + sin(c)*cos(a))*{x} + (cos(a)*cos(c) - sin(a)*sin(c)*cos(b))*{y} + sin(a)*sin(b)*{z}",
+       "-sin(b)*cos(c)*{x} + sin(b)*sin(c)*{y} + cos(b)*{z}"]
+
+
+def _euler(rows):
+    """SO(3) by three angles, R = Rz(a) Ry(b) R?(c) with ``rows`` its rows, on two vectors u, v."""
+    action = "".join(f"    {v}{k}: {row.format(x=v + 'x', y=v + 'y', z=v + 'z')}\n"
+                     for v in "uv" for k, row in zip("xyz", rows))
+    return ("name: euler\ndescription: SO(3) by Euler angles on two vectors.\n"
+            "state: [ux, uy, uz, vx, vy, vz]\ngroup:\n  params:\n    - {name: a, kind: angle}\n"
+            "    - {name: b, kind: angle}\n    - {name: c, kind: angle}\naction:\n  state:\n" + action +
+            "cross_section:\n  normalize: {uy: 0, uz: 0, vz: 0}\n  where: [ux > 0, vy > 0]\n")
+
+
+# Refused at once (the law's Groebner basis ran for many minutes; ZYZ was called "not effective",
+# as its a and c turn about the same axis at the identity), pointing at the quaternion kind.
+EULER = [(name, _euler(rows), ["bad.yaml:5: group.params", "angle parameters a and b do not commute",
+                               "kind quaternion", "docs/spec.md"]) for name, rows in [("euler-zyx", ZYX),
+                                                                                       ("euler-zyz", ZYZ)]]
+CASES += LOADER + EXPRESSIONS + VALIDITY + BLOCK_CASES + QUATERNION + EULER
 
 
 @pytest.mark.parametrize("text,fragments", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
@@ -333,3 +356,29 @@ EXP_CASES = [
 @pytest.mark.parametrize("text,fragments", [c[1:] for c in EXP_CASES], ids=[c[0] for c in EXP_CASES])
 def test_bad_exponential_spec_is_refused_cleanly(tmp_path, capsys, text, fragments):
     test_bad_spec_is_refused_cleanly(tmp_path, capsys, text, fragments)
+
+
+def test_commuting_rotations_are_not_refused(tmp_path):
+    """Several angles on the same components pass the rotation check when their rotations commute
+    (a chain of two links: the second link turns by a1 + a2), and the law is the sum of angles."""
+    import cartan
+
+    spec = tmp_path / "chain.yaml"
+    spec.write_text("""name: chain
+description: two links, the second turned by both joints.
+state: [c1, s1, c2, s2]
+constraints: [c1**2 + s1**2 = 1, c2**2 + s2**2 = 1]
+group:
+  params: [{name: a1, kind: angle}, {name: a2, kind: angle}]
+action:
+  state:
+    c1: cos(a1)*c1 - sin(a1)*s1
+    s1: sin(a1)*c1 + cos(a1)*s1
+    c2: cos(a1 + a2)*c2 - sin(a1 + a2)*s2
+    s2: sin(a1 + a2)*c2 + cos(a1 + a2)*s2
+cross_section:
+  normalize: {c1: 1, s1: 0, c2: 1, s2: 0}
+""")
+    derivation = cartan.derive(spec)
+    assert derivation.param_names == ("a1", "a2")
+    assert [str(e) for e in derivation.frame.law] == ["a1_1 + a1_2", "a2_1 + a2_2"]
