@@ -65,6 +65,9 @@ def step_of(exc: BaseException) -> Step | None:
     return getattr(exc, "cartan_step", None)
 
 
+REPEAT = 0.25  # seconds between alarms once the budget has run out
+
+
 def _alarm(signum, frame):
     raise OutOfTime()
 
@@ -83,7 +86,9 @@ def limit(seconds: float | None):
         yield
         return
     previous = signal.signal(signal.SIGALRM, _alarm)
-    outer, _ = signal.setitimer(signal.ITIMER_REAL, seconds)
+    # The alarm repeats until the block ends: one raised inside a weakref finalizer or a __del__
+    # (run by the garbage collector anywhere) is printed and dropped by Python, not propagated.
+    outer, _ = signal.setitimer(signal.ITIMER_REAL, seconds, REPEAT)
     start = time.monotonic()
     try:
         yield

@@ -140,8 +140,8 @@ def test_sympy_giving_up_is_a_spec_error_naming_the_step(monkeypatch):
         raise sp.PolynomialError("cannot do that")
 
     monkeypatch.setattr(algebra.sp, "groebner", gives_up)
-    with pytest.raises(cartan.SpecError) as info:
-        cartan.derive(ROOT / "specs" / "point_mass.yaml")
+    with pytest.raises(cartan.SpecError) as info:  # the car's rotation is solved by a Groebner basis
+        cartan.derive(ROOT / "specs" / "car.yaml")
     assert "sympy could not complete the " in str(info.value)
     assert "(PolynomialError: cannot do that)" in str(info.value)
 
@@ -151,7 +151,7 @@ def test_sympy_giving_up_is_a_spec_error_naming_the_step(monkeypatch):
 SLOW = ROOT / "tests" / "slow_specs"
 
 
-@pytest.mark.parametrize("stem", ["affine_three_points", "rotation_chain"])
+@pytest.mark.parametrize("stem", ["projective_line", "rotation_chain"])
 def test_slow_spec_runs_out_of_time_naming_the_step(stem, tmp_path, capsys):
     import time
 
@@ -185,6 +185,29 @@ def test_alarm_is_not_swallowed_by_except_exception():
                     sp.expand((sp.Symbol("a") + 1) ** 30)
                 except Exception:  # what sympy does internally: must not catch the alarm
                     pass
+    assert time.monotonic() - start < 2
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the dropped alarm, printed
+def test_alarm_dropped_in_a_finalizer_fires_again():
+    """An alarm that lands in __del__ (the garbage collector runs them anywhere inside sympy) is
+    printed and dropped by Python; the next one, a moment later, still stops the derivation."""
+    import time
+
+    from cartan import budget
+
+    class SlowToCollect:
+        def __del__(self):
+            end = time.monotonic() + 1.0
+            while time.monotonic() < end:  # the first alarm (at 0.3 s) lands here
+                pass
+
+    start = time.monotonic()
+    with pytest.raises(budget.OutOfTime):
+        with budget.limit(0.3):
+            SlowToCollect()  # collected at once: its __del__ runs here
+            while time.monotonic() - start < 5:
+                pass
     assert time.monotonic() - start < 2
 
 
