@@ -1,25 +1,62 @@
-"""Learned dynamics models on a cartan frame: the paper's equivariant Delta F and a plain baseline.
+"""Learned dynamics models on a cartan frame: the paper's equivariant Delta F and a plain baseline,
+each as one deterministic network or as a probabilistic ensemble.
 
-Both models predict the state change ``delta = x' - x`` and share one interface (mbrl-lib style:
-a bare network, :class:`MLP`, inside a wrapper that owns the input/output handling)::
+Every model predicts the state change ``delta = x' - x`` and shares one interface (mbrl-lib
+style: a bare network inside a wrapper that owns the input/output handling)::
 
     model = cartan.nn.EquivariantDynamics("specs/car.yaml", hidden_layers=2, width=64)
     model.fit_normalization(x, u, x_next)    # input/target mean and std from training data
-    loss = model.loss(x, u, x_next)          # the training loss (MSE, normalized space)
+    z, t = model.prepare(x, u, x_next)       # normalized network inputs and targets
+    loss = model.training_loss(z[idx], t[idx])  # idx (B,), or (members, B) for an ensemble
     x_pred = model.predict_next(x, u)        # x + delta
     model.save("car.pt")
     model = cartan.nn.load("car.pt", frame="specs/car.yaml")
 
-:class:`PlainDynamics` feeds ``concat(x, u)`` to the network and reads the delta straight off it.
+Four models, two inputs times two likelihoods:
 
-:class:`EquivariantDynamics` wraps a torch frame module (anything :func:`cartan.load_frame`
-accepts, or a module object): the network sees only ``canonicalize(x, u) = (rho(x),
-psi_{gamma(x)}(u))`` and predicts ``delta_bar`` in the frame of the cross-section; the returned
-delta is ``reconstruct(x, delta_bar) = phi_{gamma(x)}^-1(delta_bar + phi_{gamma(x)}(x)) - x``, the
-paper's Delta F (Section 3, eq. delta-F). Its normalization statistics are computed in reduced
-coordinates (on ``canonicalize`` outputs, and on ``reduce_delta(x, x' - x)`` for targets), so the
-normalization is itself a function of invariants and the model stays exactly G-equivariant:
-``F(phi_g x, psi_g u) = phi_g F(x, u)`` for every g.
+==========================  ===============================  ===========================
+network input               deterministic (MSE)              ensemble (Gaussian NLL)
+==========================  ===============================  ===========================
+``concat(x, u)``            :class:`PlainDynamics`           :class:`ProbabilisticEnsemble`
+``canonicalize(x, u)``      :class:`EquivariantDynamics`     :class:`EquivariantEnsemble`
+==========================  ===============================  ===========================
+
+The equivariant models wrap a torch frame module (anything :func:`cartan.load_frame` accepts,
+or a module object): the network sees only ``canonicalize(x, u) = (rho(x), psi_{gamma(x)}(u))``
+and predicts ``delta_bar`` in the frame of the cross-section; the returned delta is
+``reconstruct(x, delta_bar) = phi_{gamma(x)}^-1(delta_bar + phi_{gamma(x)}(x)) - x``, the
+paper's Delta F (Section 3, eq. delta-F). Their normalization statistics are computed in
+reduced coordinates (on ``canonicalize`` outputs, and on ``reduce_delta(x, x' - x)`` for
+targets), so the normalization is itself a function of invariants and the model stays exactly
+G-equivariant: ``F(phi_g x, psi_g u) = phi_g F(x, u)`` for every g.
+
+Ensembles (the paper's authors' d3rlpy ``ProbabilisticEnsembleDynamics``, after PETS): ``members``
+independent MLPs with ReLU, batched in one network (weights with a leading member axis, one
+``baddbmm`` per layer, so three members cost about one forward on CPU). Each member outputs a
+mean and a log-variance per output dimension (normalized units); the log-variance is kept
+between learnable soft bounds, ``logvar = max - softplus(max - raw)`` then ``min +
+softplus(logvar - min)`` (``max_logvar`` starts at 0.5, ``min_logvar`` at -10), and the loss
+adds ``0.01 (sum max_logvar - sum min_logvar)`` so the bounds tighten to the data.
+``forward(x, u)`` is the ensemble's mean delta (a drop-in for every deterministic consumer);
+``predict_distribution(x, u)`` gives the mixture's mean and covariance in state coordinates.
+
+:class:`EquivariantEnsemble` forms the mixture in the reduced frame, where the members live
+(mean of the members' ``delta_bar``; covariance: mean of their diagonal covariances plus the
+covariance of their means), and maps it to state coordinates once: mean ``reconstruct(x,
+mean delta_bar)``, covariance ``J Sigma_bar J^T`` with ``J = d reconstruct(x, delta_bar) /
+d delta_bar`` at the mean (forward-mode autograd through the generated code, exact). The mean is
+therefore exactly equivariant for every action, and the covariance transforms as
+``Sigma(phi_g x, psi_g u) = D Sigma(x, u) D^T`` with ``D`` the Jacobian of ``phi_g`` at the
+predicted next state. For an affine action (every shipped spec: ``reconstruct`` is linear in
+``delta_bar``) ``J`` does not depend on ``delta_bar``, so this is exactly the mixture of the
+members' transported Gaussians: mean of the reconstructed member deltas, mean of ``J diag(var_i)
+J^T`` plus the covariance of the reconstructed means.
+
+Training hook, the same for all four: ``prepare(x, u, x_next) -> (z, t)`` on the whole training
+set once, then per update ``training_loss(z_batch, t_batch)`` with ``z_batch = z[idx]``; for a
+model with ``members > 1`` ``idx`` is ``(members, B)`` (each member its own minibatch), else
+``(B,)``. Optimize ``model.parameters_to_train()`` (= ``model.net.parameters()``; for an
+ensemble it includes the log-variance bounds).
 
 Saving: :meth:`Dynamics.save` stores the weights, the normalization, the configuration and the
 frame's identity (its spec name and the spec's content hash, ``SPEC``/``SPEC_SHA256``; a hash of
@@ -27,9 +64,10 @@ the module's source for a module without them); :func:`load` rebuilds the model 
 frame of a different spec. ``torch.save(model)`` works too: the frame is pickled as a reference
 (its file, else its module name) and re-loaded, and checked, when unpickled.
 
-Weights: PyTorch's default ``nn.Linear`` initialization; pass ``generator=torch.Generator()``
-seeded by the caller to draw it without the global RNG. Activation: SiLU by default (``relu``
-and ``tanh`` are available; the paper's d3rlpy models used ReLU).
+Weights: PyTorch's default ``nn.Linear`` initialization (each ensemble member's drawn like one
+``nn.Linear``); pass ``generator=torch.Generator()`` seeded by the caller to draw it without the
+global RNG. Activation: SiLU by default for the deterministic models, ReLU for the ensembles (the
+paper's d3rlpy models used ReLU); ``relu``, ``silu`` and ``tanh`` are available for all.
 """
 
 from __future__ import annotations
@@ -38,13 +76,16 @@ import hashlib
 import inspect
 import io
 import math
+import numbers
 import os
 import pickle
 from pathlib import Path
 from types import ModuleType
 
 import torch
+import torch.autograd.forward_ad as fwAD
 from torch import nn
+from torch.nn import functional as tnf
 
 from . import __version__
 from .errors import CartanError
@@ -53,12 +94,18 @@ from .loader import load_frame
 
 __all__ = [
     "MLP",
+    "EnsembleMLP",
     "Dynamics",
     "PlainDynamics",
     "EquivariantDynamics",
+    "ProbabilisticEnsemble",
+    "EquivariantEnsemble",
     "load",
     "frame_identity",
+    "reconstruct_jacobian",
+    "group_scale",
     "sample_group",
+    "transform_batch",
     "equivariance_error",
     "count_parameters",
 ]
@@ -68,6 +115,13 @@ _ACTIVATIONS = {"silu": nn.SiLU, "relu": nn.ReLU, "tanh": nn.Tanh}
 _MIN_STD = 1e-6  # a dimension whose spread is below this is left unscaled (e.g. constant goals)
 _MODEL_NAMES = ("STATE_NAMES", "CONTROL_NAMES", "REDUCED_NAMES", "canonicalize", "reconstruct",
                 "reduce_delta")  # what EquivariantDynamics uses of a frame module
+MAX_LOGVAR_INIT, MIN_LOGVAR_INIT = 0.5, -10.0  # PETS' initial soft bounds (normalized units)
+LOGVAR_BOUND_WEIGHT = 0.01  # weight of sum(max_logvar) - sum(min_logvar) in the ensemble loss
+
+
+def _check_activation(activation: str) -> None:
+    if activation not in _ACTIVATIONS:
+        raise ValueError(f"unknown activation {activation!r}; valid: {', '.join(_ACTIVATIONS)}")
 
 
 class MLP(nn.Module):
@@ -76,8 +130,7 @@ class MLP(nn.Module):
     def __init__(self, in_dim: int, out_dim: int, hidden_layers: int, width: int,
                  activation: str = "silu"):
         super().__init__()
-        if activation not in _ACTIVATIONS:
-            raise ValueError(f"unknown activation {activation!r}; valid: {', '.join(_ACTIVATIONS)}")
+        _check_activation(activation)
         layers: list[nn.Module] = []
         d = in_dim
         for _ in range(hidden_layers):
@@ -101,6 +154,81 @@ class MLP(nn.Module):
         return self.layers(z)
 
 
+class EnsembleMLP(nn.Module):
+    """``members`` independent MLPs computed together: layer l holds ``weight_l`` (members, in,
+    out) and ``bias_l`` (members, out), and runs as one batched matrix product.
+
+    ``forward(z)``: z (B, in_dim) (every member sees the same rows) or (members, B, in_dim) (each
+    member its own rows) -> (members, B, out_dim).
+    """
+
+    def __init__(self, in_dim: int, out_dim: int, hidden_layers: int, width: int, members: int,
+                 activation: str = "relu"):
+        super().__init__()
+        _check_activation(activation)
+        if int(members) < 1:
+            raise ValueError(f"members must be a positive integer, got {members}")
+        dims = [in_dim] + [width] * hidden_layers + [out_dim]
+        self.weights = nn.ParameterList(nn.Parameter(torch.empty(members, a, b))
+                                        for a, b in zip(dims[:-1], dims[1:]))
+        self.biases = nn.ParameterList(nn.Parameter(torch.empty(members, b)) for b in dims[1:])
+        self.activation = _ACTIVATIONS[activation]()
+        self.in_dim, self.out_dim, self.members = in_dim, out_dim, int(members)
+        self.reset_parameters()
+
+    @torch.no_grad()
+    def reset_parameters(self, generator: torch.Generator | None = None) -> None:
+        """Each member's layer as PyTorch's default ``nn.Linear``: weight and bias uniform in
+        +-1/sqrt(fan_in) (what kaiming_uniform(a=sqrt(5)) gives), drawn from ``generator``."""
+        for w, b in zip(self.weights, self.biases):
+            bound = 1.0 / math.sqrt(w.shape[1])
+            w.uniform_(-bound, bound, generator=generator)
+            b.uniform_(-bound, bound, generator=generator)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        last = len(self.weights) - 1
+        h = z
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            if h.dim() == 2:  # shared input rows: broadcast over members
+                h = torch.matmul(h, w) + b.unsqueeze(1)
+            else:
+                h = torch.baddbmm(b.unsqueeze(1), h, w)
+            if i < last:
+                h = self.activation(h)
+        return h
+
+
+class _GaussianEnsembleNet(nn.Module):
+    """:class:`EnsembleMLP` with 2 * out_dim outputs read as (mean, raw log-variance), and the
+    learnable soft bounds ``max_logvar``, ``min_logvar`` (out_dim,) on the log-variance.
+
+    ``forward(z)`` -> (mean, logvar), each (members, B, out_dim), normalized units.
+    """
+
+    def __init__(self, in_dim: int, out_dim: int, hidden_layers: int, width: int, members: int,
+                 activation: str):
+        super().__init__()
+        self.body = EnsembleMLP(in_dim, 2 * out_dim, hidden_layers, width, members, activation)
+        self.max_logvar = nn.Parameter(torch.full((out_dim,), MAX_LOGVAR_INIT))
+        self.min_logvar = nn.Parameter(torch.full((out_dim,), MIN_LOGVAR_INIT))
+        self.in_dim, self.out_dim, self.members = in_dim, out_dim, members
+
+    def reset_parameters(self, generator: torch.Generator | None = None) -> None:
+        self.body.reset_parameters(generator)
+        with torch.no_grad():
+            self.max_logvar.fill_(MAX_LOGVAR_INIT)
+            self.min_logvar.fill_(MIN_LOGVAR_INIT)
+
+    def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, raw = self.body(z).split(self.out_dim, dim=-1)
+        logvar = self.max_logvar - tnf.softplus(self.max_logvar - raw)
+        logvar = self.min_logvar + tnf.softplus(logvar - self.min_logvar)
+        return mean, logvar
+
+    def bound_penalty(self) -> torch.Tensor:
+        return LOGVAR_BOUND_WEIGHT * (self.max_logvar.sum() - self.min_logvar.sum())
+
+
 def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters() if p.requires_grad)
 
@@ -112,27 +240,32 @@ def _std(a: torch.Tensor) -> torch.Tensor:
 
 class Dynamics(nn.Module):
     """Shared machinery: the network, normalization buffers, ``forward``, ``predict_next``,
-    ``loss`` and ``save``.
+    ``prepare``, ``training_loss``, ``loss`` and ``save``.
 
     Subclasses define ``_features(x, u)`` (un-normalized network input), ``_target(x, x_next)``
     (un-normalized training target), ``_to_delta(x, out)`` (network output, un-normalized, to
     the state change) and ``config()`` (the constructor's keyword arguments but the frame).
+    ``members`` is 1 for a deterministic model (``net`` an :class:`MLP`).
     """
 
     kind = "model"
+    members = 1
 
     def __init__(self, in_dim: int, out_dim: int, n: int, m: int, hidden_layers: int, width: int,
                  activation: str = "silu", generator: torch.Generator | None = None):
         super().__init__()
         self.n, self.m = n, m
         self.hidden_layers, self.width, self.activation = hidden_layers, width, activation
-        self.net = MLP(in_dim, out_dim, hidden_layers, width, activation)
+        self.net = self._build_net(in_dim, out_dim)
         if generator is not None:
             self.net.reset_parameters(generator)
         self.register_buffer("in_mean", torch.zeros(in_dim))
         self.register_buffer("in_std", torch.ones(in_dim))
         self.register_buffer("out_mean", torch.zeros(out_dim))
         self.register_buffer("out_std", torch.ones(out_dim))
+
+    def _build_net(self, in_dim: int, out_dim: int) -> nn.Module:
+        return MLP(in_dim, out_dim, self.hidden_layers, self.width, self.activation)
 
     # --- subclass hooks ------------------------------------------------------------------
     def _features(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
@@ -152,6 +285,11 @@ class Dynamics(nn.Module):
         ref = self.in_mean
         return tuple(torch.as_tensor(a, dtype=ref.dtype, device=ref.device) for a in arrays)
 
+    def parameters_to_train(self) -> list[nn.Parameter]:
+        """What the optimizer updates: ``self.net``'s parameters (for an ensemble these include
+        the log-variance bounds); the normalization buffers are not parameters."""
+        return list(self.net.parameters())
+
     @torch.no_grad()
     def fit_normalization(self, x, u, x_next) -> "Dynamics":
         """Fit input and target mean/std on training data (stored as buffers)."""
@@ -166,16 +304,22 @@ class Dynamics(nn.Module):
 
     @torch.no_grad()
     def prepare(self, x, u, x_next) -> tuple[torch.Tensor, torch.Tensor]:
-        """Normalized network inputs and normalized targets for a batch of transitions."""
+        """Normalized network inputs z (N, in_dim) and normalized targets t (N, out_dim) for a
+        batch of transitions x (N, n), u (N, m), x_next (N, n)."""
         x, u, x_next = self._cast(x, u, x_next)
         z = (self._features(x, u) - self.in_mean) / self.in_std
         t = (self._target(x, x_next) - self.out_mean) / self.out_std
         return z, t
 
-    def loss(self, x, u, x_next) -> torch.Tensor:
-        """MSE between the network's output and the normalized target (the training loss)."""
-        z, t = self.prepare(x, u, x_next)
+    def training_loss(self, z: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """The scalar training loss on prepared rows: the MSE between ``net(z)`` and ``t``,
+        z (B, in_dim), t (B, out_dim) (a leading member axis of length 1 is accepted)."""
         return torch.mean((self.net(z) - t) ** 2)
+
+    def loss(self, x, u, x_next) -> torch.Tensor:
+        """``training_loss`` on the transitions (x, u, x_next), every member on the same rows."""
+        z, t = self.prepare(x, u, x_next)
+        return self.training_loss(z, t)
 
     def forward(self, x, u) -> torch.Tensor:
         """Predicted state change ``delta = x' - x``; x (..., n), u (..., m) -> (..., n)."""
@@ -192,7 +336,8 @@ class Dynamics(nn.Module):
     def describe(self) -> dict:
         return {"kind": self.kind, "in_dim": self.net.in_dim, "out_dim": self.net.out_dim,
                 "hidden_layers": self.hidden_layers, "width": self.width,
-                "activation": self.activation, "parameters": count_parameters(self)}
+                "activation": self.activation, "members": self.members,
+                "parameters": count_parameters(self)}
 
     # --- saving ----------------------------------------------------------------------------
     def _frame_identity(self) -> dict | None:
@@ -218,14 +363,8 @@ class Dynamics(nn.Module):
         return model
 
 
-class PlainDynamics(Dynamics):
-    """MLP on ``concat(x, u)`` predicting ``x' - x``; normalization on raw inputs and deltas."""
-
-    kind = "baseline"
-
-    def __init__(self, n: int, m: int, hidden_layers: int, width: int, activation: str = "silu",
-                 generator: torch.Generator | None = None):
-        super().__init__(n + m, n, n, m, hidden_layers, width, activation, generator)
+class _Plain:
+    """Input ``concat(x, u)``, target ``x' - x``, output read as the delta (mixin)."""
 
     def _features(self, x, u):
         return torch.cat([x, u], dim=-1)
@@ -235,6 +374,16 @@ class PlainDynamics(Dynamics):
 
     def _to_delta(self, x, out):
         return out
+
+
+class PlainDynamics(_Plain, Dynamics):
+    """MLP on ``concat(x, u)`` predicting ``x' - x``; normalization on raw inputs and deltas."""
+
+    kind = "baseline"
+
+    def __init__(self, n: int, m: int, hidden_layers: int, width: int, activation: str = "silu",
+                 generator: torch.Generator | None = None):
+        super().__init__(n + m, n, n, m, hidden_layers, width, activation, generator)
 
     def config(self) -> dict:
         return {"n": self.n, "m": self.m, "hidden_layers": self.hidden_layers,
@@ -263,21 +412,11 @@ def frame_identity(frame: ModuleType) -> dict:
     return {"spec": frame.__name__, "sha256": hashlib.sha256(source).hexdigest()}
 
 
-class EquivariantDynamics(Dynamics):
-    """The paper's Delta F on a cartan torch frame (any spec, any sizes).
+class _OnFrame:
+    """Input ``concat(canonicalize(x, u))``, target ``reduce_delta(x, x' - x)``, output
+    ``reconstruct(x, out)``; the frame's identity, and pickling by reference (mixin)."""
 
-    Network input: ``concat(canonicalize(x, u))`` (len(REDUCED_NAMES) + m); network output:
-    ``delta_bar`` (n); returned delta: ``frame.reconstruct(x, delta_bar)``. Targets:
-    ``frame.reduce_delta(x, x' - x)``.
-    """
-
-    kind = "symmetric"
-
-    def __init__(self, frame, hidden_layers: int, width: int, activation: str = "silu",
-                 generator: torch.Generator | None = None):
-        frame = _frame_module(frame)
-        n, m, k = len(frame.STATE_NAMES), len(frame.CONTROL_NAMES), len(frame.REDUCED_NAMES)
-        super().__init__(k + m, n, n, m, hidden_layers, width, activation, generator)
+    def _set_frame(self, frame: ModuleType) -> None:
         self.frame = frame
         self.frame_name = frame.__name__
 
@@ -290,10 +429,6 @@ class EquivariantDynamics(Dynamics):
 
     def _to_delta(self, x, out):
         return self.frame.reconstruct(x, out)
-
-    def config(self) -> dict:
-        return {"hidden_layers": self.hidden_layers, "width": self.width,
-                "activation": self.activation}
 
     def _frame_identity(self) -> dict:
         return frame_identity(self.frame)
@@ -318,6 +453,32 @@ class EquivariantDynamics(Dynamics):
         _check_identity(expected, self.frame, ref)
 
 
+def _frame_sizes(frame: ModuleType) -> tuple[int, int, int]:
+    return len(frame.STATE_NAMES), len(frame.CONTROL_NAMES), len(frame.REDUCED_NAMES)
+
+
+class EquivariantDynamics(_OnFrame, Dynamics):
+    """The paper's Delta F on a cartan torch frame (any spec, any sizes).
+
+    Network input: ``concat(canonicalize(x, u))`` (len(REDUCED_NAMES) + m); network output:
+    ``delta_bar`` (n); returned delta: ``frame.reconstruct(x, delta_bar)``. Targets:
+    ``frame.reduce_delta(x, x' - x)``.
+    """
+
+    kind = "symmetric"
+
+    def __init__(self, frame, hidden_layers: int, width: int, activation: str = "silu",
+                 generator: torch.Generator | None = None):
+        frame = _frame_module(frame)
+        n, m, k = _frame_sizes(frame)
+        super().__init__(k + m, n, n, m, hidden_layers, width, activation, generator)
+        self._set_frame(frame)
+
+    def config(self) -> dict:
+        return {"hidden_layers": self.hidden_layers, "width": self.width,
+                "activation": self.activation}
+
+
 def _check_identity(expected: dict, frame: ModuleType, where) -> None:
     got = frame_identity(frame)
     if got["sha256"] != expected["sha256"]:
@@ -327,7 +488,138 @@ def _check_identity(expected: dict, frame: ModuleType, where) -> None:
             f"(sha256 {got['sha256'][:12]}...); pass the frame the model was trained on")
 
 
-_CLASSES = {cls.__name__: cls for cls in (PlainDynamics, EquivariantDynamics)}
+# ---------------------------------------------------------------------------------------------
+# probabilistic ensembles
+# ---------------------------------------------------------------------------------------------
+
+
+class _Ensemble(Dynamics):
+    """A probabilistic ensemble of ``members`` Gaussian MLPs (see the module docstring)."""
+
+    def __init__(self, in_dim, out_dim, n, m, hidden_layers, width, members, activation,
+                 generator):
+        if int(members) != members or members < 1:
+            raise ValueError(f"members must be a positive integer, got {members}")
+        self.members = int(members)  # a plain attribute: set before nn.Module's __init__ is fine
+        super().__init__(in_dim, out_dim, n, m, hidden_layers, width, activation, generator)
+
+    def _build_net(self, in_dim: int, out_dim: int) -> nn.Module:
+        return _GaussianEnsembleNet(in_dim, out_dim, self.hidden_layers, self.width,
+                                    self.members, self.activation)
+
+    def training_loss(self, z: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """Mean over members and rows of each member's Gaussian NLL (normalized units, constants
+        dropped): ``sum over dims of (mu - t)^2 exp(-logvar) + logvar``, plus the log-variance
+        bound penalty. z (members, B, in_dim), t (members, B, out_dim): member i trains on row
+        block i; z (B, in_dim), t (B, out_dim): every member on the same rows."""
+        mean, logvar = self.net(z)
+        if t.dim() == 2:
+            t = t.unsqueeze(0)
+        nll = ((mean - t) ** 2 * torch.exp(-logvar) + logvar).sum(dim=-1)
+        return nll.mean() + self.net.bound_penalty()
+
+    def member_outputs(self, x, u) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each member's predicted mean and variance of the network's target, un-normalized
+        (raw delta for the plain form, delta_bar for the equivariant form): x (..., n),
+        u (..., m) -> (mean (members, ..., out), var (members, ..., out))."""
+        x, u = self._cast(x, u)
+        z = (self._features(x, u) - self.in_mean) / self.in_std
+        batch = z.shape[:-1]
+        mean, logvar = self.net(z.reshape(-1, z.shape[-1]))
+        shape = (self.members,) + batch + (mean.shape[-1],)
+        mean = mean.reshape(shape) * self.out_std + self.out_mean
+        var = torch.exp(logvar).reshape(shape) * self.out_std ** 2
+        return mean, var
+
+    def _reduced_moments(self, x, u):
+        """Mixture mean (..., out) and covariance (..., out, out) of the network's target."""
+        mean, var = self.member_outputs(x, u)
+        mu = mean.mean(dim=0)
+        dev = mean - mu
+        cov = torch.diag_embed(var.mean(dim=0)) + torch.einsum("k...i,k...j->...ij", dev, dev) / self.members
+        return mu, cov
+
+    def forward(self, x, u) -> torch.Tensor:
+        """The ensemble's mean delta; x (..., n), u (..., m) -> (..., n)."""
+        x, u = self._cast(x, u)
+        mean, _ = self.member_outputs(x, u)
+        return self._to_delta(x, mean.mean(dim=0))
+
+    def describe(self) -> dict:
+        d = super().describe()
+        d["out_dim"] = self.net.out_dim
+        return d
+
+
+class ProbabilisticEnsemble(_Plain, _Ensemble):
+    """The baseline as the paper's authors trained it: ``members`` Gaussian MLPs on ``concat(x,
+    u)``, each predicting a mean and a diagonal variance of ``x' - x``."""
+
+    kind = "ensemble"
+
+    def __init__(self, n: int, m: int, hidden_layers: int, width: int, members: int = 3,
+                 activation: str = "relu", generator: torch.Generator | None = None):
+        super().__init__(n + m, n, n, m, hidden_layers, width, members, activation, generator)
+
+    def predict_distribution(self, x, u) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mixture moments over members of the predicted delta: mean (..., n) = mean of the
+        members' means; cov (..., n, n) = mean of their (diagonal) covariances + the covariance
+        of their means (population, divided by ``members``)."""
+        return self._reduced_moments(x, u)
+
+    def config(self) -> dict:
+        return {"n": self.n, "m": self.m, "hidden_layers": self.hidden_layers,
+                "width": self.width, "members": self.members, "activation": self.activation}
+
+
+def reconstruct_jacobian(frame: ModuleType, x: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
+    """``J = d frame.reconstruct(x, delta_bar) / d delta_bar``: x (..., n), delta_bar (..., n) ->
+    (..., n, n), J[..., i, j] = d delta_i / d delta_bar_j. Exact (forward-mode autograd, all n
+    directions in one call on n copies of each row); not differentiable itself."""
+    n = x.shape[-1]
+    batch = torch.broadcast_shapes(x.shape[:-1], delta_bar.shape[:-1])
+    xs = x.detach().expand(batch + (n,)).unsqueeze(-2).expand(batch + (n, n)).contiguous()
+    ds = delta_bar.detach().expand(batch + (n,)).unsqueeze(-2).expand(batch + (n, n)).contiguous()
+    eye = torch.eye(n, dtype=ds.dtype, device=ds.device).expand(batch + (n, n)).contiguous()
+    with torch.no_grad(), fwAD.dual_level():
+        out = frame.reconstruct(xs, fwAD.make_dual(ds, eye))
+        tangent = fwAD.unpack_dual(out).tangent
+    if tangent is None:  # reconstruct does not depend on delta_bar: impossible for a frame
+        return torch.zeros(batch + (n, n), dtype=ds.dtype, device=ds.device)
+    return tangent.transpose(-1, -2)  # row j of tangent is the column J[:, j]
+
+
+class EquivariantEnsemble(_OnFrame, _Ensemble):
+    """The symmetric form of the ensemble: ``members`` Gaussian MLPs on ``canonicalize(x, u)``,
+    each predicting a mean and a diagonal variance of ``delta_bar`` in the reduced frame; the
+    mixture is transported to state coordinates by the frame (see the module docstring)."""
+
+    kind = "symmetric-ensemble"
+
+    def __init__(self, frame, hidden_layers: int, width: int, members: int = 3,
+                 activation: str = "relu", generator: torch.Generator | None = None):
+        frame = _frame_module(frame)
+        n, m, k = _frame_sizes(frame)
+        super().__init__(k + m, n, n, m, hidden_layers, width, members, activation, generator)
+        self._set_frame(frame)
+
+    def predict_distribution(self, x, u) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean delta (..., n) = ``reconstruct(x, mu_bar)`` and covariance (..., n, n) = ``J
+        Sigma_bar J^T``, with mu_bar, Sigma_bar the mixture moments of the members' delta_bar
+        (mean of their diagonal covariances + covariance of their means) and J the Jacobian of
+        ``reconstruct`` in delta_bar at mu_bar."""
+        x, u = self._cast(x, u)
+        mu, cov = self._reduced_moments(x, u)
+        jac = reconstruct_jacobian(self.frame, x, mu)
+        return self.frame.reconstruct(x, mu), jac @ cov @ jac.transpose(-1, -2)
+
+    def config(self) -> dict:
+        return {"hidden_layers": self.hidden_layers, "width": self.width,
+                "members": self.members, "activation": self.activation}
+
+
+_CLASSES = {cls.__name__: cls for cls in (PlainDynamics, EquivariantDynamics,
+                                          ProbabilisticEnsemble, EquivariantEnsemble)}
 
 
 def load(path: str | os.PathLike, frame=None) -> Dynamics:
@@ -339,41 +631,79 @@ def load(path: str | os.PathLike, frame=None) -> Dynamics:
         raise CartanError(f"error: cannot read a cartan model from {path}: {exc}") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CartanError(f"error: {path} is not a cartan model file (expected format {FORMAT})")
-    cls = _CLASSES.get(payload.get("class"))
+    name = payload.get("class")
+    cls = _CLASSES.get(name)
     if cls is None:
-        raise CartanError(f"error: {path} holds an unknown model class {payload.get('class')!r}; "
+        raise CartanError(f"error: {path} holds an unknown model class {name!r}; "
                           f"expected one of {', '.join(_CLASSES)}")
     saved = payload["frame"]
-    if cls is PlainDynamics:
+    if not issubclass(cls, _OnFrame):
         if frame is not None:
-            raise CartanError(f"error: {path} holds a PlainDynamics model, which has no frame")
-        model = PlainDynamics(**payload["config"])
+            raise CartanError(f"error: {path} holds a {name} model, which has no frame")
+        model = cls(**payload["config"])
     else:
         if frame is None:
-            raise CartanError(f"error: {path} holds an EquivariantDynamics model trained on the "
+            raise CartanError(f"error: {path} holds an {name} model trained on the "
                               f"frame of {saved['spec']}; pass frame= (that spec, its generated "
                               f"module or file)")
         module = _frame_module(frame)
         _check_identity(saved, module, frame if isinstance(frame, (str, os.PathLike)) else module.__name__)
-        model = EquivariantDynamics(module, **payload["config"])
+        model = cls(module, **payload["config"])
     model.to(payload["state_dict"]["in_mean"].dtype)  # the dtype it was saved in
     model.load_state_dict(payload["state_dict"])
     return model
 
 
 # ---------------------------------------------------------------------------------------------
-# equivariance
+# group elements: sampling within the data's range, augmentation, equivariance
 # ---------------------------------------------------------------------------------------------
 
 
-def sample_group(frame, batch: int, generator: torch.Generator, scale: float = 1.0,
+def _as_frame(frame) -> ModuleType:
+    return frame if isinstance(frame, ModuleType) else load_frame(frame, "torch")
+
+
+@torch.no_grad()
+def group_scale(frame, x) -> torch.Tensor:
+    """Per-parameter scale (r,) for :func:`sample_group` that keeps group elements within the
+    data's range: for a "real" parameter, the standard deviation over the states ``x`` (N, n)
+    of that column of ``gamma(x)`` (rows where gamma is undefined, NaN, are ignored; 0 for a
+    parameter the data never moves); 1.0 for the other kinds (which :func:`sample_group` draws
+    without a scale). float64."""
+    frame = _as_frame(frame)
+    x = torch.as_tensor(x, dtype=torch.float64)
+    g = frame.gamma(x.reshape(-1, x.shape[-1]))
+    ok = ~torch.isnan(g).any(dim=-1)
+    g = g[ok]
+    scale = torch.ones(len(frame.PARAM_KINDS), dtype=torch.float64)
+    for j, kind in enumerate(frame.PARAM_KINDS):
+        if kind == "real":
+            scale[j] = g[:, j].std(unbiased=False) if g.shape[0] else 0.0
+    return scale
+
+
+def _scales(frame, scale) -> list[float]:
+    r = len(frame.PARAM_KINDS)
+    if isinstance(scale, numbers.Real):
+        return [float(scale)] * r
+    scales = [float(s) for s in (scale.tolist() if isinstance(scale, torch.Tensor) else scale)]
+    if len(scales) != r:
+        raise ValueError(f"sample_group: scale must be one number or {r} (one per parameter "
+                         f"{', '.join(getattr(frame, 'PARAM_NAMES', frame.PARAM_KINDS))}); got {len(scales)}")
+    return scales
+
+
+def sample_group(frame, batch: int, generator: torch.Generator, scale=1.0,
                  dtype=torch.float64) -> torch.Tensor:
     """Random group elements per the frame's ``PARAM_KINDS``: angle ~ U(-pi, pi), real ~
-    N(0, scale^2), positive ~ exp(U(-1, 1)), a quaternion (four columns) uniform on SO(3) with
-    w >= 0. Returns (batch, len(PARAM_NAMES))."""
+    N(0, scale_j^2), positive ~ exp(U(-1, 1)), a quaternion (four columns) uniform on SO(3) with
+    w >= 0. ``scale``: one number or one per parameter (r,) (e.g. :func:`group_scale`; entries
+    of other kinds are ignored). Returns (batch, len(PARAM_NAMES))."""
+    scales = _scales(frame, scale)
     cols = []
     while len(cols) < len(frame.PARAM_KINDS):
-        kind = frame.PARAM_KINDS[len(cols)]
+        j = len(cols)
+        kind = frame.PARAM_KINDS[j]
         if kind == "quaternion":
             q = torch.randn(batch, 4, generator=generator, dtype=dtype)
             q = q / q.norm(dim=1, keepdim=True)
@@ -385,19 +715,29 @@ def sample_group(frame, batch: int, generator: torch.Generator, scale: float = 1
         elif kind == "positive":
             cols.append(torch.exp(2 * r - 1))
         else:
-            cols.append(torch.randn(batch, generator=generator, dtype=dtype) * scale)
+            cols.append(torch.randn(batch, generator=generator, dtype=dtype) * scales[j])
     return torch.stack(cols, dim=-1)
+
+
+def transform_batch(frame, g, x, u, x_next) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A batch of transitions moved by group elements (augmentation): g (B, r), x (B, n),
+    u (B, m), x_next (B, n) -> (phi(g, x), psi(g, u), phi(g, x_next)); tensors in x's dtype."""
+    frame = _as_frame(frame)
+    x = torch.as_tensor(x)
+    dtype = x.dtype if x.dtype.is_floating_point else torch.float64
+    g, x, u, x_next = (torch.as_tensor(a, dtype=dtype) for a in (g, x, u, x_next))
+    return frame.phi(g, x), frame.psi(g, u), frame.phi(g, x_next)
 
 
 @torch.no_grad()
 def equivariance_error(model: Dynamics, frame, x, u, generator: torch.Generator,
-                       n_group: int = 8, scale: float = 1.0) -> dict:
+                       n_group: int = 8, scale=1.0) -> dict:
     """|F(phi_g x, psi_g u) - phi_g F(x, u)| (max over state dims) for ``n_group`` random g per
     sample, F = ``model.predict_next``, g drawn from ``frame`` (a module, or anything
-    :func:`cartan.load_frame` accepts). Returns ``{"mean", "max", "relative"}`` over all (g, x),
+    :func:`cartan.load_frame` accepts) with ``scale`` (one number, or per parameter as
+    :func:`group_scale` gives). Returns ``{"mean", "max", "relative"}`` over all (g, x),
     ``relative`` = mean error / mean |phi_g F(x, u)|. Computed in the model's dtype."""
-    if not isinstance(frame, ModuleType):
-        frame = load_frame(frame, "torch")
+    frame = _as_frame(frame)
     x, u = model._cast(x, u)
     fx = model.predict_next(x, u)
     errs, mags = [], []
