@@ -13,12 +13,11 @@ from __future__ import annotations
 
 import math
 import pickle
+import types
 
 import numpy as np
 import pytest
 import torch
-from torch.nn import functional as tnf
-
 import cartan
 from cartan import nn as cnn
 from conftest import load_generated
@@ -203,6 +202,14 @@ def test_reconstruct_jacobian_against_autograd():
         for j in range(3):
             ref = torch.autograd.functional.jacobian(lambda d: frame.reconstruct(x[i, j], d), db[i, j])
             torch.testing.assert_close(jac[i, j], ref, rtol=0, atol=1e-14)
+    # a batch large enough for the generated code's block-by-block path (> 4096 rows)
+    big = torch.as_tensor(states("car", np.random.default_rng(3), 1000))
+    dbig = torch.randn(1000, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+    car = load_generated("car", "torch")
+    whole = cnn.reconstruct_jacobian(car, big, dbig)
+    parts = torch.cat([cnn.reconstruct_jacobian(car, big[i:i + 100], dbig[i:i + 100])
+                       for i in range(0, 1000, 100)])
+    torch.testing.assert_close(whole, parts, rtol=0, atol=0)
 
 
 def test_batched_members_equal_a_loop_of_mlps():
@@ -346,3 +353,54 @@ def test_bad_ensemble_arguments():
         cnn.ProbabilisticEnsemble(2, 1, 1, 8, activation="gelu")
     assert cnn.ProbabilisticEnsemble(2, 1, 1, 8).describe()["members"] == 3
     assert cnn.PlainDynamics(2, 1, 1, 8).describe()["members"] == 1
+
+
+def _sinh_frame():
+    """A hand-written frame with a NON-affine action: R acts on (p, v) by p -> sinh(asinh(p) + t)
+    (a translation of asinh p), v unchanged; control a unchanged. gamma(x) = -asinh(p)
+    (cross-section p = 0), rho = v. Everything written from these formulas, not by cartan."""
+    f = types.ModuleType("sinh_frame")
+    f.STATE_NAMES, f.CONTROL_NAMES, f.REDUCED_NAMES = ("p", "v"), ("a",), ("v",)
+    f.PARAM_NAMES, f.PARAM_KINDS = ("t",), ("real",)
+
+    def phi(g, x):
+        return torch.stack([torch.sinh(torch.asinh(x[..., 0]) + g[..., 0]), x[..., 1] + 0 * g[..., 0]], -1)
+
+    def reconstruct(x, db):  # phi_{gamma^-1}(db + phi_gamma(x)) - x, phi_gamma(x) = (0, v)
+        p = x[..., 0]
+        return torch.stack([torch.sinh(torch.asinh(db[..., 0]) + torch.asinh(p)) - p, db[..., 1]], -1)
+
+    def reduce_delta(x, d):  # phi_gamma(x + d) - phi_gamma(x)
+        p = x[..., 0]
+        return torch.stack([torch.sinh(torch.asinh(p + d[..., 0]) - torch.asinh(p)), d[..., 1]], -1)
+
+    f.phi, f.reconstruct, f.reduce_delta = phi, reconstruct, reduce_delta
+    f.psi = lambda g, u: u
+    f.canonicalize = lambda x, u: (x[..., 1:], u)
+    return f
+
+
+def test_non_affine_action_mean_equivariant_covariance_pushed_forward():
+    """For a non-affine action the mean stays exactly equivariant and the covariance is the
+    push-forward by phi_g linearized at the predicted next state (not at x)."""
+    frame = _sinh_frame()
+    rng = np.random.default_rng(5)
+    x = np.stack([rng.normal(size=300) * 2, rng.normal(size=300)], 1)
+    u = rng.uniform(-1, 1, size=(300, 1))
+    xn = x + np.stack([0.3 * np.tanh(x[:, 1] + u[:, 0]) * (1 + x[:, 0] ** 2) ** 0.5, 0.1 * u[:, 0]], 1)
+    model = trained(cnn.EquivariantEnsemble(frame, 1, 16, generator=torch.Generator().manual_seed(0)),
+                    (x, u, xn))
+    xt, ut = torch.as_tensor(x[:30]), torch.as_tensor(u[:30])
+    g = torch.randn(30, 1, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        mean, cov = model.predict_distribution(xt, ut)
+        mean_g, cov_g = model.predict_distribution(frame.phi(g, xt), ut)
+    torch.testing.assert_close(frame.phi(g, xt) + mean_g, frame.phi(g, xt + mean), rtol=1e-12, atol=1e-12)
+    d_next = phi_jacobian(frame, g, xt + mean)
+    torch.testing.assert_close(cov_g, d_next @ cov @ d_next.transpose(-1, -2), rtol=1e-9, atol=1e-14)
+    d_here = phi_jacobian(frame, g, xt)
+    assert float((cov_g - d_here @ cov @ d_here.transpose(-1, -2)).abs().max()) > 1e-6
+    # and the Jacobian of reconstruct is not constant in delta_bar here
+    j0 = cnn.reconstruct_jacobian(frame, xt, torch.zeros_like(xt))
+    j1 = cnn.reconstruct_jacobian(frame, xt, torch.ones_like(xt))
+    assert float((j0 - j1).abs().max()) > 1e-2
