@@ -545,11 +545,6 @@ class _Ensemble(Dynamics):
         mean, _ = self.member_outputs(x, u)
         return self._to_delta(x, mean.mean(dim=0))
 
-    def describe(self) -> dict:
-        d = super().describe()
-        d["out_dim"] = self.net.out_dim
-        return d
-
 
 class ProbabilisticEnsemble(_Plain, _Ensemble):
     """The baseline as the paper's authors trained it: ``members`` Gaussian MLPs on ``concat(x,
