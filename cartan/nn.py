@@ -602,7 +602,8 @@ class EquivariantEnsemble(_OnFrame, _Ensemble):
         """Mean delta (..., n) = ``reconstruct(x, mu_bar)`` and covariance (..., n, n) = ``J
         Sigma_bar J^T``, with mu_bar, Sigma_bar the mixture moments of the members' delta_bar
         (mean of their diagonal covariances + covariance of their means) and J the Jacobian of
-        ``reconstruct`` in delta_bar at mu_bar."""
+        ``reconstruct`` in delta_bar at mu_bar. Gradients flow through mu_bar and Sigma_bar, not
+        through J (computed detached)."""
         x, u = self._cast(x, u)
         mu, cov = self._reduced_moments(x, u)
         jac = reconstruct_jacobian(self.frame, x, mu)

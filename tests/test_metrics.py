@@ -117,6 +117,12 @@ def test_rollout_error_row_order_and_breaks():
     # max_starts: evenly spaced subset (the error is the same from every start here)
     sub = metrics.rollout_error(model, x, u, xn, ep, horizons=(5,), max_starts=3)
     assert sub[5] == pytest.approx(ref[5], rel=1e-12)
+    # x_next left out: targets from the next row of the episode (its last transition unused)
+    short = metrics.rollout_error(model, x, u, ep, horizons=(5, 14, 15))
+    assert short[5] == pytest.approx(ref[5], rel=1e-12) and math.isnan(short[15])
+    assert short[14] == pytest.approx(((0.2 * (1 - A ** 14) / (1 - A)) ** 2), rel=1e-9)
+    with pytest.raises(ValueError, match="no 1-D episode array"):
+        metrics.rollout_error(model, x, u, xn, horizons=(5,))
     with pytest.raises(ValueError, match="horizons must be positive"):
         metrics.rollout_error(model, x, u, xn, ep, horizons=(0,))
 

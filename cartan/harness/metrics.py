@@ -12,8 +12,9 @@ predicted delta minus true delta, so float32 rounding of x itself does not enter
   the sum over dims of the squared error, per H;
 * :func:`gaussian_nll`: mean negative log-likelihood of the true delta under the model's
   ``predict_distribution`` (a full-covariance Gaussian; ensembles only);
-* :func:`equivariance_errors`: :func:`cartan.nn.equivariance_error` with group elements drawn
-  within the data's range (:func:`cartan.nn.group_scale`) and with the wide scale 1.0.
+* :func:`equivariance_errors`: :func:`cartan.nn.equivariance_error` (re-exported here as
+  :func:`equivariance_error`) with group elements drawn within the data's range
+  (:func:`cartan.nn.group_scale`) and with the wide scale 1.0.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import torch
 from cartan.nn import equivariance_error, group_scale
 
 __all__ = ["one_step_error", "per_component_error", "rollout_error", "gaussian_nll",
-           "equivariance_errors"]
+           "equivariance_error", "equivariance_errors"]
 
 _BATCH = 16384  # rows per model call
 
@@ -77,8 +78,17 @@ def _segments(x: np.ndarray, x_next: np.ndarray, episode: np.ndarray) -> list[np
     return np.split(order, cuts)
 
 
+def _chained_from_states(x: np.ndarray, u, episode: np.ndarray):
+    """(x, u, x_next, episode) with x_next[t] = x of the next row of t's episode (rows in data
+    order); the last row of each episode is dropped."""
+    order = np.argsort(episode, kind="stable")
+    keep = order[:-1][episode[order[1:]] == episode[order[:-1]]]
+    nxt = order[1:][episode[order[1:]] == episode[order[:-1]]]
+    return x[keep], np.asarray(u, dtype=np.float64)[keep], x[nxt], episode[keep]
+
+
 @torch.no_grad()
-def rollout_error(model, x, u, x_next, episode, horizons=(5, 10, 25),
+def rollout_error(model, x, u, x_next, episode=None, horizons=(5, 10, 25),
                   max_starts: int | None = None) -> dict[int, float]:
     """Open-loop rollout error per horizon: ``{H: mean over starts of sum over dims of
     (x_pred_{t+H} - x_{t+H})^2}``.
@@ -86,10 +96,21 @@ def rollout_error(model, x, u, x_next, episode, horizons=(5, 10, 25),
     x (N, n), u (N, m), x_next (N, n), episode (N,) (a :class:`~cartan.harness.data.Dataset`'s
     arrays). A start is any row t whose episode has H consecutive recorded steps from t on
     (``x_next`` of row t+H-1 is the target); the model is iterated on the recorded controls,
-    all starts at once (one model call per step). ``max_starts``: at most this many starts,
+    all starts at once (one model call per step); an ensemble is iterated on its mean delta
+    (``model(x, u)``, no sampling). ``max_starts``: at most this many starts,
     evenly spaced over the valid ones, per horizon (None: all). A horizon no episode reaches
     gives NaN.
+
+    ``rollout_error(model, x, u, episode, horizons=...)`` (x_next left out, the episode ids in
+    its place: a 1-D array) takes the target of row t's step from row t + 1 of the same
+    episode, so the last transition of each episode is not used.
     """
+    if episode is None:
+        if np.ndim(x_next) != 1:
+            raise ValueError("rollout_error: pass (model, x, u, x_next, episode) or (model, x, u, "
+                             "episode); got no 1-D episode array")
+        x, u, x_next, episode = _chained_from_states(np.asarray(x, dtype=np.float64), u,
+                                                     np.asarray(x_next))
     x, u, x_next = (np.asarray(a, dtype=np.float64) for a in (x, u, x_next))
     episode = np.asarray(episode)
     horizons = tuple(int(h) for h in horizons)
