@@ -224,3 +224,28 @@ def test_equivariance_errors_in_range_and_wide():
     gen = torch.Generator().manual_seed(3)
     direct = cnn.equivariance_error(base, car, x[:100], u[:100], gen, 4, scale=cnn.group_scale(car, x[:100]))
     assert direct == eb["in_range"]
+
+
+def test_covariance_equivariance_error():
+    car = load_generated("car", "torch")
+    rng = np.random.default_rng(6)
+    x = car_states(rng, 200, spread=2.0)
+    u = rng.uniform(-1, 1, size=(200, 2))
+    xn = x + 0.1 * np.tanh(x @ rng.normal(size=(6, 6)) + u @ rng.normal(size=(2, 6)))
+    errs = {}
+    for name, model in (("base", cnn.ProbabilisticEnsemble(6, 2, 1, 16, generator=torch.Generator().manual_seed(0))),
+                        ("sym", cnn.EquivariantEnsemble(car, 1, 16, generator=torch.Generator().manual_seed(0)))):
+        model = model.double().fit_normalization(x, u, xn)
+        errs[name] = metrics.covariance_equivariance_error(model, car, x[:50], u[:50],
+                                                           torch.Generator().manual_seed(1), 3)
+    assert errs["sym"]["max"] < 1e-12, errs
+    assert errs["base"]["mean"] > 1e-2, errs
+    # the Jacobian of phi_g used there, against reverse-mode autograd
+    g = car.sample_group(4, torch.Generator().manual_seed(2), dtype=torch.float64)
+    xt = torch.as_tensor(x[:4])
+    d = metrics._phi_jacobian(car, g, xt)
+    for b in range(4):
+        ref = torch.autograd.functional.jacobian(lambda s: car.phi(g[b], s), xt[b])
+        torch.testing.assert_close(d[b], ref, rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match="has no predict_distribution"):
+        metrics.covariance_equivariance_error(cnn.PlainDynamics(6, 2, 1, 4), car, x, u, torch.Generator())

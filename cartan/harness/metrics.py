@@ -12,6 +12,9 @@ predicted delta minus true delta, so float32 rounding of x itself does not enter
   the sum over dims of the squared error, per H;
 * :func:`gaussian_nll`: mean negative log-likelihood of the true delta under the model's
   ``predict_distribution`` (a full-covariance Gaussian; ensembles only);
+* :func:`covariance_equivariance_error`: for an ensemble, how far ``Sigma(phi_g x, psi_g u)`` is
+  from ``D Sigma(x, u) D^T`` (D the Jacobian of phi_g at the predicted next state): ~1e-16 for
+  :class:`cartan.nn.EquivariantEnsemble` by construction, O(1) for the baseline ensemble;
 * :func:`equivariance_errors`: :func:`cartan.nn.equivariance_error` (re-exported here as
   :func:`equivariance_error`) with group elements drawn within the data's range
   (:func:`cartan.nn.group_scale`) and with the wide scale 1.0.
@@ -20,14 +23,17 @@ predicted delta minus true delta, so float32 rounding of x itself does not enter
 from __future__ import annotations
 
 import math
+from types import ModuleType
 
 import numpy as np
 import torch
+import torch.autograd.forward_ad as fwAD
 
-from cartan.nn import equivariance_error, group_scale
+from cartan.loader import load_frame
+from cartan.nn import equivariance_error, group_scale, sample_group
 
 __all__ = ["one_step_error", "per_component_error", "rollout_error", "gaussian_nll",
-           "equivariance_error", "equivariance_errors"]
+           "equivariance_error", "equivariance_errors", "covariance_equivariance_error"]
 
 _BATCH = 16384  # rows per model call
 
@@ -185,3 +191,42 @@ def equivariance_errors(model, frame, x, u, generator: torch.Generator, n_group:
         scale = group_scale(frame, x)
     return {"in_range": equivariance_error(model, frame, x, u, generator, n_group, scale=scale),
             "wide": equivariance_error(model, frame, x, u, generator, n_group, scale=1.0)}
+
+
+def _phi_jacobian(frame, g: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """D[b] = d phi(g[b], x) / d x at x[b] (B, n, n), forward-mode autograd (n directions in
+    one call on n copies of each row)."""
+    b, n = x.shape
+    xs = x.unsqueeze(1).expand(b, n, n).contiguous()
+    gs = g.unsqueeze(1).expand(b, n, g.shape[-1]).contiguous()
+    eye = torch.eye(n, dtype=x.dtype).expand(b, n, n).contiguous()
+    with torch.no_grad(), fwAD.dual_level():
+        tangent = fwAD.unpack_dual(frame.phi(gs, fwAD.make_dual(xs, eye))).tangent
+    return tangent.transpose(-1, -2)
+
+
+@torch.no_grad()
+def covariance_equivariance_error(model, frame, x, u, generator: torch.Generator,
+                                  n_group: int = 8, scale=1.0) -> dict:
+    """For a model with ``predict_distribution``: ``max |Sigma(phi_g x, psi_g u) - D Sigma(x, u)
+    D^T|`` per sample, relative to ``max |D Sigma D^T|``, with D the Jacobian of phi_g at the
+    predicted next state x + mean(x, u) (the push-forward of the predicted distribution),
+    for ``n_group`` random g per sample drawn with ``scale`` (as :func:`cartan.nn.sample_group`).
+    Returns ``{"mean", "max"}`` of that relative error over all (g, x), in the model's dtype."""
+    if not hasattr(model, "predict_distribution"):
+        raise ValueError(f"covariance_equivariance_error: a {type(model).__name__} has no "
+                         f"predict_distribution (use a probabilistic ensemble)")
+    if not isinstance(frame, ModuleType):
+        frame = load_frame(frame, "torch")
+    x, u = model._cast(x, u)
+    mean, cov = model.predict_distribution(x, u)
+    errs = []
+    for _ in range(n_group):
+        g = sample_group(frame, x.shape[0], generator, scale, dtype=x.dtype)
+        _, cov_g = model.predict_distribution(frame.phi(g, x), frame.psi(g, u))
+        d = _phi_jacobian(frame, g, x + mean)
+        expected = d @ cov @ d.transpose(-1, -2)
+        size = expected.abs().amax(dim=(-2, -1)).clamp_min(1e-300)
+        errs.append((cov_g - expected).abs().amax(dim=(-2, -1)) / size)
+    e = torch.cat(errs)
+    return {"mean": float(e.mean()), "max": float(e.max())}
