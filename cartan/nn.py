@@ -32,7 +32,8 @@ G-equivariant: ``F(phi_g x, psi_g u) = phi_g F(x, u)`` for every g.
 
 Ensembles (the paper's authors' d3rlpy ``ProbabilisticEnsembleDynamics``, after PETS): ``members``
 independent MLPs with ReLU, batched in one network (weights with a leading member axis, one
-``baddbmm`` per layer, so three members cost about one forward on CPU). Each member outputs a
+``baddbmm`` per layer, no Python loop over members; benchmarks/results/ensemble_step.md has what
+an update costs next to the deterministic model's and a loop's). Each member outputs a
 mean and a log-variance per output dimension (normalized units); the log-variance is kept
 between learnable soft bounds, ``logvar = max - softplus(max - raw)`` then ``min +
 softplus(logvar - min)`` (``max_logvar`` starts at 0.5, ``min_logvar`` at -10), and the loss
