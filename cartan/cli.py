@@ -108,6 +108,7 @@ def main(argv=None) -> int:
         commands = None
     if commands is not None:
         commands.add_parsers(sub)
+        from cartan.harness import plan_commands; plan_commands.add_parser(sub)  # noqa: E702
     args = parser.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)  # recorded in experiment reports
     if args.command is None:
