@@ -11,9 +11,10 @@ whose ``forward`` is the mean delta), and in fact any callable ``model(x, u) -> 
 * **CEM** (cross-entropy method): sample ``population`` sequences from a diagonal Gaussian
   (clipped to the action box), keep the ``elites`` best, refit mean and std to them (smoothed by
   ``alpha``: new = alpha * old + (1 - alpha) * elite statistic), ``iterations`` times.
-* **MPPI** (model-predictive path integral): the same sampling; the mean becomes the
-  average of all samples weighted by ``softmax(returns / temperature)``, the returns first
-  standardised (so ``temperature`` is in units of the population's return spread); the std stays.
+* **MPPI** (model-predictive path integral): the same sampling; mean and std become the
+  mean and std of all samples weighted by ``softmax(returns / temperature)``, the returns first
+  standardised (so ``temperature`` is in units of the population's return spread), smoothed
+  by ``alpha`` as for CEM (the std adapts: MPPI with covariance adaptation).
 
 Warm start: after each control step the mean is shifted by one step (the last step gets the
 box's midpoint) and the std is reset. Randomness comes only from the planner's own seeded
@@ -171,7 +172,8 @@ class Planner:
                                 else torch.zeros(()))
                 z = (r - r.mean()) / r.std(unbiased=False).clamp_min(1e-12)
                 w = torch.softmax(z / cfg.temperature, dim=0)
-                new_mean, new_std = torch.einsum("p,phm->hm", w, actions), std
+                new_mean = torch.einsum("p,phm->hm", w, actions)
+                new_std = torch.einsum("p,phm->hm", w, (actions - new_mean) ** 2).sqrt()
             mean = cfg.alpha * mean + (1 - cfg.alpha) * new_mean
             std = torch.maximum(cfg.alpha * std + (1 - cfg.alpha) * new_std, floor)
         self.mean, self.std = mean, std

@@ -470,7 +470,7 @@ def _plan(args, folder: str, out: Path, staged) -> dict:
     result = run_planning(exp, progress=not args.quiet)
     wall_s = time.perf_counter() - start
     rows = aggregate(exp, result, names)
-    command = "cartan " + " ".join(getattr(args, "argv", None) or ["plan", exp.env])
+    command = _command_line(args, exp.env)
     md = _markdown(exp, rows, names, wall_s, command)
     summary = {"command": command, "experiment": {**asdict(exp), "models": _models_label(exp)},
         "episode_seed": EPISODE_SEED, "wall_s": wall_s, "rows": rows, "cells": result["cells"]}
@@ -481,6 +481,21 @@ def _plan(args, folder: str, out: Path, staged) -> dict:
     staged.add(out / "summary.json", json.dumps(summary, indent=1, default=_json_default) + "\n")
     table = md.split("## Headline")[0].split("\n\n")[-2]
     return {**summary, "table": table + "\n\n" + "\n".join(_headline(exp, rows, names))}
+
+
+def _command_line(args, env: str) -> str:
+    """The command as typed, absolute paths made relative to the working folder (or cut to
+    ``.../<name>`` outside it): committed reports hold no absolute paths."""
+    import shlex
+
+    from cartan.harness.experiment import _portable
+
+    argv = list(getattr(args, "argv", None) or ["plan", env])
+    for i, a in enumerate(argv):
+        if a.startswith("/"):
+            rel = _portable(a)
+            argv[i] = rel if not rel.startswith("/") else ".../" + Path(a).name
+    return "cartan " + shlex.join(argv)
 
 
 def _models_label(exp: PlanExperiment) -> str:

@@ -17,9 +17,10 @@ crashed car. The planner maximises the sum of both cars' goal rewards (the colli
 predicted from the model's states).
 
 **reacher** (gymnasium MuJoCo ``Reacher-v4``/``-v5``): ``reward_dist + reward_ctrl`` with
-``reward_dist = -|fingertip - target|`` and ``reward_ctrl = -|u|^2``, where the distance is the
-one *before* the step (gymnasium's ``ReacherEnv.step`` measures it before simulating): from the
-observation's last entries (fingertip - target, x, y and for v4 the z that is always 0).
+``reward_dist = -|fingertip - target|`` and ``reward_ctrl = -|u|^2``, the distance read off the
+observation's last entries (fingertip - target: x, y and for v4 the z that is always 0). v4
+(``reacher_v4.py``) measures the distance *before* simulating the step, so it comes from ``x``;
+v5 (``reacher_v5.py``, default weights 1 and 1) measures it after, from ``x_next``.
 """
 
 from __future__ import annotations
@@ -134,7 +135,8 @@ class ParkingTask(PlanTask):
 class ReacherTask(PlanTask):
     """Reacher: plan for gymnasium's reward over the horizon; success (this project's criterion,
     not the environment's: Reacher has none): the fingertip within ``REACHED`` (2 cm) of the
-    target at the episode's last state."""
+    target at the episode's last state. ``distance_after``: v5's reward (distance after the
+    step) instead of v4's (before)."""
 
     name = "reacher"
     success_names = ("reached",)
@@ -142,10 +144,14 @@ class ReacherTask(PlanTask):
     max_steps = 50
     REACHED = 0.02
 
+    def __init__(self, distance_after: bool = False):
+        self.distance_after = bool(distance_after)
+
     def reward(self, x, u, x_next):
-        return reacher_reward(x, u)
+        return reacher_reward(x_next if self.distance_after else x, u)
 
     def step_reward(self, x, u, x_next, info) -> float:
+        x = x_next if self.distance_after else x
         return float(reacher_reward(np.asarray(x, dtype=np.float64), np.asarray(u, dtype=np.float64)))
 
     def flags(self, x_next, info) -> dict:
@@ -160,7 +166,8 @@ def make_task(env: str) -> PlanTask:
     if env not in TASKS:
         raise ValueError(f"no planning task for environment {env!r}; planning supports "
                          f"{', '.join(TASKS)}")
-    task = TASKS[env]()
     if env == "reacher_v5":
+        task = ReacherTask(distance_after=True)
         task.name = env
-    return task
+        return task
+    return TASKS[env]()
