@@ -13,8 +13,10 @@ observation; a car is parked when that reward exceeds ``-success_goal_reward`` (
 ``ParkingEnv._is_success``. The weights and the threshold are read from
 ``ParkingEnv.default_config()``. The environment's own step reward is car 1's goal reward
 (its parking observation sees the first controlled car only) plus ``collision_reward`` (-5) per
-crashed car. The planner maximises the sum of both cars' goal rewards (the collisions cannot be
-predicted from the model's states).
+crashed car. The planner maximises the sum of both cars' goal rewards plus ``collision_reward``
+per *predicted* crash: the models predict states, not crash flags, so a crash is read off the
+predicted state geometrically (a car's footprint touching a wall or the other car,
+:func:`parking_collisions`).
 
 **reacher** (gymnasium MuJoCo ``Reacher-v4``/``-v5``): ``reward_dist + reward_ctrl`` with
 ``reward_dist = -|fingertip - target|`` and ``reward_ctrl = -|u|^2``, the distance read off the
@@ -30,7 +32,7 @@ import functools
 import numpy as np
 import torch
 
-__all__ = ["PlanTask", "ParkingTask", "ReacherTask", "TASKS", "make_task", "parking_goal_reward",
+__all__ = ["PlanTask", "ParkingTask", "parking_collisions", "ReacherTask", "TASKS", "make_task", "parking_goal_reward",
            "parking_config", "reacher_reward"]
 
 
@@ -96,20 +98,50 @@ class PlanTask:
         return False
 
 
+# The lot (ParkingEnv._create_vehicles): walls of thickness 1 centred at x = +-35 m, y = +-21 m;
+# a car (Vehicle.LENGTH x WIDTH = 5 m x 2 m) is covered by two discs of radius 1.45 m centred
+# 1.5 m ahead of and behind its centre (they cover its corners, 1.41 m from a centre).
+WALL_INNER = (34.5, 20.5)
+DISC_OFFSET, DISC_RADIUS = 1.5, 1.45
+
+
+def parking_collisions(x) -> torch.Tensor:
+    """Predicted crash of each car, (..., 2) in {0, 1}, from a batch of parking states (..., 24):
+    a car's disc reaches a wall, or a disc of car 1 overlaps one of car 2. A geometric stand-in
+    for highway-env's crash flags (which the models do not predict), for the planner only."""
+    discs = []
+    for k in range(2):
+        pos = x[..., 6 * k:6 * k + 2] * 100.0
+        heading = x[..., 6 * k + 4:6 * k + 6]
+        discs.append(torch.stack([pos + DISC_OFFSET * heading, pos - DISC_OFFSET * heading], -2))
+    wall = torch.as_tensor(WALL_INNER, dtype=x.dtype, device=x.device)
+    hits_wall = [((d.abs() + DISC_RADIUS) > wall).any(-1).any(-1) for d in discs]
+    gap = torch.linalg.vector_norm(discs[0][..., :, None, :] - discs[1][..., None, :, :], dim=-1)
+    touch = (gap < 2 * DISC_RADIUS).flatten(-2).any(-1)
+    return torch.stack([hits_wall[0] | touch, hits_wall[1] | touch], -1).to(x.dtype)
+
+
 class ParkingTask(PlanTask):
-    """Two-car parking: plan for the sum of both cars' goal rewards; success: car 1 parked (the
-    environment's own test, on its controlled car 0), and both parked at the same step. The
-    closed loop goes on after car 1 parks (where the environment's episode ends) until both are
-    parked, a car crashes or ``max_steps`` (100 control steps, 20 s; the environment's own limit
-    is 500)."""
+    """Two-car parking: plan for the sum of both cars' goal rewards plus highway-env's
+    ``collision_reward`` (-5) per predicted crash (:func:`parking_collisions`; ``collisions=False``
+    leaves it out); success: car 1 parked (the environment's own test, on its controlled car 0),
+    and both parked at the same step. The closed loop goes on after car 1 parks (where the
+    environment's episode ends) until both are parked, a car crashes or ``max_steps`` (100
+    control steps, 20 s; the environment's own limit is 500)."""
 
     name = "parking"
     success_names = ("car1", "both")
     max_steps = 100
 
+    def __init__(self, collisions: bool = True):
+        self.collisions = bool(collisions)
+
     def reward(self, x, u, x_next):
-        return (parking_goal_reward(x_next[..., 0:6], x_next[..., 12:18])
-                + parking_goal_reward(x_next[..., 6:12], x_next[..., 18:24]))
+        r = (parking_goal_reward(x_next[..., 0:6], x_next[..., 12:18])
+             + parking_goal_reward(x_next[..., 6:12], x_next[..., 18:24]))
+        if self.collisions:
+            r = r + parking_config()["collision_reward"] * parking_collisions(x_next).sum(-1)
+        return r
 
     def step_reward(self, x, u, x_next, info) -> float:
         x_next = np.asarray(x_next, dtype=np.float64)
