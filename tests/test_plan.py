@@ -286,3 +286,27 @@ def test_plan_bad_input_exits_2(tmp_path, capsys):
     assert "not trained" in capsys.readouterr().err
     assert cli.main(["plan", "reacher", "--models", str(tmp_path), "--fractions", "10%"]) == 2
     assert "lacks 1 model" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("car1, car2, crashed", [
+    ((0.0, 0.0, 0.0), (3.0, 0.0, 0.0), (True, True)),  # nose to tail, overlapping
+    ((0.0, 0.0, np.pi / 2), (4.0, 0.0, np.pi / 2), (False, False)),  # side by side, 4 m apart
+    ((0.0, 19.8, 0.0), (-15.0, 0.0, 0.0), (True, False)),  # across the wall at y = 20.5
+    ((0.0, 17.0, np.pi / 2), (-15.0, 0.0, 0.0), (False, False)),  # 1 m from the wall
+    ((33.0, 0.0, 0.0), (-15.0, 0.0, 0.0), (True, False)),  # nose in the wall at x = 34.5
+])
+def test_parking_collisions_match_highway_env(car1, car2, crashed):
+    """The planner's geometric crash test against highway-env's own collision check (set the
+    cars, step once standing still, read the crash flags), on clear cases."""
+    from cartan.harness.rewards import parking_collisions
+
+    adapter = ParkingAdapter()
+    x = adapter.reset(seed=0).reshape(4, 6).copy()
+    for k, (px, py, h) in enumerate((car1, car2)):
+        x[k] = [px / 100, py / 100, 0.0, 0.0, np.cos(h), np.sin(h)]
+    x = adapter.set_state(x.reshape(-1))
+    adapter.step(np.zeros(4))
+    assert tuple(adapter.info["crashed"]) == crashed
+    predicted = parking_collisions(torch.as_tensor(x)).numpy()
+    assert tuple(bool(c) for c in predicted) == crashed
+    adapter.close()
