@@ -376,7 +376,14 @@ def _headline(exp: PlanExperiment, rows: list[dict], names) -> list[str]:
     for k in names:
         b, bs = base[f"success_{k}"], base[f"success_{k}_std"]
         s, ss = sym[f"success_{k}"], sym[f"success_{k}_std"]
-        verdict = "yes" if s >= b else "no"
+        if s == b == 0.0:
+            verdict = "no evidence (neither succeeds)"
+        elif s >= b:
+            verdict = "yes"
+        elif s + ss >= b - bs and (ss > 0 or bs > 0):
+            verdict = "no, but within the spread over seeds"
+        else:
+            verdict = "no"
         lines.append(f"- {SUCCESS_LABELS.get(k, k)}: **{verdict}**: symmetric at 10% "
                      f"{_pm(s, ss)} vs baseline at 100% {_pm(b, bs)} (success rate, mean ± std "
                      f"over {len(exp.seeds)} model seed(s), {exp.episodes} episodes each).")
