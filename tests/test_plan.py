@@ -20,8 +20,8 @@ import torch
 import cli
 from cartan.harness.envs import ParkingAdapter, make_env
 from cartan.harness.plan import Planner, PlannerConfig, run_episode
-from cartan.harness.rewards import (ParkingTask, ReacherTask, make_task, parking_goal_reward,
-                                    reacher_reward)
+from cartan.harness.rewards import (ParkingTask, ReacherTask, make_task, parking_collisions,
+                                    parking_goal_reward, reacher_reward)
 
 DT, LAM = 0.1, 0.05
 GOAL = np.array([0.03, -0.02])
@@ -164,10 +164,14 @@ def test_parking_reward_is_highway_envs_own():
                 ours = parking_goal_reward(x[6 * k:6 * k + 6], x[12 + 6 * k:18 + 6 * k])
                 assert ours == pytest.approx(own, abs=1e-12)
                 assert task.parked(x)[k] == bool(info["is_success"][k])
-            # the planner's torch reward: the sum of both cars' goal rewards
+            # the planner's torch reward: the sum of both cars' goal rewards (plus the predicted
+            # crashes' collision reward, tested on its own below)
             xt = torch.as_tensor(x)
             both = sum(core.compute_reward(o["achieved_goal"], o["desired_goal"], {}) for o in obs)
-            assert float(task.reward(xt, None, xt)) == pytest.approx(both, abs=1e-12)
+            goals_only = ParkingTask(collisions=False).reward(xt, None, xt)
+            assert float(goals_only) == pytest.approx(both, abs=1e-12)
+            predicted = float(parking_collisions(xt).sum())
+            assert float(task.reward(xt, None, xt)) == pytest.approx(both - 5 * predicted)
             checked += 1
             crashes += any(cars_crashed["crashed"])
             if terminated or truncated:
@@ -298,8 +302,6 @@ def test_plan_bad_input_exits_2(tmp_path, capsys):
 def test_parking_collisions_match_highway_env(car1, car2, crashed):
     """The planner's geometric crash test against highway-env's own collision check (set the
     cars, step once standing still, read the crash flags), on clear cases."""
-    from cartan.harness.rewards import parking_collisions
-
     adapter = ParkingAdapter()
     x = adapter.reset(seed=0).reshape(4, 6).copy()
     for k, (px, py, h) in enumerate((car1, car2)):

@@ -109,16 +109,14 @@ def parking_collisions(x) -> torch.Tensor:
     """Predicted crash of each car, (..., 2) in {0, 1}, from a batch of parking states (..., 24):
     a car's disc reaches a wall, or a disc of car 1 overlaps one of car 2. A geometric stand-in
     for highway-env's crash flags (which the models do not predict), for the planner only."""
-    discs = []
-    for k in range(2):
-        pos = x[..., 6 * k:6 * k + 2] * 100.0
-        heading = x[..., 6 * k + 4:6 * k + 6]
-        discs.append(torch.stack([pos + DISC_OFFSET * heading, pos - DISC_OFFSET * heading], -2))
+    cars = x[..., :12].unflatten(-1, (2, 6))  # (..., car, feature)
+    pos, heading = cars[..., 0:2] * 100.0, cars[..., 4:6]
+    discs = torch.stack([pos + DISC_OFFSET * heading, pos - DISC_OFFSET * heading], -2)
     wall = torch.as_tensor(WALL_INNER, dtype=x.dtype, device=x.device)
-    hits_wall = [((d.abs() + DISC_RADIUS) > wall).any(-1).any(-1) for d in discs]
-    gap = torch.linalg.vector_norm(discs[0][..., :, None, :] - discs[1][..., None, :, :], dim=-1)
-    touch = (gap < 2 * DISC_RADIUS).flatten(-2).any(-1)
-    return torch.stack([hits_wall[0] | touch, hits_wall[1] | touch], -1).to(x.dtype)
+    hits_wall = ((discs.abs() + DISC_RADIUS) > wall).flatten(-2).any(-1)  # (..., car)
+    gap = discs[..., 0, :, None, :] - discs[..., 1, None, :, :]  # (..., disc1, disc2, 2)
+    touch = ((gap * gap).sum(-1) < (2 * DISC_RADIUS) ** 2).flatten(-2).any(-1, keepdim=True)
+    return (hits_wall | touch).to(x.dtype)
 
 
 class ParkingTask(PlanTask):
@@ -137,8 +135,8 @@ class ParkingTask(PlanTask):
         self.collisions = bool(collisions)
 
     def reward(self, x, u, x_next):
-        r = (parking_goal_reward(x_next[..., 0:6], x_next[..., 12:18])
-             + parking_goal_reward(x_next[..., 6:12], x_next[..., 18:24]))
+        blocks = x_next.unflatten(-1, (4, 6))  # car1, car2, goal1, goal2; both cars at once
+        r = parking_goal_reward(blocks[..., 0:2, :], blocks[..., 2:4, :]).sum(-1)
         if self.collisions:
             r = r + parking_config()["collision_reward"] * parking_collisions(x_next).sum(-1)
         return r
