@@ -7,6 +7,9 @@ It is stored as one ``.npz`` file (format ``cartan-transitions``, version 1) wit
 * ``x`` (N, n) float64, ``u`` (N, m) float64, ``x_next`` (N, n) float64,
 * ``episode`` (N,) int64 (episode id, 0, 1, 2, ... in collection order),
 * ``terminated`` (N,) bool, ``truncated`` (N,) bool (the environment's flags for that step),
+* optionally ``reward`` (N,) float64, the environment's reward for that step (written by the
+  learning sources, e.g. ``sac``, whose data are a replay buffer; files without it are read as
+  before, and readers that do not know it ignore it),
 * ``meta``: a 0-d string array holding JSON with ``format``, ``version``, ``env``, ``env_id``,
   ``env_config``, ``policy``, ``policy_config``, ``seed``, ``transitions``, ``state_names``,
   ``control_names``, ``episodes`` and ``versions`` (of the simulator packages).
@@ -15,10 +18,18 @@ Within an episode ``x_next[i] == x[i + 1]``; at an episode's end ``x_next`` is t
 state the environment returned (never a placeholder). The last episode is cut when N
 transitions are reached, so its last row may have both flags False.
 
-Reproducibility: episode ``e`` of a collection with seed ``s`` draws everything (its reset
-seed, then every policy action) from its own generator, seeded by
+Data sources: the behaviour policies of :mod:`cartan.harness.policies` (``random``, ``goal``)
+and its learning sources (``sac``: a Soft Actor-Critic agent trained from scratch; the data set
+is its replay buffer, in the order the agent saw it).
+
+Reproducibility: episode ``e`` of a policy's collection with seed ``s`` draws everything (its
+reset seed, then every policy action) from its own generator, seeded by
 ``SeedSequence(s, spawn_key=(e,))``. The same seed therefore gives identical arrays, whether the
-episodes are run in one process or spread over several (``workers``).
+episodes are run in one process or spread over several (``workers``); different seeds give
+independent data sets (several dataset seeds: one file each, see :func:`dataset_name`). A
+learning source is one sequential stream seeded by ``s`` (see
+:class:`cartan.harness.policies.SACLearner`): it ignores ``workers`` and gives the same arrays
+for the same seed on the same machine and package versions.
 """
 
 from __future__ import annotations
@@ -39,7 +50,7 @@ from cartan import files
 from cartan.harness.config import check_env_name
 from cartan.harness.envs import make_env
 from cartan.harness.executor import process_pool
-from cartan.harness.policies import POLICIES, make_policy
+from cartan.harness.policies import LEARNERS, make_learner, make_policy, policy_names
 
 __all__ = [
     "FORMAT",
@@ -49,6 +60,7 @@ __all__ = [
     "episode_generator",
     "run_episode",
     "collect",
+    "dataset_name",
     "load",
     "split_by_episode",
 ]
@@ -57,6 +69,7 @@ FORMAT = "cartan-transitions"
 VERSION = 1
 
 _ARRAYS = ("x", "u", "x_next", "episode", "terminated", "truncated")
+_OPTIONAL = ("reward",)  # arrays a file may hold (version 1 all the same)
 _META_KEYS = (
     "format",
     "version",
@@ -88,6 +101,7 @@ class Dataset:
     truncated: np.ndarray
     meta: dict = field(default_factory=dict)
     path: str | None = None
+    reward: np.ndarray | None = None  # (N,) float64 where the source recorded rewards (sac)
 
     def __len__(self) -> int:
         return int(self.x.shape[0])
@@ -178,13 +192,21 @@ def _start_method() -> str:
 
 def _check_names(env_name: str, policy_name: str) -> None:
     check_env_name(env_name)
-    if policy_name not in POLICIES:
-        raise ValueError(f"unknown policy {policy_name!r}; valid policies: {', '.join(POLICIES)}")
+    if policy_name not in policy_names():
+        raise ValueError(f"unknown policy {policy_name!r}; valid policies: "
+                         f"{', '.join(policy_names())}")
 
 
-def _versions() -> dict:
+def dataset_name(env_name: str, policy: str, transitions: int, seed: int) -> str:
+    """The file name of a collection: ``<env>_<policy>_<N>_seed<S>.npz`` (``:`` of ``gym:<ID>``
+    as ``_``); one file per data source, size and seed."""
+    return f"{env_name.replace(':', '_')}_{policy}_{int(transitions)}_seed{int(seed)}.npz"
+
+
+def _versions(learning: bool = False) -> dict:
     out = {}
-    for package in ("gymnasium", "highway-env", "mujoco", "numpy"):
+    packages = ("gymnasium", "highway-env", "mujoco", "numpy")
+    for package in packages + (("stable-baselines3", "torch") if learning else ()):
         try:
             out[package] = metadata.version(package)
         except metadata.PackageNotFoundError:
@@ -212,6 +234,12 @@ def collect(
     ``policy_options`` are passed to the adapter and policy constructors (e.g.
     ``{"fast": False}`` for parking's official observation, ``{"noise": 0.1}``).
 
+    ``policy`` is a behaviour policy (``random``, ``goal``) or a learning source (``sac``: a
+    Soft Actor-Critic agent trained from scratch for ``transitions`` steps, whose replay buffer,
+    rewards included, is the data set; it runs in this process whatever ``workers`` says and
+    ``policy_options`` are its hyper-parameters, see
+    :class:`cartan.harness.policies.SACLearner`).
+
     The file is written all or nothing (:mod:`cartan.files`); a ``path`` that cannot be written
     (a folder, a device such as ``/dev/null``, a FIFO, a dangling link, a path through a file) is
     refused with :class:`cartan.CartanError` before collecting. Returns its path. Raises
@@ -229,6 +257,9 @@ def collect(
     env_options = dict(env_options or {})
     policy_options = dict(policy_options or {})
 
+    if policy in LEARNERS:
+        return _collect_learning(env_name, transitions, policy, seed, Path(path), progress,
+                                 env_options, policy_options)
     env = make_env(env_name, **env_options)
     pol = make_policy(policy, env, **policy_options)
     chunks: list[dict] = []
@@ -288,6 +319,50 @@ def collect(
         "versions": _versions(),
     }
     return _write(Path(path), arrays, meta)
+
+
+def _collect_learning(env_name: str, transitions: int, policy: str, seed: int, path: Path,
+                      progress: bool, env_options: dict, policy_options: dict) -> Path:
+    """:func:`collect` for a learning source: its replay buffer, with a progress bar showing
+    the mean return of the last 10 finished episodes."""
+    env = make_env(env_name, **env_options)
+    learner = make_learner(policy, env, **policy_options)
+    config = learner.config  # fails here, before any work, if the package is missing
+    returns: collections.deque = collections.deque(maxlen=10)
+    episode_return = 0.0
+    with contextlib.ExitStack() as stack:
+        stack.callback(env.close)
+        bar = stack.enter_context(tqdm(
+            total=transitions, unit=" transitions", disable=not progress,
+            desc=f"{env_name}/{policy}", dynamic_ncols=True, mininterval=0.5,
+        ))
+
+        def on_step(reward: float, done: bool) -> None:
+            nonlocal episode_return
+            episode_return += reward
+            if done:
+                returns.append(episode_return)
+                episode_return = 0.0
+                bar.set_postfix_str(f"return {np.mean(returns):.1f}", refresh=False)
+            bar.update(1)
+
+        arrays = learner.collect(transitions, seed, on_step)
+    meta = {
+        "format": FORMAT,
+        "version": VERSION,
+        "env": env_name,
+        "env_id": env.env_id,
+        "env_config": env.config,
+        "policy": policy,
+        "policy_config": config,
+        "seed": seed,
+        "transitions": transitions,
+        "state_names": list(env.state_names),
+        "control_names": list(env.control_names),
+        "episodes": int(arrays["episode"][-1]) + 1,
+        "versions": _versions(learning=True),
+    }
+    return _write(path, arrays, meta)
 
 
 def _write(path: Path, arrays: dict, meta: dict) -> Path:
@@ -360,14 +435,20 @@ def load(path: str | os.PathLike) -> Dataset:
                        f"{n} states, {m} controls)")
         if a.dtype != dtype:
             raise fail(f"array {name!r} has dtype {a.dtype}, expected {np.dtype(dtype)}")
-    for name in ("x", "u", "x_next"):
+    if "reward" in contents:
+        a = contents["reward"]
+        if a.shape != (N,) or a.dtype != np.float64:
+            raise fail(f"array 'reward' has shape {a.shape} and dtype {a.dtype}, expected "
+                       f"{(N,)} float64")
+    for name in ("x", "u", "x_next") + tuple(k for k in _OPTIONAL if k in contents):
         if not np.all(np.isfinite(contents[name])):
             raise fail(f"array {name!r} holds non-finite values")
     episodes = int(np.unique(contents["episode"]).size)
     if episodes != meta["episodes"]:
         raise fail(f"meta says {meta['episodes']} episodes, the 'episode' array holds {episodes}")
 
-    return Dataset(meta=meta, path=str(path), **{k: contents[k] for k in _ARRAYS})
+    return Dataset(meta=meta, path=str(path), **{k: contents[k] for k in _ARRAYS},
+                   **{k: contents[k] for k in _OPTIONAL if k in contents})
 
 
 # --------------------------------------------------------------------------------------------

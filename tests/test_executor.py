@@ -1,0 +1,264 @@
+"""The executor layer (cartan.harness.executor): the local executor and the Ray executor give
+the same results for the same tasks, in task order; setup runs once per worker process;
+on_done runs in the parent; errors and signals leave no worker behind."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cartan.errors import CartanError
+from cartan.harness import executor
+from cartan.harness.executor import run_tasks
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Set by _setup in each worker process: how many times setup ran there.
+_SETUP_CALLS = {"n": 0}
+
+
+def _setup() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    _SETUP_CALLS["n"] += 1
+
+
+def _task(task: tuple[int, int]) -> dict:
+    """A small task that seeds its own stream: a seeded numpy draw and a tiny torch fit."""
+    import torch
+
+    seed, size = task
+    rng = np.random.default_rng(seed)
+    x = rng.standard_normal((size, 3))
+    gen = torch.Generator().manual_seed(seed)
+    w = torch.randn(3, 1, generator=gen, dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.Adam([w], lr=0.1)
+    target = torch.as_tensor(x @ np.array([[1.0], [-2.0], [0.5]]))
+    for _ in range(20):
+        opt.zero_grad()
+        loss = ((torch.as_tensor(x) @ w - target) ** 2).mean()
+        loss.backward()
+        opt.step()
+    return {"task": task, "draw": x.sum(), "w": w.detach().numpy().ravel().tolist(),
+            "pid": os.getpid(), "setup_calls": _SETUP_CALLS["n"],
+            "threads": torch.get_num_threads()}
+
+
+def _fails_on_three(task: int) -> int:
+    if task == 3:
+        raise ValueError("task three is bad")
+    time.sleep(0.2 if task < 3 else 30.0)  # the tasks after it would run for long
+    return os.getpid()
+
+
+TASKS = [(seed, size) for seed in range(4) for size in (5, 9)]
+
+
+def _numbers(results: list[dict]) -> list:
+    return [(r["task"], r["draw"], r["w"]) for r in results]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _with_cmdline(text: str) -> list[int]:
+    """Processes whose command line contains ``text``."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if text.encode() in (entry / "cmdline").read_bytes():
+                    out.append(int(entry.name))
+            except OSError:
+                pass
+    return out
+
+
+# ------------------------------------------------------------------ local
+
+
+def test_local_executor_gives_task_order_for_any_worker_count():
+    expected = [_task(t) for t in TASKS]
+    seen = []
+    one = run_tasks(_task, TASKS, workers=1, on_done=lambda i, r: seen.append(i))
+    two = run_tasks(_task, TASKS, workers=2, setup=_setup)
+    assert _numbers(one) == _numbers(two) == _numbers(expected)
+    assert seen == list(range(len(TASKS)))
+    assert all(r["pid"] != os.getpid() and r["setup_calls"] == 1 for r in two)
+
+
+def test_bad_executor_arguments():
+    with pytest.raises(ValueError, match="unknown executor 'dask'; valid executors: local, ray"):
+        run_tasks(_task, TASKS, executor="dask")
+    with pytest.raises(ValueError, match="workers must be at least 1"):
+        run_tasks(_task, TASKS, workers=0)
+    with pytest.raises(ValueError, match="address is for the ray executor"):
+        run_tasks(_task, TASKS, address="auto")
+
+
+def test_ray_missing_is_one_line_naming_the_extra(monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
+    with pytest.raises(CartanError) as err:
+        run_tasks(_task, TASKS, executor="ray")
+    assert str(err.value) == 'cartan: the ray executor needs Ray: pip install "cartan[ray]"'
+
+
+# ------------------------------------------------------------------ ray
+
+ray = pytest.importorskip("ray")
+needs_proc = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+
+
+@needs_proc
+def test_ray_gives_the_local_results_and_leaves_no_process():
+    """A private local instance: the numbers of the local executor, in task order; setup once
+    per worker process; on_done in the parent; the instance's processes gone afterwards."""
+    assert not ray.is_initialized()
+    parent = os.getpid()
+    calls, instance = [], {}
+
+    def on_done(index: int, result: dict) -> None:
+        calls.append((index, os.getpid()))
+        if not instance:  # the instance's own processes carry its session name
+            instance["session"] = ray._private.worker._global_node.session_name
+            instance["pids"] = _with_cmdline(instance["session"])
+
+    local = run_tasks(_task, TASKS, workers=1)
+    remote = run_tasks(_task, TASKS, workers=2, on_done=on_done, setup=_setup, executor="ray")
+    assert _numbers(remote) == _numbers(local)
+    assert sorted(i for i, _ in calls) == list(range(len(TASKS)))
+    assert {pid for _, pid in calls} == {parent}
+    workers = {r["pid"] for r in remote}
+    assert parent not in workers and 1 <= len(workers) <= 2 + 1  # (a worker may be replaced)
+    assert all(r["setup_calls"] == 1 and r["threads"] == 1 for r in remote)
+    assert len(instance["pids"]) >= 2  # gcs_server and raylet at least
+    assert not ray.is_initialized()
+    time.sleep(0.5)
+    assert not [p for p in workers | set(instance["pids"]) if _alive(p)], \
+        "Ray processes outlived run_tasks"
+    assert _with_cmdline(instance["session"]) == []
+
+
+@pytest.fixture(scope="module")
+def ray_instance():
+    """One local instance for the tests below (run_tasks uses it and leaves it running)."""
+    with executor.ray_session(2) as r:
+        yield r
+    assert not ray.is_initialized()
+
+
+def test_ray_task_error_is_raised_and_cancels_the_rest(ray_instance):
+    start = time.perf_counter()
+    with pytest.raises(ValueError, match="task three is bad"):
+        run_tasks(_fails_on_three, range(6), workers=2, executor="ray")
+    assert time.perf_counter() - start < 25  # did not wait for the 30 s tasks
+    assert ray.is_initialized()  # a session the caller opened stays open
+    assert run_tasks(_fails_on_three, [0, 1], executor="ray")  # and still works
+
+
+def test_ray_reacher_quick_runs_equal_local(ray_instance, tmp_path):
+    """The real experiment tasks of `cartan experiment reacher --quick` (every run of its
+    grid): the same histories, metrics and weights under both executors."""
+    import torch
+
+    from cartan.harness import data, experiment
+    from cartan.harness.config import ExperimentConfig
+
+    cfg = ExperimentConfig.for_env("reacher", quick=True)
+    path = data.collect("reacher", cfg.transitions, cfg.policy, cfg.data_seed,
+                        tmp_path / "reacher.npz", progress=False)
+
+    def tasks(folder: str) -> list:
+        (tmp_path / folder).mkdir()
+        return [experiment.RunTask(s, str(path), cfg, str(tmp_path / folder / f"{s.file_stem}.pt"))
+                for s in cfg.runs()]
+
+    with experiment._torch_threads(1):  # as experiment._train_all does
+        local = run_tasks(experiment.run_one, tasks("local"), 1)
+    remote = run_tasks(experiment.run_one, tasks("ray"), 2, setup=experiment._one_torch_thread,
+                       executor="ray")
+    assert len(remote) == len(local) == len(cfg.runs()) > 4
+    for a, b in zip(local, remote):
+        a, b = _without_timing(a), _without_timing(b)  # (json: NaN equals NaN, floats exact)
+        assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True), a["label"]
+    for name in sorted(p.name for p in (tmp_path / "local").iterdir()):
+        wa = torch.load(tmp_path / "local" / name, weights_only=False)
+        wb = torch.load(tmp_path / "ray" / name, weights_only=False)
+        sa = wa["state_dict"] if isinstance(wa, dict) and "state_dict" in wa else wa
+        sb = wb["state_dict"] if isinstance(wb, dict) and "state_dict" in wb else wb
+        assert _same(sa, sb), name
+
+
+def _without_timing(result: dict) -> dict:
+    """A run's result without its wall-clock times (train_s, the history's wall_s)."""
+    out = {k: v for k, v in result.items() if k != "train_s"}
+    out["history"] = {k: v for k, v in result["history"].items() if k != "wall_s"}
+    return out
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if hasattr(a, "shape"):
+        import torch
+
+        return torch.equal(torch.as_tensor(a), torch.as_tensor(b))
+    return a == b
+
+
+# ------------------------------------------------------------------ signals
+
+_SCRIPT = textwrap.dedent("""
+    import os, sys, time
+    sys.path.insert(0, {root!r})
+    from cartan import files
+    from cartan.harness.executor import run_tasks
+
+    def work(i):
+        with open(os.path.join({folder!r}, f"{{os.getpid()}}.pid"), "w") as fh:
+            fh.write(str(os.getppid()))
+        time.sleep(120)
+
+    with files.Staged():
+        try:
+            run_tasks(work, range(4), workers=2, executor="ray")
+        except KeyboardInterrupt:
+            sys.exit(130)
+""")
+
+
+@needs_proc
+@pytest.mark.parametrize("signum, status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)],
+                         ids=["SIGTERM", "SIGINT"])
+def test_signal_stops_ray_tasks_and_leaves_no_process(signum, status, tmp_path):
+    script = tmp_path / "run.py"
+    script.write_text(_SCRIPT.format(root=str(ROOT), folder=str(tmp_path)))
+    proc = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while len(list(tmp_path.glob("*.pid"))) < 2 and time.time() < deadline \
+            and proc.poll() is None:
+        time.sleep(0.2)
+    pidfiles = list(tmp_path.glob("*.pid"))
+    assert len(pidfiles) == 2 and proc.poll() is None, proc.stderr.read() if proc.poll() else ""
+    workers = {int(p.stem) for p in pidfiles}
+    raylets = {int(p.read_text()) for p in pidfiles}
+    proc.send_signal(signum)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == status, err
+    time.sleep(0.5)
+    assert not [p for p in workers | raylets if _alive(p)], "Ray processes outlived the command"
