@@ -27,31 +27,21 @@ _SETUP_CALLS = {"n": 0}
 
 
 def _setup() -> None:
-    import torch
-
-    torch.set_num_threads(1)
     _SETUP_CALLS["n"] += 1
 
 
 def _task(task: tuple[int, int]) -> dict:
-    """A small task that seeds its own stream: a seeded numpy draw and a tiny torch fit."""
-    import torch
-
+    """A small task that seeds its own stream: a seeded draw and a few gradient steps of a
+    least-squares fit (numpy only, so that worker processes start fast)."""
     seed, size = task
     rng = np.random.default_rng(seed)
     x = rng.standard_normal((size, 3))
-    gen = torch.Generator().manual_seed(seed)
-    w = torch.randn(3, 1, generator=gen, dtype=torch.float64, requires_grad=True)
-    opt = torch.optim.Adam([w], lr=0.1)
-    target = torch.as_tensor(x @ np.array([[1.0], [-2.0], [0.5]]))
+    y = x @ np.array([1.0, -2.0, 0.5]) + 0.1 * rng.standard_normal(size)
+    w = rng.standard_normal(3)
     for _ in range(20):
-        opt.zero_grad()
-        loss = ((torch.as_tensor(x) @ w - target) ** 2).mean()
-        loss.backward()
-        opt.step()
-    return {"task": task, "draw": x.sum(), "w": w.detach().numpy().ravel().tolist(),
-            "pid": os.getpid(), "setup_calls": _SETUP_CALLS["n"],
-            "threads": torch.get_num_threads()}
+        w -= 0.1 * x.T @ (x @ w - y) / size
+    return {"task": task, "draw": x.sum(), "w": w.tolist(), "pid": os.getpid(),
+            "setup_calls": _SETUP_CALLS["n"]}
 
 
 def _fails_on_three(task: int) -> int:
@@ -144,7 +134,7 @@ def test_ray_gives_the_local_results_and_leaves_no_process():
     assert {pid for _, pid in calls} == {parent}
     workers = {r["pid"] for r in remote}
     assert parent not in workers and 1 <= len(workers) <= 2 + 1  # (a worker may be replaced)
-    assert all(r["setup_calls"] == 1 and r["threads"] == 1 for r in remote)
+    assert all(r["setup_calls"] == 1 for r in remote)
     assert len(instance["pids"]) >= 2  # gcs_server and raylet at least
     assert not ray.is_initialized()
     time.sleep(0.5)

@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from cartan.harness.data import (DataError, collect, episode_generator, load, run_episode,
-                                 split_by_episode)
+from cartan.errors import CartanError
+from cartan.harness.data import (DataError, collect, dataset_name, episode_generator, load,
+                                 run_episode, split_by_episode)
 from cartan.harness.envs import PARKING_SCALES, ParkingAdapter, make_env, parking_observation
-from cartan.harness.policies import make_policy
+from cartan.harness.policies import make_learner, make_policy
 
 ARRAYS = ("x", "u", "x_next", "episode", "terminated", "truncated")
 
@@ -322,3 +324,137 @@ def test_gym_environment_with_a_spec(tmp_path, monkeypatch):
         obs = env.step(one.u[i])[0]
         np.testing.assert_array_equal(obs, one.x_next[i])
     env.close()
+
+
+# ------------------------------------------------------------------------------ random policy
+
+
+@pytest.mark.parametrize("env_name, n", [("parking", 200), ("reacher", 120), ("ant", 400)])
+def test_random_policy_is_a_data_source_for_every_env(env_name, n, tmp_path):
+    """The random policy collects for parking, reacher and ant: uniform controls inside the
+    box, and episodes that end as each simulator says (parking: random driving crashes
+    within about 50 steps, long before a time limit; reacher: 50-step time limit; ant: its
+    200-step limit, or earlier when the torso leaves the healthy height range)."""
+    d = load(collect(env_name, n, "random", 5, tmp_path / "r.npz", progress=False))
+    env = make_env(env_name)
+    _check_structure(d, env.state_dim, env.control_dim)
+    assert d.meta["policy"] == "random" and d.reward is None
+    # Uniform in [-1, 1]: mean near 0 and spread near 1/sqrt(3) in every component.
+    assert np.all(np.abs(d.u.mean(axis=0)) < 0.2) and np.all(np.abs(d.u.std(axis=0) - 3**-0.5) < 0.1)
+    ends = np.flatnonzero(d.terminated | d.truncated)
+    lengths = np.diff(np.concatenate([[-1], ends]))
+    assert ends.size >= 2
+    if env_name == "parking":
+        assert np.all(d.terminated[ends]) and lengths.max() < 200  # crashes, no time-outs
+    elif env_name == "reacher":
+        assert np.all(d.truncated[ends]) and np.all(lengths == 50)
+    else:
+        assert np.all(lengths <= 200)
+        assert np.all(d.truncated[ends] == (lengths == 200))
+        z = d.x_next[ends[d.terminated[ends]], 2]  # torso height where it ended early
+        assert np.all((z < 0.2) | (z > 1.0))
+
+
+def test_several_dataset_seeds_give_independent_files(tmp_path):
+    names = {dataset_name("reacher", "random", 100, s) for s in (0, 1, 2)}
+    assert names == {f"reacher_random_100_seed{s}.npz" for s in (0, 1, 2)}
+    assert dataset_name("gym:Ant-v5", "sac", 10, 3) == "gym_Ant-v5_sac_10_seed3.npz"
+    sets = [load(collect("reacher", 100, "random", s, tmp_path / dataset_name("reacher", "random",
+                                                                             100, s),
+                         progress=False)) for s in (0, 1, 2)]
+    starts = [tuple(d.x[0]) for d in sets] + [tuple(d.x[50]) for d in sets]
+    assert len(set(starts)) == 6  # no reset state shared between seeds or episodes
+    assert [d.meta["seed"] for d in sets] == [0, 1, 2]
+
+
+# ------------------------------------------------------------------------------ sac
+
+
+SAC_N = 260  # 100 random warm-up steps, then 160 gradient steps
+
+
+@pytest.fixture(scope="module")
+def sac_run():
+    pytest.importorskip("stable_baselines3")
+    learner = make_learner("sac", make_env("reacher"))
+    return learner, learner.collect(SAC_N, seed=7)
+
+
+def test_sac_data_are_its_replay_buffer(sac_run):
+    """Every transition the agent took, in order, is in the data set exactly as in its
+    replay buffer; the states come from the simulator (a replay of the recorded actions
+    from the seeded first reset gives them back)."""
+    import gymnasium as gym
+
+    learner, a = sac_run
+    buf = learner.model.replay_buffer
+    assert buf.pos == 0 and buf.full  # the buffer holds exactly SAC_N transitions
+    np.testing.assert_array_equal(buf.observations[:, 0], a["x"])
+    np.testing.assert_array_equal(buf.next_observations[:, 0], a["x_next"])
+    np.testing.assert_allclose(buf.actions[:, 0], a["u"], rtol=0, atol=1e-6)  # float32 there
+    np.testing.assert_allclose(buf.rewards[:, 0], a["reward"], rtol=1e-6)
+    np.testing.assert_array_equal(buf.dones[:, 0].astype(bool), a["terminated"] | a["truncated"])
+    np.testing.assert_array_equal(buf.timeouts[:, 0].astype(bool), a["truncated"] & ~a["terminated"])
+    # Reacher: 50-step episodes; ids 0, 1, ...; the last one cut at SAC_N.
+    assert np.all(np.flatnonzero(a["truncated"]) == np.arange(49, SAC_N, 50))
+    np.testing.assert_array_equal(a["episode"], np.arange(SAC_N) // 50)
+    # Replay episode 0 from its reset, seeded with the seed as stable-baselines3 does.
+    env = gym.make("Reacher-v4")
+    x0, _ = env.reset(seed=7)
+    np.testing.assert_array_equal(x0, a["x"][0])
+    for t in range(50):
+        obs, reward, *_ = env.step(a["u"][t].astype(np.float32))
+        np.testing.assert_array_equal(obs, a["x_next"][t])
+        assert reward == pytest.approx(a["reward"][t], abs=1e-12)
+    env.close()
+
+
+def test_sac_collection_is_reproducible_and_leaves_global_state(sac_run, tmp_path):
+    import random
+
+    import torch
+
+    _, first = sac_run
+    before = (random.getstate(), np.random.get_state()[1].copy(), torch.get_rng_state().clone(),
+              torch.get_num_threads())
+    path = collect("reacher", SAC_N, "sac", 7, tmp_path / "s.npz", progress=False)
+    after = (random.getstate(), np.random.get_state()[1], torch.get_rng_state(),
+             torch.get_num_threads())
+    assert before[0] == after[0] and np.array_equal(before[1], after[1])
+    assert torch.equal(before[2], after[2]) and before[3] == after[3]
+    d = load(path)
+    for k in ARRAYS + ("reward",):
+        np.testing.assert_array_equal(getattr(d, k), first[k])
+    _check_structure(d, 11, 2)
+    m = d.meta
+    assert m["policy"] == "sac" and m["seed"] == 7 and m["episodes"] == 6
+    assert m["policy_config"]["hyperparameters"]["learning_starts"] == 100
+    assert "stable-baselines3" in m["versions"]
+    other = load(collect("reacher", 60, "sac", 8, tmp_path / "o.npz", progress=False))
+    assert not np.array_equal(other.x[0], d.x[0])
+
+
+def test_sac_refusals(tmp_path, monkeypatch):
+    with pytest.raises(ValueError, match="needs an environment whose observation is its state"):
+        collect("parking", 10, "sac", 0, tmp_path / "a.npz", progress=False)
+    with pytest.raises(ValueError, match="unknown sac settings lr; valid: learning_rate"):
+        collect("reacher", 10, "sac", 0, tmp_path / "a.npz", progress=False,
+                policy_options={"lr": 1e-3})
+    with pytest.raises(ValueError, match="'sac' is a learning data source"):
+        make_policy("sac", make_env("reacher"))
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)
+    with pytest.raises(CartanError) as err:
+        collect("reacher", 10, "sac", 0, tmp_path / "a.npz", progress=False)
+    assert str(err.value) == ('cartan: the sac data source needs stable-baselines3: '
+                              'pip install "cartan[sac]"')
+    assert not (tmp_path / "a.npz").exists()
+
+
+def test_reward_array_is_optional_and_checked(reacher_file, tmp_path):
+    assert load(reacher_file).reward is None  # files without rewards load as before
+    n = len(load(reacher_file))
+    good = _rewrite(reacher_file, tmp_path / "g.npz", replace={"reward": np.zeros(n)})
+    np.testing.assert_array_equal(load(good).reward, np.zeros(n))
+    bad = _rewrite(reacher_file, tmp_path / "b.npz", replace={"reward": np.zeros(n - 1)})
+    with pytest.raises(DataError, match=r"array 'reward' has shape \(299,\)"):
+        load(bad)
