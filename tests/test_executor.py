@@ -44,10 +44,18 @@ def _task(task: tuple[int, int]) -> dict:
             "setup_calls": _SETUP_CALLS["n"]}
 
 
-def _fails_on_three(task: int) -> int:
-    if task == 3:
-        raise ValueError("task three is bad")
-    time.sleep(0.2 if task < 3 else 30.0)  # the tasks after it would run for long
+def _long_or_failing(task: tuple[str, str]) -> int:
+    """"long": note the pid, then run for two minutes; "fail": once a long task runs (or
+    after 60 s), raise; "quick": return at once."""
+    kind, folder = task
+    if kind == "long":
+        Path(folder, f"{os.getpid()}.pid").write_text("")
+        time.sleep(120.0)
+    elif kind == "fail":
+        deadline = time.time() + 60
+        while not list(Path(folder).glob("*.pid")) and time.time() < deadline:
+            time.sleep(0.1)
+        raise ValueError("this task is bad")
     return os.getpid()
 
 
@@ -151,13 +159,20 @@ def ray_instance():
     assert not ray.is_initialized()
 
 
-def test_ray_task_error_is_raised_and_cancels_the_rest(ray_instance):
+def test_ray_task_error_is_raised_and_cancels_the_rest(ray_instance, tmp_path):
+    tasks = [(kind, str(tmp_path)) for kind in ("long", "fail", "long", "long")]
     start = time.perf_counter()
-    with pytest.raises(ValueError, match="task three is bad"):
-        run_tasks(_fails_on_three, range(6), workers=2, executor="ray")
-    assert time.perf_counter() - start < 25  # did not wait for the 30 s tasks
+    with pytest.raises(ValueError, match="this task is bad"):
+        run_tasks(_long_or_failing, tasks, workers=2, executor="ray")
+    assert time.perf_counter() - start < 100  # it did not wait for the 120 s tasks
+    running = [int(p.stem) for p in tmp_path.glob("*.pid")]
+    assert running  # a long task was running when the error came
+    deadline = time.time() + 10
+    while [p for p in running if _alive(p)] and time.time() < deadline:
+        time.sleep(0.2)
+    assert not [p for p in running if _alive(p)], "a cancelled task's worker still runs"
     assert ray.is_initialized()  # a session the caller opened stays open
-    assert run_tasks(_fails_on_three, [0, 1], executor="ray")  # and still works
+    assert len(run_tasks(_long_or_failing, [("quick", ""), ("quick", "")], executor="ray")) == 2
 
 
 def test_ray_reacher_quick_runs_equal_local(ray_instance, tmp_path):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -399,7 +400,9 @@ def test_sac_data_are_its_replay_buffer(sac_run):
     assert np.all(np.flatnonzero(a["truncated"]) == np.arange(49, SAC_N, 50))
     np.testing.assert_array_equal(a["episode"], np.arange(SAC_N) // 50)
     # Replay episode 0 from its reset, seeded with the seed as stable-baselines3 does.
-    env = gym.make("Reacher-v4")
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r".*Reacher-v4 is out of date.*")
+        env = gym.make("Reacher-v4")
     x0, _ = env.reset(seed=7)
     np.testing.assert_array_equal(x0, a["x"][0])
     for t in range(50):
