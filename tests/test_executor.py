@@ -4,7 +4,6 @@ on_done runs in the parent; errors and signals leave no worker behind."""
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -175,44 +174,49 @@ def test_ray_task_error_is_raised_and_cancels_the_rest(ray_instance, tmp_path):
     assert len(run_tasks(_long_or_failing, [("quick", ""), ("quick", "")], executor="ray")) == 2
 
 
-def test_ray_reacher_quick_runs_equal_local(ray_instance, tmp_path):
-    """The real experiment tasks of `cartan experiment reacher --quick` (every run of its
-    grid): the same histories, metrics and weights under both executors."""
+def test_ray_reacher_quick_experiment_equals_local(ray_instance, tmp_path, monkeypatch):
+    """`cartan experiment reacher --quick` with its runs on Ray: the same runs.csv (every
+    evaluation of every run; wall-clock times aside) and the same weights as the local
+    executor. (The experiment's executor.run_tasks calls are sent to Ray here; the command
+    line's --executor flag does the same.)"""
+    import csv
+
     import torch
 
     from cartan.harness import data, experiment
-    from cartan.harness.config import ExperimentConfig
+    from cartan.harness.config import ExperimentConfig, RunOptions
 
     cfg = ExperimentConfig.for_env("reacher", quick=True)
     path = data.collect("reacher", cfg.transitions, cfg.policy, cfg.data_seed,
                         tmp_path / "reacher.npz", progress=False)
 
-    def tasks(folder: str) -> list:
-        (tmp_path / folder).mkdir()
-        return [experiment.RunTask(s, str(path), cfg, str(tmp_path / folder / f"{s.file_stem}.pt"))
-                for s in cfg.runs()]
+    def run(name: str) -> Path:
+        out = tmp_path / name
+        experiment.run_experiment(cfg, RunOptions(out_dir=out, dataset=str(path), workers=2,
+                                                  progress=False))
+        return out
 
-    with experiment._torch_threads(1):  # as experiment._train_all does
-        local = run_tasks(experiment.run_one, tasks("local"), 1)
-    remote = run_tasks(experiment.run_one, tasks("ray"), 2, setup=experiment._one_torch_thread,
-                       executor="ray")
-    assert len(remote) == len(local) == len(cfg.runs()) > 4
-    for a, b in zip(local, remote):
-        a, b = _without_timing(a), _without_timing(b)  # (json: NaN equals NaN, floats exact)
-        assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True), a["label"]
-    for name in sorted(p.name for p in (tmp_path / "local").iterdir()):
-        wa = torch.load(tmp_path / "local" / name, weights_only=False)
-        wb = torch.load(tmp_path / "ray" / name, weights_only=False)
-        sa = wa["state_dict"] if isinstance(wa, dict) and "state_dict" in wa else wa
-        sb = wb["state_dict"] if isinstance(wb, dict) and "state_dict" in wb else wb
-        assert _same(sa, sb), name
+    local = run("local")
+    calls = []
 
+    def on_ray(*args, **kwargs):
+        calls.append(kwargs.get("executor"))
+        return run_tasks(*args, **{**kwargs, "executor": "ray"})
 
-def _without_timing(result: dict) -> dict:
-    """A run's result without its wall-clock times (train_s, the history's wall_s)."""
-    out = {k: v for k, v in result.items() if k != "train_s"}
-    out["history"] = {k: v for k, v in result["history"].items() if k != "wall_s"}
-    return out
+    monkeypatch.setattr(experiment.executor, "run_tasks", on_ray)
+    remote = run("ray")
+    assert calls  # the runs went through the Ray executor
+
+    def rows(out: Path) -> list[dict]:
+        with open(out / "runs.csv", newline="") as fh:
+            return [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(fh)]
+
+    assert rows(local) == rows(remote) and len(rows(local)) > 20
+    models = sorted(p.name for p in (local / "models").iterdir())
+    assert models and models == sorted(p.name for p in (remote / "models").iterdir())
+    for name in models:
+        assert _same(torch.load(local / "models" / name, weights_only=False),
+                     torch.load(remote / "models" / name, weights_only=False)), name
 
 
 def _same(a, b) -> bool:
