@@ -30,8 +30,13 @@ an exception (an error, ``KeyboardInterrupt``, or the exception the command line
 SIGTERM), the pool is terminated and its workers are joined: no worker outlives the call.
 The Ray executor gives the same guarantee: on any exception in the parent the outstanding
 tasks are cancelled (``force=True``, which kills the workers running them) and a Ray instance
-that the call started is shut down, with all its processes; ``ray.init`` replaces the
-parent's SIGTERM handler, so the call puts the previous one back.
+that the call started is shut down, with all its processes. ``ray.init`` replaces the
+parent's SIGTERM handler, so the call puts the previous one back; and while Ray waits for
+results, SIGINT and SIGTERM are held and then passed to the parent's handlers in Python (an
+exception raised inside Ray's own wait would reach the caller as ``SystemExit(1)``), so the
+command line's exit statuses (130, 143) come through. Each Ray task runs once
+(``max_retries=0``): a task that fails or whose worker dies is an error, not a silent rerun.
+Ray's own log lines are kept to errors and the workers' output is not forwarded.
 """
 
 from __future__ import annotations
