@@ -120,6 +120,20 @@ ray = pytest.importorskip("ray")
 needs_proc = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
 
 
+def test_unreachable_ray_address_is_one_line():
+    import socket
+
+    with socket.socket() as sock:  # a port nothing listens on
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    start = time.perf_counter()
+    with pytest.raises(CartanError, match=rf"^cartan: cannot reach the Ray cluster at "
+                                          rf"127.0.0.1:{port}: "):
+        run_tasks(_task, TASKS, executor="ray", address=f"127.0.0.1:{port}")
+    assert time.perf_counter() - start < 30
+    assert not ray.is_initialized()
+
+
 @needs_proc
 def test_ray_gives_the_local_results_and_leaves_no_process():
     """A private local instance: the numbers of the local executor, in task order; setup once

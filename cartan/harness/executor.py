@@ -157,6 +157,22 @@ def _import_ray():
     return ray
 
 
+def _check_reachable(address: str, timeout: float = 5.0) -> None:
+    """A ``host:port`` (or ``ray://host:port``) address must accept a TCP connection: Ray
+    itself retries an unreachable one for minutes."""
+    import socket
+
+    target = address.split("://", 1)[-1]
+    host, sep, port = target.rpartition(":")
+    if not sep or not port.isdigit():
+        return  # "auto", or something for Ray to judge
+    try:
+        socket.create_connection((host.strip("[]") or "127.0.0.1", int(port)), timeout).close()
+    except OSError as exc:
+        raise CartanError(f"cartan: cannot reach the Ray cluster at {address}: "
+                          f"{exc.strerror or exc}") from None
+
+
 def _search_path() -> str:
     """The caller's import folders that are not the interpreter's own (a checkout, a test
     folder, ``PYTHONPATH``), for the workers of a local instance: they import what the caller
@@ -189,6 +205,7 @@ def ray_session(workers: int, address: str | None = None) -> Iterator:
             options["runtime_env"] = {"env_vars": {"PYTHONPATH": _search_path()}}
             ray.init(address="local", num_cpus=workers, **options)
         else:
+            _check_reachable(address)
             ray.init(address=address, **options)
     except BaseException as exc:
         with contextlib.suppress(Exception):
