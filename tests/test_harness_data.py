@@ -433,6 +433,11 @@ def test_sac_collection_is_reproducible_and_leaves_global_state(sac_run, tmp_pat
     assert m["policy"] == "sac" and m["seed"] == 7 and m["episodes"] == 6
     assert m["policy_config"]["hyperparameters"]["learning_starts"] == 100
     assert "stable-baselines3" in m["versions"]
+    # A shorter collection with the same seed is the longer one's beginning (the buffer only
+    # ever samples what it holds); another seed is another run.
+    short = load(collect("reacher", 150, "sac", 7, tmp_path / "short.npz", progress=False))
+    for k in ARRAYS + ("reward",):
+        np.testing.assert_array_equal(getattr(short, k), first[k][:150])
     other = load(collect("reacher", 60, "sac", 8, tmp_path / "o.npz", progress=False))
     assert not np.array_equal(other.x[0], d.x[0])
 
