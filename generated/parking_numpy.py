@@ -11,19 +11,21 @@ Reference: Sonmez, Junnarkar, Arcak (arXiv 2403.19024), Section IV-A.
 Shapes (batch-first; ``...`` is any batch shape, broadcast between arguments):
     state    (..., 24)  car1_y, car1_z, car1_v_y, car1_v_z, car1_h_y, car1_h_z, car2_y, car2_z, car2_v_y, car2_v_z, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z
     control  (..., 4)  car1_acceleration, car1_steering, car2_acceleration, car2_steering
-    group    (..., 18)  car1_ty (real), car1_tz (real), car1_theta (angle, radians), car2_ty (real), car2_tz (real), car2_theta (angle, radians), goal1_d1 (real), goal1_d2 (real), goal1_d3 (real), goal1_d4 (real), goal1_d5 (real), goal1_d6 (real), goal2_d1 (real), goal2_d2 (real), goal2_d3 (real), goal2_d4 (real), goal2_d5 (real), goal2_d6 (real)
+    group    (..., 16)  car1_ty (real), car1_tz (real), car1_theta (angle, radians), car2_ty (real), car2_tz (real), car2_theta (angle, radians), goal1_ty (real), goal1_tz (real), goal1_theta (angle, radians), goal1_dy (real), goal1_dz (real), goal2_ty (real), goal2_tz (real), goal2_theta (angle, radians), goal2_dy (real), goal2_dz (real)
     reduced  (..., 4)  car1_v_y, car1_v_z, car2_v_y, car2_v_z
 
-Group: SE(2) x SE(2) x (R^6, +) x (R^6, +). Cross-section: car1_y = 0, car1_z = 0, car1_h_y = 1, car1_h_z = 0, car2_y = 0, car2_z = 0, car2_h_y = 1, car2_h_z = 0, goal1_y = 0, goal1_z = 0, goal1_v_y = 0, goal1_v_z = 0, goal1_h_y = 0, goal1_h_z = 0, goal2_y = 0, goal2_z = 0, goal2_v_y = 0, goal2_v_z = 0, goal2_h_y = 0, goal2_h_z = 0.
+Group: SE(2) x SE(2) x SE(2) x R^2 x SE(2) x R^2. Cross-section: car1_y = 0, car1_z = 0, car1_h_y = 1, car1_h_z = 0, car2_y = 0, car2_z = 0, car2_h_y = 1, car2_h_z = 0, goal1_y = 0, goal1_z = 0, goal1_v_y = 0, goal1_v_z = 0, goal1_h_y = 1, goal1_h_z = 0, goal2_y = 0, goal2_z = 0, goal2_v_y = 0, goal2_v_z = 0, goal2_h_y = 1, goal2_h_z = 0.
 
-gamma(x)     = (-car1_h_y*car1_y - car1_h_z*car1_z, -car1_h_y*car1_z + car1_h_z*car1_y, atan2(-car1_h_z, car1_h_y), -car2_h_y*car2_y - car2_h_z*car2_z, -car2_h_y*car2_z + car2_h_z*car2_y, atan2(-car2_h_z, car2_h_y), -goal1_y, -goal1_z, -goal1_v_y, -goal1_v_z, -goal1_h_y, -goal1_h_z, -goal2_y, -goal2_z, -goal2_v_y, -goal2_v_z, -goal2_h_y, -goal2_h_z)
-gamma(x)^-1  = (car1_y, car1_z, atan2(car1_h_z, car1_h_y), car2_y, car2_z, atan2(car2_h_z, car2_h_y), goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z)
+gamma(x)     = (-car1_h_y*car1_y - car1_h_z*car1_z, -car1_h_y*car1_z + car1_h_z*car1_y, atan2(-car1_h_z, car1_h_y), -car2_h_y*car2_y - car2_h_z*car2_z, -car2_h_y*car2_z + car2_h_z*car2_y, atan2(-car2_h_z, car2_h_y), -goal1_h_y*goal1_y - goal1_h_z*goal1_z, -goal1_h_y*goal1_z + goal1_h_z*goal1_y, atan2(-goal1_h_z, goal1_h_y), -goal1_h_y*goal1_v_y - goal1_h_z*goal1_v_z, -goal1_h_y*goal1_v_z + goal1_h_z*goal1_v_y, -goal2_h_y*goal2_y - goal2_h_z*goal2_z, -goal2_h_y*goal2_z + goal2_h_z*goal2_y, atan2(-goal2_h_z, goal2_h_y), -goal2_h_y*goal2_v_y - goal2_h_z*goal2_v_z, -goal2_h_y*goal2_v_z + goal2_h_z*goal2_v_y)
+gamma(x)^-1  = (car1_y, car1_z, atan2(car1_h_z, car1_h_y), car2_y, car2_z, atan2(car2_h_z, car2_h_y), goal1_y, goal1_z, atan2(goal1_h_z, goal1_h_y), goal1_v_y, goal1_v_z, goal2_y, goal2_z, atan2(goal2_h_z, goal2_h_y), goal2_v_y, goal2_v_z)
 rho(x)       = (car1_h_y*car1_v_y + car1_h_z*car1_v_z, car1_h_y*car1_v_z - car1_h_z*car1_v_y, car2_h_y*car2_v_y + car2_h_z*car2_v_z, car2_h_y*car2_v_z - car2_h_z*car2_v_y)
-g1 * g2      = (car1_ty_1 + car1_ty_2*cos(car1_theta_1) - car1_tz_2*sin(car1_theta_1), car1_ty_2*sin(car1_theta_1) + car1_tz_1 + car1_tz_2*cos(car1_theta_1), car1_theta_1 + car1_theta_2, car2_ty_1 + car2_ty_2*cos(car2_theta_1) - car2_tz_2*sin(car2_theta_1), car2_ty_2*sin(car2_theta_1) + car2_tz_1 + car2_tz_2*cos(car2_theta_1), car2_theta_1 + car2_theta_2, goal1_d1_1 + goal1_d1_2, goal1_d2_1 + goal1_d2_2, goal1_d3_1 + goal1_d3_2, goal1_d4_1 + goal1_d4_2, goal1_d5_1 + goal1_d5_2, goal1_d6_1 + goal1_d6_2, goal2_d1_1 + goal2_d1_2, goal2_d2_1 + goal2_d2_2, goal2_d3_1 + goal2_d3_2, goal2_d4_1 + goal2_d4_2, goal2_d5_1 + goal2_d5_2, goal2_d6_1 + goal2_d6_2)  [derived/spec]
+g1 * g2      = (car1_ty_1 + car1_ty_2*cos(car1_theta_1) - car1_tz_2*sin(car1_theta_1), car1_ty_2*sin(car1_theta_1) + car1_tz_1 + car1_tz_2*cos(car1_theta_1), car1_theta_1 + car1_theta_2, car2_ty_1 + car2_ty_2*cos(car2_theta_1) - car2_tz_2*sin(car2_theta_1), car2_ty_2*sin(car2_theta_1) + car2_tz_1 + car2_tz_2*cos(car2_theta_1), car2_theta_1 + car2_theta_2, goal1_ty_1 + goal1_ty_2*cos(goal1_theta_1) - goal1_tz_2*sin(goal1_theta_1), goal1_ty_2*sin(goal1_theta_1) + goal1_tz_1 + goal1_tz_2*cos(goal1_theta_1), goal1_theta_1 + goal1_theta_2, goal1_dy_1 + goal1_dy_2*cos(goal1_theta_1) - goal1_dz_2*sin(goal1_theta_1), goal1_dy_2*sin(goal1_theta_1) + goal1_dz_1 + goal1_dz_2*cos(goal1_theta_1), goal2_ty_1 + goal2_ty_2*cos(goal2_theta_1) - goal2_tz_2*sin(goal2_theta_1), goal2_ty_2*sin(goal2_theta_1) + goal2_tz_1 + goal2_tz_2*cos(goal2_theta_1), goal2_theta_1 + goal2_theta_2, goal2_dy_1 + goal2_dy_2*cos(goal2_theta_1) - goal2_dz_2*sin(goal2_theta_1), goal2_dy_2*sin(goal2_theta_1) + goal2_dz_1 + goal2_dz_2*cos(goal2_theta_1))  [derived]
 
 Singular set (gamma undefined):
     car1_h_y = 0 and car1_h_z = 0
     car2_h_y = 0 and car2_h_z = 0
+    goal1_h_y = 0 and goal1_h_z = 0
+    goal2_h_y = 0 and goal2_h_z = 0
 There (every expression of one line exactly 0) gamma, gamma_inv, rho, canonicalize (its
 computed outputs), reconstruct and reduce_delta return NaN.
 Invariance of rho checked at derive time: symbolic.
@@ -32,13 +34,13 @@ Inputs are checked: a wrong last-axis width raises ValueError naming the functio
 shape (..., n) and the components. Any array-like of real numbers is accepted
 (numpy.asarray); other dtypes raise TypeError.
 
-sample_group(n, ...) draws (n, 18) elements column by column: car1_ty (real) N(0, scale^2);
+sample_group(n, ...) draws (n, 16) elements column by column: car1_ty (real) N(0, scale^2);
 car1_tz (real) N(0, scale^2); car1_theta (angle) U(-pi, pi); car2_ty (real) N(0, scale^2);
-car2_tz (real) N(0, scale^2); car2_theta (angle) U(-pi, pi); goal1_d1 (real) N(0, scale^2);
-goal1_d2 (real) N(0, scale^2); goal1_d3 (real) N(0, scale^2); goal1_d4 (real) N(0, scale^2);
-goal1_d5 (real) N(0, scale^2); goal1_d6 (real) N(0, scale^2); goal2_d1 (real) N(0, scale^2);
-goal2_d2 (real) N(0, scale^2); goal2_d3 (real) N(0, scale^2); goal2_d4 (real) N(0, scale^2);
-goal2_d5 (real) N(0, scale^2); goal2_d6 (real) N(0, scale^2).
+car2_tz (real) N(0, scale^2); car2_theta (angle) U(-pi, pi); goal1_ty (real) N(0, scale^2);
+goal1_tz (real) N(0, scale^2); goal1_theta (angle) U(-pi, pi); goal1_dy (real) N(0,
+scale^2); goal1_dz (real) N(0, scale^2); goal2_ty (real) N(0, scale^2); goal2_tz (real) N(0,
+scale^2); goal2_theta (angle) U(-pi, pi); goal2_dy (real) N(0, scale^2); goal2_dz (real)
+N(0, scale^2).
 """
 
 from __future__ import annotations
@@ -52,11 +54,11 @@ from numpy.typing import ArrayLike
 
 STATE_NAMES = ("car1_y", "car1_z", "car1_v_y", "car1_v_z", "car1_h_y", "car1_h_z", "car2_y", "car2_z", "car2_v_y", "car2_v_z", "car2_h_y", "car2_h_z", "goal1_y", "goal1_z", "goal1_v_y", "goal1_v_z", "goal1_h_y", "goal1_h_z", "goal2_y", "goal2_z", "goal2_v_y", "goal2_v_z", "goal2_h_y", "goal2_h_z")
 CONTROL_NAMES = ("car1_acceleration", "car1_steering", "car2_acceleration", "car2_steering")
-PARAM_NAMES = ("car1_ty", "car1_tz", "car1_theta", "car2_ty", "car2_tz", "car2_theta", "goal1_d1", "goal1_d2", "goal1_d3", "goal1_d4", "goal1_d5", "goal1_d6", "goal2_d1", "goal2_d2", "goal2_d3", "goal2_d4", "goal2_d5", "goal2_d6")
-PARAM_KINDS = ("real", "real", "angle", "real", "real", "angle", "real", "real", "real", "real", "real", "real", "real", "real", "real", "real", "real", "real")
+PARAM_NAMES = ("car1_ty", "car1_tz", "car1_theta", "car2_ty", "car2_tz", "car2_theta", "goal1_ty", "goal1_tz", "goal1_theta", "goal1_dy", "goal1_dz", "goal2_ty", "goal2_tz", "goal2_theta", "goal2_dy", "goal2_dz")
+PARAM_KINDS = ("real", "real", "angle", "real", "real", "angle", "real", "real", "angle", "real", "real", "real", "real", "angle", "real", "real")
 REDUCED_NAMES = ("car1_v_y", "car1_v_z", "car2_v_y", "car2_v_z")
 SPEC = "specs/parking.yaml"
-SPEC_SHA256 = "01bf9977a5a02722dae4978a2de9df3085c535a887b84b5a43fc2134841cf941"
+SPEC_SHA256 = "4d547f54ee04bad811ce95f5a78829f2d2c85f2dee01731dd3a444967996cadc"
 BACKEND = "numpy"
 
 
@@ -128,42 +130,40 @@ def _scales(scale) -> tuple[float, ...]:
 
 def sample_group(n: int, rng: numpy.random.Generator | None = None,
                  scale: float | Sequence[float] = 1.0) -> numpy.ndarray:
-    """``n`` random group elements (n, 18) in PARAM_NAMES order, float64 (see the module docstring).
+    """``n`` random group elements (n, 16) in PARAM_NAMES order, float64 (see the module docstring).
 
     ``rng``: a numpy.random.Generator (default: a fresh numpy.random.default_rng()); ``scale``:
     the standard deviation of the real parameters, one number or one per parameter.
     """
     rng = numpy.random.default_rng() if rng is None else rng
     scales = _scales(scale)
-    out = numpy.empty((n, 18))
+    out = numpy.empty((n, 16))
     out[:, 0] = rng.normal(0.0, scales[0], n)  # car1_ty: real, N(0, scale^2)
     out[:, 1] = rng.normal(0.0, scales[1], n)  # car1_tz: real, N(0, scale^2)
     out[:, 2] = rng.uniform(-numpy.pi, numpy.pi, n)  # car1_theta: angle, U(-pi, pi)
     out[:, 3] = rng.normal(0.0, scales[3], n)  # car2_ty: real, N(0, scale^2)
     out[:, 4] = rng.normal(0.0, scales[4], n)  # car2_tz: real, N(0, scale^2)
     out[:, 5] = rng.uniform(-numpy.pi, numpy.pi, n)  # car2_theta: angle, U(-pi, pi)
-    out[:, 6] = rng.normal(0.0, scales[6], n)  # goal1_d1: real, N(0, scale^2)
-    out[:, 7] = rng.normal(0.0, scales[7], n)  # goal1_d2: real, N(0, scale^2)
-    out[:, 8] = rng.normal(0.0, scales[8], n)  # goal1_d3: real, N(0, scale^2)
-    out[:, 9] = rng.normal(0.0, scales[9], n)  # goal1_d4: real, N(0, scale^2)
-    out[:, 10] = rng.normal(0.0, scales[10], n)  # goal1_d5: real, N(0, scale^2)
-    out[:, 11] = rng.normal(0.0, scales[11], n)  # goal1_d6: real, N(0, scale^2)
-    out[:, 12] = rng.normal(0.0, scales[12], n)  # goal2_d1: real, N(0, scale^2)
-    out[:, 13] = rng.normal(0.0, scales[13], n)  # goal2_d2: real, N(0, scale^2)
-    out[:, 14] = rng.normal(0.0, scales[14], n)  # goal2_d3: real, N(0, scale^2)
-    out[:, 15] = rng.normal(0.0, scales[15], n)  # goal2_d4: real, N(0, scale^2)
-    out[:, 16] = rng.normal(0.0, scales[16], n)  # goal2_d5: real, N(0, scale^2)
-    out[:, 17] = rng.normal(0.0, scales[17], n)  # goal2_d6: real, N(0, scale^2)
+    out[:, 6] = rng.normal(0.0, scales[6], n)  # goal1_ty: real, N(0, scale^2)
+    out[:, 7] = rng.normal(0.0, scales[7], n)  # goal1_tz: real, N(0, scale^2)
+    out[:, 8] = rng.uniform(-numpy.pi, numpy.pi, n)  # goal1_theta: angle, U(-pi, pi)
+    out[:, 9] = rng.normal(0.0, scales[9], n)  # goal1_dy: real, N(0, scale^2)
+    out[:, 10] = rng.normal(0.0, scales[10], n)  # goal1_dz: real, N(0, scale^2)
+    out[:, 11] = rng.normal(0.0, scales[11], n)  # goal2_ty: real, N(0, scale^2)
+    out[:, 12] = rng.normal(0.0, scales[12], n)  # goal2_tz: real, N(0, scale^2)
+    out[:, 13] = rng.uniform(-numpy.pi, numpy.pi, n)  # goal2_theta: angle, U(-pi, pi)
+    out[:, 14] = rng.normal(0.0, scales[14], n)  # goal2_dy: real, N(0, scale^2)
+    out[:, 15] = rng.normal(0.0, scales[15], n)  # goal2_dz: real, N(0, scale^2)
     return out
 
 
 def gamma(state: ArrayLike) -> numpy.ndarray:
     """Moving frame: the group element that moves ``state`` onto the cross-section.
 
-    state (..., 24) -> group (..., 18)
+    state (..., 24) -> group (..., 16)
     """
     state = _checked(state, STATE_NAMES, "gamma", "state")
-    return _blocked(_gamma, (18,), state)[0]
+    return _blocked(_gamma, (16,), state)[0]
 
 
 def _gamma(state, out):
@@ -193,28 +193,26 @@ def _gamma(state, out):
     out[..., 3] = -car2_h_y*car2_y - car2_h_z*car2_z
     out[..., 4] = -car2_h_y*car2_z + car2_h_z*car2_y
     out[..., 5] = numpy.arctan2(-car2_h_z, car2_h_y)
-    out[..., 6] = -goal1_y
-    out[..., 7] = -goal1_z
-    out[..., 8] = -goal1_v_y
-    out[..., 9] = -goal1_v_z
-    out[..., 10] = -goal1_h_y
-    out[..., 11] = -goal1_h_z
-    out[..., 12] = -goal2_y
-    out[..., 13] = -goal2_z
-    out[..., 14] = -goal2_v_y
-    out[..., 15] = -goal2_v_z
-    out[..., 16] = -goal2_h_y
-    out[..., 17] = -goal2_h_z
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    out[..., 6] = -goal1_h_y*goal1_y - goal1_h_z*goal1_z
+    out[..., 7] = -goal1_h_y*goal1_z + goal1_h_z*goal1_y
+    out[..., 8] = numpy.arctan2(-goal1_h_z, goal1_h_y)
+    out[..., 9] = -goal1_h_y*goal1_v_y - goal1_h_z*goal1_v_z
+    out[..., 10] = -goal1_h_y*goal1_v_z + goal1_h_z*goal1_v_y
+    out[..., 11] = -goal2_h_y*goal2_y - goal2_h_z*goal2_z
+    out[..., 12] = -goal2_h_y*goal2_z + goal2_h_z*goal2_y
+    out[..., 13] = numpy.arctan2(-goal2_h_z, goal2_h_y)
+    out[..., 14] = -goal2_h_y*goal2_v_y - goal2_h_z*goal2_v_z
+    out[..., 15] = -goal2_h_y*goal2_v_z + goal2_h_z*goal2_v_y
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)) | ((goal1_h_y == 0) & (goal1_h_z == 0)) | ((goal2_h_y == 0) & (goal2_h_z == 0)), out)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
     """Group inverse of the moving frame: moves the canonical point back to ``state``.
 
-    state (..., 24) -> group (..., 18)
+    state (..., 24) -> group (..., 16)
     """
     state = _checked(state, STATE_NAMES, "gamma_inv", "state")
-    return _blocked(_gamma_inv, (18,), state)[0]
+    return _blocked(_gamma_inv, (16,), state)[0]
 
 
 def _gamma_inv(state, out):
@@ -246,17 +244,15 @@ def _gamma_inv(state, out):
     out[..., 5] = numpy.arctan2(car2_h_z, car2_h_y)
     out[..., 6] = goal1_y
     out[..., 7] = goal1_z
-    out[..., 8] = goal1_v_y
-    out[..., 9] = goal1_v_z
-    out[..., 10] = goal1_h_y
-    out[..., 11] = goal1_h_z
-    out[..., 12] = goal2_y
-    out[..., 13] = goal2_z
+    out[..., 8] = numpy.arctan2(goal1_h_z, goal1_h_y)
+    out[..., 9] = goal1_v_y
+    out[..., 10] = goal1_v_z
+    out[..., 11] = goal2_y
+    out[..., 12] = goal2_z
+    out[..., 13] = numpy.arctan2(goal2_h_z, goal2_h_y)
     out[..., 14] = goal2_v_y
     out[..., 15] = goal2_v_z
-    out[..., 16] = goal2_h_y
-    out[..., 17] = goal2_h_z
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)) | ((goal1_h_y == 0) & (goal1_h_z == 0)) | ((goal2_h_y == 0) & (goal2_h_z == 0)), out)
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -277,17 +273,21 @@ def _rho(state, out):
     car2_v_z = state[..., 9]
     car2_h_y = state[..., 10]
     car2_h_z = state[..., 11]
+    goal1_h_y = state[..., 16]
+    goal1_h_z = state[..., 17]
+    goal2_h_y = state[..., 22]
+    goal2_h_z = state[..., 23]
     out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
     out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
     out[..., 2] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
     out[..., 3] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)) | ((goal1_h_y == 0) & (goal1_h_z == 0)) | ((goal2_h_y == 0) & (goal2_h_z == 0)), out)
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
     """The group action on states, phi_g(x).
 
-    group (..., 18), state (..., 24) -> state (..., 24); batch shapes broadcast
+    group (..., 16), state (..., 24) -> state (..., 24); batch shapes broadcast
     """
     group = _checked(group, PARAM_NAMES, "phi", "group")
     state = _checked(state, STATE_NAMES, "phi", "state")
@@ -301,18 +301,16 @@ def _phi(group, state, out):
     car2_ty = group[..., 3]
     car2_tz = group[..., 4]
     car2_theta = group[..., 5]
-    goal1_d1 = group[..., 6]
-    goal1_d2 = group[..., 7]
-    goal1_d3 = group[..., 8]
-    goal1_d4 = group[..., 9]
-    goal1_d5 = group[..., 10]
-    goal1_d6 = group[..., 11]
-    goal2_d1 = group[..., 12]
-    goal2_d2 = group[..., 13]
-    goal2_d3 = group[..., 14]
-    goal2_d4 = group[..., 15]
-    goal2_d5 = group[..., 16]
-    goal2_d6 = group[..., 17]
+    goal1_ty = group[..., 6]
+    goal1_tz = group[..., 7]
+    goal1_theta = group[..., 8]
+    goal1_dy = group[..., 9]
+    goal1_dz = group[..., 10]
+    goal2_ty = group[..., 11]
+    goal2_tz = group[..., 12]
+    goal2_theta = group[..., 13]
+    goal2_dy = group[..., 14]
+    goal2_dz = group[..., 15]
     car1_y = state[..., 0]
     car1_z = state[..., 1]
     car1_v_y = state[..., 2]
@@ -341,6 +339,10 @@ def _phi(group, state, out):
     _t1 = numpy.sin(car1_theta)
     _t2 = numpy.cos(car2_theta)
     _t3 = numpy.sin(car2_theta)
+    _t4 = numpy.cos(goal1_theta)
+    _t5 = numpy.sin(goal1_theta)
+    _t6 = numpy.cos(goal2_theta)
+    _t7 = numpy.sin(goal2_theta)
     out[..., 0] = _t0*car1_y - _t1*car1_z + car1_ty
     out[..., 1] = _t0*car1_z + _t1*car1_y + car1_tz
     out[..., 2] = _t0*car1_v_y - _t1*car1_v_z
@@ -353,24 +355,24 @@ def _phi(group, state, out):
     out[..., 9] = _t2*car2_v_z + _t3*car2_v_y
     out[..., 10] = _t2*car2_h_y - _t3*car2_h_z
     out[..., 11] = _t2*car2_h_z + _t3*car2_h_y
-    out[..., 12] = goal1_d1 + goal1_y
-    out[..., 13] = goal1_d2 + goal1_z
-    out[..., 14] = goal1_d3 + goal1_v_y
-    out[..., 15] = goal1_d4 + goal1_v_z
-    out[..., 16] = goal1_d5 + goal1_h_y
-    out[..., 17] = goal1_d6 + goal1_h_z
-    out[..., 18] = goal2_d1 + goal2_y
-    out[..., 19] = goal2_d2 + goal2_z
-    out[..., 20] = goal2_d3 + goal2_v_y
-    out[..., 21] = goal2_d4 + goal2_v_z
-    out[..., 22] = goal2_d5 + goal2_h_y
-    out[..., 23] = goal2_d6 + goal2_h_z
+    out[..., 12] = _t4*goal1_y - _t5*goal1_z + goal1_ty
+    out[..., 13] = _t4*goal1_z + _t5*goal1_y + goal1_tz
+    out[..., 14] = _t4*goal1_v_y - _t5*goal1_v_z + goal1_dy
+    out[..., 15] = _t4*goal1_v_z + _t5*goal1_v_y + goal1_dz
+    out[..., 16] = _t4*goal1_h_y - _t5*goal1_h_z
+    out[..., 17] = _t4*goal1_h_z + _t5*goal1_h_y
+    out[..., 18] = _t6*goal2_y - _t7*goal2_z + goal2_ty
+    out[..., 19] = _t6*goal2_z + _t7*goal2_y + goal2_tz
+    out[..., 20] = _t6*goal2_v_y - _t7*goal2_v_z + goal2_dy
+    out[..., 21] = _t6*goal2_v_z + _t7*goal2_v_y + goal2_dz
+    out[..., 22] = _t6*goal2_h_y - _t7*goal2_h_z
+    out[..., 23] = _t6*goal2_h_z + _t7*goal2_h_y
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
     """The action of the inverse element, phi_{g^-1}(x).
 
-    group (..., 18), state (..., 24) -> state (..., 24); batch shapes broadcast
+    group (..., 16), state (..., 24) -> state (..., 24); batch shapes broadcast
     """
     group = _checked(group, PARAM_NAMES, "phi_inv", "group")
     state = _checked(state, STATE_NAMES, "phi_inv", "state")
@@ -384,18 +386,16 @@ def _phi_inv(group, state, out):
     car2_ty = group[..., 3]
     car2_tz = group[..., 4]
     car2_theta = group[..., 5]
-    goal1_d1 = group[..., 6]
-    goal1_d2 = group[..., 7]
-    goal1_d3 = group[..., 8]
-    goal1_d4 = group[..., 9]
-    goal1_d5 = group[..., 10]
-    goal1_d6 = group[..., 11]
-    goal2_d1 = group[..., 12]
-    goal2_d2 = group[..., 13]
-    goal2_d3 = group[..., 14]
-    goal2_d4 = group[..., 15]
-    goal2_d5 = group[..., 16]
-    goal2_d6 = group[..., 17]
+    goal1_ty = group[..., 6]
+    goal1_tz = group[..., 7]
+    goal1_theta = group[..., 8]
+    goal1_dy = group[..., 9]
+    goal1_dz = group[..., 10]
+    goal2_ty = group[..., 11]
+    goal2_tz = group[..., 12]
+    goal2_theta = group[..., 13]
+    goal2_dy = group[..., 14]
+    goal2_dz = group[..., 15]
     car1_y = state[..., 0]
     car1_z = state[..., 1]
     car1_v_y = state[..., 2]
@@ -424,6 +424,10 @@ def _phi_inv(group, state, out):
     _t1 = numpy.sin(car1_theta)
     _t2 = numpy.cos(car2_theta)
     _t3 = numpy.sin(car2_theta)
+    _t4 = numpy.cos(goal1_theta)
+    _t5 = numpy.sin(goal1_theta)
+    _t6 = numpy.cos(goal2_theta)
+    _t7 = numpy.sin(goal2_theta)
     out[..., 0] = -_t0*car1_ty + _t0*car1_y - _t1*car1_tz + _t1*car1_z
     out[..., 1] = -_t0*car1_tz + _t0*car1_z + _t1*car1_ty - _t1*car1_y
     out[..., 2] = _t0*car1_v_y + _t1*car1_v_z
@@ -436,24 +440,24 @@ def _phi_inv(group, state, out):
     out[..., 9] = _t2*car2_v_z - _t3*car2_v_y
     out[..., 10] = _t2*car2_h_y + _t3*car2_h_z
     out[..., 11] = _t2*car2_h_z - _t3*car2_h_y
-    out[..., 12] = -goal1_d1 + goal1_y
-    out[..., 13] = -goal1_d2 + goal1_z
-    out[..., 14] = -goal1_d3 + goal1_v_y
-    out[..., 15] = -goal1_d4 + goal1_v_z
-    out[..., 16] = -goal1_d5 + goal1_h_y
-    out[..., 17] = -goal1_d6 + goal1_h_z
-    out[..., 18] = -goal2_d1 + goal2_y
-    out[..., 19] = -goal2_d2 + goal2_z
-    out[..., 20] = -goal2_d3 + goal2_v_y
-    out[..., 21] = -goal2_d4 + goal2_v_z
-    out[..., 22] = -goal2_d5 + goal2_h_y
-    out[..., 23] = -goal2_d6 + goal2_h_z
+    out[..., 12] = -_t4*goal1_ty + _t4*goal1_y - _t5*goal1_tz + _t5*goal1_z
+    out[..., 13] = -_t4*goal1_tz + _t4*goal1_z + _t5*goal1_ty - _t5*goal1_y
+    out[..., 14] = -_t4*goal1_dy + _t4*goal1_v_y - _t5*goal1_dz + _t5*goal1_v_z
+    out[..., 15] = -_t4*goal1_dz + _t4*goal1_v_z + _t5*goal1_dy - _t5*goal1_v_y
+    out[..., 16] = _t4*goal1_h_y + _t5*goal1_h_z
+    out[..., 17] = _t4*goal1_h_z - _t5*goal1_h_y
+    out[..., 18] = -_t6*goal2_ty + _t6*goal2_y - _t7*goal2_tz + _t7*goal2_z
+    out[..., 19] = -_t6*goal2_tz + _t6*goal2_z + _t7*goal2_ty - _t7*goal2_y
+    out[..., 20] = -_t6*goal2_dy + _t6*goal2_v_y - _t7*goal2_dz + _t7*goal2_v_z
+    out[..., 21] = -_t6*goal2_dz + _t6*goal2_v_z + _t7*goal2_dy - _t7*goal2_v_y
+    out[..., 22] = _t6*goal2_h_y + _t7*goal2_h_z
+    out[..., 23] = _t6*goal2_h_z - _t7*goal2_h_y
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
     """The group action on controls, psi_g(u).
 
-    group (..., 18), control (..., 4) -> control (..., 4)
+    group (..., 16), control (..., 4) -> control (..., 4)
     """
     group = _checked(group, PARAM_NAMES, "psi", "group")
     control = _checked(control, CONTROL_NAMES, "psi", "control")
@@ -463,11 +467,11 @@ def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
 def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
     """The group law g1 * g2, with phi_{g1 g2} = phi_{g1} o phi_{g2}.
 
-    group1 (..., 18), group2 (..., 18) -> group (..., 18)
+    group1 (..., 16), group2 (..., 16) -> group (..., 16)
     """
     group1 = _checked(group1, PARAM_NAMES, "compose", "group1")
     group2 = _checked(group2, PARAM_NAMES, "compose", "group2")
-    return _blocked(_compose, (18,), group1, group2)[0]
+    return _blocked(_compose, (16,), group1, group2)[0]
 
 
 def _compose(group1, group2, out):
@@ -477,67 +481,65 @@ def _compose(group1, group2, out):
     car2_ty_1 = group1[..., 3]
     car2_tz_1 = group1[..., 4]
     car2_theta_1 = group1[..., 5]
-    goal1_d1_1 = group1[..., 6]
-    goal1_d2_1 = group1[..., 7]
-    goal1_d3_1 = group1[..., 8]
-    goal1_d4_1 = group1[..., 9]
-    goal1_d5_1 = group1[..., 10]
-    goal1_d6_1 = group1[..., 11]
-    goal2_d1_1 = group1[..., 12]
-    goal2_d2_1 = group1[..., 13]
-    goal2_d3_1 = group1[..., 14]
-    goal2_d4_1 = group1[..., 15]
-    goal2_d5_1 = group1[..., 16]
-    goal2_d6_1 = group1[..., 17]
+    goal1_ty_1 = group1[..., 6]
+    goal1_tz_1 = group1[..., 7]
+    goal1_theta_1 = group1[..., 8]
+    goal1_dy_1 = group1[..., 9]
+    goal1_dz_1 = group1[..., 10]
+    goal2_ty_1 = group1[..., 11]
+    goal2_tz_1 = group1[..., 12]
+    goal2_theta_1 = group1[..., 13]
+    goal2_dy_1 = group1[..., 14]
+    goal2_dz_1 = group1[..., 15]
     car1_ty_2 = group2[..., 0]
     car1_tz_2 = group2[..., 1]
     car1_theta_2 = group2[..., 2]
     car2_ty_2 = group2[..., 3]
     car2_tz_2 = group2[..., 4]
     car2_theta_2 = group2[..., 5]
-    goal1_d1_2 = group2[..., 6]
-    goal1_d2_2 = group2[..., 7]
-    goal1_d3_2 = group2[..., 8]
-    goal1_d4_2 = group2[..., 9]
-    goal1_d5_2 = group2[..., 10]
-    goal1_d6_2 = group2[..., 11]
-    goal2_d1_2 = group2[..., 12]
-    goal2_d2_2 = group2[..., 13]
-    goal2_d3_2 = group2[..., 14]
-    goal2_d4_2 = group2[..., 15]
-    goal2_d5_2 = group2[..., 16]
-    goal2_d6_2 = group2[..., 17]
+    goal1_ty_2 = group2[..., 6]
+    goal1_tz_2 = group2[..., 7]
+    goal1_theta_2 = group2[..., 8]
+    goal1_dy_2 = group2[..., 9]
+    goal1_dz_2 = group2[..., 10]
+    goal2_ty_2 = group2[..., 11]
+    goal2_tz_2 = group2[..., 12]
+    goal2_theta_2 = group2[..., 13]
+    goal2_dy_2 = group2[..., 14]
+    goal2_dz_2 = group2[..., 15]
     _t0 = numpy.cos(car1_theta_1)
     _t1 = numpy.sin(car1_theta_1)
     _t2 = numpy.cos(car2_theta_1)
     _t3 = numpy.sin(car2_theta_1)
+    _t4 = numpy.cos(goal1_theta_1)
+    _t5 = numpy.sin(goal1_theta_1)
+    _t6 = numpy.cos(goal2_theta_1)
+    _t7 = numpy.sin(goal2_theta_1)
     out[..., 0] = _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1
     out[..., 1] = _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1
     out[..., 2] = car1_theta_1 + car1_theta_2
     out[..., 3] = _t2*car2_ty_2 - _t3*car2_tz_2 + car2_ty_1
     out[..., 4] = _t2*car2_tz_2 + _t3*car2_ty_2 + car2_tz_1
     out[..., 5] = car2_theta_1 + car2_theta_2
-    out[..., 6] = goal1_d1_1 + goal1_d1_2
-    out[..., 7] = goal1_d2_1 + goal1_d2_2
-    out[..., 8] = goal1_d3_1 + goal1_d3_2
-    out[..., 9] = goal1_d4_1 + goal1_d4_2
-    out[..., 10] = goal1_d5_1 + goal1_d5_2
-    out[..., 11] = goal1_d6_1 + goal1_d6_2
-    out[..., 12] = goal2_d1_1 + goal2_d1_2
-    out[..., 13] = goal2_d2_1 + goal2_d2_2
-    out[..., 14] = goal2_d3_1 + goal2_d3_2
-    out[..., 15] = goal2_d4_1 + goal2_d4_2
-    out[..., 16] = goal2_d5_1 + goal2_d5_2
-    out[..., 17] = goal2_d6_1 + goal2_d6_2
+    out[..., 6] = _t4*goal1_ty_2 - _t5*goal1_tz_2 + goal1_ty_1
+    out[..., 7] = _t4*goal1_tz_2 + _t5*goal1_ty_2 + goal1_tz_1
+    out[..., 8] = goal1_theta_1 + goal1_theta_2
+    out[..., 9] = _t4*goal1_dy_2 - _t5*goal1_dz_2 + goal1_dy_1
+    out[..., 10] = _t4*goal1_dz_2 + _t5*goal1_dy_2 + goal1_dz_1
+    out[..., 11] = _t6*goal2_ty_2 - _t7*goal2_tz_2 + goal2_ty_1
+    out[..., 12] = _t6*goal2_tz_2 + _t7*goal2_ty_2 + goal2_tz_1
+    out[..., 13] = goal2_theta_1 + goal2_theta_2
+    out[..., 14] = _t6*goal2_dy_2 - _t7*goal2_dz_2 + goal2_dy_1
+    out[..., 15] = _t6*goal2_dz_2 + _t7*goal2_dy_2 + goal2_dz_1
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
     """The group inverse g^-1.
 
-    group (..., 18) -> group (..., 18)
+    group (..., 16) -> group (..., 16)
     """
     group = _checked(group, PARAM_NAMES, "inverse", "group")
-    return _blocked(_inverse, (18,), group)[0]
+    return _blocked(_inverse, (16,), group)[0]
 
 
 def _inverse(group, out):
@@ -547,40 +549,40 @@ def _inverse(group, out):
     car2_ty = group[..., 3]
     car2_tz = group[..., 4]
     car2_theta = group[..., 5]
-    goal1_d1 = group[..., 6]
-    goal1_d2 = group[..., 7]
-    goal1_d3 = group[..., 8]
-    goal1_d4 = group[..., 9]
-    goal1_d5 = group[..., 10]
-    goal1_d6 = group[..., 11]
-    goal2_d1 = group[..., 12]
-    goal2_d2 = group[..., 13]
-    goal2_d3 = group[..., 14]
-    goal2_d4 = group[..., 15]
-    goal2_d5 = group[..., 16]
-    goal2_d6 = group[..., 17]
+    goal1_ty = group[..., 6]
+    goal1_tz = group[..., 7]
+    goal1_theta = group[..., 8]
+    goal1_dy = group[..., 9]
+    goal1_dz = group[..., 10]
+    goal2_ty = group[..., 11]
+    goal2_tz = group[..., 12]
+    goal2_theta = group[..., 13]
+    goal2_dy = group[..., 14]
+    goal2_dz = group[..., 15]
     _t0 = numpy.cos(car1_theta)
     _t1 = numpy.sin(car1_theta)
     _t2 = numpy.cos(car2_theta)
     _t3 = numpy.sin(car2_theta)
+    _t4 = numpy.cos(goal1_theta)
+    _t5 = numpy.sin(goal1_theta)
+    _t6 = numpy.cos(goal2_theta)
+    _t7 = numpy.sin(goal2_theta)
     out[..., 0] = -_t0*car1_ty - _t1*car1_tz
     out[..., 1] = -_t0*car1_tz + _t1*car1_ty
     out[..., 2] = -car1_theta
     out[..., 3] = -_t2*car2_ty - _t3*car2_tz
     out[..., 4] = -_t2*car2_tz + _t3*car2_ty
     out[..., 5] = -car2_theta
-    out[..., 6] = -goal1_d1
-    out[..., 7] = -goal1_d2
-    out[..., 8] = -goal1_d3
-    out[..., 9] = -goal1_d4
-    out[..., 10] = -goal1_d5
-    out[..., 11] = -goal1_d6
-    out[..., 12] = -goal2_d1
-    out[..., 13] = -goal2_d2
-    out[..., 14] = -goal2_d3
-    out[..., 15] = -goal2_d4
-    out[..., 16] = -goal2_d5
-    out[..., 17] = -goal2_d6
+    out[..., 6] = -_t4*goal1_ty - _t5*goal1_tz
+    out[..., 7] = -_t4*goal1_tz + _t5*goal1_ty
+    out[..., 8] = -goal1_theta
+    out[..., 9] = -_t4*goal1_dy - _t5*goal1_dz
+    out[..., 10] = -_t4*goal1_dz + _t5*goal1_dy
+    out[..., 11] = -_t6*goal2_ty - _t7*goal2_tz
+    out[..., 12] = -_t6*goal2_tz + _t7*goal2_ty
+    out[..., 13] = -goal2_theta
+    out[..., 14] = -_t6*goal2_dy - _t7*goal2_dz
+    out[..., 15] = -_t6*goal2_dz + _t7*goal2_dy
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -603,11 +605,15 @@ def _canonicalize(state, control, out):
     car2_v_z = state[..., 9]
     car2_h_y = state[..., 10]
     car2_h_z = state[..., 11]
+    goal1_h_y = state[..., 16]
+    goal1_h_z = state[..., 17]
+    goal2_h_y = state[..., 22]
+    goal2_h_z = state[..., 23]
     out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
     out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
     out[..., 2] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
     out[..., 3] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)) | ((goal1_h_y == 0) & (goal1_h_z == 0)) | ((goal2_h_y == 0) & (goal2_h_z == 0)), out)
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -625,6 +631,10 @@ def _reconstruct(state, delta_bar, out):
     car1_h_z = state[..., 5]
     car2_h_y = state[..., 10]
     car2_h_z = state[..., 11]
+    goal1_h_y = state[..., 16]
+    goal1_h_z = state[..., 17]
+    goal2_h_y = state[..., 22]
+    goal2_h_z = state[..., 23]
     delta_car1_y = delta_bar[..., 0]
     delta_car1_z = delta_bar[..., 1]
     delta_car1_v_y = delta_bar[..., 2]
@@ -661,19 +671,19 @@ def _reconstruct(state, delta_bar, out):
     out[..., 9] = car2_h_y*delta_car2_v_z + car2_h_z*delta_car2_v_y
     out[..., 10] = car2_h_y*delta_car2_h_y - car2_h_z*delta_car2_h_z
     out[..., 11] = car2_h_y*delta_car2_h_z + car2_h_z*delta_car2_h_y
-    out[..., 12] = delta_goal1_y
-    out[..., 13] = delta_goal1_z
-    out[..., 14] = delta_goal1_v_y
-    out[..., 15] = delta_goal1_v_z
-    out[..., 16] = delta_goal1_h_y
-    out[..., 17] = delta_goal1_h_z
-    out[..., 18] = delta_goal2_y
-    out[..., 19] = delta_goal2_z
-    out[..., 20] = delta_goal2_v_y
-    out[..., 21] = delta_goal2_v_z
-    out[..., 22] = delta_goal2_h_y
-    out[..., 23] = delta_goal2_h_z
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    out[..., 12] = delta_goal1_y*goal1_h_y - delta_goal1_z*goal1_h_z
+    out[..., 13] = delta_goal1_y*goal1_h_z + delta_goal1_z*goal1_h_y
+    out[..., 14] = delta_goal1_v_y*goal1_h_y - delta_goal1_v_z*goal1_h_z
+    out[..., 15] = delta_goal1_v_y*goal1_h_z + delta_goal1_v_z*goal1_h_y
+    out[..., 16] = delta_goal1_h_y*goal1_h_y - delta_goal1_h_z*goal1_h_z
+    out[..., 17] = delta_goal1_h_y*goal1_h_z + delta_goal1_h_z*goal1_h_y
+    out[..., 18] = delta_goal2_y*goal2_h_y - delta_goal2_z*goal2_h_z
+    out[..., 19] = delta_goal2_y*goal2_h_z + delta_goal2_z*goal2_h_y
+    out[..., 20] = delta_goal2_v_y*goal2_h_y - delta_goal2_v_z*goal2_h_z
+    out[..., 21] = delta_goal2_v_y*goal2_h_z + delta_goal2_v_z*goal2_h_y
+    out[..., 22] = delta_goal2_h_y*goal2_h_y - delta_goal2_h_z*goal2_h_z
+    out[..., 23] = delta_goal2_h_y*goal2_h_z + delta_goal2_h_z*goal2_h_y
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)) | ((goal1_h_y == 0) & (goal1_h_z == 0)) | ((goal2_h_y == 0) & (goal2_h_z == 0)), out)
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -691,6 +701,10 @@ def _reduce_delta(state, delta, out):
     car1_h_z = state[..., 5]
     car2_h_y = state[..., 10]
     car2_h_z = state[..., 11]
+    goal1_h_y = state[..., 16]
+    goal1_h_z = state[..., 17]
+    goal2_h_y = state[..., 22]
+    goal2_h_z = state[..., 23]
     delta_car1_y = delta[..., 0]
     delta_car1_z = delta[..., 1]
     delta_car1_v_y = delta[..., 2]
@@ -727,16 +741,16 @@ def _reduce_delta(state, delta, out):
     out[..., 9] = car2_h_y*delta_car2_v_z - car2_h_z*delta_car2_v_y
     out[..., 10] = car2_h_y*delta_car2_h_y + car2_h_z*delta_car2_h_z
     out[..., 11] = car2_h_y*delta_car2_h_z - car2_h_z*delta_car2_h_y
-    out[..., 12] = delta_goal1_y
-    out[..., 13] = delta_goal1_z
-    out[..., 14] = delta_goal1_v_y
-    out[..., 15] = delta_goal1_v_z
-    out[..., 16] = delta_goal1_h_y
-    out[..., 17] = delta_goal1_h_z
-    out[..., 18] = delta_goal2_y
-    out[..., 19] = delta_goal2_z
-    out[..., 20] = delta_goal2_v_y
-    out[..., 21] = delta_goal2_v_z
-    out[..., 22] = delta_goal2_h_y
-    out[..., 23] = delta_goal2_h_z
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    out[..., 12] = delta_goal1_y*goal1_h_y + delta_goal1_z*goal1_h_z
+    out[..., 13] = -delta_goal1_y*goal1_h_z + delta_goal1_z*goal1_h_y
+    out[..., 14] = delta_goal1_v_y*goal1_h_y + delta_goal1_v_z*goal1_h_z
+    out[..., 15] = -delta_goal1_v_y*goal1_h_z + delta_goal1_v_z*goal1_h_y
+    out[..., 16] = delta_goal1_h_y*goal1_h_y + delta_goal1_h_z*goal1_h_z
+    out[..., 17] = -delta_goal1_h_y*goal1_h_z + delta_goal1_h_z*goal1_h_y
+    out[..., 18] = delta_goal2_y*goal2_h_y + delta_goal2_z*goal2_h_z
+    out[..., 19] = -delta_goal2_y*goal2_h_z + delta_goal2_z*goal2_h_y
+    out[..., 20] = delta_goal2_v_y*goal2_h_y + delta_goal2_v_z*goal2_h_z
+    out[..., 21] = -delta_goal2_v_y*goal2_h_z + delta_goal2_v_z*goal2_h_y
+    out[..., 22] = delta_goal2_h_y*goal2_h_y + delta_goal2_h_z*goal2_h_z
+    out[..., 23] = -delta_goal2_h_y*goal2_h_z + delta_goal2_h_z*goal2_h_y
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)) | ((goal1_h_y == 0) & (goal1_h_z == 0)) | ((goal2_h_y == 0) & (goal2_h_z == 0)), out)

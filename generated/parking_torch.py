@@ -11,19 +11,21 @@ Reference: Sonmez, Junnarkar, Arcak (arXiv 2403.19024), Section IV-A.
 Shapes (batch-first; ``...`` is any batch shape, broadcast between arguments):
     state    (..., 24)  car1_y, car1_z, car1_v_y, car1_v_z, car1_h_y, car1_h_z, car2_y, car2_z, car2_v_y, car2_v_z, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z
     control  (..., 4)  car1_acceleration, car1_steering, car2_acceleration, car2_steering
-    group    (..., 18)  car1_ty (real), car1_tz (real), car1_theta (angle, radians), car2_ty (real), car2_tz (real), car2_theta (angle, radians), goal1_d1 (real), goal1_d2 (real), goal1_d3 (real), goal1_d4 (real), goal1_d5 (real), goal1_d6 (real), goal2_d1 (real), goal2_d2 (real), goal2_d3 (real), goal2_d4 (real), goal2_d5 (real), goal2_d6 (real)
+    group    (..., 16)  car1_ty (real), car1_tz (real), car1_theta (angle, radians), car2_ty (real), car2_tz (real), car2_theta (angle, radians), goal1_ty (real), goal1_tz (real), goal1_theta (angle, radians), goal1_dy (real), goal1_dz (real), goal2_ty (real), goal2_tz (real), goal2_theta (angle, radians), goal2_dy (real), goal2_dz (real)
     reduced  (..., 4)  car1_v_y, car1_v_z, car2_v_y, car2_v_z
 
-Group: SE(2) x SE(2) x (R^6, +) x (R^6, +). Cross-section: car1_y = 0, car1_z = 0, car1_h_y = 1, car1_h_z = 0, car2_y = 0, car2_z = 0, car2_h_y = 1, car2_h_z = 0, goal1_y = 0, goal1_z = 0, goal1_v_y = 0, goal1_v_z = 0, goal1_h_y = 0, goal1_h_z = 0, goal2_y = 0, goal2_z = 0, goal2_v_y = 0, goal2_v_z = 0, goal2_h_y = 0, goal2_h_z = 0.
+Group: SE(2) x SE(2) x SE(2) x R^2 x SE(2) x R^2. Cross-section: car1_y = 0, car1_z = 0, car1_h_y = 1, car1_h_z = 0, car2_y = 0, car2_z = 0, car2_h_y = 1, car2_h_z = 0, goal1_y = 0, goal1_z = 0, goal1_v_y = 0, goal1_v_z = 0, goal1_h_y = 1, goal1_h_z = 0, goal2_y = 0, goal2_z = 0, goal2_v_y = 0, goal2_v_z = 0, goal2_h_y = 1, goal2_h_z = 0.
 
-gamma(x)     = (-car1_h_y*car1_y - car1_h_z*car1_z, -car1_h_y*car1_z + car1_h_z*car1_y, atan2(-car1_h_z, car1_h_y), -car2_h_y*car2_y - car2_h_z*car2_z, -car2_h_y*car2_z + car2_h_z*car2_y, atan2(-car2_h_z, car2_h_y), -goal1_y, -goal1_z, -goal1_v_y, -goal1_v_z, -goal1_h_y, -goal1_h_z, -goal2_y, -goal2_z, -goal2_v_y, -goal2_v_z, -goal2_h_y, -goal2_h_z)
-gamma(x)^-1  = (car1_y, car1_z, atan2(car1_h_z, car1_h_y), car2_y, car2_z, atan2(car2_h_z, car2_h_y), goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z)
+gamma(x)     = (-car1_h_y*car1_y - car1_h_z*car1_z, -car1_h_y*car1_z + car1_h_z*car1_y, atan2(-car1_h_z, car1_h_y), -car2_h_y*car2_y - car2_h_z*car2_z, -car2_h_y*car2_z + car2_h_z*car2_y, atan2(-car2_h_z, car2_h_y), -goal1_h_y*goal1_y - goal1_h_z*goal1_z, -goal1_h_y*goal1_z + goal1_h_z*goal1_y, atan2(-goal1_h_z, goal1_h_y), -goal1_h_y*goal1_v_y - goal1_h_z*goal1_v_z, -goal1_h_y*goal1_v_z + goal1_h_z*goal1_v_y, -goal2_h_y*goal2_y - goal2_h_z*goal2_z, -goal2_h_y*goal2_z + goal2_h_z*goal2_y, atan2(-goal2_h_z, goal2_h_y), -goal2_h_y*goal2_v_y - goal2_h_z*goal2_v_z, -goal2_h_y*goal2_v_z + goal2_h_z*goal2_v_y)
+gamma(x)^-1  = (car1_y, car1_z, atan2(car1_h_z, car1_h_y), car2_y, car2_z, atan2(car2_h_z, car2_h_y), goal1_y, goal1_z, atan2(goal1_h_z, goal1_h_y), goal1_v_y, goal1_v_z, goal2_y, goal2_z, atan2(goal2_h_z, goal2_h_y), goal2_v_y, goal2_v_z)
 rho(x)       = (car1_h_y*car1_v_y + car1_h_z*car1_v_z, car1_h_y*car1_v_z - car1_h_z*car1_v_y, car2_h_y*car2_v_y + car2_h_z*car2_v_z, car2_h_y*car2_v_z - car2_h_z*car2_v_y)
-g1 * g2      = (car1_ty_1 + car1_ty_2*cos(car1_theta_1) - car1_tz_2*sin(car1_theta_1), car1_ty_2*sin(car1_theta_1) + car1_tz_1 + car1_tz_2*cos(car1_theta_1), car1_theta_1 + car1_theta_2, car2_ty_1 + car2_ty_2*cos(car2_theta_1) - car2_tz_2*sin(car2_theta_1), car2_ty_2*sin(car2_theta_1) + car2_tz_1 + car2_tz_2*cos(car2_theta_1), car2_theta_1 + car2_theta_2, goal1_d1_1 + goal1_d1_2, goal1_d2_1 + goal1_d2_2, goal1_d3_1 + goal1_d3_2, goal1_d4_1 + goal1_d4_2, goal1_d5_1 + goal1_d5_2, goal1_d6_1 + goal1_d6_2, goal2_d1_1 + goal2_d1_2, goal2_d2_1 + goal2_d2_2, goal2_d3_1 + goal2_d3_2, goal2_d4_1 + goal2_d4_2, goal2_d5_1 + goal2_d5_2, goal2_d6_1 + goal2_d6_2)  [derived/spec]
+g1 * g2      = (car1_ty_1 + car1_ty_2*cos(car1_theta_1) - car1_tz_2*sin(car1_theta_1), car1_ty_2*sin(car1_theta_1) + car1_tz_1 + car1_tz_2*cos(car1_theta_1), car1_theta_1 + car1_theta_2, car2_ty_1 + car2_ty_2*cos(car2_theta_1) - car2_tz_2*sin(car2_theta_1), car2_ty_2*sin(car2_theta_1) + car2_tz_1 + car2_tz_2*cos(car2_theta_1), car2_theta_1 + car2_theta_2, goal1_ty_1 + goal1_ty_2*cos(goal1_theta_1) - goal1_tz_2*sin(goal1_theta_1), goal1_ty_2*sin(goal1_theta_1) + goal1_tz_1 + goal1_tz_2*cos(goal1_theta_1), goal1_theta_1 + goal1_theta_2, goal1_dy_1 + goal1_dy_2*cos(goal1_theta_1) - goal1_dz_2*sin(goal1_theta_1), goal1_dy_2*sin(goal1_theta_1) + goal1_dz_1 + goal1_dz_2*cos(goal1_theta_1), goal2_ty_1 + goal2_ty_2*cos(goal2_theta_1) - goal2_tz_2*sin(goal2_theta_1), goal2_ty_2*sin(goal2_theta_1) + goal2_tz_1 + goal2_tz_2*cos(goal2_theta_1), goal2_theta_1 + goal2_theta_2, goal2_dy_1 + goal2_dy_2*cos(goal2_theta_1) - goal2_dz_2*sin(goal2_theta_1), goal2_dy_2*sin(goal2_theta_1) + goal2_dz_1 + goal2_dz_2*cos(goal2_theta_1))  [derived]
 
 Singular set (gamma undefined):
     car1_h_y = 0 and car1_h_z = 0
     car2_h_y = 0 and car2_h_z = 0
+    goal1_h_y = 0 and goal1_h_z = 0
+    goal2_h_y = 0 and goal2_h_z = 0
 There (every expression of one line exactly 0) gamma, gamma_inv, rho, canonicalize (its
 computed outputs), reconstruct and reduce_delta return NaN.
 Invariance of rho checked at derive time: symbolic.
@@ -32,13 +34,13 @@ Inputs are checked: a wrong last-axis width raises ValueError naming the functio
 shape (..., n) and the components. Inputs must be tensors (anything else raises
 TypeError: convert with torch.as_tensor, choosing dtype and device).
 
-sample_group(n, ...) draws (n, 18) elements column by column: car1_ty (real) N(0, scale^2);
+sample_group(n, ...) draws (n, 16) elements column by column: car1_ty (real) N(0, scale^2);
 car1_tz (real) N(0, scale^2); car1_theta (angle) U(-pi, pi); car2_ty (real) N(0, scale^2);
-car2_tz (real) N(0, scale^2); car2_theta (angle) U(-pi, pi); goal1_d1 (real) N(0, scale^2);
-goal1_d2 (real) N(0, scale^2); goal1_d3 (real) N(0, scale^2); goal1_d4 (real) N(0, scale^2);
-goal1_d5 (real) N(0, scale^2); goal1_d6 (real) N(0, scale^2); goal2_d1 (real) N(0, scale^2);
-goal2_d2 (real) N(0, scale^2); goal2_d3 (real) N(0, scale^2); goal2_d4 (real) N(0, scale^2);
-goal2_d5 (real) N(0, scale^2); goal2_d6 (real) N(0, scale^2).
+car2_tz (real) N(0, scale^2); car2_theta (angle) U(-pi, pi); goal1_ty (real) N(0, scale^2);
+goal1_tz (real) N(0, scale^2); goal1_theta (angle) U(-pi, pi); goal1_dy (real) N(0,
+scale^2); goal1_dz (real) N(0, scale^2); goal2_ty (real) N(0, scale^2); goal2_tz (real) N(0,
+scale^2); goal2_theta (angle) U(-pi, pi); goal2_dy (real) N(0, scale^2); goal2_dz (real)
+N(0, scale^2).
 """
 
 from __future__ import annotations
@@ -51,11 +53,11 @@ import torch
 
 STATE_NAMES = ("car1_y", "car1_z", "car1_v_y", "car1_v_z", "car1_h_y", "car1_h_z", "car2_y", "car2_z", "car2_v_y", "car2_v_z", "car2_h_y", "car2_h_z", "goal1_y", "goal1_z", "goal1_v_y", "goal1_v_z", "goal1_h_y", "goal1_h_z", "goal2_y", "goal2_z", "goal2_v_y", "goal2_v_z", "goal2_h_y", "goal2_h_z")
 CONTROL_NAMES = ("car1_acceleration", "car1_steering", "car2_acceleration", "car2_steering")
-PARAM_NAMES = ("car1_ty", "car1_tz", "car1_theta", "car2_ty", "car2_tz", "car2_theta", "goal1_d1", "goal1_d2", "goal1_d3", "goal1_d4", "goal1_d5", "goal1_d6", "goal2_d1", "goal2_d2", "goal2_d3", "goal2_d4", "goal2_d5", "goal2_d6")
-PARAM_KINDS = ("real", "real", "angle", "real", "real", "angle", "real", "real", "real", "real", "real", "real", "real", "real", "real", "real", "real", "real")
+PARAM_NAMES = ("car1_ty", "car1_tz", "car1_theta", "car2_ty", "car2_tz", "car2_theta", "goal1_ty", "goal1_tz", "goal1_theta", "goal1_dy", "goal1_dz", "goal2_ty", "goal2_tz", "goal2_theta", "goal2_dy", "goal2_dz")
+PARAM_KINDS = ("real", "real", "angle", "real", "real", "angle", "real", "real", "angle", "real", "real", "real", "real", "angle", "real", "real")
 REDUCED_NAMES = ("car1_v_y", "car1_v_z", "car2_v_y", "car2_v_z")
 SPEC = "specs/parking.yaml"
-SPEC_SHA256 = "01bf9977a5a02722dae4978a2de9df3085c535a887b84b5a43fc2134841cf941"
+SPEC_SHA256 = "4d547f54ee04bad811ce95f5a78829f2d2c85f2dee01731dd3a444967996cadc"
 BACKEND = "torch"
 
 
@@ -132,42 +134,40 @@ def _scales(scale) -> tuple[float, ...]:
 
 def sample_group(n: int, generator: torch.Generator | None = None, scale: float | Sequence[float] = 1.0,
                  dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> torch.Tensor:
-    """``n`` random group elements (n, 18) in PARAM_NAMES order (see the module docstring).
+    """``n`` random group elements (n, 16) in PARAM_NAMES order (see the module docstring).
 
     ``generator``: a torch.Generator on ``device`` (default: torch's global one); ``scale``: the
     standard deviation of the real parameters, one number or one per parameter; ``dtype``
     (default: torch's default dtype) and ``device`` of the result.
     """
     scales = _scales(scale)
-    out = torch.empty((n, 18), dtype=dtype, device=device)
+    out = torch.empty((n, 16), dtype=dtype, device=device)
     out[:, 0].normal_(0.0, scales[0], generator=generator)  # car1_ty: real, N(0, scale^2)
     out[:, 1].normal_(0.0, scales[1], generator=generator)  # car1_tz: real, N(0, scale^2)
     out[:, 2].uniform_(-torch.pi, torch.pi, generator=generator)  # car1_theta: angle, U(-pi, pi)
     out[:, 3].normal_(0.0, scales[3], generator=generator)  # car2_ty: real, N(0, scale^2)
     out[:, 4].normal_(0.0, scales[4], generator=generator)  # car2_tz: real, N(0, scale^2)
     out[:, 5].uniform_(-torch.pi, torch.pi, generator=generator)  # car2_theta: angle, U(-pi, pi)
-    out[:, 6].normal_(0.0, scales[6], generator=generator)  # goal1_d1: real, N(0, scale^2)
-    out[:, 7].normal_(0.0, scales[7], generator=generator)  # goal1_d2: real, N(0, scale^2)
-    out[:, 8].normal_(0.0, scales[8], generator=generator)  # goal1_d3: real, N(0, scale^2)
-    out[:, 9].normal_(0.0, scales[9], generator=generator)  # goal1_d4: real, N(0, scale^2)
-    out[:, 10].normal_(0.0, scales[10], generator=generator)  # goal1_d5: real, N(0, scale^2)
-    out[:, 11].normal_(0.0, scales[11], generator=generator)  # goal1_d6: real, N(0, scale^2)
-    out[:, 12].normal_(0.0, scales[12], generator=generator)  # goal2_d1: real, N(0, scale^2)
-    out[:, 13].normal_(0.0, scales[13], generator=generator)  # goal2_d2: real, N(0, scale^2)
-    out[:, 14].normal_(0.0, scales[14], generator=generator)  # goal2_d3: real, N(0, scale^2)
-    out[:, 15].normal_(0.0, scales[15], generator=generator)  # goal2_d4: real, N(0, scale^2)
-    out[:, 16].normal_(0.0, scales[16], generator=generator)  # goal2_d5: real, N(0, scale^2)
-    out[:, 17].normal_(0.0, scales[17], generator=generator)  # goal2_d6: real, N(0, scale^2)
+    out[:, 6].normal_(0.0, scales[6], generator=generator)  # goal1_ty: real, N(0, scale^2)
+    out[:, 7].normal_(0.0, scales[7], generator=generator)  # goal1_tz: real, N(0, scale^2)
+    out[:, 8].uniform_(-torch.pi, torch.pi, generator=generator)  # goal1_theta: angle, U(-pi, pi)
+    out[:, 9].normal_(0.0, scales[9], generator=generator)  # goal1_dy: real, N(0, scale^2)
+    out[:, 10].normal_(0.0, scales[10], generator=generator)  # goal1_dz: real, N(0, scale^2)
+    out[:, 11].normal_(0.0, scales[11], generator=generator)  # goal2_ty: real, N(0, scale^2)
+    out[:, 12].normal_(0.0, scales[12], generator=generator)  # goal2_tz: real, N(0, scale^2)
+    out[:, 13].uniform_(-torch.pi, torch.pi, generator=generator)  # goal2_theta: angle, U(-pi, pi)
+    out[:, 14].normal_(0.0, scales[14], generator=generator)  # goal2_dy: real, N(0, scale^2)
+    out[:, 15].normal_(0.0, scales[15], generator=generator)  # goal2_dz: real, N(0, scale^2)
     return out
 
 
 def gamma(state: torch.Tensor) -> torch.Tensor:
     """Moving frame: the group element that moves ``state`` onto the cross-section.
 
-    state (..., 24) -> group (..., 18)
+    state (..., 24) -> group (..., 16)
     """
     state = _checked(state, STATE_NAMES, "gamma", "state")
-    return _blocked(_gamma, (18,), state)[0]
+    return _blocked(_gamma, (16,), state)[0]
 
 
 def _gamma(state, out):
@@ -178,28 +178,26 @@ def _gamma(state, out):
     out[..., 3] = -car2_h_y*car2_y - car2_h_z*car2_z
     out[..., 4] = -car2_h_y*car2_z + car2_h_z*car2_y
     out[..., 5] = torch.atan2(-car2_h_z, car2_h_y)
-    out[..., 6] = -goal1_y
-    out[..., 7] = -goal1_z
-    out[..., 8] = -goal1_v_y
-    out[..., 9] = -goal1_v_z
-    out[..., 10] = -goal1_h_y
-    out[..., 11] = -goal1_h_z
-    out[..., 12] = -goal2_y
-    out[..., 13] = -goal2_z
-    out[..., 14] = -goal2_v_y
-    out[..., 15] = -goal2_v_z
-    out[..., 16] = -goal2_h_y
-    out[..., 17] = -goal2_h_z
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    out[..., 6] = -goal1_h_y*goal1_y - goal1_h_z*goal1_z
+    out[..., 7] = -goal1_h_y*goal1_z + goal1_h_z*goal1_y
+    out[..., 8] = torch.atan2(-goal1_h_z, goal1_h_y)
+    out[..., 9] = -goal1_h_y*goal1_v_y - goal1_h_z*goal1_v_z
+    out[..., 10] = -goal1_h_y*goal1_v_z + goal1_h_z*goal1_v_y
+    out[..., 11] = -goal2_h_y*goal2_y - goal2_h_z*goal2_z
+    out[..., 12] = -goal2_h_y*goal2_z + goal2_h_z*goal2_y
+    out[..., 13] = torch.atan2(-goal2_h_z, goal2_h_y)
+    out[..., 14] = -goal2_h_y*goal2_v_y - goal2_h_z*goal2_v_z
+    out[..., 15] = -goal2_h_y*goal2_v_z + goal2_h_z*goal2_v_y
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)) | ((goal1_h_y == 0) & (goal1_h_z == 0)) | ((goal2_h_y == 0) & (goal2_h_z == 0)), out)
 
 
 def gamma_inv(state: torch.Tensor) -> torch.Tensor:
     """Group inverse of the moving frame: moves the canonical point back to ``state``.
 
-    state (..., 24) -> group (..., 18)
+    state (..., 24) -> group (..., 16)
     """
     state = _checked(state, STATE_NAMES, "gamma_inv", "state")
-    return _blocked(_gamma_inv, (18,), state)[0]
+    return _blocked(_gamma_inv, (16,), state)[0]
 
 
 def _gamma_inv(state, out):
@@ -212,17 +210,15 @@ def _gamma_inv(state, out):
     out[..., 5] = torch.atan2(car2_h_z, car2_h_y)
     out[..., 6] = goal1_y
     out[..., 7] = goal1_z
-    out[..., 8] = goal1_v_y
-    out[..., 9] = goal1_v_z
-    out[..., 10] = goal1_h_y
-    out[..., 11] = goal1_h_z
-    out[..., 12] = goal2_y
-    out[..., 13] = goal2_z
+    out[..., 8] = torch.atan2(goal1_h_z, goal1_h_y)
+    out[..., 9] = goal1_v_y
+    out[..., 10] = goal1_v_z
+    out[..., 11] = goal2_y
+    out[..., 12] = goal2_z
+    out[..., 13] = torch.atan2(goal2_h_z, goal2_h_y)
     out[..., 14] = goal2_v_y
     out[..., 15] = goal2_v_z
-    out[..., 16] = goal2_h_y
-    out[..., 17] = goal2_h_z
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)) | ((goal1_h_y == 0) & (goal1_h_z == 0)) | ((goal2_h_y == 0) & (goal2_h_z == 0)), out)
 
 
 def rho(state: torch.Tensor) -> torch.Tensor:
@@ -235,18 +231,18 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    _, _, car1_v_y, car1_v_z, car1_h_y, car1_h_z, _, _, car2_v_y, car2_v_z, car2_h_y, car2_h_z, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
+    _, _, car1_v_y, car1_v_z, car1_h_y, car1_h_z, _, _, car2_v_y, car2_v_z, car2_h_y, car2_h_z, _, _, _, _, goal1_h_y, goal1_h_z, _, _, _, _, goal2_h_y, goal2_h_z = state.unbind(-1)
     out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
     out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
     out[..., 2] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
     out[..., 3] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)) | ((goal1_h_y == 0) & (goal1_h_z == 0)) | ((goal2_h_y == 0) & (goal2_h_z == 0)), out)
 
 
 def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
     """The group action on states, phi_g(x).
 
-    group (..., 18), state (..., 24) -> state (..., 24); batch shapes broadcast
+    group (..., 16), state (..., 24) -> state (..., 24); batch shapes broadcast
     """
     group = _checked(group, PARAM_NAMES, "phi", "group")
     state = _checked(state, STATE_NAMES, "phi", "state")
@@ -254,12 +250,16 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    car1_ty, car1_tz, car1_theta, car2_ty, car2_tz, car2_theta, goal1_d1, goal1_d2, goal1_d3, goal1_d4, goal1_d5, goal1_d6, goal2_d1, goal2_d2, goal2_d3, goal2_d4, goal2_d5, goal2_d6 = group.unbind(-1)
+    car1_ty, car1_tz, car1_theta, car2_ty, car2_tz, car2_theta, goal1_ty, goal1_tz, goal1_theta, goal1_dy, goal1_dz, goal2_ty, goal2_tz, goal2_theta, goal2_dy, goal2_dz = group.unbind(-1)
     car1_y, car1_z, car1_v_y, car1_v_z, car1_h_y, car1_h_z, car2_y, car2_z, car2_v_y, car2_v_z, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
     _t0 = torch.cos(car1_theta)
     _t1 = torch.sin(car1_theta)
     _t2 = torch.cos(car2_theta)
     _t3 = torch.sin(car2_theta)
+    _t4 = torch.cos(goal1_theta)
+    _t5 = torch.sin(goal1_theta)
+    _t6 = torch.cos(goal2_theta)
+    _t7 = torch.sin(goal2_theta)
     out[..., 0] = _t0*car1_y - _t1*car1_z + car1_ty
     out[..., 1] = _t0*car1_z + _t1*car1_y + car1_tz
     out[..., 2] = _t0*car1_v_y - _t1*car1_v_z
@@ -272,24 +272,24 @@ def _phi(group, state, out):
     out[..., 9] = _t2*car2_v_z + _t3*car2_v_y
     out[..., 10] = _t2*car2_h_y - _t3*car2_h_z
     out[..., 11] = _t2*car2_h_z + _t3*car2_h_y
-    out[..., 12] = goal1_d1 + goal1_y
-    out[..., 13] = goal1_d2 + goal1_z
-    out[..., 14] = goal1_d3 + goal1_v_y
-    out[..., 15] = goal1_d4 + goal1_v_z
-    out[..., 16] = goal1_d5 + goal1_h_y
-    out[..., 17] = goal1_d6 + goal1_h_z
-    out[..., 18] = goal2_d1 + goal2_y
-    out[..., 19] = goal2_d2 + goal2_z
-    out[..., 20] = goal2_d3 + goal2_v_y
-    out[..., 21] = goal2_d4 + goal2_v_z
-    out[..., 22] = goal2_d5 + goal2_h_y
-    out[..., 23] = goal2_d6 + goal2_h_z
+    out[..., 12] = _t4*goal1_y - _t5*goal1_z + goal1_ty
+    out[..., 13] = _t4*goal1_z + _t5*goal1_y + goal1_tz
+    out[..., 14] = _t4*goal1_v_y - _t5*goal1_v_z + goal1_dy
+    out[..., 15] = _t4*goal1_v_z + _t5*goal1_v_y + goal1_dz
+    out[..., 16] = _t4*goal1_h_y - _t5*goal1_h_z
+    out[..., 17] = _t4*goal1_h_z + _t5*goal1_h_y
+    out[..., 18] = _t6*goal2_y - _t7*goal2_z + goal2_ty
+    out[..., 19] = _t6*goal2_z + _t7*goal2_y + goal2_tz
+    out[..., 20] = _t6*goal2_v_y - _t7*goal2_v_z + goal2_dy
+    out[..., 21] = _t6*goal2_v_z + _t7*goal2_v_y + goal2_dz
+    out[..., 22] = _t6*goal2_h_y - _t7*goal2_h_z
+    out[..., 23] = _t6*goal2_h_z + _t7*goal2_h_y
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
     """The action of the inverse element, phi_{g^-1}(x).
 
-    group (..., 18), state (..., 24) -> state (..., 24); batch shapes broadcast
+    group (..., 16), state (..., 24) -> state (..., 24); batch shapes broadcast
     """
     group = _checked(group, PARAM_NAMES, "phi_inv", "group")
     state = _checked(state, STATE_NAMES, "phi_inv", "state")
@@ -297,12 +297,16 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    car1_ty, car1_tz, car1_theta, car2_ty, car2_tz, car2_theta, goal1_d1, goal1_d2, goal1_d3, goal1_d4, goal1_d5, goal1_d6, goal2_d1, goal2_d2, goal2_d3, goal2_d4, goal2_d5, goal2_d6 = group.unbind(-1)
+    car1_ty, car1_tz, car1_theta, car2_ty, car2_tz, car2_theta, goal1_ty, goal1_tz, goal1_theta, goal1_dy, goal1_dz, goal2_ty, goal2_tz, goal2_theta, goal2_dy, goal2_dz = group.unbind(-1)
     car1_y, car1_z, car1_v_y, car1_v_z, car1_h_y, car1_h_z, car2_y, car2_z, car2_v_y, car2_v_z, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
     _t0 = torch.cos(car1_theta)
     _t1 = torch.sin(car1_theta)
     _t2 = torch.cos(car2_theta)
     _t3 = torch.sin(car2_theta)
+    _t4 = torch.cos(goal1_theta)
+    _t5 = torch.sin(goal1_theta)
+    _t6 = torch.cos(goal2_theta)
+    _t7 = torch.sin(goal2_theta)
     out[..., 0] = -_t0*car1_ty + _t0*car1_y - _t1*car1_tz + _t1*car1_z
     out[..., 1] = -_t0*car1_tz + _t0*car1_z + _t1*car1_ty - _t1*car1_y
     out[..., 2] = _t0*car1_v_y + _t1*car1_v_z
@@ -315,24 +319,24 @@ def _phi_inv(group, state, out):
     out[..., 9] = _t2*car2_v_z - _t3*car2_v_y
     out[..., 10] = _t2*car2_h_y + _t3*car2_h_z
     out[..., 11] = _t2*car2_h_z - _t3*car2_h_y
-    out[..., 12] = -goal1_d1 + goal1_y
-    out[..., 13] = -goal1_d2 + goal1_z
-    out[..., 14] = -goal1_d3 + goal1_v_y
-    out[..., 15] = -goal1_d4 + goal1_v_z
-    out[..., 16] = -goal1_d5 + goal1_h_y
-    out[..., 17] = -goal1_d6 + goal1_h_z
-    out[..., 18] = -goal2_d1 + goal2_y
-    out[..., 19] = -goal2_d2 + goal2_z
-    out[..., 20] = -goal2_d3 + goal2_v_y
-    out[..., 21] = -goal2_d4 + goal2_v_z
-    out[..., 22] = -goal2_d5 + goal2_h_y
-    out[..., 23] = -goal2_d6 + goal2_h_z
+    out[..., 12] = -_t4*goal1_ty + _t4*goal1_y - _t5*goal1_tz + _t5*goal1_z
+    out[..., 13] = -_t4*goal1_tz + _t4*goal1_z + _t5*goal1_ty - _t5*goal1_y
+    out[..., 14] = -_t4*goal1_dy + _t4*goal1_v_y - _t5*goal1_dz + _t5*goal1_v_z
+    out[..., 15] = -_t4*goal1_dz + _t4*goal1_v_z + _t5*goal1_dy - _t5*goal1_v_y
+    out[..., 16] = _t4*goal1_h_y + _t5*goal1_h_z
+    out[..., 17] = _t4*goal1_h_z - _t5*goal1_h_y
+    out[..., 18] = -_t6*goal2_ty + _t6*goal2_y - _t7*goal2_tz + _t7*goal2_z
+    out[..., 19] = -_t6*goal2_tz + _t6*goal2_z + _t7*goal2_ty - _t7*goal2_y
+    out[..., 20] = -_t6*goal2_dy + _t6*goal2_v_y - _t7*goal2_dz + _t7*goal2_v_z
+    out[..., 21] = -_t6*goal2_dz + _t6*goal2_v_z + _t7*goal2_dy - _t7*goal2_v_y
+    out[..., 22] = _t6*goal2_h_y + _t7*goal2_h_z
+    out[..., 23] = _t6*goal2_h_z - _t7*goal2_h_y
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
     """The group action on controls, psi_g(u).
 
-    group (..., 18), control (..., 4) -> control (..., 4)
+    group (..., 16), control (..., 4) -> control (..., 4)
     """
     group = _checked(group, PARAM_NAMES, "psi", "group")
     control = _checked(control, CONTROL_NAMES, "psi", "control")
@@ -342,73 +346,77 @@ def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
 def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
     """The group law g1 * g2, with phi_{g1 g2} = phi_{g1} o phi_{g2}.
 
-    group1 (..., 18), group2 (..., 18) -> group (..., 18)
+    group1 (..., 16), group2 (..., 16) -> group (..., 16)
     """
     group1 = _checked(group1, PARAM_NAMES, "compose", "group1")
     group2 = _checked(group2, PARAM_NAMES, "compose", "group2")
-    return _blocked(_compose, (18,), group1, group2)[0]
+    return _blocked(_compose, (16,), group1, group2)[0]
 
 
 def _compose(group1, group2, out):
-    car1_ty_1, car1_tz_1, car1_theta_1, car2_ty_1, car2_tz_1, car2_theta_1, goal1_d1_1, goal1_d2_1, goal1_d3_1, goal1_d4_1, goal1_d5_1, goal1_d6_1, goal2_d1_1, goal2_d2_1, goal2_d3_1, goal2_d4_1, goal2_d5_1, goal2_d6_1 = group1.unbind(-1)
-    car1_ty_2, car1_tz_2, car1_theta_2, car2_ty_2, car2_tz_2, car2_theta_2, goal1_d1_2, goal1_d2_2, goal1_d3_2, goal1_d4_2, goal1_d5_2, goal1_d6_2, goal2_d1_2, goal2_d2_2, goal2_d3_2, goal2_d4_2, goal2_d5_2, goal2_d6_2 = group2.unbind(-1)
+    car1_ty_1, car1_tz_1, car1_theta_1, car2_ty_1, car2_tz_1, car2_theta_1, goal1_ty_1, goal1_tz_1, goal1_theta_1, goal1_dy_1, goal1_dz_1, goal2_ty_1, goal2_tz_1, goal2_theta_1, goal2_dy_1, goal2_dz_1 = group1.unbind(-1)
+    car1_ty_2, car1_tz_2, car1_theta_2, car2_ty_2, car2_tz_2, car2_theta_2, goal1_ty_2, goal1_tz_2, goal1_theta_2, goal1_dy_2, goal1_dz_2, goal2_ty_2, goal2_tz_2, goal2_theta_2, goal2_dy_2, goal2_dz_2 = group2.unbind(-1)
     _t0 = torch.cos(car1_theta_1)
     _t1 = torch.sin(car1_theta_1)
     _t2 = torch.cos(car2_theta_1)
     _t3 = torch.sin(car2_theta_1)
+    _t4 = torch.cos(goal1_theta_1)
+    _t5 = torch.sin(goal1_theta_1)
+    _t6 = torch.cos(goal2_theta_1)
+    _t7 = torch.sin(goal2_theta_1)
     out[..., 0] = _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1
     out[..., 1] = _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1
     out[..., 2] = car1_theta_1 + car1_theta_2
     out[..., 3] = _t2*car2_ty_2 - _t3*car2_tz_2 + car2_ty_1
     out[..., 4] = _t2*car2_tz_2 + _t3*car2_ty_2 + car2_tz_1
     out[..., 5] = car2_theta_1 + car2_theta_2
-    out[..., 6] = goal1_d1_1 + goal1_d1_2
-    out[..., 7] = goal1_d2_1 + goal1_d2_2
-    out[..., 8] = goal1_d3_1 + goal1_d3_2
-    out[..., 9] = goal1_d4_1 + goal1_d4_2
-    out[..., 10] = goal1_d5_1 + goal1_d5_2
-    out[..., 11] = goal1_d6_1 + goal1_d6_2
-    out[..., 12] = goal2_d1_1 + goal2_d1_2
-    out[..., 13] = goal2_d2_1 + goal2_d2_2
-    out[..., 14] = goal2_d3_1 + goal2_d3_2
-    out[..., 15] = goal2_d4_1 + goal2_d4_2
-    out[..., 16] = goal2_d5_1 + goal2_d5_2
-    out[..., 17] = goal2_d6_1 + goal2_d6_2
+    out[..., 6] = _t4*goal1_ty_2 - _t5*goal1_tz_2 + goal1_ty_1
+    out[..., 7] = _t4*goal1_tz_2 + _t5*goal1_ty_2 + goal1_tz_1
+    out[..., 8] = goal1_theta_1 + goal1_theta_2
+    out[..., 9] = _t4*goal1_dy_2 - _t5*goal1_dz_2 + goal1_dy_1
+    out[..., 10] = _t4*goal1_dz_2 + _t5*goal1_dy_2 + goal1_dz_1
+    out[..., 11] = _t6*goal2_ty_2 - _t7*goal2_tz_2 + goal2_ty_1
+    out[..., 12] = _t6*goal2_tz_2 + _t7*goal2_ty_2 + goal2_tz_1
+    out[..., 13] = goal2_theta_1 + goal2_theta_2
+    out[..., 14] = _t6*goal2_dy_2 - _t7*goal2_dz_2 + goal2_dy_1
+    out[..., 15] = _t6*goal2_dz_2 + _t7*goal2_dy_2 + goal2_dz_1
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
     """The group inverse g^-1.
 
-    group (..., 18) -> group (..., 18)
+    group (..., 16) -> group (..., 16)
     """
     group = _checked(group, PARAM_NAMES, "inverse", "group")
-    return _blocked(_inverse, (18,), group)[0]
+    return _blocked(_inverse, (16,), group)[0]
 
 
 def _inverse(group, out):
-    car1_ty, car1_tz, car1_theta, car2_ty, car2_tz, car2_theta, goal1_d1, goal1_d2, goal1_d3, goal1_d4, goal1_d5, goal1_d6, goal2_d1, goal2_d2, goal2_d3, goal2_d4, goal2_d5, goal2_d6 = group.unbind(-1)
+    car1_ty, car1_tz, car1_theta, car2_ty, car2_tz, car2_theta, goal1_ty, goal1_tz, goal1_theta, goal1_dy, goal1_dz, goal2_ty, goal2_tz, goal2_theta, goal2_dy, goal2_dz = group.unbind(-1)
     _t0 = torch.cos(car1_theta)
     _t1 = torch.sin(car1_theta)
     _t2 = torch.cos(car2_theta)
     _t3 = torch.sin(car2_theta)
+    _t4 = torch.cos(goal1_theta)
+    _t5 = torch.sin(goal1_theta)
+    _t6 = torch.cos(goal2_theta)
+    _t7 = torch.sin(goal2_theta)
     out[..., 0] = -_t0*car1_ty - _t1*car1_tz
     out[..., 1] = -_t0*car1_tz + _t1*car1_ty
     out[..., 2] = -car1_theta
     out[..., 3] = -_t2*car2_ty - _t3*car2_tz
     out[..., 4] = -_t2*car2_tz + _t3*car2_ty
     out[..., 5] = -car2_theta
-    out[..., 6] = -goal1_d1
-    out[..., 7] = -goal1_d2
-    out[..., 8] = -goal1_d3
-    out[..., 9] = -goal1_d4
-    out[..., 10] = -goal1_d5
-    out[..., 11] = -goal1_d6
-    out[..., 12] = -goal2_d1
-    out[..., 13] = -goal2_d2
-    out[..., 14] = -goal2_d3
-    out[..., 15] = -goal2_d4
-    out[..., 16] = -goal2_d5
-    out[..., 17] = -goal2_d6
+    out[..., 6] = -_t4*goal1_ty - _t5*goal1_tz
+    out[..., 7] = -_t4*goal1_tz + _t5*goal1_ty
+    out[..., 8] = -goal1_theta
+    out[..., 9] = -_t4*goal1_dy - _t5*goal1_dz
+    out[..., 10] = -_t4*goal1_dz + _t5*goal1_dy
+    out[..., 11] = -_t6*goal2_ty - _t7*goal2_tz
+    out[..., 12] = -_t6*goal2_tz + _t7*goal2_ty
+    out[..., 13] = -goal2_theta
+    out[..., 14] = -_t6*goal2_dy - _t7*goal2_dz
+    out[..., 15] = -_t6*goal2_dz + _t7*goal2_dy
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -423,12 +431,12 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out):
-    _, _, car1_v_y, car1_v_z, car1_h_y, car1_h_z, _, _, car2_v_y, car2_v_z, car2_h_y, car2_h_z, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
+    _, _, car1_v_y, car1_v_z, car1_h_y, car1_h_z, _, _, car2_v_y, car2_v_z, car2_h_y, car2_h_z, _, _, _, _, goal1_h_y, goal1_h_z, _, _, _, _, goal2_h_y, goal2_h_z = state.unbind(-1)
     out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
     out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
     out[..., 2] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
     out[..., 3] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)) | ((goal1_h_y == 0) & (goal1_h_z == 0)) | ((goal2_h_y == 0) & (goal2_h_z == 0)), out)
 
 
 def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
@@ -442,7 +450,7 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    _, _, _, _, car1_h_y, car1_h_z, _, _, _, _, car2_h_y, car2_h_z, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
+    _, _, _, _, car1_h_y, car1_h_z, _, _, _, _, car2_h_y, car2_h_z, _, _, _, _, goal1_h_y, goal1_h_z, _, _, _, _, goal2_h_y, goal2_h_z = state.unbind(-1)
     delta_car1_y, delta_car1_z, delta_car1_v_y, delta_car1_v_z, delta_car1_h_y, delta_car1_h_z, delta_car2_y, delta_car2_z, delta_car2_v_y, delta_car2_v_z, delta_car2_h_y, delta_car2_h_z, delta_goal1_y, delta_goal1_z, delta_goal1_v_y, delta_goal1_v_z, delta_goal1_h_y, delta_goal1_h_z, delta_goal2_y, delta_goal2_z, delta_goal2_v_y, delta_goal2_v_z, delta_goal2_h_y, delta_goal2_h_z = delta_bar.unbind(-1)
     out[..., 0] = car1_h_y*delta_car1_y - car1_h_z*delta_car1_z
     out[..., 1] = car1_h_y*delta_car1_z + car1_h_z*delta_car1_y
@@ -456,19 +464,19 @@ def _reconstruct(state, delta_bar, out):
     out[..., 9] = car2_h_y*delta_car2_v_z + car2_h_z*delta_car2_v_y
     out[..., 10] = car2_h_y*delta_car2_h_y - car2_h_z*delta_car2_h_z
     out[..., 11] = car2_h_y*delta_car2_h_z + car2_h_z*delta_car2_h_y
-    out[..., 12] = delta_goal1_y
-    out[..., 13] = delta_goal1_z
-    out[..., 14] = delta_goal1_v_y
-    out[..., 15] = delta_goal1_v_z
-    out[..., 16] = delta_goal1_h_y
-    out[..., 17] = delta_goal1_h_z
-    out[..., 18] = delta_goal2_y
-    out[..., 19] = delta_goal2_z
-    out[..., 20] = delta_goal2_v_y
-    out[..., 21] = delta_goal2_v_z
-    out[..., 22] = delta_goal2_h_y
-    out[..., 23] = delta_goal2_h_z
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    out[..., 12] = delta_goal1_y*goal1_h_y - delta_goal1_z*goal1_h_z
+    out[..., 13] = delta_goal1_y*goal1_h_z + delta_goal1_z*goal1_h_y
+    out[..., 14] = delta_goal1_v_y*goal1_h_y - delta_goal1_v_z*goal1_h_z
+    out[..., 15] = delta_goal1_v_y*goal1_h_z + delta_goal1_v_z*goal1_h_y
+    out[..., 16] = delta_goal1_h_y*goal1_h_y - delta_goal1_h_z*goal1_h_z
+    out[..., 17] = delta_goal1_h_y*goal1_h_z + delta_goal1_h_z*goal1_h_y
+    out[..., 18] = delta_goal2_y*goal2_h_y - delta_goal2_z*goal2_h_z
+    out[..., 19] = delta_goal2_y*goal2_h_z + delta_goal2_z*goal2_h_y
+    out[..., 20] = delta_goal2_v_y*goal2_h_y - delta_goal2_v_z*goal2_h_z
+    out[..., 21] = delta_goal2_v_y*goal2_h_z + delta_goal2_v_z*goal2_h_y
+    out[..., 22] = delta_goal2_h_y*goal2_h_y - delta_goal2_h_z*goal2_h_z
+    out[..., 23] = delta_goal2_h_y*goal2_h_z + delta_goal2_h_z*goal2_h_y
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)) | ((goal1_h_y == 0) & (goal1_h_z == 0)) | ((goal2_h_y == 0) & (goal2_h_z == 0)), out)
 
 
 def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
@@ -482,7 +490,7 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    _, _, _, _, car1_h_y, car1_h_z, _, _, _, _, car2_h_y, car2_h_z, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
+    _, _, _, _, car1_h_y, car1_h_z, _, _, _, _, car2_h_y, car2_h_z, _, _, _, _, goal1_h_y, goal1_h_z, _, _, _, _, goal2_h_y, goal2_h_z = state.unbind(-1)
     delta_car1_y, delta_car1_z, delta_car1_v_y, delta_car1_v_z, delta_car1_h_y, delta_car1_h_z, delta_car2_y, delta_car2_z, delta_car2_v_y, delta_car2_v_z, delta_car2_h_y, delta_car2_h_z, delta_goal1_y, delta_goal1_z, delta_goal1_v_y, delta_goal1_v_z, delta_goal1_h_y, delta_goal1_h_z, delta_goal2_y, delta_goal2_z, delta_goal2_v_y, delta_goal2_v_z, delta_goal2_h_y, delta_goal2_h_z = delta.unbind(-1)
     out[..., 0] = car1_h_y*delta_car1_y + car1_h_z*delta_car1_z
     out[..., 1] = car1_h_y*delta_car1_z - car1_h_z*delta_car1_y
@@ -496,16 +504,16 @@ def _reduce_delta(state, delta, out):
     out[..., 9] = car2_h_y*delta_car2_v_z - car2_h_z*delta_car2_v_y
     out[..., 10] = car2_h_y*delta_car2_h_y + car2_h_z*delta_car2_h_z
     out[..., 11] = car2_h_y*delta_car2_h_z - car2_h_z*delta_car2_h_y
-    out[..., 12] = delta_goal1_y
-    out[..., 13] = delta_goal1_z
-    out[..., 14] = delta_goal1_v_y
-    out[..., 15] = delta_goal1_v_z
-    out[..., 16] = delta_goal1_h_y
-    out[..., 17] = delta_goal1_h_z
-    out[..., 18] = delta_goal2_y
-    out[..., 19] = delta_goal2_z
-    out[..., 20] = delta_goal2_v_y
-    out[..., 21] = delta_goal2_v_z
-    out[..., 22] = delta_goal2_h_y
-    out[..., 23] = delta_goal2_h_z
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    out[..., 12] = delta_goal1_y*goal1_h_y + delta_goal1_z*goal1_h_z
+    out[..., 13] = -delta_goal1_y*goal1_h_z + delta_goal1_z*goal1_h_y
+    out[..., 14] = delta_goal1_v_y*goal1_h_y + delta_goal1_v_z*goal1_h_z
+    out[..., 15] = -delta_goal1_v_y*goal1_h_z + delta_goal1_v_z*goal1_h_y
+    out[..., 16] = delta_goal1_h_y*goal1_h_y + delta_goal1_h_z*goal1_h_z
+    out[..., 17] = -delta_goal1_h_y*goal1_h_z + delta_goal1_h_z*goal1_h_y
+    out[..., 18] = delta_goal2_y*goal2_h_y + delta_goal2_z*goal2_h_z
+    out[..., 19] = -delta_goal2_y*goal2_h_z + delta_goal2_z*goal2_h_y
+    out[..., 20] = delta_goal2_v_y*goal2_h_y + delta_goal2_v_z*goal2_h_z
+    out[..., 21] = -delta_goal2_v_y*goal2_h_z + delta_goal2_v_z*goal2_h_y
+    out[..., 22] = delta_goal2_h_y*goal2_h_y + delta_goal2_h_z*goal2_h_z
+    out[..., 23] = -delta_goal2_h_y*goal2_h_z + delta_goal2_h_z*goal2_h_y
+    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)) | ((goal1_h_y == 0) & (goal1_h_z == 0)) | ((goal2_h_y == 0) & (goal2_h_z == 0)), out)

@@ -251,7 +251,8 @@ def test_reacher_action_and_semidirect_law(backend):
 
 
 # ==============================================================================================
-# Parking: car1, car2 (car spec), goal1, goal2 (goal spec: R^6 translations, all normalized to 0)
+# Parking: car1, car2 (car spec), goal1, goal2 (goal spec: SE(2) x R^2, the heading rotated,
+# the velocity translated to 0)
 # ==============================================================================================
 def parking_states(rng, n):
     cars = [car_states(rng, n) for _ in range(2)]
@@ -261,6 +262,13 @@ def parking_states(rng, n):
         h = rng.uniform(-np.pi, np.pi, n)
         gl[:, 4], gl[:, 5] = np.cos(h), np.sin(h)
     return cars, goals
+
+
+def goal_gamma(x):
+    """A goal's frame by hand: the car's (ty, tz, theta), and the velocity translated to 0 after
+    the rotation by -heading: (dy, dz) = -R(-heading) v."""
+    y, z, vy, vz, hy, hz = (x[..., i] for i in range(6))
+    return np.stack(car_gamma(x) + [-(hy * vy + hz * vz), hz * vy - hy * vz], -1)
 
 
 def block_index(names, block):
@@ -280,7 +288,7 @@ def test_parking_layout():
         assert all(s.startswith("goal1_") for s in names[12:18])
         assert all(s.startswith("goal2_") for s in names[18:24])
         assert tuple(mod.REDUCED_NAMES) == ("car1_v_y", "car1_v_z", "car2_v_y", "car2_v_z")
-        assert len(mod.PARAM_NAMES) == 18
+        assert len(mod.PARAM_NAMES) == 16
         assert len(mod.CONTROL_NAMES) == 4
 
 
@@ -299,7 +307,7 @@ def test_parking_closed_forms(backend):
     sc = scale_of(x)
     gam = B("gamma", x)
     kinds = np.array([k == "angle" for k in mod.PARAM_KINDS])
-    assert gam.shape == (n, 18)
+    assert gam.shape == (n, 16)
     for blk, car in zip(("car1", "car2"), cars):
         pi = block_index(pnames, blk)
         assert len(pi) == 3
@@ -307,20 +315,24 @@ def test_parking_closed_forms(backend):
                      angle_mask=kinds[pi], what=f"parking gamma of {blk} vs paper")
     for blk, goal in zip(("goal1", "goal2"), goals):
         pi = block_index(pnames, blk)
-        assert len(pi) == 6
-        assert not kinds[pi].any()
-        assert_close(gam[:, pi], -goal, scale=sc, tol=TOL, what=f"parking gamma of {blk}")
+        assert len(pi) == 5
+        assert [mod.PARAM_KINDS[i] for i in pi] == ["real", "real", "angle", "real", "real"]
+        assert_close(gam[:, pi], goal_gamma(goal), scale=sc, tol=TOL, angle_mask=kinds[pi],
+                     what=f"parking gamma of {blk}")
     rho = B("rho", x)
     assert rho.shape == (n, 4)
     want = np.concatenate([np.stack(car_rho(c), -1) for c in cars], -1)
     assert_close(rho, want, scale=sc, tol=TOL, what="parking rho vs two car rhos")
-    # the goal block alone: translation group, 0-dim rho, gamma = -goal
+    # the goal block alone: SE(2) x R^2, 0-dim rho, gamma moves the goal to the cross-section
     spec_path("goal")
     G = Backend("goal", backend)
     assert tuple(G.mod.REDUCED_NAMES) == ()
     assert G("rho", goals[0]).shape == (n, 0)
-    assert_close(G("gamma", goals[0]), -goals[0], scale=sc, what="goal gamma")
-    assert_close(G("phi", -goals[0], goals[0]), np.zeros((n, 6)), scale=sc, what="goal moved")
+    gg = G("gamma", goals[0])
+    assert_close(gg, goal_gamma(goals[0]), scale=sc, angle_mask=[False, False, True, False, False],
+                 what="goal gamma")
+    origin = np.broadcast_to([0.0, 0.0, 0.0, 0.0, 1.0, 0.0], (n, 6))
+    assert_close(G("phi", gg, goals[0]), origin, scale=sc, what="goal moved to the cross-section")
 
 
 # ==============================================================================================

@@ -2,8 +2,9 @@
 
 The shipped specs must commute with the step to round-off on parking, Reacher, HalfCheetah and
 Ant; deliberately wrong specs (HalfCheetah translating the height too, Ant leaving the
-world-frame velocity unrotated, parking rotating a car but not its velocity) must be
-caught, with the components that break named; bad input ends in one line and exit status 2.
+world-frame velocity unrotated, parking rotating a car but not its velocity, parking
+translating a goal's heading vector) must be caught, with the components that break named; bad
+input ends in one line and exit status 2.
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ ROOT = Path(__file__).resolve().parents[1]
 CHEETAH = {"exclude_current_positions_from_observation": False}
 ANT = {"exclude_current_positions_from_observation": False,
        "include_cfrc_ext_in_observation": False}
-GOAL_HEADINGS = ("goal1_d5", "goal1_d6", "goal2_d5", "goal2_d6")
 
 
 @pytest.fixture(autouse=True)
@@ -77,16 +77,58 @@ def test_shipped_specs_commute_with_the_simulator(env, stem, options):
     assert max(report.scales) > 0.05
 
 
-def test_parking_cars_commute_but_goal_headings_are_not_simulator_states():
-    """The paper's goal group translates the goal's (cos, sin) heading: harmless for learning
-    (goals do not move) but not a state the simulator can hold; with those translations off,
-    everything commutes to round-off."""
+def test_parking_commutes_with_the_simulator():
+    """The shipped parking spec (two cars, each goal with its own SE(2) x R^2): every component,
+    the goals' headings included, commutes to round-off with the goals really moved."""
     frame = generated("parking")
-    full = check("parking", frame, states=15)
-    assert full.broken and set(full.broken) <= {"goal1_h_y", "goal1_h_z", "goal2_h_y", "goal2_h_z"}
-    cars = check("parking", frame, states=15, scale={name: 0.0 for name in GOAL_HEADINGS})
-    assert cars.passed and cars.pairs >= 10, cars.format()
-    assert float(np.max(cars.max_error)) < 1e-12
+    report = check("parking", frame, states=15)
+    assert report.passed and report.pairs >= 10, report.format()
+    assert float(np.max(report.max_error)) < 1e-12
+    scales = dict(zip(frame.PARAM_NAMES, report.scales))
+    assert min(scales["goal1_ty"], scales["goal1_tz"], scales["goal2_ty"]) > 0.05
+    assert scales["goal1_theta"] == 1.0  # angles drawn uniformly
+
+
+# The goal group the paper's parking experiment used first: (R^6, +) translating every goal
+# component, the heading vector (h_y, h_z) included (no unit vector any more).
+GOAL_TRANSLATED = """\
+name: goal
+description: a parking spot whose group translates all six components
+reference: the test suite
+state: [y, z, v_y, v_z, h_y, h_z]
+group:
+  name: (R^6, +)
+  params:
+    - {name: d1, kind: real}
+    - {name: d2, kind: real}
+    - {name: d3, kind: real}
+    - {name: d4, kind: real}
+    - {name: d5, kind: real}
+    - {name: d6, kind: real}
+  law: {d1: d1_1 + d1_2, d2: d2_1 + d2_2, d3: d3_1 + d3_2, d4: d4_1 + d4_2, d5: d5_1 + d5_2, d6: d6_1 + d6_2}
+action:
+  state: {y: y + d1, z: z + d2, v_y: v_y + d3, v_z: v_z + d4, h_y: h_y + d5, h_z: h_z + d6}
+cross_section:
+  normalize: {y: 0, z: 0, v_y: 0, v_z: 0, h_y: 0, h_z: 0}
+"""
+
+
+def test_parking_with_translated_goal_headings_is_caught(tmp_path):
+    """A goal spec that translates the (cos, sin) heading like a position: the moved heading is
+    no unit vector, so no parking spot has it (the set residual of the goal headings); the cars
+    and goal positions still commute, and with the heading translations off all of it does."""
+    (tmp_path / "car.yaml").write_text((ROOT / "specs/car.yaml").read_text())
+    (tmp_path / "goal.yaml").write_text(GOAL_TRANSLATED)
+    (tmp_path / "parking.yaml").write_text((ROOT / "specs/parking.yaml").read_text())
+    frame = cartan.load_frame(tmp_path / "parking.yaml", "numpy")
+    report = check("parking", frame, states=15)
+    assert report.broken and set(report.broken) <= {"goal1_h_y", "goal1_h_z", "goal2_h_y",
+                                                     "goal2_h_z"}, report.format()
+    assert {"goal1_h_z", "goal2_h_z"} <= set(report.broken)
+    assert "FAIL" in report.format()
+    headings = ("goal1_d5", "goal1_d6", "goal2_d5", "goal2_d6")
+    off = check("parking", frame, states=15, scale={name: 0.0 for name in headings})
+    assert off.passed, off.format()
 
 
 # --------------------------------------------------------------------------------------------
@@ -123,7 +165,7 @@ def test_parking_with_unrotated_velocity_is_caught(tmp_path):
     (tmp_path / "goal.yaml").write_text((ROOT / "specs/goal.yaml").read_text())
     (tmp_path / "parking.yaml").write_text((ROOT / "specs/parking.yaml").read_text())
     frame = cartan.load_frame(tmp_path / "parking.yaml", "numpy")
-    report = check("parking", frame, states=15, scale={name: 0.0 for name in GOAL_HEADINGS})
+    report = check("parking", frame, states=15)
     assert not report.passed and {"car1_v_y", "car1_v_z", "car2_v_y"} <= set(report.broken)
 
 
