@@ -33,6 +33,36 @@ def numerator(expr):
     return sp.expand(expr) if expr.is_polynomial() else sp.expand(sp.numer(sp.together(expr)))
 
 
+def poly_coeffs(expr, variables) -> list:
+    """The nonzero coefficients of the expanded ``expr`` as a polynomial in ``variables``, in
+    the order of ``sp.Poly(expr, *variables).coeffs()`` (monomials in decreasing lex order).
+
+    Reads the terms of the sum directly: ``sp.Poly`` first builds a polynomial ring over every
+    other symbol, which on the composition of four coupled rotations (32 coordinate symbols)
+    took seconds per equation. ``sp.PolynomialError`` where a term is not polynomial in them.
+    """
+    variables = tuple(variables)
+    index = {v: k for k, v in enumerate(variables)}
+    wanted = set(variables)
+    groups: dict[tuple, list] = {}
+    for term in sp.Add.make_args(sp.expand(expr)):
+        if term == 0:
+            continue
+        exps = [0] * len(variables)
+        rest = []
+        for factor in sp.Mul.make_args(term):
+            base, exp = factor.as_base_exp()
+            if base in index and exp.is_Integer and exp >= 0:
+                exps[index[base]] += int(exp)
+            elif factor.free_symbols & wanted:
+                raise sp.PolynomialError(f"{factor} is not polynomial in {variables}")
+            else:
+                rest.append(factor)
+        groups.setdefault(tuple(exps), []).append(sp.Mul(*rest))
+    coeffs = ((mono, sp.Add(*parts)) for mono, parts in groups.items())
+    return [c for mono, c in sorted(coeffs, key=lambda mc: mc[0], reverse=True) if c != 0]
+
+
 class Ideal:
     """The ideal of polynomial constraints on some symbols; reduces expressions modulo it."""
 
@@ -77,8 +107,12 @@ class Ideal:
         return min(candidates, key=lambda e: (ops(e), sp.default_sort_key(e)))
 
     def is_zero(self, expr) -> bool:
-        """True when ``expr`` is provably 0 on the constraint set (numerator reduces to 0)."""
-        num = sp.numer(sp.together(sp.expand(expr)))
+        """True when ``expr`` is provably 0 on the constraint set (numerator reduces to 0).
+
+        The fractions are brought together before anything is expanded: expanding first
+        spreads a numerator over its denominator term by term, and bringing those terms back
+        together was most of the invariance check of the affine group on four points."""
+        num = sp.expand(sp.numer(sp.together(expr)))
         if not num.is_polynomial(*self.gens):
             return sp.simplify(expr) == 0
         return self.reduce_poly(num) == 0
@@ -315,9 +349,7 @@ def angle_expression(c, s, angle_syms=(), simplify=lambda e: e):
     combination k1*a1 + k2*a2 + ... with k in {-1, 0, 1} is tried first, so that the law of
     SO(2) reads theta_1 + theta_2 rather than an atan2 of products.
     """
-    for ks in itertools.product((0, 1, -1), repeat=len(angle_syms)):
-        if not any(ks):
-            continue
+    for ks in _angle_sum_candidates(c, s, angle_syms):
         L = sum(k * a for k, a in zip(ks, angle_syms))
         if (sp.expand(sp.expand_trig(c - sp.cos(L))) == 0 and sp.expand(sp.expand_trig(s - sp.sin(L))) == 0):
             return L
@@ -328,6 +360,32 @@ def angle_expression(c, s, angle_syms=(), simplify=lambda e: e):
     if cd == sd and _positive(cd):
         return sp.atan2(simplify(sn), simplify(cn))
     return sp.atan2(s, c)
+
+
+def _angle_sum_candidates(c, s, angle_syms, points: int = 3):
+    """The k in {-1, 0, 1}^n (not all 0, in itertools.product order) for which (c, s) equals
+    (cos, sin) of k . angle_syms at a few random points: the only ones worth the symbolic check
+    (3^n - 1 of them: a chain of four rotations has 8 angle symbols in its law, 6560 sums, and
+    expanding each symbolically took about a minute)."""
+    combos = [ks for ks in itertools.product((0, 1, -1), repeat=len(angle_syms)) if any(ks)]
+    if not combos:
+        return []
+    syms = sorted((c.free_symbols | s.free_symbols) - set(angle_syms), key=sp.default_sort_key)
+    rng = np.random.default_rng(0)
+    angles = rng.uniform(-np.pi, np.pi, (points, len(angle_syms)))
+    others = rng.uniform(-2.0, 2.0, (points, len(syms)))
+    try:
+        f = sp.lambdify(list(angle_syms) + syms, [c, s], modules="numpy")
+        with np.errstate(all="ignore"):
+            cv, sv = (np.broadcast_to(np.asarray(v, dtype=np.float64), (points,))
+                      for v in f(*angles.T, *others.T))
+    except (TypeError, ValueError, ZeroDivisionError, NameError, AttributeError):
+        return combos  # not numerically evaluable: leave every sum to the symbolic check
+    if not (np.all(np.isfinite(cv)) and np.all(np.isfinite(sv))):
+        return combos
+    sums = np.asarray(combos, dtype=np.float64) @ angles.T  # (combos, points)
+    close = (np.abs(np.cos(sums) - cv) < 1e-9) & (np.abs(np.sin(sums) - sv) < 1e-9)
+    return [ks for ks, ok in zip(combos, close.all(axis=1)) if ok]
 
 
 def _positive(expr) -> bool:

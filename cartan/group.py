@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from .algebra import (Ideal, NoSolution, Sampler, Unknown, angle_expression, evaluate, numerator, real_values,
-                      solve_system)
+from .algebra import (Ideal, NoSolution, Sampler, Unknown, angle_expression, evaluate, numerator, poly_coeffs,
+                      real_values, solve_system)
 from .budget import step
 from .errors import Collector
 from .spec import System, identity_values, law_symbols, quaternion_groups, quaternion_product
@@ -420,7 +420,7 @@ class GroupModel:
         for a, b in zip(lhs, rhs):
             num = numerator(sp.expand((a - b).xreplace(known or {})))
             try:
-                eqs += sp.Poly(num, *variables).coeffs() if variables else [num]
+                eqs += poly_coeffs(num, variables) if variables else [num]
             except sp.PolynomialError:
                 raise NoSolution("the action is not polynomial in the state; state group.law explicitly") from None
         return [e for e in eqs if e != 0]

@@ -321,7 +321,7 @@ def _check_invariance(frame: Frame, group: GroupModel, rng) -> str:
     system = frame.system
     moved = dict(zip(system.state, group.phi))
     ideal = Ideal(list(system.constraints) + list(group.circles), tuple(system.state) + group.flat)
-    diffs = [sp.expand(r.xreplace(moved)) - r for r in frame.rho]
+    diffs = [r.xreplace(moved) - r for r in frame.rho]  # Ideal.is_zero expands after together
     pending = [d for d in diffs if not ideal.is_zero(d)]
     if not pending:
         return "symbolic"

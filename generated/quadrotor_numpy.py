@@ -38,7 +38,7 @@ There (every expression of one line exactly 0) gamma, gamma_inv, rho, canonicali
 computed outputs), reconstruct and reduce_delta return NaN.
 Domain (gamma exists only where):
     p_w**2 + p_z**2 > 0
-Invariance of rho checked at derive time: numerical (300 random states and group elements, max |error| 4.4e-16); symbolic simplification was inconclusive.
+Invariance of rho checked at derive time: numerical (300 random states and group elements, max |error| 3.3e-16); symbolic simplification was inconclusive.
 
 Inputs are checked: a wrong last-axis width raises ValueError naming the function, the expected
 shape (..., n) and the components. Any array-like of real numbers is accepted

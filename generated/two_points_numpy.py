@@ -29,7 +29,7 @@ There (every expression of one line exactly 0) gamma, gamma_inv, rho, canonicali
 computed outputs), reconstruct and reduce_delta return NaN.
 Domain (gamma exists only where):
     x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 > 0
-Invariance of rho checked at derive time: numerical (300 random states and group elements, max |error| 1.0e-15); symbolic simplification was inconclusive.
+Invariance of rho checked at derive time: numerical (300 random states and group elements, max |error| 4.0e-15); symbolic simplification was inconclusive.
 
 Inputs are checked: a wrong last-axis width raises ValueError naming the function, the expected
 shape (..., n) and the components. Any array-like of real numbers is accepted
