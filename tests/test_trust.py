@@ -151,7 +151,7 @@ def test_sympy_giving_up_is_a_spec_error_naming_the_step(monkeypatch):
 SLOW = ROOT / "tests" / "slow_specs"
 
 
-@pytest.mark.parametrize("stem", ["projective_line", "rotation_chain"])
+@pytest.mark.parametrize("stem", ["projective_line", "rotation_chain6"])
 def test_slow_spec_runs_out_of_time_naming_the_step(stem, tmp_path, capsys):
     import time
 
@@ -286,7 +286,7 @@ def test_derive_of_perturbed_action_raises_only_spec_errors(tmp_path, a, op, b):
 
 def test_time_budget_in_a_composite_names_the_block(tmp_path):
     (tmp_path / "car.yaml").write_text(CAR)
-    (tmp_path / "chain.yaml").write_text((SLOW / "rotation_chain.yaml").read_text())
+    (tmp_path / "chain.yaml").write_text((SLOW / "rotation_chain6.yaml").read_text())
     # The slow block first: however loaded the machine, the time runs out inside it.
     (tmp_path / "scene.yaml").write_text("name: scene\ndescription: d\nblocks:\n"
                                          "  - {name: arm, spec: chain.yaml}\n  - {name: car1, spec: car.yaml}\n")

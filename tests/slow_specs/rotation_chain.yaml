@@ -1,8 +1,9 @@
 name: rotation_chain
 description: >
   A chain of four links, each link's direction a unit vector, each joint rotating the links after
-  it: slow to derive (the composition law is solved over four coupled rotations: about a minute,
-  within the default budget). Used by the tests of the time budget only.
+  it. It took about a minute to derive (the composition law's angles: every sum of the 8 angle
+  symbols tried symbolically); now seconds, checked by tests/test_solver_scale.py. The tests of
+  the time budget use the six-link chain (rotation_chain6.yaml) instead.
 reference: cartan tests.
 state: [c1, s1, c2, s2, c3, s3, c4, s4]
 constraints:
