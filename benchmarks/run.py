@@ -638,13 +638,24 @@ def targets(derive, code, train, args):
     big = max(args.batches)
     if code:
         worst = max(code, key=lambda r: r["gen"] / r["ref"])
-        miss = [r for r in code if r["gen"] / r["ref"] > 1.1]
-        out.append(("generated no slower than hand-written (gen / (a) <= 1.1), every batch",
+        miss = [r for r in code if r["gen"] / r["ref"] > 1.0]
+        out.append(("generated no slower than hand-written (gen / (a) <= 1.0), every batch, backend and dtype",
                     "holds" if not miss else f"missed in {len(miss)} of {len(code)} cases",
                     f"worst {worst['gen'] / worst['ref']:.2f} ({worst['spec']} {worst['backend']} {worst['dtype']} "
                     f"batch {worst['batch']:,} {worst['fn']}); misses by batch: "
                     + ", ".join(f"{b:,}: {sum(1 for r in miss if r['batch'] == b)}/{sum(1 for r in code if r['batch'] == b)}"
                                 for b in args.batches)))
+        for b in args.batches:  # one line per batch size: the range of gen / (a) per backend
+            for backend in ("numpy", "torch"):
+                rs = [r for r in code if r["batch"] == b and r["backend"] == backend]
+                if not rs:
+                    continue
+                bad = [r for r in rs if r["gen"] / r["ref"] > 1.0]
+                lo, hi = min(rs, key=lambda r: r["gen"] / r["ref"]), max(rs, key=lambda r: r["gen"] / r["ref"])
+                out.append((f"  gen / (a) <= 1.0 at batch {b:,}, {backend}",
+                            "holds" if not bad else f"missed in {len(bad)} of {len(rs)}",
+                            f"{lo['gen'] / lo['ref']:.2f} to {hi['gen'] / hi['ref']:.2f} (worst {hi['spec']} "
+                            f"{hi['dtype']} {hi['fn']})"))
         large = [r for r in code if r["batch"] == big]
         lmiss = [r for r in large if r["lambdify"] / r["gen"] < 2]
         lo = min(large, key=lambda r: r["lambdify"] / r["gen"])
@@ -707,8 +718,10 @@ def write_doc(path, info, derive, code, train, tgts, args, elapsed):
              f"Repeats: {args.repeats} (batch < 262,144), {args.repeats_large} (larger), "
              f"{args.train_repeats} (training).\n")
     L.append("## Targets\n")
-    L.append("Checked on the shipped `generated/` modules. Section 4 times edited versions of the generated "
-             "functions and shows which changes to the generator meet which target.\n")
+    L.append("Checked on the shipped `generated/` modules (issue 12's targets: generated <= 1.0x the "
+             "hand-written reference at every batch, backend and dtype; canonicalize + reconstruct <= 4x the copy "
+             "floor at the largest batch; the symmetric training step with the frame inside the step <= 1.3x "
+             "the baseline's).\n")
     L.append(md_table(["target", "status", "numbers"], tgts))
     if derive:
         L.append("\n## 1. Derivation\n")
@@ -789,14 +802,14 @@ def main(argv=None):
     a = ap.parse_args(argv)
     only = set(a.only.split(","))
     if a.quick:
-        a.batches = [1, 1024, 16384]
+        a.batches = [1, 256, 4096]
         a.repeats, a.repeats_large, a.train_repeats, a.derive_repeats = 3, 3, 3, 1
         a.naive_timeout = a.naive_timeout or 30
         a.naive_specs = ["car"]
         a.derive_specs = ["car", "parking", "reacher", "two_points"]
         a.train_pool = 2048
     else:
-        a.batches = [1, 1024, 1 << 20]
+        a.batches = [1, 256, 4096, 1 << 20]
         a.repeats, a.repeats_large, a.train_repeats, a.derive_repeats = 9, 3, 7, 1
         a.naive_timeout = a.naive_timeout or 60
         a.naive_specs = ALL_SPECS if a.naive_all else NAIVE_DEFAULT

@@ -47,7 +47,7 @@ WIDTH = 92  # docstring text is wrapped to this many characters
 # besides the contract's names, the public functions and their kernels ``_<name>``.
 IMPORTS = {"numpy": ("annotations", "math", "numbers", "Sequence", "numpy", "ArrayLike"),
            "torch": ("annotations", "math", "numbers", "Sequence", "torch")}
-HELPERS = ("_BLOCK_ROWS", "_batch_shape", "_blocked", "_broadcast", "_checked", "_undefined", "_scales")
+HELPERS = ("_BLOCK_ROWS", "_batch_shape", "_blocked", "_broadcast", "_checked", "_split", "_undefined", "_scales")
 # Functions whose value depends on gamma(x): NaN at the singular set.
 FRAME_FUNCTIONS = ("gamma", "gamma_inv", "rho", "canonicalize", "reconstruct", "reduce_delta")
 
@@ -191,8 +191,8 @@ class Function:
     """One generated function, as strings for the template.
 
     A public function checks its inputs, allocates its outputs and calls a kernel ``_<name>``
-    that assigns each output column (``out[..., i] = ...``); the ``_blocked`` helper runs the
-    kernel over blocks of rows for large batches, so each block's columns stay in cache.
+    that fills them (``out[..., columns] = ...``); the ``_blocked`` helper runs the kernel over
+    blocks of rows for large batches, so each block's columns stay in cache.
     """
 
     name: str
@@ -202,31 +202,205 @@ class Function:
     shapes: str
     body: list  # the public function's statements (the last one returns)
     kernel_args: str  # arguments of the kernel (inputs, then outputs); "" when there is no kernel
-    unpack: list  # printed unpacking statements
+    unpack: list  # printed statements binding column views of the inputs to local names
     lines: list  # (local name, printed expression): common subexpressions
-    assigns: list  # (output, column, printed expression)
+    assigns: list  # (target, printed expression): one statement per run of output columns
     undefined: str  # the kernel's last statement setting the singular set's rows to NaN, or ""
 
 
 HINTS = {"numpy": ("ArrayLike", "numpy.ndarray"), "torch": ("torch.Tensor", "torch.Tensor")}
+ANY = {"numpy": "any(-1, keepdims=True)", "torch": "any(-1, keepdim=True)"}
 
 
-def _unpack(backend, arg, syms, names, used):
-    """Statements binding the used components of ``arg`` to their local names."""
-    if not any(sym in used for sym in syms):
-        return []
-    if backend == "torch":  # one unbind call instead of one select per column
-        locals_ = [names[sym] if sym in used else "_" for sym in syms]
-        return [f"{', '.join(locals_)}{',' if len(locals_) == 1 else ''} = {arg}.unbind(-1)"]
-    return [f"{names[sym]} = {arg}[..., {i}]" for i, sym in enumerate(syms) if sym in used]
+# --------------------------------------------------------------------------- runs of columns
+#
+# A kernel computes whole runs of output columns per statement instead of one column each: the
+# per-call cost of numpy and torch is per operation, not per element, so at small batches a
+# statement over k columns costs about what one over a single column does. A run is an
+# arithmetic progression of output columns j, j + d, ... whose expressions are one pattern (the
+# same expression tree up to its symbols) with every symbol reading one argument at columns in
+# arithmetic progression too (step 0: the same column for the whole run, broadcast). Each
+# symbol of a run is then one strided view ``arg[..., start:stop:step]`` of width k (or 1), and
+# the run's statement is its pattern printed over those views: the rotations of the two cars of
+# parking, the three rotated pairs of a delta, the translated components of a goal, ...
+
+def _pattern(expr):
+    """``expr`` with its symbols replaced by placeholders _p0, _p1, ... in the order a preorder
+    traversal meets them, and those symbols: equal patterns mean equal expression trees."""
+    order = []
+    for node in sp.preorder_traversal(expr):
+        if isinstance(node, sp.Symbol) and node not in order:
+            order.append(node)
+    return expr.xreplace({s: sp.Symbol(f"_p{k}") for k, s in enumerate(order)}), tuple(order)
 
 
-def _singular_mask(printer, singular) -> str:
-    """A boolean expression true on the singular set: all of one tuple's expressions are 0."""
-    def all_zero(conds):
-        return " & ".join(f"({printer.doprint(e)} == 0)" for e in conds)
+def _steps(first, other, times=1):
+    """Per placeholder, the column step from entry ``first`` to ``other`` (``times`` entries
+    apart), or None when a placeholder reads another argument or the step is not a non-negative
+    whole number."""
+    steps = []
+    for (arg, col), (arg2, col2) in zip(first, other):
+        diff = col2 - col
+        if arg2 != arg or diff < 0 or diff % times:
+            return None
+        steps.append(diff // times)
+    return tuple(steps)
 
-    return " | ".join(f"({all_zero(c)})" if len(c) > 1 and len(singular) > 1 else all_zero(c) for c in singular)
+
+def _runs(patterns, sources):
+    """Split entries 0..N-1 into runs (start, step, count, placeholder steps), greedily: from
+    the first entry not yet taken, the longest arithmetic progression of untaken entries with its
+    pattern whose placeholders' columns progress with it. ``sources[j]``: (argument, column) per
+    placeholder of entry j."""
+    n = len(patterns)
+    free = [True] * n
+    same = {}
+    for j, p in enumerate(patterns):
+        same.setdefault(p, []).append(j)
+    runs = []
+    for j in range(n):
+        if not free[j]:
+            continue
+        best, best_steps = [j], (0,) * len(sources[j])
+        for k in same[patterns[j]]:
+            steps = _steps(sources[j], sources[k]) if k > j and free[k] else None
+            if steps is None:
+                continue
+            members = [j, k]
+            while True:
+                nxt = members[-1] + k - j
+                if (nxt >= n or not free[nxt] or patterns[nxt] != patterns[j]
+                        or _steps(sources[j], sources[nxt], len(members)) != steps):
+                    break
+                members.append(nxt)
+            if len(members) > len(best):
+                best, best_steps = members, steps
+        for m in best:
+            free[m] = False
+        runs.append((j, best[1] - j if len(best) > 1 else 1, len(best), best_steps))
+    return runs
+
+
+def _columns(start, step, count) -> str:
+    """The slice of ``count`` columns start, start + step, ... (width 1 for step 0)."""
+    if count == 1 or step == 0:
+        return f"{start}:{start + 1}"
+    stop = start + step * (count - 1) + 1
+    return f"{start}:{stop}" if step == 1 else f"{start}:{stop}:{step}"
+
+
+def _merged(runs, patterns, sources):
+    """Runs of runs: consecutive runs of one pattern, length and steps whose output columns
+    continue one progression and whose placeholders' starts progress too, each placeholder
+    either repeating its run (outer step 0), repeating its column (inner step 0) or continuing
+    its progression (outer step = length x inner step), so that it is one (..., n, k) view.
+    Returns [(runs merged, outer steps per placeholder)]."""
+    by_start = {run[0]: i for i, run in enumerate(runs)}
+    taken = [False] * len(runs)
+    out = []
+    for i, (start, step, count, steps) in enumerate(runs):
+        if taken[i]:
+            continue
+        best, best_outer = [i], None
+        nxt = start + step * count
+        k = by_start.get(nxt) if count > 1 else None
+        if k is not None and not taken[k] and runs[k][1:] == (step, count, steps) and patterns[k] == patterns[start]:
+            outer = _steps(sources[start], sources[nxt])
+            if outer is not None and all(o == 0 or s == 0 or o == count * s for s, o in zip(steps, outer)):
+                best, best_outer = [i, k], outer
+                while True:
+                    nxt = start + step * count * len(best)
+                    k = by_start.get(nxt)
+                    if (k is None or taken[k] or runs[k][1:] != (step, count, steps) or patterns[k] != patterns[start]
+                            or _steps(sources[start], sources[nxt], len(best)) != outer):
+                        break
+                    best.append(k)
+        for m in best:
+            taken[m] = True
+        out.append((best, best_outer))
+    return out
+
+
+class _Views:
+    """The column views a kernel reads: one symbol per view, keyed (argument, start, inner step,
+    inner count, outer step, outer count, dimensions)."""
+
+    def __init__(self, inputs):
+        self.inputs = inputs  # [(argument, symbols, names constant)]
+        self.where = {s: (a, i) for a, (_, syms, _) in enumerate(inputs) for i, s in enumerate(syms)}
+        self.symbols = {}  # key -> sympy symbol standing for the view
+
+    def view(self, arg, start, step, count, outer=0, n=1, dims=1):
+        step, count = (step, count) if step and count > 1 else (0, 1)
+        outer, n = (outer, n) if outer and n > 1 else (0, 1)
+        key = (arg, start, step, count, outer, n, dims)
+        if key not in self.symbols:
+            syms = self.inputs[arg][1]
+            last = start + step * (count - 1) + outer * (n - 1)
+            name = syms[start].name if last == start else f"{syms[start].name}__{syms[last].name}"
+            while any(s.name == name for s in self.symbols.values()):
+                name += "_"
+            self.symbols[key] = sp.Symbol(name)
+        return self.symbols[key]
+
+    def vectorized(self, exprs, merge=True):
+        """[(start, step, count, n, expression over views)]: the runs of ``exprs`` (n > 1: n
+        runs of count columns merged, the expression then (..., n, count))."""
+        patterns, sources = [], []
+        for e in exprs:
+            p, syms = _pattern(e)
+            patterns.append(p)
+            sources.append(tuple(self.where[s] for s in syms))
+        runs = _runs(patterns, sources)
+        groups = _merged(runs, patterns, sources) if merge else [([i], None) for i in range(len(runs))]
+        out = []
+        for members, outer in groups:
+            start, step, count, steps = runs[members[0]]
+            n = len(members)
+            views = {sp.Symbol(f"_p{k}"): self.view(arg, col, s, count, outer[k] if outer else 0, n, 2 if n > 1 else 1)
+                     for k, ((arg, col), s) in enumerate(zip(sources[start], steps))}
+            out.append((start, step, count, n, patterns[start].xreplace(views)))
+        return out
+
+    def mask(self, tuples):
+        """The runs of the singular set's ``tuples`` (start, step, count, axis, tuple over views):
+        a run reads the kernel's (..., count, 1) views where those exist (axis -2), else
+        (..., count) views (axis -1)."""
+        out = []
+        for start, step, count, _, conds in self.vectorized(tuples, merge=False):
+            column = {sym: (key[0], key[1], 0, 1, key[2], key[3], 2) for key, sym in self.symbols.items()
+                      if key[3] > 1 and key[6] == 1 and sym in conds.free_symbols}
+            if column and all(k in self.symbols for k in column.values()):
+                out.append((start, step, count, -2, conds.xreplace({s: self.symbols[k] for s, k in column.items()})))
+            else:
+                out.append((start, step, count, -1, conds))
+        return out
+
+    def code(self, key, arg):
+        """The printed view of ``key`` on argument ``arg``."""
+        _, start, step, count, outer, n, dims = key
+        if dims == 1:
+            return f"{arg}[..., {_columns(start, step, count)}]"
+        if n == 1:
+            return f"{arg}[..., None, {_columns(start, step, count)}]"
+        if count == 1:
+            return f"{arg}[..., {_columns(start, outer, n)}, None]"
+        return f"_split({arg}[..., {_columns(start, step, count * n)}], {n})"
+
+
+def _singular_mask(printer, backend, runs) -> str:
+    """A boolean (..., 1) expression true on the singular set: all of one tuple's expressions
+    are 0; ``runs`` are the vectorized runs of the singular tuples, (start, step, count, axis,
+    tuple): ``axis`` -2 when the tuple reads (..., count, 1) views."""
+    parts = []
+    for _, _, count, axis, conds in runs:
+        text = " & ".join(f"({printer.doprint(e)} == 0)" for e in conds)
+        if count > 1:
+            text = f"({text}).{ANY[backend]}" if axis == -1 else f"({text}).any(-2)"
+        elif len(conds) > 1 and len(runs) > 1:
+            text = f"({text})"
+        parts.append(text)
+    return " | ".join(parts)
 
 
 def _function(backend, name, inputs, outputs, summary, shapes, singular=()):
@@ -239,24 +413,30 @@ def _function(backend, name, inputs, outputs, summary, shapes, singular=()):
     arg_type, out_type = HINTS[backend]
     arg_names = [arg for arg, _, _ in inputs]
     computed = [exprs for kind, exprs in outputs if kind != "passthrough"]
-    kernel = Namespace(set(module_names(backend)) | set(dir(builtins)) | {"_"})  # "_": unbind's throwaway
+    kernel = Namespace(set(module_names(backend)) | set(dir(builtins)))
     for arg in arg_names:
         kernel.claim(arg)
     out_names = [kernel.claim("out")] if len(computed) == 1 else [kernel.claim(f"out{k}") for k in range(len(computed))]
-    names = kernel.claim_all([s for _, syms, _ in inputs for s in syms])  # spec symbols come before deltas
-    flat = [e for exprs in computed for e in exprs]
+    views = _Views(inputs)
+    runs = [(out, r) for out, exprs in zip(out_names, computed) for r in views.vectorized(exprs)]
+    mask_runs = views.mask([sp.Tuple(*c) for c in singular]) if singular and computed else []
+    flat = [r[4] for _, r in runs]
     temps = sp.numbered_symbols("_t")  # cse skips any symbol that occurs in the expressions
     replacements, reduced = sp.cse(flat, symbols=temps, order="canonical") if flat else ([], [])
+    used = set().union(*(e.free_symbols for e in [r for _, r in replacements] + list(reduced)),
+                       *(r[4].free_symbols for r in mask_runs))
+    ordered = sorted(views.symbols.items(), key=lambda item: item[0])
+    # views of one column get their symbol's own name (mangled only around taken names), first
+    single = [sym for key, sym in ordered if sym in used and key[3] == key[5] == 1 and key[6] == 1]
+    names = kernel.claim_all(single)
+    names.update({sym: kernel.claim(sym.name) for key, sym in ordered if sym in used and sym not in names})
     names.update({t: kernel.claim(t.name) for t, _ in replacements})
     printer = _printer(backend, names)  # a fresh printer per function: printers keep state between calls
-    mask = _singular_mask(printer, singular) if singular and computed else ""
-    used = set().union(*(e.free_symbols for e in [r for _, r in replacements] + list(reduced)))
-    used |= set().union(*(e.free_symbols for c in (singular if mask else ()) for e in c))
-    assigns, pos = [], 0
-    for out, exprs in zip(out_names, computed):
-        for i, e in enumerate(reduced[pos:pos + len(exprs)]):
-            assigns.append((out, i, printer.doprint(e)))
-        pos += len(exprs)
+    mask = _singular_mask(printer, backend, mask_runs) if mask_runs else ""
+    assigns = [(f"{out}[..., {_columns(start, step, count)}]" if n == 1
+                else f"_split({out}[..., {_columns(start, step, count * n)}], {n})[...]", printer.doprint(e))
+               for (out, (start, step, count, n, _)), e in zip(runs, reduced)]
+    unpack = [f"{names[sym]} = {views.code(key, arg_names[key[0]])}" for key, sym in ordered if sym in used]
     # The public function: check the inputs, then return kernel outputs and passed-through inputs.
     body = [f"{arg} = _checked({arg}, {const}, {literal(name)}, {literal(arg)})" for arg, _, const in inputs]
     widths = ", ".join(str(len(ex)) for ex in computed) + ("," if len(computed) == 1 else "")
@@ -278,7 +458,7 @@ def _function(backend, name, inputs, outputs, summary, shapes, singular=()):
         name=name, args=", ".join(f"{a}: {arg_type}" for a in arg_names), returns=returns,
         summary=summary, shapes=shapes, body=body,
         kernel_args=", ".join(arg_names + out_names) if computed else "",
-        unpack=[line for arg, syms, _ in inputs for line in _unpack(backend, arg, syms, names, used)],
+        unpack=unpack,
         lines=[(names[t], printer.doprint(e)) for t, e in replacements],
         assigns=assigns,
         undefined=f"_undefined({mask}, {', '.join(out_names)})" if mask else "",

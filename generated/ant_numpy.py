@@ -112,11 +112,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -156,17 +161,17 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    x = state[..., 0]
-    y = state[..., 1]
-    qw = state[..., 3]
-    qz = state[..., 6]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    qw = state[..., 3:4]
+    qz = state[..., 6:7]
     _t0 = qw**2
     _t1 = qz**2
     _t2 = 1/(_t0 + _t1)
     _t3 = 2*qw*qz
-    out[..., 0] = numpy.arctan2(-qz, qw)
-    out[..., 1] = _t2*(-_t0*x + _t1*x - _t3*y)
-    out[..., 2] = _t2*(-_t0*y + _t1*y + _t3*x)
+    out[..., 0:1] = numpy.arctan2(-qz, qw)
+    out[..., 1:2] = _t2*(-_t0*x + _t1*x - _t3*y)
+    out[..., 2:3] = _t2*(-_t0*y + _t1*y + _t3*x)
     _undefined(((qw == 0) & (qz == 0)) | (qw**2 + qz**2 == 0), out)
 
 
@@ -180,13 +185,11 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    x = state[..., 0]
-    y = state[..., 1]
-    qw = state[..., 3]
-    qz = state[..., 6]
-    out[..., 0] = numpy.arctan2(qz, qw)
-    out[..., 1] = x
-    out[..., 2] = y
+    x__y = state[..., 0:2]
+    qw = state[..., 3:4]
+    qz = state[..., 6:7]
+    out[..., 0:1] = numpy.arctan2(qz, qw)
+    out[..., 1:3] = x__y
     _undefined(((qw == 0) & (qz == 0)) | (qw**2 + qz**2 == 0), out)
 
 
@@ -200,33 +203,15 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    z = state[..., 2]
-    qw = state[..., 3]
-    qx = state[..., 4]
-    qy = state[..., 5]
-    qz = state[..., 6]
-    hip_1 = state[..., 7]
-    ankle_1 = state[..., 8]
-    hip_2 = state[..., 9]
-    ankle_2 = state[..., 10]
-    hip_3 = state[..., 11]
-    ankle_3 = state[..., 12]
-    hip_4 = state[..., 13]
-    ankle_4 = state[..., 14]
-    vx = state[..., 15]
-    vy = state[..., 16]
-    vz = state[..., 17]
-    wx = state[..., 18]
-    wy = state[..., 19]
-    wz = state[..., 20]
-    v_hip_1 = state[..., 21]
-    v_ankle_1 = state[..., 22]
-    v_hip_2 = state[..., 23]
-    v_ankle_2 = state[..., 24]
-    v_hip_3 = state[..., 25]
-    v_ankle_3 = state[..., 26]
-    v_hip_4 = state[..., 27]
-    v_ankle_4 = state[..., 28]
+    z__hip_1 = state[..., 2:8:5]
+    qw = state[..., 3:4]
+    qx = state[..., 4:5]
+    qy = state[..., 5:6]
+    qz = state[..., 6:7]
+    ankle_1__ankle_4 = state[..., 8:15]
+    vx = state[..., 15:16]
+    vy = state[..., 16:17]
+    vz__v_ankle_4 = state[..., 17:29]
     _t0 = qw**2
     _t1 = qz**2
     _t2 = _t0 + _t1
@@ -234,32 +219,14 @@ def _rho(state, out):
     _t4 = 1/_t3
     _t5 = 1/_t2
     _t6 = 2*qw*qz
-    out[..., 0] = z
-    out[..., 1] = _t3
-    out[..., 2] = _t4*(qw*qx + qy*qz)
-    out[..., 3] = _t4*(qw*qy - qx*qz)
-    out[..., 4] = hip_1
-    out[..., 5] = ankle_1
-    out[..., 6] = hip_2
-    out[..., 7] = ankle_2
-    out[..., 8] = hip_3
-    out[..., 9] = ankle_3
-    out[..., 10] = hip_4
-    out[..., 11] = ankle_4
-    out[..., 12] = _t5*(_t0*vx - _t1*vx + _t6*vy)
-    out[..., 13] = _t5*(_t0*vy - _t1*vy - _t6*vx)
-    out[..., 14] = vz
-    out[..., 15] = wx
-    out[..., 16] = wy
-    out[..., 17] = wz
-    out[..., 18] = v_hip_1
-    out[..., 19] = v_ankle_1
-    out[..., 20] = v_hip_2
-    out[..., 21] = v_ankle_2
-    out[..., 22] = v_hip_3
-    out[..., 23] = v_ankle_3
-    out[..., 24] = v_hip_4
-    out[..., 25] = v_ankle_4
+    out[..., 0:5:4] = z__hip_1
+    out[..., 1:2] = _t3
+    out[..., 2:3] = _t4*(qw*qx + qy*qz)
+    out[..., 3:4] = _t4*(qw*qy - qx*qz)
+    out[..., 5:12] = ankle_1__ankle_4
+    out[..., 12:13] = _t5*(_t0*vx - _t1*vx + _t6*vy)
+    out[..., 13:14] = _t5*(_t0*vy - _t1*vy - _t6*vx)
+    out[..., 14:26] = vz__v_ankle_4
     _undefined(((qw == 0) & (qz == 0)) | (qw**2 + qz**2 == 0), out)
 
 
@@ -274,72 +241,42 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    beta = group[..., 0]
-    tx = group[..., 1]
-    ty = group[..., 2]
-    x = state[..., 0]
-    y = state[..., 1]
-    z = state[..., 2]
-    qw = state[..., 3]
-    qx = state[..., 4]
-    qy = state[..., 5]
-    qz = state[..., 6]
-    hip_1 = state[..., 7]
-    ankle_1 = state[..., 8]
-    hip_2 = state[..., 9]
-    ankle_2 = state[..., 10]
-    hip_3 = state[..., 11]
-    ankle_3 = state[..., 12]
-    hip_4 = state[..., 13]
-    ankle_4 = state[..., 14]
-    vx = state[..., 15]
-    vy = state[..., 16]
-    vz = state[..., 17]
-    wx = state[..., 18]
-    wy = state[..., 19]
-    wz = state[..., 20]
-    v_hip_1 = state[..., 21]
-    v_ankle_1 = state[..., 22]
-    v_hip_2 = state[..., 23]
-    v_ankle_2 = state[..., 24]
-    v_hip_3 = state[..., 25]
-    v_ankle_3 = state[..., 26]
-    v_hip_4 = state[..., 27]
-    v_ankle_4 = state[..., 28]
+    beta = group[..., 0:1]
+    tx = group[..., 1:2]
+    ty = group[..., 2:3]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    z__v_hip_4 = state[..., 2:28:5]
+    qw = state[..., 3:4]
+    qx = state[..., 4:5]
+    qy = state[..., 5:6]
+    qz = state[..., 6:7]
+    ankle_1__v_ankle_4 = state[..., 8:29:5]
+    hip_2__v_ankle_2 = state[..., 9:25:5]
+    ankle_2__hip_3 = state[..., 10:12]
+    vx = state[..., 15:16]
+    vy = state[..., 16:17]
+    wz__v_hip_1 = state[..., 20:22]
+    v_hip_3__v_ankle_3 = state[..., 25:27]
     _t0 = numpy.cos(beta)
     _t1 = _t0**2
     _t2 = numpy.sin(beta)
     _t3 = _t2**2
     _t4 = 2*_t0*_t2
-    out[..., 0] = _t1*x - _t3*x - _t4*y + tx
-    out[..., 1] = _t1*y - _t3*y + _t4*x + ty
-    out[..., 2] = z
-    out[..., 3] = _t0*qw - _t2*qz
-    out[..., 4] = _t0*qx - _t2*qy
-    out[..., 5] = _t0*qy + _t2*qx
-    out[..., 6] = _t0*qz + _t2*qw
-    out[..., 7] = hip_1
-    out[..., 8] = ankle_1
-    out[..., 9] = hip_2
-    out[..., 10] = ankle_2
-    out[..., 11] = hip_3
-    out[..., 12] = ankle_3
-    out[..., 13] = hip_4
-    out[..., 14] = ankle_4
-    out[..., 15] = _t1*vx - _t3*vx - _t4*vy
-    out[..., 16] = _t1*vy - _t3*vy + _t4*vx
-    out[..., 17] = vz
-    out[..., 18] = wx
-    out[..., 19] = wy
-    out[..., 20] = wz
-    out[..., 21] = v_hip_1
-    out[..., 22] = v_ankle_1
-    out[..., 23] = v_hip_2
-    out[..., 24] = v_ankle_2
-    out[..., 25] = v_hip_3
-    out[..., 26] = v_ankle_3
-    out[..., 27] = v_hip_4
-    out[..., 28] = v_ankle_4
+    out[..., 0:1] = _t1*x - _t3*x - _t4*y + tx
+    out[..., 1:2] = _t1*y - _t3*y + _t4*x + ty
+    out[..., 2:28:5] = z__v_hip_4
+    out[..., 3:4] = _t0*qw - _t2*qz
+    out[..., 4:5] = _t0*qx - _t2*qy
+    out[..., 5:6] = _t0*qy + _t2*qx
+    out[..., 6:7] = _t0*qz + _t2*qw
+    out[..., 8:29:5] = ankle_1__v_ankle_4
+    out[..., 9:25:5] = hip_2__v_ankle_2
+    out[..., 10:12] = ankle_2__hip_3
+    out[..., 15:16] = _t1*vx - _t3*vx - _t4*vy
+    out[..., 16:17] = _t1*vy - _t3*vy + _t4*vx
+    out[..., 20:22] = wz__v_hip_1
+    out[..., 25:27] = v_hip_3__v_ankle_3
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -353,73 +290,43 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    beta = group[..., 0]
-    tx = group[..., 1]
-    ty = group[..., 2]
-    x = state[..., 0]
-    y = state[..., 1]
-    z = state[..., 2]
-    qw = state[..., 3]
-    qx = state[..., 4]
-    qy = state[..., 5]
-    qz = state[..., 6]
-    hip_1 = state[..., 7]
-    ankle_1 = state[..., 8]
-    hip_2 = state[..., 9]
-    ankle_2 = state[..., 10]
-    hip_3 = state[..., 11]
-    ankle_3 = state[..., 12]
-    hip_4 = state[..., 13]
-    ankle_4 = state[..., 14]
-    vx = state[..., 15]
-    vy = state[..., 16]
-    vz = state[..., 17]
-    wx = state[..., 18]
-    wy = state[..., 19]
-    wz = state[..., 20]
-    v_hip_1 = state[..., 21]
-    v_ankle_1 = state[..., 22]
-    v_hip_2 = state[..., 23]
-    v_ankle_2 = state[..., 24]
-    v_hip_3 = state[..., 25]
-    v_ankle_3 = state[..., 26]
-    v_hip_4 = state[..., 27]
-    v_ankle_4 = state[..., 28]
+    beta = group[..., 0:1]
+    tx = group[..., 1:2]
+    ty = group[..., 2:3]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    z__v_hip_4 = state[..., 2:28:5]
+    qw = state[..., 3:4]
+    qx = state[..., 4:5]
+    qy = state[..., 5:6]
+    qz = state[..., 6:7]
+    ankle_1__v_ankle_4 = state[..., 8:29:5]
+    hip_2__v_ankle_2 = state[..., 9:25:5]
+    ankle_2__hip_3 = state[..., 10:12]
+    vx = state[..., 15:16]
+    vy = state[..., 16:17]
+    wz__v_hip_1 = state[..., 20:22]
+    v_hip_3__v_ankle_3 = state[..., 25:27]
     _t0 = numpy.cos(beta)
     _t1 = _t0**2
     _t2 = numpy.sin(beta)
     _t3 = _t2**2
     _t4 = 2*_t3
     _t5 = 2*_t0*_t2
-    out[..., 0] = _t1*x - _t3*x + _t4*tx - _t5*ty + _t5*y - tx
-    out[..., 1] = _t1*y - _t3*y + _t4*ty + _t5*tx - _t5*x - ty
-    out[..., 2] = z
-    out[..., 3] = _t0*qw + _t2*qz
-    out[..., 4] = _t0*qx + _t2*qy
-    out[..., 5] = _t0*qy - _t2*qx
-    out[..., 6] = _t0*qz - _t2*qw
-    out[..., 7] = hip_1
-    out[..., 8] = ankle_1
-    out[..., 9] = hip_2
-    out[..., 10] = ankle_2
-    out[..., 11] = hip_3
-    out[..., 12] = ankle_3
-    out[..., 13] = hip_4
-    out[..., 14] = ankle_4
-    out[..., 15] = _t1*vx - _t3*vx + _t5*vy
-    out[..., 16] = _t1*vy - _t3*vy - _t5*vx
-    out[..., 17] = vz
-    out[..., 18] = wx
-    out[..., 19] = wy
-    out[..., 20] = wz
-    out[..., 21] = v_hip_1
-    out[..., 22] = v_ankle_1
-    out[..., 23] = v_hip_2
-    out[..., 24] = v_ankle_2
-    out[..., 25] = v_hip_3
-    out[..., 26] = v_ankle_3
-    out[..., 27] = v_hip_4
-    out[..., 28] = v_ankle_4
+    out[..., 0:1] = _t1*x - _t3*x + _t4*tx - _t5*ty + _t5*y - tx
+    out[..., 1:2] = _t1*y - _t3*y + _t4*ty + _t5*tx - _t5*x - ty
+    out[..., 2:28:5] = z__v_hip_4
+    out[..., 3:4] = _t0*qw + _t2*qz
+    out[..., 4:5] = _t0*qx + _t2*qy
+    out[..., 5:6] = _t0*qy - _t2*qx
+    out[..., 6:7] = _t0*qz - _t2*qw
+    out[..., 8:29:5] = ankle_1__v_ankle_4
+    out[..., 9:25:5] = hip_2__v_ankle_2
+    out[..., 10:12] = ankle_2__hip_3
+    out[..., 15:16] = _t1*vx - _t3*vx + _t5*vy
+    out[..., 16:17] = _t1*vy - _t3*vy - _t5*vx
+    out[..., 20:22] = wz__v_hip_1
+    out[..., 25:27] = v_hip_3__v_ankle_3
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -443,18 +350,18 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    beta_1 = group1[..., 0]
-    tx_1 = group1[..., 1]
-    ty_1 = group1[..., 2]
-    beta_2 = group2[..., 0]
-    tx_2 = group2[..., 1]
-    ty_2 = group2[..., 2]
+    beta_1 = group1[..., 0:1]
+    tx_1 = group1[..., 1:2]
+    ty_1 = group1[..., 2:3]
+    beta_2 = group2[..., 0:1]
+    tx_2 = group2[..., 1:2]
+    ty_2 = group2[..., 2:3]
     _t0 = numpy.sin(beta_1)
     _t1 = 2*_t0**2
     _t2 = 2*_t0*numpy.cos(beta_1)
-    out[..., 0] = beta_1 + beta_2
-    out[..., 1] = -_t1*tx_2 - _t2*ty_2 + tx_1 + tx_2
-    out[..., 2] = -_t1*ty_2 + _t2*tx_2 + ty_1 + ty_2
+    out[..., 0:1] = beta_1 + beta_2
+    out[..., 1:2] = -_t1*tx_2 - _t2*ty_2 + tx_1 + tx_2
+    out[..., 2:3] = -_t1*ty_2 + _t2*tx_2 + ty_1 + ty_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -467,15 +374,15 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    beta = group[..., 0]
-    tx = group[..., 1]
-    ty = group[..., 2]
+    beta = group[..., 0:1]
+    tx = group[..., 1:2]
+    ty = group[..., 2:3]
     _t0 = numpy.sin(beta)
     _t1 = _t0**2
     _t2 = 2*_t0*numpy.cos(beta)
-    out[..., 0] = -beta
-    out[..., 1] = 2*_t1*tx - _t2*ty - tx
-    out[..., 2] = 2*_t1*ty + _t2*tx - ty
+    out[..., 0:1] = -beta
+    out[..., 1:2] = 2*_t1*tx - _t2*ty - tx
+    out[..., 2:3] = 2*_t1*ty + _t2*tx - ty
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -490,33 +397,15 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    z = state[..., 2]
-    qw = state[..., 3]
-    qx = state[..., 4]
-    qy = state[..., 5]
-    qz = state[..., 6]
-    hip_1 = state[..., 7]
-    ankle_1 = state[..., 8]
-    hip_2 = state[..., 9]
-    ankle_2 = state[..., 10]
-    hip_3 = state[..., 11]
-    ankle_3 = state[..., 12]
-    hip_4 = state[..., 13]
-    ankle_4 = state[..., 14]
-    vx = state[..., 15]
-    vy = state[..., 16]
-    vz = state[..., 17]
-    wx = state[..., 18]
-    wy = state[..., 19]
-    wz = state[..., 20]
-    v_hip_1 = state[..., 21]
-    v_ankle_1 = state[..., 22]
-    v_hip_2 = state[..., 23]
-    v_ankle_2 = state[..., 24]
-    v_hip_3 = state[..., 25]
-    v_ankle_3 = state[..., 26]
-    v_hip_4 = state[..., 27]
-    v_ankle_4 = state[..., 28]
+    z__hip_1 = state[..., 2:8:5]
+    qw = state[..., 3:4]
+    qx = state[..., 4:5]
+    qy = state[..., 5:6]
+    qz = state[..., 6:7]
+    ankle_1__ankle_4 = state[..., 8:15]
+    vx = state[..., 15:16]
+    vy = state[..., 16:17]
+    vz__v_ankle_4 = state[..., 17:29]
     _t0 = qw**2
     _t1 = qz**2
     _t2 = _t0 + _t1
@@ -524,32 +413,14 @@ def _canonicalize(state, control, out):
     _t4 = 1/_t3
     _t5 = 1/_t2
     _t6 = 2*qw*qz
-    out[..., 0] = z
-    out[..., 1] = _t3
-    out[..., 2] = _t4*(qw*qx + qy*qz)
-    out[..., 3] = _t4*(qw*qy - qx*qz)
-    out[..., 4] = hip_1
-    out[..., 5] = ankle_1
-    out[..., 6] = hip_2
-    out[..., 7] = ankle_2
-    out[..., 8] = hip_3
-    out[..., 9] = ankle_3
-    out[..., 10] = hip_4
-    out[..., 11] = ankle_4
-    out[..., 12] = _t5*(_t0*vx - _t1*vx + _t6*vy)
-    out[..., 13] = _t5*(_t0*vy - _t1*vy - _t6*vx)
-    out[..., 14] = vz
-    out[..., 15] = wx
-    out[..., 16] = wy
-    out[..., 17] = wz
-    out[..., 18] = v_hip_1
-    out[..., 19] = v_ankle_1
-    out[..., 20] = v_hip_2
-    out[..., 21] = v_ankle_2
-    out[..., 22] = v_hip_3
-    out[..., 23] = v_ankle_3
-    out[..., 24] = v_hip_4
-    out[..., 25] = v_ankle_4
+    out[..., 0:5:4] = z__hip_1
+    out[..., 1:2] = _t3
+    out[..., 2:3] = _t4*(qw*qx + qy*qz)
+    out[..., 3:4] = _t4*(qw*qy - qx*qz)
+    out[..., 5:12] = ankle_1__ankle_4
+    out[..., 12:13] = _t5*(_t0*vx - _t1*vx + _t6*vy)
+    out[..., 13:14] = _t5*(_t0*vy - _t1*vy - _t6*vx)
+    out[..., 14:26] = vz__v_ankle_4
     _undefined(((qw == 0) & (qz == 0)) | (qw**2 + qz**2 == 0), out)
 
 
@@ -564,72 +435,38 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    qw = state[..., 3]
-    qz = state[..., 6]
-    delta_x = delta_bar[..., 0]
-    delta_y = delta_bar[..., 1]
-    delta_z = delta_bar[..., 2]
-    delta_qw = delta_bar[..., 3]
-    delta_qx = delta_bar[..., 4]
-    delta_qy = delta_bar[..., 5]
-    delta_qz = delta_bar[..., 6]
-    delta_hip_1 = delta_bar[..., 7]
-    delta_ankle_1 = delta_bar[..., 8]
-    delta_hip_2 = delta_bar[..., 9]
-    delta_ankle_2 = delta_bar[..., 10]
-    delta_hip_3 = delta_bar[..., 11]
-    delta_ankle_3 = delta_bar[..., 12]
-    delta_hip_4 = delta_bar[..., 13]
-    delta_ankle_4 = delta_bar[..., 14]
-    delta_vx = delta_bar[..., 15]
-    delta_vy = delta_bar[..., 16]
-    delta_vz = delta_bar[..., 17]
-    delta_wx = delta_bar[..., 18]
-    delta_wy = delta_bar[..., 19]
-    delta_wz = delta_bar[..., 20]
-    delta_v_hip_1 = delta_bar[..., 21]
-    delta_v_ankle_1 = delta_bar[..., 22]
-    delta_v_hip_2 = delta_bar[..., 23]
-    delta_v_ankle_2 = delta_bar[..., 24]
-    delta_v_hip_3 = delta_bar[..., 25]
-    delta_v_ankle_3 = delta_bar[..., 26]
-    delta_v_hip_4 = delta_bar[..., 27]
-    delta_v_ankle_4 = delta_bar[..., 28]
+    qw = state[..., 3:4]
+    qz = state[..., 6:7]
+    delta_x__delta_vx = delta_bar[..., 0:16:15]
+    delta_y__delta_vy = delta_bar[..., 1:17:15]
+    delta_z__delta_v_hip_4 = delta_bar[..., 2:28:5]
+    delta_qw = delta_bar[..., 3:4]
+    delta_qx = delta_bar[..., 4:5]
+    delta_qy = delta_bar[..., 5:6]
+    delta_qz = delta_bar[..., 6:7]
+    delta_ankle_1__delta_v_ankle_4 = delta_bar[..., 8:29:5]
+    delta_hip_2__delta_v_ankle_2 = delta_bar[..., 9:25:5]
+    delta_ankle_2__delta_hip_3 = delta_bar[..., 10:12]
+    delta_wz__delta_v_hip_1 = delta_bar[..., 20:22]
+    delta_v_hip_3__delta_v_ankle_3 = delta_bar[..., 25:27]
     _t0 = qw**2
     _t1 = qz**2
     _t2 = _t0 + _t1
     _t3 = 1/_t2
     _t4 = 2*qw*qz
     _t5 = 1/numpy.sqrt(_t2)
-    out[..., 0] = _t3*(_t0*delta_x - _t1*delta_x - _t4*delta_y)
-    out[..., 1] = _t3*(_t0*delta_y - _t1*delta_y + _t4*delta_x)
-    out[..., 2] = delta_z
-    out[..., 3] = _t5*(delta_qw*qw - delta_qz*qz)
-    out[..., 4] = _t5*(delta_qx*qw - delta_qy*qz)
-    out[..., 5] = _t5*(delta_qx*qz + delta_qy*qw)
-    out[..., 6] = _t5*(delta_qw*qz + delta_qz*qw)
-    out[..., 7] = delta_hip_1
-    out[..., 8] = delta_ankle_1
-    out[..., 9] = delta_hip_2
-    out[..., 10] = delta_ankle_2
-    out[..., 11] = delta_hip_3
-    out[..., 12] = delta_ankle_3
-    out[..., 13] = delta_hip_4
-    out[..., 14] = delta_ankle_4
-    out[..., 15] = _t3*(_t0*delta_vx - _t1*delta_vx - _t4*delta_vy)
-    out[..., 16] = _t3*(_t0*delta_vy - _t1*delta_vy + _t4*delta_vx)
-    out[..., 17] = delta_vz
-    out[..., 18] = delta_wx
-    out[..., 19] = delta_wy
-    out[..., 20] = delta_wz
-    out[..., 21] = delta_v_hip_1
-    out[..., 22] = delta_v_ankle_1
-    out[..., 23] = delta_v_hip_2
-    out[..., 24] = delta_v_ankle_2
-    out[..., 25] = delta_v_hip_3
-    out[..., 26] = delta_v_ankle_3
-    out[..., 27] = delta_v_hip_4
-    out[..., 28] = delta_v_ankle_4
+    out[..., 0:16:15] = _t3*(_t0*delta_x__delta_vx - _t1*delta_x__delta_vx - _t4*delta_y__delta_vy)
+    out[..., 1:17:15] = _t3*(_t0*delta_y__delta_vy - _t1*delta_y__delta_vy + _t4*delta_x__delta_vx)
+    out[..., 2:28:5] = delta_z__delta_v_hip_4
+    out[..., 3:4] = _t5*(delta_qw*qw - delta_qz*qz)
+    out[..., 4:5] = _t5*(delta_qx*qw - delta_qy*qz)
+    out[..., 5:6] = _t5*(delta_qx*qz + delta_qy*qw)
+    out[..., 6:7] = _t5*(delta_qw*qz + delta_qz*qw)
+    out[..., 8:29:5] = delta_ankle_1__delta_v_ankle_4
+    out[..., 9:25:5] = delta_hip_2__delta_v_ankle_2
+    out[..., 10:12] = delta_ankle_2__delta_hip_3
+    out[..., 20:22] = delta_wz__delta_v_hip_1
+    out[..., 25:27] = delta_v_hip_3__delta_v_ankle_3
     _undefined(((qw == 0) & (qz == 0)) | (qw**2 + qz**2 == 0), out)
 
 
@@ -644,70 +481,36 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    qw = state[..., 3]
-    qz = state[..., 6]
-    delta_x = delta[..., 0]
-    delta_y = delta[..., 1]
-    delta_z = delta[..., 2]
-    delta_qw = delta[..., 3]
-    delta_qx = delta[..., 4]
-    delta_qy = delta[..., 5]
-    delta_qz = delta[..., 6]
-    delta_hip_1 = delta[..., 7]
-    delta_ankle_1 = delta[..., 8]
-    delta_hip_2 = delta[..., 9]
-    delta_ankle_2 = delta[..., 10]
-    delta_hip_3 = delta[..., 11]
-    delta_ankle_3 = delta[..., 12]
-    delta_hip_4 = delta[..., 13]
-    delta_ankle_4 = delta[..., 14]
-    delta_vx = delta[..., 15]
-    delta_vy = delta[..., 16]
-    delta_vz = delta[..., 17]
-    delta_wx = delta[..., 18]
-    delta_wy = delta[..., 19]
-    delta_wz = delta[..., 20]
-    delta_v_hip_1 = delta[..., 21]
-    delta_v_ankle_1 = delta[..., 22]
-    delta_v_hip_2 = delta[..., 23]
-    delta_v_ankle_2 = delta[..., 24]
-    delta_v_hip_3 = delta[..., 25]
-    delta_v_ankle_3 = delta[..., 26]
-    delta_v_hip_4 = delta[..., 27]
-    delta_v_ankle_4 = delta[..., 28]
+    qw = state[..., 3:4]
+    qz = state[..., 6:7]
+    delta_x__delta_vx = delta[..., 0:16:15]
+    delta_y__delta_vy = delta[..., 1:17:15]
+    delta_z__delta_v_hip_4 = delta[..., 2:28:5]
+    delta_qw = delta[..., 3:4]
+    delta_qx = delta[..., 4:5]
+    delta_qy = delta[..., 5:6]
+    delta_qz = delta[..., 6:7]
+    delta_ankle_1__delta_v_ankle_4 = delta[..., 8:29:5]
+    delta_hip_2__delta_v_ankle_2 = delta[..., 9:25:5]
+    delta_ankle_2__delta_hip_3 = delta[..., 10:12]
+    delta_wz__delta_v_hip_1 = delta[..., 20:22]
+    delta_v_hip_3__delta_v_ankle_3 = delta[..., 25:27]
     _t0 = qw**2
     _t1 = qz**2
     _t2 = _t0 + _t1
     _t3 = 1/_t2
     _t4 = 2*qw*qz
     _t5 = 1/numpy.sqrt(_t2)
-    out[..., 0] = _t3*(_t0*delta_x - _t1*delta_x + _t4*delta_y)
-    out[..., 1] = _t3*(_t0*delta_y - _t1*delta_y - _t4*delta_x)
-    out[..., 2] = delta_z
-    out[..., 3] = _t5*(delta_qw*qw + delta_qz*qz)
-    out[..., 4] = _t5*(delta_qx*qw + delta_qy*qz)
-    out[..., 5] = _t5*(-delta_qx*qz + delta_qy*qw)
-    out[..., 6] = _t5*(-delta_qw*qz + delta_qz*qw)
-    out[..., 7] = delta_hip_1
-    out[..., 8] = delta_ankle_1
-    out[..., 9] = delta_hip_2
-    out[..., 10] = delta_ankle_2
-    out[..., 11] = delta_hip_3
-    out[..., 12] = delta_ankle_3
-    out[..., 13] = delta_hip_4
-    out[..., 14] = delta_ankle_4
-    out[..., 15] = _t3*(_t0*delta_vx - _t1*delta_vx + _t4*delta_vy)
-    out[..., 16] = _t3*(_t0*delta_vy - _t1*delta_vy - _t4*delta_vx)
-    out[..., 17] = delta_vz
-    out[..., 18] = delta_wx
-    out[..., 19] = delta_wy
-    out[..., 20] = delta_wz
-    out[..., 21] = delta_v_hip_1
-    out[..., 22] = delta_v_ankle_1
-    out[..., 23] = delta_v_hip_2
-    out[..., 24] = delta_v_ankle_2
-    out[..., 25] = delta_v_hip_3
-    out[..., 26] = delta_v_ankle_3
-    out[..., 27] = delta_v_hip_4
-    out[..., 28] = delta_v_ankle_4
+    out[..., 0:16:15] = _t3*(_t0*delta_x__delta_vx - _t1*delta_x__delta_vx + _t4*delta_y__delta_vy)
+    out[..., 1:17:15] = _t3*(_t0*delta_y__delta_vy - _t1*delta_y__delta_vy - _t4*delta_x__delta_vx)
+    out[..., 2:28:5] = delta_z__delta_v_hip_4
+    out[..., 3:4] = _t5*(delta_qw*qw + delta_qz*qz)
+    out[..., 4:5] = _t5*(delta_qx*qw + delta_qy*qz)
+    out[..., 5:6] = _t5*(-delta_qx*qz + delta_qy*qw)
+    out[..., 6:7] = _t5*(-delta_qw*qz + delta_qz*qw)
+    out[..., 8:29:5] = delta_ankle_1__delta_v_ankle_4
+    out[..., 9:25:5] = delta_hip_2__delta_v_ankle_2
+    out[..., 10:12] = delta_ankle_2__delta_hip_3
+    out[..., 20:22] = delta_wz__delta_v_hip_1
+    out[..., 25:27] = delta_v_hip_3__delta_v_ankle_3
     _undefined(((qw == 0) & (qz == 0)) | (qw**2 + qz**2 == 0), out)

@@ -101,11 +101,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -145,14 +150,10 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    p_w = state[..., 0]
-    p_x = state[..., 1]
-    p_y = state[..., 2]
-    p_z = state[..., 3]
-    out[..., 0] = p_w
-    out[..., 1] = -p_x
-    out[..., 2] = -p_y
-    out[..., 3] = -p_z
+    p_w = state[..., 0:1]
+    p_x__p_z = state[..., 1:4]
+    out[..., 0:1] = p_w
+    out[..., 1:4] = -p_x__p_z
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -165,14 +166,8 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    p_w = state[..., 0]
-    p_x = state[..., 1]
-    p_y = state[..., 2]
-    p_z = state[..., 3]
-    out[..., 0] = p_w
-    out[..., 1] = p_x
-    out[..., 2] = p_y
-    out[..., 3] = p_z
+    p_w__p_z = state[..., 0:4]
+    out[..., 0:4] = p_w__p_z
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -199,18 +194,18 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    q_w = group[..., 0]
-    q_x = group[..., 1]
-    q_y = group[..., 2]
-    q_z = group[..., 3]
-    p_w = state[..., 0]
-    p_x = state[..., 1]
-    p_y = state[..., 2]
-    p_z = state[..., 3]
-    out[..., 0] = p_w*q_w - p_x*q_x - p_y*q_y - p_z*q_z
-    out[..., 1] = p_w*q_x + p_x*q_w - p_y*q_z + p_z*q_y
-    out[..., 2] = p_w*q_y + p_x*q_z + p_y*q_w - p_z*q_x
-    out[..., 3] = p_w*q_z - p_x*q_y + p_y*q_x + p_z*q_w
+    q_w = group[..., 0:1]
+    q_x = group[..., 1:2]
+    q_y = group[..., 2:3]
+    q_z = group[..., 3:4]
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    out[..., 0:1] = p_w*q_w - p_x*q_x - p_y*q_y - p_z*q_z
+    out[..., 1:2] = p_w*q_x + p_x*q_w - p_y*q_z + p_z*q_y
+    out[..., 2:3] = p_w*q_y + p_x*q_z + p_y*q_w - p_z*q_x
+    out[..., 3:4] = p_w*q_z - p_x*q_y + p_y*q_x + p_z*q_w
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -224,18 +219,18 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    q_w = group[..., 0]
-    q_x = group[..., 1]
-    q_y = group[..., 2]
-    q_z = group[..., 3]
-    p_w = state[..., 0]
-    p_x = state[..., 1]
-    p_y = state[..., 2]
-    p_z = state[..., 3]
-    out[..., 0] = p_w*q_w + p_x*q_x + p_y*q_y + p_z*q_z
-    out[..., 1] = -p_w*q_x + p_x*q_w + p_y*q_z - p_z*q_y
-    out[..., 2] = -p_w*q_y - p_x*q_z + p_y*q_w + p_z*q_x
-    out[..., 3] = -p_w*q_z + p_x*q_y - p_y*q_x + p_z*q_w
+    q_w = group[..., 0:1]
+    q_x = group[..., 1:2]
+    q_y = group[..., 2:3]
+    q_z = group[..., 3:4]
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    out[..., 0:1] = p_w*q_w + p_x*q_x + p_y*q_y + p_z*q_z
+    out[..., 1:2] = -p_w*q_x + p_x*q_w + p_y*q_z - p_z*q_y
+    out[..., 2:3] = -p_w*q_y - p_x*q_z + p_y*q_w + p_z*q_x
+    out[..., 3:4] = -p_w*q_z + p_x*q_y - p_y*q_x + p_z*q_w
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -259,18 +254,18 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    q_w_1 = group1[..., 0]
-    q_x_1 = group1[..., 1]
-    q_y_1 = group1[..., 2]
-    q_z_1 = group1[..., 3]
-    q_w_2 = group2[..., 0]
-    q_x_2 = group2[..., 1]
-    q_y_2 = group2[..., 2]
-    q_z_2 = group2[..., 3]
-    out[..., 0] = q_w_1*q_w_2 - q_x_1*q_x_2 - q_y_1*q_y_2 - q_z_1*q_z_2
-    out[..., 1] = q_w_1*q_x_2 + q_w_2*q_x_1 + q_y_1*q_z_2 - q_y_2*q_z_1
-    out[..., 2] = q_w_1*q_y_2 + q_w_2*q_y_1 - q_x_1*q_z_2 + q_x_2*q_z_1
-    out[..., 3] = q_w_1*q_z_2 + q_w_2*q_z_1 + q_x_1*q_y_2 - q_x_2*q_y_1
+    q_w_1 = group1[..., 0:1]
+    q_x_1 = group1[..., 1:2]
+    q_y_1 = group1[..., 2:3]
+    q_z_1 = group1[..., 3:4]
+    q_w_2 = group2[..., 0:1]
+    q_x_2 = group2[..., 1:2]
+    q_y_2 = group2[..., 2:3]
+    q_z_2 = group2[..., 3:4]
+    out[..., 0:1] = q_w_1*q_w_2 - q_x_1*q_x_2 - q_y_1*q_y_2 - q_z_1*q_z_2
+    out[..., 1:2] = q_w_1*q_x_2 + q_w_2*q_x_1 + q_y_1*q_z_2 - q_y_2*q_z_1
+    out[..., 2:3] = q_w_1*q_y_2 + q_w_2*q_y_1 - q_x_1*q_z_2 + q_x_2*q_z_1
+    out[..., 3:4] = q_w_1*q_z_2 + q_w_2*q_z_1 + q_x_1*q_y_2 - q_x_2*q_y_1
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -283,14 +278,10 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    q_w = group[..., 0]
-    q_x = group[..., 1]
-    q_y = group[..., 2]
-    q_z = group[..., 3]
-    out[..., 0] = q_w
-    out[..., 1] = -q_x
-    out[..., 2] = -q_y
-    out[..., 3] = -q_z
+    q_w = group[..., 0:1]
+    q_x__q_z = group[..., 1:4]
+    out[..., 0:1] = q_w
+    out[..., 1:4] = -q_x__q_z
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -319,18 +310,18 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    p_w = state[..., 0]
-    p_x = state[..., 1]
-    p_y = state[..., 2]
-    p_z = state[..., 3]
-    delta_p_w = delta_bar[..., 0]
-    delta_p_x = delta_bar[..., 1]
-    delta_p_y = delta_bar[..., 2]
-    delta_p_z = delta_bar[..., 3]
-    out[..., 0] = delta_p_w*p_w - delta_p_x*p_x - delta_p_y*p_y - delta_p_z*p_z
-    out[..., 1] = delta_p_w*p_x + delta_p_x*p_w - delta_p_y*p_z + delta_p_z*p_y
-    out[..., 2] = delta_p_w*p_y + delta_p_x*p_z + delta_p_y*p_w - delta_p_z*p_x
-    out[..., 3] = delta_p_w*p_z - delta_p_x*p_y + delta_p_y*p_x + delta_p_z*p_w
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    delta_p_w = delta_bar[..., 0:1]
+    delta_p_x = delta_bar[..., 1:2]
+    delta_p_y = delta_bar[..., 2:3]
+    delta_p_z = delta_bar[..., 3:4]
+    out[..., 0:1] = delta_p_w*p_w - delta_p_x*p_x - delta_p_y*p_y - delta_p_z*p_z
+    out[..., 1:2] = delta_p_w*p_x + delta_p_x*p_w - delta_p_y*p_z + delta_p_z*p_y
+    out[..., 2:3] = delta_p_w*p_y + delta_p_x*p_z + delta_p_y*p_w - delta_p_z*p_x
+    out[..., 3:4] = delta_p_w*p_z - delta_p_x*p_y + delta_p_y*p_x + delta_p_z*p_w
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -344,15 +335,15 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    p_w = state[..., 0]
-    p_x = state[..., 1]
-    p_y = state[..., 2]
-    p_z = state[..., 3]
-    delta_p_w = delta[..., 0]
-    delta_p_x = delta[..., 1]
-    delta_p_y = delta[..., 2]
-    delta_p_z = delta[..., 3]
-    out[..., 0] = delta_p_w*p_w + delta_p_x*p_x + delta_p_y*p_y + delta_p_z*p_z
-    out[..., 1] = -delta_p_w*p_x + delta_p_x*p_w + delta_p_y*p_z - delta_p_z*p_y
-    out[..., 2] = -delta_p_w*p_y - delta_p_x*p_z + delta_p_y*p_w + delta_p_z*p_x
-    out[..., 3] = -delta_p_w*p_z + delta_p_x*p_y - delta_p_y*p_x + delta_p_z*p_w
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    delta_p_w = delta[..., 0:1]
+    delta_p_x = delta[..., 1:2]
+    delta_p_y = delta[..., 2:3]
+    delta_p_z = delta[..., 3:4]
+    out[..., 0:1] = delta_p_w*p_w + delta_p_x*p_x + delta_p_y*p_y + delta_p_z*p_z
+    out[..., 1:2] = -delta_p_w*p_x + delta_p_x*p_w + delta_p_y*p_z - delta_p_z*p_y
+    out[..., 2:3] = -delta_p_w*p_y - delta_p_x*p_z + delta_p_y*p_w + delta_p_z*p_x
+    out[..., 3:4] = -delta_p_w*p_z + delta_p_x*p_y - delta_p_y*p_x + delta_p_z*p_w

@@ -106,10 +106,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -149,11 +154,10 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    p_w, p_x, p_y, p_z = state.unbind(-1)
-    out[..., 0] = p_w
-    out[..., 1] = -p_x
-    out[..., 2] = -p_y
-    out[..., 3] = -p_z
+    p_w = state[..., 0:1]
+    p_x__p_z = state[..., 1:4]
+    out[..., 0:1] = p_w
+    out[..., 1:4] = -p_x__p_z
 
 
 def gamma_inv(state: torch.Tensor) -> torch.Tensor:
@@ -166,11 +170,8 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    p_w, p_x, p_y, p_z = state.unbind(-1)
-    out[..., 0] = p_w
-    out[..., 1] = p_x
-    out[..., 2] = p_y
-    out[..., 3] = p_z
+    p_w__p_z = state[..., 0:4]
+    out[..., 0:4] = p_w__p_z
 
 
 def rho(state: torch.Tensor) -> torch.Tensor:
@@ -197,12 +198,18 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    q_w, q_x, q_y, q_z = group.unbind(-1)
-    p_w, p_x, p_y, p_z = state.unbind(-1)
-    out[..., 0] = p_w*q_w - p_x*q_x - p_y*q_y - p_z*q_z
-    out[..., 1] = p_w*q_x + p_x*q_w - p_y*q_z + p_z*q_y
-    out[..., 2] = p_w*q_y + p_x*q_z + p_y*q_w - p_z*q_x
-    out[..., 3] = p_w*q_z - p_x*q_y + p_y*q_x + p_z*q_w
+    q_w = group[..., 0:1]
+    q_x = group[..., 1:2]
+    q_y = group[..., 2:3]
+    q_z = group[..., 3:4]
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    out[..., 0:1] = p_w*q_w - p_x*q_x - p_y*q_y - p_z*q_z
+    out[..., 1:2] = p_w*q_x + p_x*q_w - p_y*q_z + p_z*q_y
+    out[..., 2:3] = p_w*q_y + p_x*q_z + p_y*q_w - p_z*q_x
+    out[..., 3:4] = p_w*q_z - p_x*q_y + p_y*q_x + p_z*q_w
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -216,12 +223,18 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    q_w, q_x, q_y, q_z = group.unbind(-1)
-    p_w, p_x, p_y, p_z = state.unbind(-1)
-    out[..., 0] = p_w*q_w + p_x*q_x + p_y*q_y + p_z*q_z
-    out[..., 1] = -p_w*q_x + p_x*q_w + p_y*q_z - p_z*q_y
-    out[..., 2] = -p_w*q_y - p_x*q_z + p_y*q_w + p_z*q_x
-    out[..., 3] = -p_w*q_z + p_x*q_y - p_y*q_x + p_z*q_w
+    q_w = group[..., 0:1]
+    q_x = group[..., 1:2]
+    q_y = group[..., 2:3]
+    q_z = group[..., 3:4]
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    out[..., 0:1] = p_w*q_w + p_x*q_x + p_y*q_y + p_z*q_z
+    out[..., 1:2] = -p_w*q_x + p_x*q_w + p_y*q_z - p_z*q_y
+    out[..., 2:3] = -p_w*q_y - p_x*q_z + p_y*q_w + p_z*q_x
+    out[..., 3:4] = -p_w*q_z + p_x*q_y - p_y*q_x + p_z*q_w
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -245,12 +258,18 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    q_w_1, q_x_1, q_y_1, q_z_1 = group1.unbind(-1)
-    q_w_2, q_x_2, q_y_2, q_z_2 = group2.unbind(-1)
-    out[..., 0] = q_w_1*q_w_2 - q_x_1*q_x_2 - q_y_1*q_y_2 - q_z_1*q_z_2
-    out[..., 1] = q_w_1*q_x_2 + q_w_2*q_x_1 + q_y_1*q_z_2 - q_y_2*q_z_1
-    out[..., 2] = q_w_1*q_y_2 + q_w_2*q_y_1 - q_x_1*q_z_2 + q_x_2*q_z_1
-    out[..., 3] = q_w_1*q_z_2 + q_w_2*q_z_1 + q_x_1*q_y_2 - q_x_2*q_y_1
+    q_w_1 = group1[..., 0:1]
+    q_x_1 = group1[..., 1:2]
+    q_y_1 = group1[..., 2:3]
+    q_z_1 = group1[..., 3:4]
+    q_w_2 = group2[..., 0:1]
+    q_x_2 = group2[..., 1:2]
+    q_y_2 = group2[..., 2:3]
+    q_z_2 = group2[..., 3:4]
+    out[..., 0:1] = q_w_1*q_w_2 - q_x_1*q_x_2 - q_y_1*q_y_2 - q_z_1*q_z_2
+    out[..., 1:2] = q_w_1*q_x_2 + q_w_2*q_x_1 + q_y_1*q_z_2 - q_y_2*q_z_1
+    out[..., 2:3] = q_w_1*q_y_2 + q_w_2*q_y_1 - q_x_1*q_z_2 + q_x_2*q_z_1
+    out[..., 3:4] = q_w_1*q_z_2 + q_w_2*q_z_1 + q_x_1*q_y_2 - q_x_2*q_y_1
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -263,11 +282,10 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    q_w, q_x, q_y, q_z = group.unbind(-1)
-    out[..., 0] = q_w
-    out[..., 1] = -q_x
-    out[..., 2] = -q_y
-    out[..., 3] = -q_z
+    q_w = group[..., 0:1]
+    q_x__q_z = group[..., 1:4]
+    out[..., 0:1] = q_w
+    out[..., 1:4] = -q_x__q_z
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -296,12 +314,18 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    p_w, p_x, p_y, p_z = state.unbind(-1)
-    delta_p_w, delta_p_x, delta_p_y, delta_p_z = delta_bar.unbind(-1)
-    out[..., 0] = delta_p_w*p_w - delta_p_x*p_x - delta_p_y*p_y - delta_p_z*p_z
-    out[..., 1] = delta_p_w*p_x + delta_p_x*p_w - delta_p_y*p_z + delta_p_z*p_y
-    out[..., 2] = delta_p_w*p_y + delta_p_x*p_z + delta_p_y*p_w - delta_p_z*p_x
-    out[..., 3] = delta_p_w*p_z - delta_p_x*p_y + delta_p_y*p_x + delta_p_z*p_w
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    delta_p_w = delta_bar[..., 0:1]
+    delta_p_x = delta_bar[..., 1:2]
+    delta_p_y = delta_bar[..., 2:3]
+    delta_p_z = delta_bar[..., 3:4]
+    out[..., 0:1] = delta_p_w*p_w - delta_p_x*p_x - delta_p_y*p_y - delta_p_z*p_z
+    out[..., 1:2] = delta_p_w*p_x + delta_p_x*p_w - delta_p_y*p_z + delta_p_z*p_y
+    out[..., 2:3] = delta_p_w*p_y + delta_p_x*p_z + delta_p_y*p_w - delta_p_z*p_x
+    out[..., 3:4] = delta_p_w*p_z - delta_p_x*p_y + delta_p_y*p_x + delta_p_z*p_w
 
 
 def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
@@ -315,9 +339,15 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    p_w, p_x, p_y, p_z = state.unbind(-1)
-    delta_p_w, delta_p_x, delta_p_y, delta_p_z = delta.unbind(-1)
-    out[..., 0] = delta_p_w*p_w + delta_p_x*p_x + delta_p_y*p_y + delta_p_z*p_z
-    out[..., 1] = -delta_p_w*p_x + delta_p_x*p_w + delta_p_y*p_z - delta_p_z*p_y
-    out[..., 2] = -delta_p_w*p_y - delta_p_x*p_z + delta_p_y*p_w + delta_p_z*p_x
-    out[..., 3] = -delta_p_w*p_z + delta_p_x*p_y - delta_p_y*p_x + delta_p_z*p_w
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    delta_p_w = delta[..., 0:1]
+    delta_p_x = delta[..., 1:2]
+    delta_p_y = delta[..., 2:3]
+    delta_p_z = delta[..., 3:4]
+    out[..., 0:1] = delta_p_w*p_w + delta_p_x*p_x + delta_p_y*p_y + delta_p_z*p_z
+    out[..., 1:2] = -delta_p_w*p_x + delta_p_x*p_w + delta_p_y*p_z - delta_p_z*p_y
+    out[..., 2:3] = -delta_p_w*p_y - delta_p_x*p_z + delta_p_y*p_w + delta_p_z*p_x
+    out[..., 3:4] = -delta_p_w*p_z + delta_p_x*p_y - delta_p_y*p_x + delta_p_z*p_w

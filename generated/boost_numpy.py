@@ -105,11 +105,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -147,9 +152,9 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    t = state[..., 0]
-    x = state[..., 1]
-    out[..., 0] = numpy.log(numpy.sqrt((t - x)/(t + x)))
+    t = state[..., 0:1]
+    x = state[..., 1:2]
+    out[..., 0:1] = numpy.log(numpy.sqrt((t - x)/(t + x)))
     _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
 
 
@@ -163,9 +168,9 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    t = state[..., 0]
-    x = state[..., 1]
-    out[..., 0] = numpy.log(1/numpy.sqrt((t - x)/(t + x)))
+    t = state[..., 0:1]
+    x = state[..., 1:2]
+    out[..., 0:1] = numpy.log(1/numpy.sqrt((t - x)/(t + x)))
     _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
 
 
@@ -179,17 +184,17 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    t = state[..., 0]
-    x = state[..., 1]
-    t2 = state[..., 2]
-    x2 = state[..., 3]
+    t = state[..., 0:1]
+    x = state[..., 1:2]
+    t2 = state[..., 2:3]
+    x2 = state[..., 3:4]
     _t0 = t - x
     _t1 = 1/(t + x)
     _t2 = 1/numpy.sqrt(_t0*_t1)
     _t3 = _t1*_t2
-    out[..., 0] = _t0*_t2
-    out[..., 1] = _t3*(t*t2 - x*x2)
-    out[..., 2] = _t3*(t*x2 - t2*x)
+    out[..., 0:1] = _t0*_t2
+    out[..., 1:2] = _t3*(t*t2 - x*x2)
+    out[..., 2:3] = _t3*(t*x2 - t2*x)
     _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
 
 
@@ -204,17 +209,13 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    b = group[..., 0]
-    t = state[..., 0]
-    x = state[..., 1]
-    t2 = state[..., 2]
-    x2 = state[..., 3]
+    b = group[..., 0:1]
+    t__t2 = state[..., 0:3:2]
+    x__x2 = state[..., 1:4:2]
     _t0 = numpy.cosh(b)
     _t1 = numpy.sinh(b)
-    out[..., 0] = _t0*t + _t1*x
-    out[..., 1] = _t0*x + _t1*t
-    out[..., 2] = _t0*t2 + _t1*x2
-    out[..., 3] = _t0*x2 + _t1*t2
+    out[..., 0:3:2] = _t0*t__t2 + _t1*x__x2
+    out[..., 1:4:2] = _t0*x__x2 + _t1*t__t2
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -228,17 +229,13 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    b = group[..., 0]
-    t = state[..., 0]
-    x = state[..., 1]
-    t2 = state[..., 2]
-    x2 = state[..., 3]
+    b = group[..., 0:1]
+    t__t2 = state[..., 0:3:2]
+    x__x2 = state[..., 1:4:2]
     _t0 = numpy.cosh(b)
     _t1 = numpy.sinh(b)
-    out[..., 0] = _t0*t - _t1*x
-    out[..., 1] = _t0*x - _t1*t
-    out[..., 2] = _t0*t2 - _t1*x2
-    out[..., 3] = _t0*x2 - _t1*t2
+    out[..., 0:3:2] = _t0*t__t2 - _t1*x__x2
+    out[..., 1:4:2] = _t0*x__x2 - _t1*t__t2
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -262,9 +259,9 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    b_1 = group1[..., 0]
-    b_2 = group2[..., 0]
-    out[..., 0] = b_1 + b_2
+    b_1 = group1[..., 0:1]
+    b_2 = group2[..., 0:1]
+    out[..., 0:1] = b_1 + b_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -277,8 +274,8 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    b = group[..., 0]
-    out[..., 0] = -b
+    b = group[..., 0:1]
+    out[..., 0:1] = -b
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -293,17 +290,17 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    t = state[..., 0]
-    x = state[..., 1]
-    t2 = state[..., 2]
-    x2 = state[..., 3]
+    t = state[..., 0:1]
+    x = state[..., 1:2]
+    t2 = state[..., 2:3]
+    x2 = state[..., 3:4]
     _t0 = t - x
     _t1 = 1/(t + x)
     _t2 = 1/numpy.sqrt(_t0*_t1)
     _t3 = _t1*_t2
-    out[..., 0] = _t0*_t2
-    out[..., 1] = _t3*(t*t2 - x*x2)
-    out[..., 2] = _t3*(t*x2 - t2*x)
+    out[..., 0:1] = _t0*_t2
+    out[..., 1:2] = _t3*(t*t2 - x*x2)
+    out[..., 2:3] = _t3*(t*x2 - t2*x)
     _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
 
 
@@ -318,18 +315,14 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    t = state[..., 0]
-    x = state[..., 1]
-    delta_t = delta_bar[..., 0]
-    delta_x = delta_bar[..., 1]
-    delta_t2 = delta_bar[..., 2]
-    delta_x2 = delta_bar[..., 3]
+    t = state[..., 0:1]
+    x = state[..., 1:2]
+    delta_t__delta_t2 = delta_bar[..., 0:3:2]
+    delta_x__delta_x2 = delta_bar[..., 1:4:2]
     _t0 = 1/(t + x)
     _t1 = _t0/numpy.sqrt(_t0*(t - x))
-    out[..., 0] = _t1*(delta_t*t + delta_x*x)
-    out[..., 1] = _t1*(delta_t*x + delta_x*t)
-    out[..., 2] = _t1*(delta_t2*t + delta_x2*x)
-    out[..., 3] = _t1*(delta_t2*x + delta_x2*t)
+    out[..., 0:3:2] = _t1*(delta_t__delta_t2*t + delta_x__delta_x2*x)
+    out[..., 1:4:2] = _t1*(delta_t__delta_t2*x + delta_x__delta_x2*t)
     _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
 
 
@@ -344,16 +337,12 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    t = state[..., 0]
-    x = state[..., 1]
-    delta_t = delta[..., 0]
-    delta_x = delta[..., 1]
-    delta_t2 = delta[..., 2]
-    delta_x2 = delta[..., 3]
+    t = state[..., 0:1]
+    x = state[..., 1:2]
+    delta_t__delta_t2 = delta[..., 0:3:2]
+    delta_x__delta_x2 = delta[..., 1:4:2]
     _t0 = 1/(t + x)
     _t1 = _t0/numpy.sqrt(_t0*(t - x))
-    out[..., 0] = _t1*(delta_t*t - delta_x*x)
-    out[..., 1] = _t1*(-delta_t*x + delta_x*t)
-    out[..., 2] = _t1*(delta_t2*t - delta_x2*x)
-    out[..., 3] = _t1*(-delta_t2*x + delta_x2*t)
+    out[..., 0:3:2] = _t1*(delta_t__delta_t2*t - delta_x__delta_x2*x)
+    out[..., 1:4:2] = _t1*(-delta_t__delta_t2*x + delta_x__delta_x2*t)
     _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)

@@ -110,10 +110,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -151,8 +156,9 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    t, x, _, _ = state.unbind(-1)
-    out[..., 0] = torch.log(torch.sqrt((t - x)/(t + x)))
+    t = state[..., 0:1]
+    x = state[..., 1:2]
+    out[..., 0:1] = torch.log(torch.sqrt((t - x)/(t + x)))
     _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
 
 
@@ -166,8 +172,9 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    t, x, _, _ = state.unbind(-1)
-    out[..., 0] = torch.log(1/torch.sqrt((t - x)/(t + x)))
+    t = state[..., 0:1]
+    x = state[..., 1:2]
+    out[..., 0:1] = torch.log(1/torch.sqrt((t - x)/(t + x)))
     _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
 
 
@@ -181,14 +188,17 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    t, x, t2, x2 = state.unbind(-1)
+    t = state[..., 0:1]
+    x = state[..., 1:2]
+    t2 = state[..., 2:3]
+    x2 = state[..., 3:4]
     _t0 = t - x
     _t1 = 1/(t + x)
     _t2 = 1/torch.sqrt(_t0*_t1)
     _t3 = _t1*_t2
-    out[..., 0] = _t0*_t2
-    out[..., 1] = _t3*(t*t2 - x*x2)
-    out[..., 2] = _t3*(t*x2 - t2*x)
+    out[..., 0:1] = _t0*_t2
+    out[..., 1:2] = _t3*(t*t2 - x*x2)
+    out[..., 2:3] = _t3*(t*x2 - t2*x)
     _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
 
 
@@ -203,14 +213,13 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    b, = group.unbind(-1)
-    t, x, t2, x2 = state.unbind(-1)
+    b = group[..., 0:1]
+    t__t2 = state[..., 0:3:2]
+    x__x2 = state[..., 1:4:2]
     _t0 = torch.cosh(b)
     _t1 = torch.sinh(b)
-    out[..., 0] = _t0*t + _t1*x
-    out[..., 1] = _t0*x + _t1*t
-    out[..., 2] = _t0*t2 + _t1*x2
-    out[..., 3] = _t0*x2 + _t1*t2
+    out[..., 0:3:2] = _t0*t__t2 + _t1*x__x2
+    out[..., 1:4:2] = _t0*x__x2 + _t1*t__t2
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -224,14 +233,13 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    b, = group.unbind(-1)
-    t, x, t2, x2 = state.unbind(-1)
+    b = group[..., 0:1]
+    t__t2 = state[..., 0:3:2]
+    x__x2 = state[..., 1:4:2]
     _t0 = torch.cosh(b)
     _t1 = torch.sinh(b)
-    out[..., 0] = _t0*t - _t1*x
-    out[..., 1] = _t0*x - _t1*t
-    out[..., 2] = _t0*t2 - _t1*x2
-    out[..., 3] = _t0*x2 - _t1*t2
+    out[..., 0:3:2] = _t0*t__t2 - _t1*x__x2
+    out[..., 1:4:2] = _t0*x__x2 - _t1*t__t2
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -255,9 +263,9 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    b_1, = group1.unbind(-1)
-    b_2, = group2.unbind(-1)
-    out[..., 0] = b_1 + b_2
+    b_1 = group1[..., 0:1]
+    b_2 = group2[..., 0:1]
+    out[..., 0:1] = b_1 + b_2
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -270,8 +278,8 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    b, = group.unbind(-1)
-    out[..., 0] = -b
+    b = group[..., 0:1]
+    out[..., 0:1] = -b
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -286,14 +294,17 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out):
-    t, x, t2, x2 = state.unbind(-1)
+    t = state[..., 0:1]
+    x = state[..., 1:2]
+    t2 = state[..., 2:3]
+    x2 = state[..., 3:4]
     _t0 = t - x
     _t1 = 1/(t + x)
     _t2 = 1/torch.sqrt(_t0*_t1)
     _t3 = _t1*_t2
-    out[..., 0] = _t0*_t2
-    out[..., 1] = _t3*(t*t2 - x*x2)
-    out[..., 2] = _t3*(t*x2 - t2*x)
+    out[..., 0:1] = _t0*_t2
+    out[..., 1:2] = _t3*(t*t2 - x*x2)
+    out[..., 2:3] = _t3*(t*x2 - t2*x)
     _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
 
 
@@ -308,14 +319,14 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    t, x, _, _ = state.unbind(-1)
-    delta_t, delta_x, delta_t2, delta_x2 = delta_bar.unbind(-1)
+    t = state[..., 0:1]
+    x = state[..., 1:2]
+    delta_t__delta_t2 = delta_bar[..., 0:3:2]
+    delta_x__delta_x2 = delta_bar[..., 1:4:2]
     _t0 = 1/(t + x)
     _t1 = _t0/torch.sqrt(_t0*(t - x))
-    out[..., 0] = _t1*(delta_t*t + delta_x*x)
-    out[..., 1] = _t1*(delta_t*x + delta_x*t)
-    out[..., 2] = _t1*(delta_t2*t + delta_x2*x)
-    out[..., 3] = _t1*(delta_t2*x + delta_x2*t)
+    out[..., 0:3:2] = _t1*(delta_t__delta_t2*t + delta_x__delta_x2*x)
+    out[..., 1:4:2] = _t1*(delta_t__delta_t2*x + delta_x__delta_x2*t)
     _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
 
 
@@ -330,12 +341,12 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    t, x, _, _ = state.unbind(-1)
-    delta_t, delta_x, delta_t2, delta_x2 = delta.unbind(-1)
+    t = state[..., 0:1]
+    x = state[..., 1:2]
+    delta_t__delta_t2 = delta[..., 0:3:2]
+    delta_x__delta_x2 = delta[..., 1:4:2]
     _t0 = 1/(t + x)
     _t1 = _t0/torch.sqrt(_t0*(t - x))
-    out[..., 0] = _t1*(delta_t*t - delta_x*x)
-    out[..., 1] = _t1*(-delta_t*x + delta_x*t)
-    out[..., 2] = _t1*(delta_t2*t - delta_x2*x)
-    out[..., 3] = _t1*(-delta_t2*x + delta_x2*t)
+    out[..., 0:3:2] = _t1*(delta_t__delta_t2*t - delta_x__delta_x2*x)
+    out[..., 1:4:2] = _t1*(-delta_t__delta_t2*x + delta_x__delta_x2*t)
     _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)

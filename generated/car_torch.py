@@ -108,10 +108,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -151,10 +156,13 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    y, z, _, _, h_y, h_z = state.unbind(-1)
-    out[..., 0] = -h_y*y - h_z*z
-    out[..., 1] = -h_y*z + h_z*y
-    out[..., 2] = torch.atan2(-h_z, h_y)
+    y = state[..., 0:1]
+    z = state[..., 1:2]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    out[..., 0:1] = -h_y*y - h_z*z
+    out[..., 1:2] = -h_y*z + h_z*y
+    out[..., 2:3] = torch.atan2(-h_z, h_y)
     _undefined((h_y == 0) & (h_z == 0), out)
 
 
@@ -168,10 +176,11 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    y, z, _, _, h_y, h_z = state.unbind(-1)
-    out[..., 0] = y
-    out[..., 1] = z
-    out[..., 2] = torch.atan2(h_z, h_y)
+    y__z = state[..., 0:2]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    out[..., 0:2] = y__z
+    out[..., 2:3] = torch.atan2(h_z, h_y)
     _undefined((h_y == 0) & (h_z == 0), out)
 
 
@@ -185,9 +194,12 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    _, _, v_y, v_z, h_y, h_z = state.unbind(-1)
-    out[..., 0] = h_y*v_y + h_z*v_z
-    out[..., 1] = h_y*v_z - h_z*v_y
+    v_y = state[..., 2:3]
+    v_z = state[..., 3:4]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    out[..., 0:1] = h_y*v_y + h_z*v_z
+    out[..., 1:2] = h_y*v_z - h_z*v_y
     _undefined((h_y == 0) & (h_z == 0), out)
 
 
@@ -202,16 +214,19 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    ty, tz, theta = group.unbind(-1)
-    y, z, v_y, v_z, h_y, h_z = state.unbind(-1)
+    ty = group[..., 0:1]
+    tz = group[..., 1:2]
+    theta = group[..., 2:3]
+    y = state[..., 0:1]
+    z = state[..., 1:2]
+    v_y__h_y = state[..., 2:5:2]
+    v_z__h_z = state[..., 3:6:2]
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    out[..., 0] = _t0*y - _t1*z + ty
-    out[..., 1] = _t0*z + _t1*y + tz
-    out[..., 2] = _t0*v_y - _t1*v_z
-    out[..., 3] = _t0*v_z + _t1*v_y
-    out[..., 4] = _t0*h_y - _t1*h_z
-    out[..., 5] = _t0*h_z + _t1*h_y
+    out[..., 0:1] = _t0*y - _t1*z + ty
+    out[..., 1:2] = _t0*z + _t1*y + tz
+    out[..., 2:5:2] = _t0*v_y__h_y - _t1*v_z__h_z
+    out[..., 3:6:2] = _t0*v_z__h_z + _t1*v_y__h_y
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -225,16 +240,19 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    ty, tz, theta = group.unbind(-1)
-    y, z, v_y, v_z, h_y, h_z = state.unbind(-1)
+    ty = group[..., 0:1]
+    tz = group[..., 1:2]
+    theta = group[..., 2:3]
+    y = state[..., 0:1]
+    z = state[..., 1:2]
+    v_y__h_y = state[..., 2:5:2]
+    v_z__h_z = state[..., 3:6:2]
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    out[..., 0] = -_t0*ty + _t0*y - _t1*tz + _t1*z
-    out[..., 1] = -_t0*tz + _t0*z + _t1*ty - _t1*y
-    out[..., 2] = _t0*v_y + _t1*v_z
-    out[..., 3] = _t0*v_z - _t1*v_y
-    out[..., 4] = _t0*h_y + _t1*h_z
-    out[..., 5] = _t0*h_z - _t1*h_y
+    out[..., 0:1] = -_t0*ty + _t0*y - _t1*tz + _t1*z
+    out[..., 1:2] = -_t0*tz + _t0*z + _t1*ty - _t1*y
+    out[..., 2:5:2] = _t0*v_y__h_y + _t1*v_z__h_z
+    out[..., 3:6:2] = _t0*v_z__h_z - _t1*v_y__h_y
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -258,13 +276,17 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    ty_1, tz_1, theta_1 = group1.unbind(-1)
-    ty_2, tz_2, theta_2 = group2.unbind(-1)
+    ty_1 = group1[..., 0:1]
+    tz_1 = group1[..., 1:2]
+    theta_1 = group1[..., 2:3]
+    ty_2 = group2[..., 0:1]
+    tz_2 = group2[..., 1:2]
+    theta_2 = group2[..., 2:3]
     _t0 = torch.cos(theta_1)
     _t1 = torch.sin(theta_1)
-    out[..., 0] = _t0*ty_2 - _t1*tz_2 + ty_1
-    out[..., 1] = _t0*tz_2 + _t1*ty_2 + tz_1
-    out[..., 2] = theta_1 + theta_2
+    out[..., 0:1] = _t0*ty_2 - _t1*tz_2 + ty_1
+    out[..., 1:2] = _t0*tz_2 + _t1*ty_2 + tz_1
+    out[..., 2:3] = theta_1 + theta_2
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -277,12 +299,14 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    ty, tz, theta = group.unbind(-1)
+    ty = group[..., 0:1]
+    tz = group[..., 1:2]
+    theta = group[..., 2:3]
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    out[..., 0] = -_t0*ty - _t1*tz
-    out[..., 1] = -_t0*tz + _t1*ty
-    out[..., 2] = -theta
+    out[..., 0:1] = -_t0*ty - _t1*tz
+    out[..., 1:2] = -_t0*tz + _t1*ty
+    out[..., 2:3] = -theta
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -297,9 +321,12 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out):
-    _, _, v_y, v_z, h_y, h_z = state.unbind(-1)
-    out[..., 0] = h_y*v_y + h_z*v_z
-    out[..., 1] = h_y*v_z - h_z*v_y
+    v_y = state[..., 2:3]
+    v_z = state[..., 3:4]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    out[..., 0:1] = h_y*v_y + h_z*v_z
+    out[..., 1:2] = h_y*v_z - h_z*v_y
     _undefined((h_y == 0) & (h_z == 0), out)
 
 
@@ -314,14 +341,12 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    _, _, _, _, h_y, h_z = state.unbind(-1)
-    delta_y, delta_z, delta_v_y, delta_v_z, delta_h_y, delta_h_z = delta_bar.unbind(-1)
-    out[..., 0] = delta_y*h_y - delta_z*h_z
-    out[..., 1] = delta_y*h_z + delta_z*h_y
-    out[..., 2] = delta_v_y*h_y - delta_v_z*h_z
-    out[..., 3] = delta_v_y*h_z + delta_v_z*h_y
-    out[..., 4] = delta_h_y*h_y - delta_h_z*h_z
-    out[..., 5] = delta_h_y*h_z + delta_h_z*h_y
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    delta_y__delta_h_y = delta_bar[..., 0:5:2]
+    delta_z__delta_h_z = delta_bar[..., 1:6:2]
+    out[..., 0:5:2] = delta_y__delta_h_y*h_y - delta_z__delta_h_z*h_z
+    out[..., 1:6:2] = delta_y__delta_h_y*h_z + delta_z__delta_h_z*h_y
     _undefined((h_y == 0) & (h_z == 0), out)
 
 
@@ -336,12 +361,10 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    _, _, _, _, h_y, h_z = state.unbind(-1)
-    delta_y, delta_z, delta_v_y, delta_v_z, delta_h_y, delta_h_z = delta.unbind(-1)
-    out[..., 0] = delta_y*h_y + delta_z*h_z
-    out[..., 1] = -delta_y*h_z + delta_z*h_y
-    out[..., 2] = delta_v_y*h_y + delta_v_z*h_z
-    out[..., 3] = -delta_v_y*h_z + delta_v_z*h_y
-    out[..., 4] = delta_h_y*h_y + delta_h_z*h_z
-    out[..., 5] = -delta_h_y*h_z + delta_h_z*h_y
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    delta_y__delta_h_y = delta[..., 0:5:2]
+    delta_z__delta_h_z = delta[..., 1:6:2]
+    out[..., 0:5:2] = delta_y__delta_h_y*h_y + delta_z__delta_h_z*h_z
+    out[..., 1:6:2] = -delta_y__delta_h_y*h_z + delta_z__delta_h_z*h_y
     _undefined((h_y == 0) & (h_z == 0), out)

@@ -101,11 +101,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -143,8 +148,8 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    x = state[..., 0]
-    out[..., 0] = -x
+    x = state[..., 0:1]
+    out[..., 0:1] = -x
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -157,8 +162,8 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    x = state[..., 0]
-    out[..., 0] = x
+    x = state[..., 0:1]
+    out[..., 0:1] = x
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -171,12 +176,8 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    x_dot = state[..., 1]
-    theta = state[..., 2]
-    theta_dot = state[..., 3]
-    out[..., 0] = x_dot
-    out[..., 1] = theta
-    out[..., 2] = theta_dot
+    x_dot__theta_dot = state[..., 1:4]
+    out[..., 0:3] = x_dot__theta_dot
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -190,15 +191,11 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    shift = group[..., 0]
-    x = state[..., 0]
-    x_dot = state[..., 1]
-    theta = state[..., 2]
-    theta_dot = state[..., 3]
-    out[..., 0] = shift + x
-    out[..., 1] = x_dot
-    out[..., 2] = theta
-    out[..., 3] = theta_dot
+    shift = group[..., 0:1]
+    x = state[..., 0:1]
+    x_dot__theta_dot = state[..., 1:4]
+    out[..., 0:1] = shift + x
+    out[..., 1:4] = x_dot__theta_dot
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -212,15 +209,11 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    shift = group[..., 0]
-    x = state[..., 0]
-    x_dot = state[..., 1]
-    theta = state[..., 2]
-    theta_dot = state[..., 3]
-    out[..., 0] = -shift + x
-    out[..., 1] = x_dot
-    out[..., 2] = theta
-    out[..., 3] = theta_dot
+    shift = group[..., 0:1]
+    x = state[..., 0:1]
+    x_dot__theta_dot = state[..., 1:4]
+    out[..., 0:1] = -shift + x
+    out[..., 1:4] = x_dot__theta_dot
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -244,9 +237,9 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    shift_1 = group1[..., 0]
-    shift_2 = group2[..., 0]
-    out[..., 0] = shift_1 + shift_2
+    shift_1 = group1[..., 0:1]
+    shift_2 = group2[..., 0:1]
+    out[..., 0:1] = shift_1 + shift_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -259,8 +252,8 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    shift = group[..., 0]
-    out[..., 0] = -shift
+    shift = group[..., 0:1]
+    out[..., 0:1] = -shift
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -275,12 +268,8 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    x_dot = state[..., 1]
-    theta = state[..., 2]
-    theta_dot = state[..., 3]
-    out[..., 0] = x_dot
-    out[..., 1] = theta
-    out[..., 2] = theta_dot
+    x_dot__theta_dot = state[..., 1:4]
+    out[..., 0:3] = x_dot__theta_dot
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -294,14 +283,8 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    delta_x = delta_bar[..., 0]
-    delta_x_dot = delta_bar[..., 1]
-    delta_theta = delta_bar[..., 2]
-    delta_theta_dot = delta_bar[..., 3]
-    out[..., 0] = delta_x
-    out[..., 1] = delta_x_dot
-    out[..., 2] = delta_theta
-    out[..., 3] = delta_theta_dot
+    delta_x__delta_theta_dot = delta_bar[..., 0:4]
+    out[..., 0:4] = delta_x__delta_theta_dot
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -315,11 +298,5 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    delta_x = delta[..., 0]
-    delta_x_dot = delta[..., 1]
-    delta_theta = delta[..., 2]
-    delta_theta_dot = delta[..., 3]
-    out[..., 0] = delta_x
-    out[..., 1] = delta_x_dot
-    out[..., 2] = delta_theta
-    out[..., 3] = delta_theta_dot
+    delta_x__delta_theta_dot = delta[..., 0:4]
+    out[..., 0:4] = delta_x__delta_theta_dot

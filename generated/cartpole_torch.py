@@ -106,10 +106,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -147,8 +152,8 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    x, _, _, _ = state.unbind(-1)
-    out[..., 0] = -x
+    x = state[..., 0:1]
+    out[..., 0:1] = -x
 
 
 def gamma_inv(state: torch.Tensor) -> torch.Tensor:
@@ -161,8 +166,8 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    x, _, _, _ = state.unbind(-1)
-    out[..., 0] = x
+    x = state[..., 0:1]
+    out[..., 0:1] = x
 
 
 def rho(state: torch.Tensor) -> torch.Tensor:
@@ -175,10 +180,8 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    _, x_dot, theta, theta_dot = state.unbind(-1)
-    out[..., 0] = x_dot
-    out[..., 1] = theta
-    out[..., 2] = theta_dot
+    x_dot__theta_dot = state[..., 1:4]
+    out[..., 0:3] = x_dot__theta_dot
 
 
 def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -192,12 +195,11 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    shift, = group.unbind(-1)
-    x, x_dot, theta, theta_dot = state.unbind(-1)
-    out[..., 0] = shift + x
-    out[..., 1] = x_dot
-    out[..., 2] = theta
-    out[..., 3] = theta_dot
+    shift = group[..., 0:1]
+    x = state[..., 0:1]
+    x_dot__theta_dot = state[..., 1:4]
+    out[..., 0:1] = shift + x
+    out[..., 1:4] = x_dot__theta_dot
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -211,12 +213,11 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    shift, = group.unbind(-1)
-    x, x_dot, theta, theta_dot = state.unbind(-1)
-    out[..., 0] = -shift + x
-    out[..., 1] = x_dot
-    out[..., 2] = theta
-    out[..., 3] = theta_dot
+    shift = group[..., 0:1]
+    x = state[..., 0:1]
+    x_dot__theta_dot = state[..., 1:4]
+    out[..., 0:1] = -shift + x
+    out[..., 1:4] = x_dot__theta_dot
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -240,9 +241,9 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    shift_1, = group1.unbind(-1)
-    shift_2, = group2.unbind(-1)
-    out[..., 0] = shift_1 + shift_2
+    shift_1 = group1[..., 0:1]
+    shift_2 = group2[..., 0:1]
+    out[..., 0:1] = shift_1 + shift_2
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -255,8 +256,8 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    shift, = group.unbind(-1)
-    out[..., 0] = -shift
+    shift = group[..., 0:1]
+    out[..., 0:1] = -shift
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -271,10 +272,8 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out):
-    _, x_dot, theta, theta_dot = state.unbind(-1)
-    out[..., 0] = x_dot
-    out[..., 1] = theta
-    out[..., 2] = theta_dot
+    x_dot__theta_dot = state[..., 1:4]
+    out[..., 0:3] = x_dot__theta_dot
 
 
 def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
@@ -288,11 +287,8 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    delta_x, delta_x_dot, delta_theta, delta_theta_dot = delta_bar.unbind(-1)
-    out[..., 0] = delta_x
-    out[..., 1] = delta_x_dot
-    out[..., 2] = delta_theta
-    out[..., 3] = delta_theta_dot
+    delta_x__delta_theta_dot = delta_bar[..., 0:4]
+    out[..., 0:4] = delta_x__delta_theta_dot
 
 
 def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
@@ -306,8 +302,5 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    delta_x, delta_x_dot, delta_theta, delta_theta_dot = delta.unbind(-1)
-    out[..., 0] = delta_x
-    out[..., 1] = delta_x_dot
-    out[..., 2] = delta_theta
-    out[..., 3] = delta_theta_dot
+    delta_x__delta_theta_dot = delta[..., 0:4]
+    out[..., 0:4] = delta_x__delta_theta_dot

@@ -102,11 +102,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -144,8 +149,8 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    x = state[..., 0]
-    out[..., 0] = numpy.log(1/x)
+    x = state[..., 0:1]
+    out[..., 0:1] = numpy.log(1/x)
     _undefined((x == 0), out)
 
 
@@ -159,8 +164,8 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    x = state[..., 0]
-    out[..., 0] = numpy.log(x)
+    x = state[..., 0:1]
+    out[..., 0:1] = numpy.log(x)
     _undefined((x == 0), out)
 
 
@@ -174,9 +179,9 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    x = state[..., 0]
-    v = state[..., 1]
-    out[..., 0] = v/x
+    x = state[..., 0:1]
+    v = state[..., 1:2]
+    out[..., 0:1] = v/x
     _undefined((x == 0), out)
 
 
@@ -191,12 +196,9 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    s = group[..., 0]
-    x = state[..., 0]
-    v = state[..., 1]
-    _t0 = numpy.exp(s)
-    out[..., 0] = _t0*x
-    out[..., 1] = _t0*v
+    s = group[..., 0:1]
+    x__v = state[..., 0:2]
+    out[..., 0:2] = x__v*numpy.exp(s)
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -210,12 +212,9 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    s = group[..., 0]
-    x = state[..., 0]
-    v = state[..., 1]
-    _t0 = numpy.exp(-s)
-    out[..., 0] = _t0*x
-    out[..., 1] = _t0*v
+    s = group[..., 0:1]
+    x__v = state[..., 0:2]
+    out[..., 0:2] = x__v*numpy.exp(-s)
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -229,9 +228,9 @@ def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
 
 
 def _psi(group, control, out):
-    s = group[..., 0]
-    u = control[..., 0]
-    out[..., 0] = u*numpy.exp(s)
+    s = group[..., 0:1]
+    u = control[..., 0:1]
+    out[..., 0:1] = u*numpy.exp(s)
 
 
 def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
@@ -245,9 +244,9 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    s_1 = group1[..., 0]
-    s_2 = group2[..., 0]
-    out[..., 0] = s_1 + s_2
+    s_1 = group1[..., 0:1]
+    s_2 = group2[..., 0:1]
+    out[..., 0:1] = s_1 + s_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -260,8 +259,8 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    s = group[..., 0]
-    out[..., 0] = -s
+    s = group[..., 0:1]
+    out[..., 0:1] = -s
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -276,12 +275,12 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out0, out1):
-    x = state[..., 0]
-    v = state[..., 1]
-    u = control[..., 0]
+    x = state[..., 0:1]
+    v = state[..., 1:2]
+    u = control[..., 0:1]
     _t0 = 1/x
-    out0[..., 0] = _t0*v
-    out1[..., 0] = _t0*u
+    out0[..., 0:1] = _t0*v
+    out1[..., 0:1] = _t0*u
     _undefined((x == 0), out0, out1)
 
 
@@ -296,11 +295,9 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    x = state[..., 0]
-    delta_x = delta_bar[..., 0]
-    delta_v = delta_bar[..., 1]
-    out[..., 0] = delta_x*x
-    out[..., 1] = delta_v*x
+    x = state[..., 0:1]
+    delta_x__delta_v = delta_bar[..., 0:2]
+    out[..., 0:2] = delta_x__delta_v*x
     _undefined((x == 0), out)
 
 
@@ -315,10 +312,7 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    x = state[..., 0]
-    delta_x = delta[..., 0]
-    delta_v = delta[..., 1]
-    _t0 = 1/x
-    out[..., 0] = _t0*delta_x
-    out[..., 1] = _t0*delta_v
+    x = state[..., 0:1]
+    delta_x__delta_v = delta[..., 0:2]
+    out[..., 0:2] = delta_x__delta_v/x
     _undefined((x == 0), out)

@@ -107,10 +107,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -148,8 +153,8 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    x, _ = state.unbind(-1)
-    out[..., 0] = torch.log(1/x)
+    x = state[..., 0:1]
+    out[..., 0:1] = torch.log(1/x)
     _undefined((x == 0), out)
 
 
@@ -163,8 +168,8 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    x, _ = state.unbind(-1)
-    out[..., 0] = torch.log(x)
+    x = state[..., 0:1]
+    out[..., 0:1] = torch.log(x)
     _undefined((x == 0), out)
 
 
@@ -178,8 +183,9 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    x, v = state.unbind(-1)
-    out[..., 0] = v/x
+    x = state[..., 0:1]
+    v = state[..., 1:2]
+    out[..., 0:1] = v/x
     _undefined((x == 0), out)
 
 
@@ -194,11 +200,9 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    s, = group.unbind(-1)
-    x, v = state.unbind(-1)
-    _t0 = torch.exp(s)
-    out[..., 0] = _t0*x
-    out[..., 1] = _t0*v
+    s = group[..., 0:1]
+    x__v = state[..., 0:2]
+    out[..., 0:2] = x__v*torch.exp(s)
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -212,11 +216,9 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    s, = group.unbind(-1)
-    x, v = state.unbind(-1)
-    _t0 = torch.exp(-s)
-    out[..., 0] = _t0*x
-    out[..., 1] = _t0*v
+    s = group[..., 0:1]
+    x__v = state[..., 0:2]
+    out[..., 0:2] = x__v*torch.exp(-s)
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -230,9 +232,9 @@ def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
 
 
 def _psi(group, control, out):
-    s, = group.unbind(-1)
-    u, = control.unbind(-1)
-    out[..., 0] = u*torch.exp(s)
+    s = group[..., 0:1]
+    u = control[..., 0:1]
+    out[..., 0:1] = u*torch.exp(s)
 
 
 def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
@@ -246,9 +248,9 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    s_1, = group1.unbind(-1)
-    s_2, = group2.unbind(-1)
-    out[..., 0] = s_1 + s_2
+    s_1 = group1[..., 0:1]
+    s_2 = group2[..., 0:1]
+    out[..., 0:1] = s_1 + s_2
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -261,8 +263,8 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    s, = group.unbind(-1)
-    out[..., 0] = -s
+    s = group[..., 0:1]
+    out[..., 0:1] = -s
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -277,11 +279,12 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out0, out1):
-    x, v = state.unbind(-1)
-    u, = control.unbind(-1)
+    x = state[..., 0:1]
+    v = state[..., 1:2]
+    u = control[..., 0:1]
     _t0 = 1/x
-    out0[..., 0] = _t0*v
-    out1[..., 0] = _t0*u
+    out0[..., 0:1] = _t0*v
+    out1[..., 0:1] = _t0*u
     _undefined((x == 0), out0, out1)
 
 
@@ -296,10 +299,9 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    x, _ = state.unbind(-1)
-    delta_x, delta_v = delta_bar.unbind(-1)
-    out[..., 0] = delta_x*x
-    out[..., 1] = delta_v*x
+    x = state[..., 0:1]
+    delta_x__delta_v = delta_bar[..., 0:2]
+    out[..., 0:2] = delta_x__delta_v*x
     _undefined((x == 0), out)
 
 
@@ -314,9 +316,7 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    x, _ = state.unbind(-1)
-    delta_x, delta_v = delta.unbind(-1)
-    _t0 = 1/x
-    out[..., 0] = _t0*delta_x
-    out[..., 1] = _t0*delta_v
+    x = state[..., 0:1]
+    delta_x__delta_v = delta[..., 0:2]
+    out[..., 0:2] = delta_x__delta_v/x
     _undefined((x == 0), out)

@@ -100,11 +100,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -147,18 +152,8 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    y = state[..., 0]
-    z = state[..., 1]
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    out[..., 0] = -y
-    out[..., 1] = -z
-    out[..., 2] = -v_y
-    out[..., 3] = -v_z
-    out[..., 4] = -h_y
-    out[..., 5] = -h_z
+    y__h_z = state[..., 0:6]
+    out[..., 0:6] = -y__h_z
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -171,18 +166,8 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    y = state[..., 0]
-    z = state[..., 1]
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    out[..., 0] = y
-    out[..., 1] = z
-    out[..., 2] = v_y
-    out[..., 3] = v_z
-    out[..., 4] = h_y
-    out[..., 5] = h_z
+    y__h_z = state[..., 0:6]
+    out[..., 0:6] = y__h_z
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -209,24 +194,9 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    d1 = group[..., 0]
-    d2 = group[..., 1]
-    d3 = group[..., 2]
-    d4 = group[..., 3]
-    d5 = group[..., 4]
-    d6 = group[..., 5]
-    y = state[..., 0]
-    z = state[..., 1]
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    out[..., 0] = d1 + y
-    out[..., 1] = d2 + z
-    out[..., 2] = d3 + v_y
-    out[..., 3] = d4 + v_z
-    out[..., 4] = d5 + h_y
-    out[..., 5] = d6 + h_z
+    d1__d6 = group[..., 0:6]
+    y__h_z = state[..., 0:6]
+    out[..., 0:6] = d1__d6 + y__h_z
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -240,24 +210,9 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    d1 = group[..., 0]
-    d2 = group[..., 1]
-    d3 = group[..., 2]
-    d4 = group[..., 3]
-    d5 = group[..., 4]
-    d6 = group[..., 5]
-    y = state[..., 0]
-    z = state[..., 1]
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    out[..., 0] = -d1 + y
-    out[..., 1] = -d2 + z
-    out[..., 2] = -d3 + v_y
-    out[..., 3] = -d4 + v_z
-    out[..., 4] = -d5 + h_y
-    out[..., 5] = -d6 + h_z
+    d1__d6 = group[..., 0:6]
+    y__h_z = state[..., 0:6]
+    out[..., 0:6] = -d1__d6 + y__h_z
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -281,24 +236,9 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    d1_1 = group1[..., 0]
-    d2_1 = group1[..., 1]
-    d3_1 = group1[..., 2]
-    d4_1 = group1[..., 3]
-    d5_1 = group1[..., 4]
-    d6_1 = group1[..., 5]
-    d1_2 = group2[..., 0]
-    d2_2 = group2[..., 1]
-    d3_2 = group2[..., 2]
-    d4_2 = group2[..., 3]
-    d5_2 = group2[..., 4]
-    d6_2 = group2[..., 5]
-    out[..., 0] = d1_1 + d1_2
-    out[..., 1] = d2_1 + d2_2
-    out[..., 2] = d3_1 + d3_2
-    out[..., 3] = d4_1 + d4_2
-    out[..., 4] = d5_1 + d5_2
-    out[..., 5] = d6_1 + d6_2
+    d1_1__d6_1 = group1[..., 0:6]
+    d1_2__d6_2 = group2[..., 0:6]
+    out[..., 0:6] = d1_1__d6_1 + d1_2__d6_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -311,18 +251,8 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    d1 = group[..., 0]
-    d2 = group[..., 1]
-    d3 = group[..., 2]
-    d4 = group[..., 3]
-    d5 = group[..., 4]
-    d6 = group[..., 5]
-    out[..., 0] = -d1
-    out[..., 1] = -d2
-    out[..., 2] = -d3
-    out[..., 3] = -d4
-    out[..., 4] = -d5
-    out[..., 5] = -d6
+    d1__d6 = group[..., 0:6]
+    out[..., 0:6] = -d1__d6
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -351,18 +281,8 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    delta_y = delta_bar[..., 0]
-    delta_z = delta_bar[..., 1]
-    delta_v_y = delta_bar[..., 2]
-    delta_v_z = delta_bar[..., 3]
-    delta_h_y = delta_bar[..., 4]
-    delta_h_z = delta_bar[..., 5]
-    out[..., 0] = delta_y
-    out[..., 1] = delta_z
-    out[..., 2] = delta_v_y
-    out[..., 3] = delta_v_z
-    out[..., 4] = delta_h_y
-    out[..., 5] = delta_h_z
+    delta_y__delta_h_z = delta_bar[..., 0:6]
+    out[..., 0:6] = delta_y__delta_h_z
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -376,15 +296,5 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    delta_y = delta[..., 0]
-    delta_z = delta[..., 1]
-    delta_v_y = delta[..., 2]
-    delta_v_z = delta[..., 3]
-    delta_h_y = delta[..., 4]
-    delta_h_z = delta[..., 5]
-    out[..., 0] = delta_y
-    out[..., 1] = delta_z
-    out[..., 2] = delta_v_y
-    out[..., 3] = delta_v_z
-    out[..., 4] = delta_h_y
-    out[..., 5] = delta_h_z
+    delta_y__delta_h_z = delta[..., 0:6]
+    out[..., 0:6] = delta_y__delta_h_z

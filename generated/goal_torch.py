@@ -105,10 +105,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -151,13 +156,8 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    y, z, v_y, v_z, h_y, h_z = state.unbind(-1)
-    out[..., 0] = -y
-    out[..., 1] = -z
-    out[..., 2] = -v_y
-    out[..., 3] = -v_z
-    out[..., 4] = -h_y
-    out[..., 5] = -h_z
+    y__h_z = state[..., 0:6]
+    out[..., 0:6] = -y__h_z
 
 
 def gamma_inv(state: torch.Tensor) -> torch.Tensor:
@@ -170,13 +170,8 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    y, z, v_y, v_z, h_y, h_z = state.unbind(-1)
-    out[..., 0] = y
-    out[..., 1] = z
-    out[..., 2] = v_y
-    out[..., 3] = v_z
-    out[..., 4] = h_y
-    out[..., 5] = h_z
+    y__h_z = state[..., 0:6]
+    out[..., 0:6] = y__h_z
 
 
 def rho(state: torch.Tensor) -> torch.Tensor:
@@ -203,14 +198,9 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    d1, d2, d3, d4, d5, d6 = group.unbind(-1)
-    y, z, v_y, v_z, h_y, h_z = state.unbind(-1)
-    out[..., 0] = d1 + y
-    out[..., 1] = d2 + z
-    out[..., 2] = d3 + v_y
-    out[..., 3] = d4 + v_z
-    out[..., 4] = d5 + h_y
-    out[..., 5] = d6 + h_z
+    d1__d6 = group[..., 0:6]
+    y__h_z = state[..., 0:6]
+    out[..., 0:6] = d1__d6 + y__h_z
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -224,14 +214,9 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    d1, d2, d3, d4, d5, d6 = group.unbind(-1)
-    y, z, v_y, v_z, h_y, h_z = state.unbind(-1)
-    out[..., 0] = -d1 + y
-    out[..., 1] = -d2 + z
-    out[..., 2] = -d3 + v_y
-    out[..., 3] = -d4 + v_z
-    out[..., 4] = -d5 + h_y
-    out[..., 5] = -d6 + h_z
+    d1__d6 = group[..., 0:6]
+    y__h_z = state[..., 0:6]
+    out[..., 0:6] = -d1__d6 + y__h_z
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -255,14 +240,9 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    d1_1, d2_1, d3_1, d4_1, d5_1, d6_1 = group1.unbind(-1)
-    d1_2, d2_2, d3_2, d4_2, d5_2, d6_2 = group2.unbind(-1)
-    out[..., 0] = d1_1 + d1_2
-    out[..., 1] = d2_1 + d2_2
-    out[..., 2] = d3_1 + d3_2
-    out[..., 3] = d4_1 + d4_2
-    out[..., 4] = d5_1 + d5_2
-    out[..., 5] = d6_1 + d6_2
+    d1_1__d6_1 = group1[..., 0:6]
+    d1_2__d6_2 = group2[..., 0:6]
+    out[..., 0:6] = d1_1__d6_1 + d1_2__d6_2
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -275,13 +255,8 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    d1, d2, d3, d4, d5, d6 = group.unbind(-1)
-    out[..., 0] = -d1
-    out[..., 1] = -d2
-    out[..., 2] = -d3
-    out[..., 3] = -d4
-    out[..., 4] = -d5
-    out[..., 5] = -d6
+    d1__d6 = group[..., 0:6]
+    out[..., 0:6] = -d1__d6
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -310,13 +285,8 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    delta_y, delta_z, delta_v_y, delta_v_z, delta_h_y, delta_h_z = delta_bar.unbind(-1)
-    out[..., 0] = delta_y
-    out[..., 1] = delta_z
-    out[..., 2] = delta_v_y
-    out[..., 3] = delta_v_z
-    out[..., 4] = delta_h_y
-    out[..., 5] = delta_h_z
+    delta_y__delta_h_z = delta_bar[..., 0:6]
+    out[..., 0:6] = delta_y__delta_h_z
 
 
 def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
@@ -330,10 +300,5 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    delta_y, delta_z, delta_v_y, delta_v_z, delta_h_y, delta_h_z = delta.unbind(-1)
-    out[..., 0] = delta_y
-    out[..., 1] = delta_z
-    out[..., 2] = delta_v_y
-    out[..., 3] = delta_v_z
-    out[..., 4] = delta_h_y
-    out[..., 5] = delta_h_z
+    delta_y__delta_h_z = delta[..., 0:6]
+    out[..., 0:6] = delta_y__delta_h_z

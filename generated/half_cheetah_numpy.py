@@ -103,11 +103,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -145,8 +150,8 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    rootx = state[..., 0]
-    out[..., 0] = -rootx
+    rootx = state[..., 0:1]
+    out[..., 0:1] = -rootx
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -159,8 +164,8 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    rootx = state[..., 0]
-    out[..., 0] = rootx
+    rootx = state[..., 0:1]
+    out[..., 0:1] = rootx
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -173,40 +178,8 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    rootz = state[..., 1]
-    rooty = state[..., 2]
-    bthigh = state[..., 3]
-    bshin = state[..., 4]
-    bfoot = state[..., 5]
-    fthigh = state[..., 6]
-    fshin = state[..., 7]
-    ffoot = state[..., 8]
-    v_rootx = state[..., 9]
-    v_rootz = state[..., 10]
-    v_rooty = state[..., 11]
-    v_bthigh = state[..., 12]
-    v_bshin = state[..., 13]
-    v_bfoot = state[..., 14]
-    v_fthigh = state[..., 15]
-    v_fshin = state[..., 16]
-    v_ffoot = state[..., 17]
-    out[..., 0] = rootz
-    out[..., 1] = rooty
-    out[..., 2] = bthigh
-    out[..., 3] = bshin
-    out[..., 4] = bfoot
-    out[..., 5] = fthigh
-    out[..., 6] = fshin
-    out[..., 7] = ffoot
-    out[..., 8] = v_rootx
-    out[..., 9] = v_rootz
-    out[..., 10] = v_rooty
-    out[..., 11] = v_bthigh
-    out[..., 12] = v_bshin
-    out[..., 13] = v_bfoot
-    out[..., 14] = v_fthigh
-    out[..., 15] = v_fshin
-    out[..., 16] = v_ffoot
+    rootz__v_ffoot = state[..., 1:18]
+    out[..., 0:17] = rootz__v_ffoot
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -220,43 +193,11 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    t = group[..., 0]
-    rootx = state[..., 0]
-    rootz = state[..., 1]
-    rooty = state[..., 2]
-    bthigh = state[..., 3]
-    bshin = state[..., 4]
-    bfoot = state[..., 5]
-    fthigh = state[..., 6]
-    fshin = state[..., 7]
-    ffoot = state[..., 8]
-    v_rootx = state[..., 9]
-    v_rootz = state[..., 10]
-    v_rooty = state[..., 11]
-    v_bthigh = state[..., 12]
-    v_bshin = state[..., 13]
-    v_bfoot = state[..., 14]
-    v_fthigh = state[..., 15]
-    v_fshin = state[..., 16]
-    v_ffoot = state[..., 17]
-    out[..., 0] = rootx + t
-    out[..., 1] = rootz
-    out[..., 2] = rooty
-    out[..., 3] = bthigh
-    out[..., 4] = bshin
-    out[..., 5] = bfoot
-    out[..., 6] = fthigh
-    out[..., 7] = fshin
-    out[..., 8] = ffoot
-    out[..., 9] = v_rootx
-    out[..., 10] = v_rootz
-    out[..., 11] = v_rooty
-    out[..., 12] = v_bthigh
-    out[..., 13] = v_bshin
-    out[..., 14] = v_bfoot
-    out[..., 15] = v_fthigh
-    out[..., 16] = v_fshin
-    out[..., 17] = v_ffoot
+    t = group[..., 0:1]
+    rootx = state[..., 0:1]
+    rootz__v_ffoot = state[..., 1:18]
+    out[..., 0:1] = rootx + t
+    out[..., 1:18] = rootz__v_ffoot
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -270,43 +211,11 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    t = group[..., 0]
-    rootx = state[..., 0]
-    rootz = state[..., 1]
-    rooty = state[..., 2]
-    bthigh = state[..., 3]
-    bshin = state[..., 4]
-    bfoot = state[..., 5]
-    fthigh = state[..., 6]
-    fshin = state[..., 7]
-    ffoot = state[..., 8]
-    v_rootx = state[..., 9]
-    v_rootz = state[..., 10]
-    v_rooty = state[..., 11]
-    v_bthigh = state[..., 12]
-    v_bshin = state[..., 13]
-    v_bfoot = state[..., 14]
-    v_fthigh = state[..., 15]
-    v_fshin = state[..., 16]
-    v_ffoot = state[..., 17]
-    out[..., 0] = rootx - t
-    out[..., 1] = rootz
-    out[..., 2] = rooty
-    out[..., 3] = bthigh
-    out[..., 4] = bshin
-    out[..., 5] = bfoot
-    out[..., 6] = fthigh
-    out[..., 7] = fshin
-    out[..., 8] = ffoot
-    out[..., 9] = v_rootx
-    out[..., 10] = v_rootz
-    out[..., 11] = v_rooty
-    out[..., 12] = v_bthigh
-    out[..., 13] = v_bshin
-    out[..., 14] = v_bfoot
-    out[..., 15] = v_fthigh
-    out[..., 16] = v_fshin
-    out[..., 17] = v_ffoot
+    t = group[..., 0:1]
+    rootx = state[..., 0:1]
+    rootz__v_ffoot = state[..., 1:18]
+    out[..., 0:1] = rootx - t
+    out[..., 1:18] = rootz__v_ffoot
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -330,9 +239,9 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    t_1 = group1[..., 0]
-    t_2 = group2[..., 0]
-    out[..., 0] = t_1 + t_2
+    t_1 = group1[..., 0:1]
+    t_2 = group2[..., 0:1]
+    out[..., 0:1] = t_1 + t_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -345,8 +254,8 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    t = group[..., 0]
-    out[..., 0] = -t
+    t = group[..., 0:1]
+    out[..., 0:1] = -t
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -361,40 +270,8 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    rootz = state[..., 1]
-    rooty = state[..., 2]
-    bthigh = state[..., 3]
-    bshin = state[..., 4]
-    bfoot = state[..., 5]
-    fthigh = state[..., 6]
-    fshin = state[..., 7]
-    ffoot = state[..., 8]
-    v_rootx = state[..., 9]
-    v_rootz = state[..., 10]
-    v_rooty = state[..., 11]
-    v_bthigh = state[..., 12]
-    v_bshin = state[..., 13]
-    v_bfoot = state[..., 14]
-    v_fthigh = state[..., 15]
-    v_fshin = state[..., 16]
-    v_ffoot = state[..., 17]
-    out[..., 0] = rootz
-    out[..., 1] = rooty
-    out[..., 2] = bthigh
-    out[..., 3] = bshin
-    out[..., 4] = bfoot
-    out[..., 5] = fthigh
-    out[..., 6] = fshin
-    out[..., 7] = ffoot
-    out[..., 8] = v_rootx
-    out[..., 9] = v_rootz
-    out[..., 10] = v_rooty
-    out[..., 11] = v_bthigh
-    out[..., 12] = v_bshin
-    out[..., 13] = v_bfoot
-    out[..., 14] = v_fthigh
-    out[..., 15] = v_fshin
-    out[..., 16] = v_ffoot
+    rootz__v_ffoot = state[..., 1:18]
+    out[..., 0:17] = rootz__v_ffoot
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -408,42 +285,8 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    delta_rootx = delta_bar[..., 0]
-    delta_rootz = delta_bar[..., 1]
-    delta_rooty = delta_bar[..., 2]
-    delta_bthigh = delta_bar[..., 3]
-    delta_bshin = delta_bar[..., 4]
-    delta_bfoot = delta_bar[..., 5]
-    delta_fthigh = delta_bar[..., 6]
-    delta_fshin = delta_bar[..., 7]
-    delta_ffoot = delta_bar[..., 8]
-    delta_v_rootx = delta_bar[..., 9]
-    delta_v_rootz = delta_bar[..., 10]
-    delta_v_rooty = delta_bar[..., 11]
-    delta_v_bthigh = delta_bar[..., 12]
-    delta_v_bshin = delta_bar[..., 13]
-    delta_v_bfoot = delta_bar[..., 14]
-    delta_v_fthigh = delta_bar[..., 15]
-    delta_v_fshin = delta_bar[..., 16]
-    delta_v_ffoot = delta_bar[..., 17]
-    out[..., 0] = delta_rootx
-    out[..., 1] = delta_rootz
-    out[..., 2] = delta_rooty
-    out[..., 3] = delta_bthigh
-    out[..., 4] = delta_bshin
-    out[..., 5] = delta_bfoot
-    out[..., 6] = delta_fthigh
-    out[..., 7] = delta_fshin
-    out[..., 8] = delta_ffoot
-    out[..., 9] = delta_v_rootx
-    out[..., 10] = delta_v_rootz
-    out[..., 11] = delta_v_rooty
-    out[..., 12] = delta_v_bthigh
-    out[..., 13] = delta_v_bshin
-    out[..., 14] = delta_v_bfoot
-    out[..., 15] = delta_v_fthigh
-    out[..., 16] = delta_v_fshin
-    out[..., 17] = delta_v_ffoot
+    delta_rootx__delta_v_ffoot = delta_bar[..., 0:18]
+    out[..., 0:18] = delta_rootx__delta_v_ffoot
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -457,39 +300,5 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    delta_rootx = delta[..., 0]
-    delta_rootz = delta[..., 1]
-    delta_rooty = delta[..., 2]
-    delta_bthigh = delta[..., 3]
-    delta_bshin = delta[..., 4]
-    delta_bfoot = delta[..., 5]
-    delta_fthigh = delta[..., 6]
-    delta_fshin = delta[..., 7]
-    delta_ffoot = delta[..., 8]
-    delta_v_rootx = delta[..., 9]
-    delta_v_rootz = delta[..., 10]
-    delta_v_rooty = delta[..., 11]
-    delta_v_bthigh = delta[..., 12]
-    delta_v_bshin = delta[..., 13]
-    delta_v_bfoot = delta[..., 14]
-    delta_v_fthigh = delta[..., 15]
-    delta_v_fshin = delta[..., 16]
-    delta_v_ffoot = delta[..., 17]
-    out[..., 0] = delta_rootx
-    out[..., 1] = delta_rootz
-    out[..., 2] = delta_rooty
-    out[..., 3] = delta_bthigh
-    out[..., 4] = delta_bshin
-    out[..., 5] = delta_bfoot
-    out[..., 6] = delta_fthigh
-    out[..., 7] = delta_fshin
-    out[..., 8] = delta_ffoot
-    out[..., 9] = delta_v_rootx
-    out[..., 10] = delta_v_rootz
-    out[..., 11] = delta_v_rooty
-    out[..., 12] = delta_v_bthigh
-    out[..., 13] = delta_v_bshin
-    out[..., 14] = delta_v_bfoot
-    out[..., 15] = delta_v_fthigh
-    out[..., 16] = delta_v_fshin
-    out[..., 17] = delta_v_ffoot
+    delta_rootx__delta_v_ffoot = delta[..., 0:18]
+    out[..., 0:18] = delta_rootx__delta_v_ffoot

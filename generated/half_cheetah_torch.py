@@ -108,10 +108,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -149,8 +154,8 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    rootx, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
-    out[..., 0] = -rootx
+    rootx = state[..., 0:1]
+    out[..., 0:1] = -rootx
 
 
 def gamma_inv(state: torch.Tensor) -> torch.Tensor:
@@ -163,8 +168,8 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    rootx, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
-    out[..., 0] = rootx
+    rootx = state[..., 0:1]
+    out[..., 0:1] = rootx
 
 
 def rho(state: torch.Tensor) -> torch.Tensor:
@@ -177,24 +182,8 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    _, rootz, rooty, bthigh, bshin, bfoot, fthigh, fshin, ffoot, v_rootx, v_rootz, v_rooty, v_bthigh, v_bshin, v_bfoot, v_fthigh, v_fshin, v_ffoot = state.unbind(-1)
-    out[..., 0] = rootz
-    out[..., 1] = rooty
-    out[..., 2] = bthigh
-    out[..., 3] = bshin
-    out[..., 4] = bfoot
-    out[..., 5] = fthigh
-    out[..., 6] = fshin
-    out[..., 7] = ffoot
-    out[..., 8] = v_rootx
-    out[..., 9] = v_rootz
-    out[..., 10] = v_rooty
-    out[..., 11] = v_bthigh
-    out[..., 12] = v_bshin
-    out[..., 13] = v_bfoot
-    out[..., 14] = v_fthigh
-    out[..., 15] = v_fshin
-    out[..., 16] = v_ffoot
+    rootz__v_ffoot = state[..., 1:18]
+    out[..., 0:17] = rootz__v_ffoot
 
 
 def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -208,26 +197,11 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    t, = group.unbind(-1)
-    rootx, rootz, rooty, bthigh, bshin, bfoot, fthigh, fshin, ffoot, v_rootx, v_rootz, v_rooty, v_bthigh, v_bshin, v_bfoot, v_fthigh, v_fshin, v_ffoot = state.unbind(-1)
-    out[..., 0] = rootx + t
-    out[..., 1] = rootz
-    out[..., 2] = rooty
-    out[..., 3] = bthigh
-    out[..., 4] = bshin
-    out[..., 5] = bfoot
-    out[..., 6] = fthigh
-    out[..., 7] = fshin
-    out[..., 8] = ffoot
-    out[..., 9] = v_rootx
-    out[..., 10] = v_rootz
-    out[..., 11] = v_rooty
-    out[..., 12] = v_bthigh
-    out[..., 13] = v_bshin
-    out[..., 14] = v_bfoot
-    out[..., 15] = v_fthigh
-    out[..., 16] = v_fshin
-    out[..., 17] = v_ffoot
+    t = group[..., 0:1]
+    rootx = state[..., 0:1]
+    rootz__v_ffoot = state[..., 1:18]
+    out[..., 0:1] = rootx + t
+    out[..., 1:18] = rootz__v_ffoot
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -241,26 +215,11 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    t, = group.unbind(-1)
-    rootx, rootz, rooty, bthigh, bshin, bfoot, fthigh, fshin, ffoot, v_rootx, v_rootz, v_rooty, v_bthigh, v_bshin, v_bfoot, v_fthigh, v_fshin, v_ffoot = state.unbind(-1)
-    out[..., 0] = rootx - t
-    out[..., 1] = rootz
-    out[..., 2] = rooty
-    out[..., 3] = bthigh
-    out[..., 4] = bshin
-    out[..., 5] = bfoot
-    out[..., 6] = fthigh
-    out[..., 7] = fshin
-    out[..., 8] = ffoot
-    out[..., 9] = v_rootx
-    out[..., 10] = v_rootz
-    out[..., 11] = v_rooty
-    out[..., 12] = v_bthigh
-    out[..., 13] = v_bshin
-    out[..., 14] = v_bfoot
-    out[..., 15] = v_fthigh
-    out[..., 16] = v_fshin
-    out[..., 17] = v_ffoot
+    t = group[..., 0:1]
+    rootx = state[..., 0:1]
+    rootz__v_ffoot = state[..., 1:18]
+    out[..., 0:1] = rootx - t
+    out[..., 1:18] = rootz__v_ffoot
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -284,9 +243,9 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    t_1, = group1.unbind(-1)
-    t_2, = group2.unbind(-1)
-    out[..., 0] = t_1 + t_2
+    t_1 = group1[..., 0:1]
+    t_2 = group2[..., 0:1]
+    out[..., 0:1] = t_1 + t_2
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -299,8 +258,8 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    t, = group.unbind(-1)
-    out[..., 0] = -t
+    t = group[..., 0:1]
+    out[..., 0:1] = -t
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -315,24 +274,8 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out):
-    _, rootz, rooty, bthigh, bshin, bfoot, fthigh, fshin, ffoot, v_rootx, v_rootz, v_rooty, v_bthigh, v_bshin, v_bfoot, v_fthigh, v_fshin, v_ffoot = state.unbind(-1)
-    out[..., 0] = rootz
-    out[..., 1] = rooty
-    out[..., 2] = bthigh
-    out[..., 3] = bshin
-    out[..., 4] = bfoot
-    out[..., 5] = fthigh
-    out[..., 6] = fshin
-    out[..., 7] = ffoot
-    out[..., 8] = v_rootx
-    out[..., 9] = v_rootz
-    out[..., 10] = v_rooty
-    out[..., 11] = v_bthigh
-    out[..., 12] = v_bshin
-    out[..., 13] = v_bfoot
-    out[..., 14] = v_fthigh
-    out[..., 15] = v_fshin
-    out[..., 16] = v_ffoot
+    rootz__v_ffoot = state[..., 1:18]
+    out[..., 0:17] = rootz__v_ffoot
 
 
 def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
@@ -346,25 +289,8 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    delta_rootx, delta_rootz, delta_rooty, delta_bthigh, delta_bshin, delta_bfoot, delta_fthigh, delta_fshin, delta_ffoot, delta_v_rootx, delta_v_rootz, delta_v_rooty, delta_v_bthigh, delta_v_bshin, delta_v_bfoot, delta_v_fthigh, delta_v_fshin, delta_v_ffoot = delta_bar.unbind(-1)
-    out[..., 0] = delta_rootx
-    out[..., 1] = delta_rootz
-    out[..., 2] = delta_rooty
-    out[..., 3] = delta_bthigh
-    out[..., 4] = delta_bshin
-    out[..., 5] = delta_bfoot
-    out[..., 6] = delta_fthigh
-    out[..., 7] = delta_fshin
-    out[..., 8] = delta_ffoot
-    out[..., 9] = delta_v_rootx
-    out[..., 10] = delta_v_rootz
-    out[..., 11] = delta_v_rooty
-    out[..., 12] = delta_v_bthigh
-    out[..., 13] = delta_v_bshin
-    out[..., 14] = delta_v_bfoot
-    out[..., 15] = delta_v_fthigh
-    out[..., 16] = delta_v_fshin
-    out[..., 17] = delta_v_ffoot
+    delta_rootx__delta_v_ffoot = delta_bar[..., 0:18]
+    out[..., 0:18] = delta_rootx__delta_v_ffoot
 
 
 def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
@@ -378,22 +304,5 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    delta_rootx, delta_rootz, delta_rooty, delta_bthigh, delta_bshin, delta_bfoot, delta_fthigh, delta_fshin, delta_ffoot, delta_v_rootx, delta_v_rootz, delta_v_rooty, delta_v_bthigh, delta_v_bshin, delta_v_bfoot, delta_v_fthigh, delta_v_fshin, delta_v_ffoot = delta.unbind(-1)
-    out[..., 0] = delta_rootx
-    out[..., 1] = delta_rootz
-    out[..., 2] = delta_rooty
-    out[..., 3] = delta_bthigh
-    out[..., 4] = delta_bshin
-    out[..., 5] = delta_bfoot
-    out[..., 6] = delta_fthigh
-    out[..., 7] = delta_fshin
-    out[..., 8] = delta_ffoot
-    out[..., 9] = delta_v_rootx
-    out[..., 10] = delta_v_rootz
-    out[..., 11] = delta_v_rooty
-    out[..., 12] = delta_v_bthigh
-    out[..., 13] = delta_v_bshin
-    out[..., 14] = delta_v_bfoot
-    out[..., 15] = delta_v_fthigh
-    out[..., 16] = delta_v_fshin
-    out[..., 17] = delta_v_ffoot
+    delta_rootx__delta_v_ffoot = delta[..., 0:18]
+    out[..., 0:18] = delta_rootx__delta_v_ffoot

@@ -101,11 +101,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -145,13 +150,13 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    y = state[..., 0]
-    z = state[..., 1]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    out[..., 0] = -h_y*y - h_z*z
-    out[..., 1] = -h_y*z + h_z*y
-    out[..., 2] = numpy.arctan2(-h_z, h_y)
+    y = state[..., 0:1]
+    z = state[..., 1:2]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    out[..., 0:1] = -h_y*y - h_z*z
+    out[..., 1:2] = -h_y*z + h_z*y
+    out[..., 2:3] = numpy.arctan2(-h_z, h_y)
     _undefined((h_y == 0) & (h_z == 0), out)
 
 
@@ -165,13 +170,11 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    y = state[..., 0]
-    z = state[..., 1]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    out[..., 0] = y
-    out[..., 1] = z
-    out[..., 2] = numpy.arctan2(h_z, h_y)
+    y__z = state[..., 0:2]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    out[..., 0:2] = y__z
+    out[..., 2:3] = numpy.arctan2(h_z, h_y)
     _undefined((h_y == 0) & (h_z == 0), out)
 
 
@@ -185,12 +188,12 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    out[..., 0] = h_y*v_y + h_z*v_z
-    out[..., 1] = h_y*v_z - h_z*v_y
+    v_y = state[..., 2:3]
+    v_z = state[..., 3:4]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    out[..., 0:1] = h_y*v_y + h_z*v_z
+    out[..., 1:2] = h_y*v_z - h_z*v_y
     _undefined((h_y == 0) & (h_z == 0), out)
 
 
@@ -205,23 +208,19 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    ty = group[..., 0]
-    tz = group[..., 1]
-    theta = group[..., 2]
-    y = state[..., 0]
-    z = state[..., 1]
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
+    ty = group[..., 0:1]
+    tz = group[..., 1:2]
+    theta = group[..., 2:3]
+    y = state[..., 0:1]
+    z = state[..., 1:2]
+    v_y__h_y = state[..., 2:5:2]
+    v_z__h_z = state[..., 3:6:2]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    out[..., 0] = _t0*y - _t1*z + ty
-    out[..., 1] = _t0*z + _t1*y + tz
-    out[..., 2] = _t0*v_y - _t1*v_z
-    out[..., 3] = _t0*v_z + _t1*v_y
-    out[..., 4] = _t0*h_y - _t1*h_z
-    out[..., 5] = _t0*h_z + _t1*h_y
+    out[..., 0:1] = _t0*y - _t1*z + ty
+    out[..., 1:2] = _t0*z + _t1*y + tz
+    out[..., 2:5:2] = _t0*v_y__h_y - _t1*v_z__h_z
+    out[..., 3:6:2] = _t0*v_z__h_z + _t1*v_y__h_y
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -235,23 +234,19 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    ty = group[..., 0]
-    tz = group[..., 1]
-    theta = group[..., 2]
-    y = state[..., 0]
-    z = state[..., 1]
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
+    ty = group[..., 0:1]
+    tz = group[..., 1:2]
+    theta = group[..., 2:3]
+    y = state[..., 0:1]
+    z = state[..., 1:2]
+    v_y__h_y = state[..., 2:5:2]
+    v_z__h_z = state[..., 3:6:2]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    out[..., 0] = -_t0*ty + _t0*y - _t1*tz + _t1*z
-    out[..., 1] = -_t0*tz + _t0*z + _t1*ty - _t1*y
-    out[..., 2] = _t0*v_y + _t1*v_z
-    out[..., 3] = _t0*v_z - _t1*v_y
-    out[..., 4] = _t0*h_y + _t1*h_z
-    out[..., 5] = _t0*h_z - _t1*h_y
+    out[..., 0:1] = -_t0*ty + _t0*y - _t1*tz + _t1*z
+    out[..., 1:2] = -_t0*tz + _t0*z + _t1*ty - _t1*y
+    out[..., 2:5:2] = _t0*v_y__h_y + _t1*v_z__h_z
+    out[..., 3:6:2] = _t0*v_z__h_z - _t1*v_y__h_y
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -275,17 +270,17 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    ty_1 = group1[..., 0]
-    tz_1 = group1[..., 1]
-    theta_1 = group1[..., 2]
-    ty_2 = group2[..., 0]
-    tz_2 = group2[..., 1]
-    theta_2 = group2[..., 2]
+    ty_1 = group1[..., 0:1]
+    tz_1 = group1[..., 1:2]
+    theta_1 = group1[..., 2:3]
+    ty_2 = group2[..., 0:1]
+    tz_2 = group2[..., 1:2]
+    theta_2 = group2[..., 2:3]
     _t0 = numpy.cos(theta_1)
     _t1 = numpy.sin(theta_1)
-    out[..., 0] = _t0*ty_2 - _t1*tz_2 + ty_1
-    out[..., 1] = _t0*tz_2 + _t1*ty_2 + tz_1
-    out[..., 2] = theta_1 + theta_2
+    out[..., 0:1] = _t0*ty_2 - _t1*tz_2 + ty_1
+    out[..., 1:2] = _t0*tz_2 + _t1*ty_2 + tz_1
+    out[..., 2:3] = theta_1 + theta_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -298,14 +293,14 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    ty = group[..., 0]
-    tz = group[..., 1]
-    theta = group[..., 2]
+    ty = group[..., 0:1]
+    tz = group[..., 1:2]
+    theta = group[..., 2:3]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    out[..., 0] = -_t0*ty - _t1*tz
-    out[..., 1] = -_t0*tz + _t1*ty
-    out[..., 2] = -theta
+    out[..., 0:1] = -_t0*ty - _t1*tz
+    out[..., 1:2] = -_t0*tz + _t1*ty
+    out[..., 2:3] = -theta
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -320,12 +315,12 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    out[..., 0] = h_y*v_y + h_z*v_z
-    out[..., 1] = h_y*v_z - h_z*v_y
+    v_y = state[..., 2:3]
+    v_z = state[..., 3:4]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    out[..., 0:1] = h_y*v_y + h_z*v_z
+    out[..., 1:2] = h_y*v_z - h_z*v_y
     _undefined((h_y == 0) & (h_z == 0), out)
 
 
@@ -340,20 +335,12 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    delta_y = delta_bar[..., 0]
-    delta_z = delta_bar[..., 1]
-    delta_v_y = delta_bar[..., 2]
-    delta_v_z = delta_bar[..., 3]
-    delta_h_y = delta_bar[..., 4]
-    delta_h_z = delta_bar[..., 5]
-    out[..., 0] = delta_y*h_y - delta_z*h_z
-    out[..., 1] = delta_y*h_z + delta_z*h_y
-    out[..., 2] = delta_v_y*h_y - delta_v_z*h_z
-    out[..., 3] = delta_v_y*h_z + delta_v_z*h_y
-    out[..., 4] = delta_h_y*h_y - delta_h_z*h_z
-    out[..., 5] = delta_h_y*h_z + delta_h_z*h_y
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    delta_y__delta_h_y = delta_bar[..., 0:5:2]
+    delta_z__delta_h_z = delta_bar[..., 1:6:2]
+    out[..., 0:5:2] = delta_y__delta_h_y*h_y - delta_z__delta_h_z*h_z
+    out[..., 1:6:2] = delta_y__delta_h_y*h_z + delta_z__delta_h_z*h_y
     _undefined((h_y == 0) & (h_z == 0), out)
 
 
@@ -368,18 +355,10 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    delta_y = delta[..., 0]
-    delta_z = delta[..., 1]
-    delta_v_y = delta[..., 2]
-    delta_v_z = delta[..., 3]
-    delta_h_y = delta[..., 4]
-    delta_h_z = delta[..., 5]
-    out[..., 0] = delta_y*h_y + delta_z*h_z
-    out[..., 1] = -delta_y*h_z + delta_z*h_y
-    out[..., 2] = delta_v_y*h_y + delta_v_z*h_z
-    out[..., 3] = -delta_v_y*h_z + delta_v_z*h_y
-    out[..., 4] = delta_h_y*h_y + delta_h_z*h_z
-    out[..., 5] = -delta_h_y*h_z + delta_h_z*h_y
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    delta_y__delta_h_y = delta[..., 0:5:2]
+    delta_z__delta_h_z = delta[..., 1:6:2]
+    out[..., 0:5:2] = delta_y__delta_h_y*h_y + delta_z__delta_h_z*h_z
+    out[..., 1:6:2] = -delta_y__delta_h_y*h_z + delta_z__delta_h_z*h_y
     _undefined((h_y == 0) & (h_z == 0), out)

@@ -103,11 +103,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -145,8 +150,8 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    x1 = state[..., 0]
-    out[..., 0] = 1/x1
+    x1 = state[..., 0:1]
+    out[..., 0:1] = 1/x1
     _undefined((x1 == 0), out)
 
 
@@ -160,8 +165,8 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    x1 = state[..., 0]
-    out[..., 0] = x1
+    x1 = state[..., 0:1]
+    out[..., 0:1] = x1
     _undefined((x1 == 0), out)
 
 
@@ -175,9 +180,9 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    x1 = state[..., 0]
-    x2 = state[..., 1]
-    out[..., 0] = x2/x1
+    x1 = state[..., 0:1]
+    x2 = state[..., 1:2]
+    out[..., 0:1] = x2/x1
     _undefined((x1 == 0), out)
 
 
@@ -192,11 +197,9 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    lam = group[..., 0]
-    x1 = state[..., 0]
-    x2 = state[..., 1]
-    out[..., 0] = lam*x1
-    out[..., 1] = lam*x2
+    lam = group[..., 0:1]
+    x1__x2 = state[..., 0:2]
+    out[..., 0:2] = lam*x1__x2
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -210,12 +213,9 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    lam = group[..., 0]
-    x1 = state[..., 0]
-    x2 = state[..., 1]
-    _t0 = 1/lam
-    out[..., 0] = _t0*x1
-    out[..., 1] = _t0*x2
+    lam = group[..., 0:1]
+    x1__x2 = state[..., 0:2]
+    out[..., 0:2] = x1__x2/lam
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -229,9 +229,9 @@ def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
 
 
 def _psi(group, control, out):
-    lam = group[..., 0]
-    u1 = control[..., 0]
-    out[..., 0] = lam*u1
+    lam = group[..., 0:1]
+    u1 = control[..., 0:1]
+    out[..., 0:1] = lam*u1
 
 
 def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
@@ -245,9 +245,9 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    lam_1 = group1[..., 0]
-    lam_2 = group2[..., 0]
-    out[..., 0] = lam_1*lam_2
+    lam_1 = group1[..., 0:1]
+    lam_2 = group2[..., 0:1]
+    out[..., 0:1] = lam_1*lam_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -260,8 +260,8 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    lam = group[..., 0]
-    out[..., 0] = 1/lam
+    lam = group[..., 0:1]
+    out[..., 0:1] = 1/lam
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -276,12 +276,12 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out0, out1):
-    x1 = state[..., 0]
-    x2 = state[..., 1]
-    u1 = control[..., 0]
+    x1 = state[..., 0:1]
+    x2 = state[..., 1:2]
+    u1 = control[..., 0:1]
     _t0 = 1/x1
-    out0[..., 0] = _t0*x2
-    out1[..., 0] = _t0*u1
+    out0[..., 0:1] = _t0*x2
+    out1[..., 0:1] = _t0*u1
     _undefined((x1 == 0), out0, out1)
 
 
@@ -296,11 +296,9 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    x1 = state[..., 0]
-    delta_x1 = delta_bar[..., 0]
-    delta_x2 = delta_bar[..., 1]
-    out[..., 0] = delta_x1*x1
-    out[..., 1] = delta_x2*x1
+    x1 = state[..., 0:1]
+    delta_x1__delta_x2 = delta_bar[..., 0:2]
+    out[..., 0:2] = delta_x1__delta_x2*x1
     _undefined((x1 == 0), out)
 
 
@@ -315,10 +313,7 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    x1 = state[..., 0]
-    delta_x1 = delta[..., 0]
-    delta_x2 = delta[..., 1]
-    _t0 = 1/x1
-    out[..., 0] = _t0*delta_x1
-    out[..., 1] = _t0*delta_x2
+    x1 = state[..., 0:1]
+    delta_x1__delta_x2 = delta[..., 0:2]
+    out[..., 0:2] = delta_x1__delta_x2/x1
     _undefined((x1 == 0), out)

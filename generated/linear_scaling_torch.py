@@ -108,10 +108,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -149,8 +154,8 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    x1, _ = state.unbind(-1)
-    out[..., 0] = 1/x1
+    x1 = state[..., 0:1]
+    out[..., 0:1] = 1/x1
     _undefined((x1 == 0), out)
 
 
@@ -164,8 +169,8 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    x1, _ = state.unbind(-1)
-    out[..., 0] = x1
+    x1 = state[..., 0:1]
+    out[..., 0:1] = x1
     _undefined((x1 == 0), out)
 
 
@@ -179,8 +184,9 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    x1, x2 = state.unbind(-1)
-    out[..., 0] = x2/x1
+    x1 = state[..., 0:1]
+    x2 = state[..., 1:2]
+    out[..., 0:1] = x2/x1
     _undefined((x1 == 0), out)
 
 
@@ -195,10 +201,9 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    lam, = group.unbind(-1)
-    x1, x2 = state.unbind(-1)
-    out[..., 0] = lam*x1
-    out[..., 1] = lam*x2
+    lam = group[..., 0:1]
+    x1__x2 = state[..., 0:2]
+    out[..., 0:2] = lam*x1__x2
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -212,11 +217,9 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    lam, = group.unbind(-1)
-    x1, x2 = state.unbind(-1)
-    _t0 = 1/lam
-    out[..., 0] = _t0*x1
-    out[..., 1] = _t0*x2
+    lam = group[..., 0:1]
+    x1__x2 = state[..., 0:2]
+    out[..., 0:2] = x1__x2/lam
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -230,9 +233,9 @@ def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
 
 
 def _psi(group, control, out):
-    lam, = group.unbind(-1)
-    u1, = control.unbind(-1)
-    out[..., 0] = lam*u1
+    lam = group[..., 0:1]
+    u1 = control[..., 0:1]
+    out[..., 0:1] = lam*u1
 
 
 def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
@@ -246,9 +249,9 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    lam_1, = group1.unbind(-1)
-    lam_2, = group2.unbind(-1)
-    out[..., 0] = lam_1*lam_2
+    lam_1 = group1[..., 0:1]
+    lam_2 = group2[..., 0:1]
+    out[..., 0:1] = lam_1*lam_2
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -261,8 +264,8 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    lam, = group.unbind(-1)
-    out[..., 0] = 1/lam
+    lam = group[..., 0:1]
+    out[..., 0:1] = 1/lam
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -277,11 +280,12 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out0, out1):
-    x1, x2 = state.unbind(-1)
-    u1, = control.unbind(-1)
+    x1 = state[..., 0:1]
+    x2 = state[..., 1:2]
+    u1 = control[..., 0:1]
     _t0 = 1/x1
-    out0[..., 0] = _t0*x2
-    out1[..., 0] = _t0*u1
+    out0[..., 0:1] = _t0*x2
+    out1[..., 0:1] = _t0*u1
     _undefined((x1 == 0), out0, out1)
 
 
@@ -296,10 +300,9 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    x1, _ = state.unbind(-1)
-    delta_x1, delta_x2 = delta_bar.unbind(-1)
-    out[..., 0] = delta_x1*x1
-    out[..., 1] = delta_x2*x1
+    x1 = state[..., 0:1]
+    delta_x1__delta_x2 = delta_bar[..., 0:2]
+    out[..., 0:2] = delta_x1__delta_x2*x1
     _undefined((x1 == 0), out)
 
 
@@ -314,9 +317,7 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    x1, _ = state.unbind(-1)
-    delta_x1, delta_x2 = delta.unbind(-1)
-    _t0 = 1/x1
-    out[..., 0] = _t0*delta_x1
-    out[..., 1] = _t0*delta_x2
+    x1 = state[..., 0:1]
+    delta_x1__delta_x2 = delta[..., 0:2]
+    out[..., 0:2] = delta_x1__delta_x2/x1
     _undefined((x1 == 0), out)

@@ -103,11 +103,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -147,13 +152,13 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    out[..., 0] = -car1_h_y*car1_y - car1_h_z*car1_z
-    out[..., 1] = -car1_h_y*car1_z + car1_h_z*car1_y
-    out[..., 2] = numpy.arctan2(-car1_h_z, car1_h_y)
+    car1_y = state[..., 0:1]
+    car1_z = state[..., 1:2]
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    out[..., 0:1] = -car1_h_y*car1_y - car1_h_z*car1_z
+    out[..., 1:2] = -car1_h_y*car1_z + car1_h_z*car1_y
+    out[..., 2:3] = numpy.arctan2(-car1_h_z, car1_h_y)
     _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
@@ -167,13 +172,11 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    out[..., 0] = car1_y
-    out[..., 1] = car1_z
-    out[..., 2] = numpy.arctan2(car1_h_z, car1_h_y)
+    car1_y__car1_z = state[..., 0:2]
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    out[..., 0:2] = car1_y__car1_z
+    out[..., 2:3] = numpy.arctan2(car1_h_z, car1_h_y)
     _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
@@ -187,52 +190,26 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_v_y = state[..., 2]
-    car1_v_z = state[..., 3]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_y = state[..., 6]
-    car2_z = state[..., 7]
-    car2_v_y = state[..., 8]
-    car2_v_z = state[..., 9]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    goal1_y = state[..., 12]
-    goal1_z = state[..., 13]
-    goal1_v_y = state[..., 14]
-    goal1_v_z = state[..., 15]
-    goal1_h_y = state[..., 16]
-    goal1_h_z = state[..., 17]
-    goal2_y = state[..., 18]
-    goal2_z = state[..., 19]
-    goal2_v_y = state[..., 20]
-    goal2_v_z = state[..., 21]
-    goal2_h_y = state[..., 22]
-    goal2_h_z = state[..., 23]
-    _t0 = car1_h_y*car1_y + car1_h_z*car1_z
-    _t1 = car1_h_y*car1_z - car1_h_z*car1_y
-    out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
-    out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
-    out[..., 2] = -_t0 + car1_h_y*car2_y + car1_h_z*car2_z
-    out[..., 3] = -_t1 + car1_h_y*car2_z - car1_h_z*car2_y
-    out[..., 4] = car1_h_y*car2_v_y + car1_h_z*car2_v_z
-    out[..., 5] = car1_h_y*car2_v_z - car1_h_z*car2_v_y
-    out[..., 6] = car1_h_y*car2_h_y + car1_h_z*car2_h_z
-    out[..., 7] = car1_h_y*car2_h_z - car1_h_z*car2_h_y
-    out[..., 8] = -_t0 + car1_h_y*goal1_y + car1_h_z*goal1_z
-    out[..., 9] = -_t1 + car1_h_y*goal1_z - car1_h_z*goal1_y
-    out[..., 10] = car1_h_y*goal1_v_y + car1_h_z*goal1_v_z
-    out[..., 11] = car1_h_y*goal1_v_z - car1_h_z*goal1_v_y
-    out[..., 12] = car1_h_y*goal1_h_y + car1_h_z*goal1_h_z
-    out[..., 13] = car1_h_y*goal1_h_z - car1_h_z*goal1_h_y
-    out[..., 14] = -_t0 + car1_h_y*goal2_y + car1_h_z*goal2_z
-    out[..., 15] = -_t1 + car1_h_y*goal2_z - car1_h_z*goal2_y
-    out[..., 16] = car1_h_y*goal2_v_y + car1_h_z*goal2_v_z
-    out[..., 17] = car1_h_y*goal2_v_z - car1_h_z*goal2_v_y
-    out[..., 18] = car1_h_y*goal2_h_y + car1_h_z*goal2_h_z
-    out[..., 19] = car1_h_y*goal2_h_z - car1_h_z*goal2_h_y
+    car1_y = state[..., 0:1]
+    car1_z = state[..., 1:2]
+    car1_v_y__car2_v_y = state[..., 2:9:6]
+    car1_v_z__car2_v_z = state[..., 3:10:6]
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    car2_y__goal2_y = state[..., 6:19:6]
+    car2_z__goal2_z = state[..., 7:20:6]
+    car2_h_y__goal2_h_y = state[..., 10:23:6]
+    car2_h_z__goal2_h_z = state[..., 11:24:6]
+    goal1_v_y__goal2_v_y = state[..., 14:21:6]
+    goal1_v_z__goal2_v_z = state[..., 15:22:6]
+    out[..., 0:5:4] = car1_h_y*car1_v_y__car2_v_y + car1_h_z*car1_v_z__car2_v_z
+    out[..., 1:6:4] = car1_h_y*car1_v_z__car2_v_z - car1_h_z*car1_v_y__car2_v_y
+    out[..., 2:15:6] = -car1_h_y*car1_y + car1_h_y*car2_y__goal2_y - car1_h_z*car1_z + car1_h_z*car2_z__goal2_z
+    out[..., 3:16:6] = -car1_h_y*car1_z + car1_h_y*car2_z__goal2_z + car1_h_z*car1_y - car1_h_z*car2_y__goal2_y
+    out[..., 6:19:6] = car1_h_y*car2_h_y__goal2_h_y + car1_h_z*car2_h_z__goal2_h_z
+    out[..., 7:20:6] = car1_h_y*car2_h_z__goal2_h_z - car1_h_z*car2_h_y__goal2_h_y
+    out[..., 10:17:6] = car1_h_y*goal1_v_y__goal2_v_y + car1_h_z*goal1_v_z__goal2_v_z
+    out[..., 11:18:6] = car1_h_y*goal1_v_z__goal2_v_z - car1_h_z*goal1_v_y__goal2_v_y
     _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
@@ -247,59 +224,23 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    car1_ty = group[..., 0]
-    car1_tz = group[..., 1]
-    car1_theta = group[..., 2]
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_v_y = state[..., 2]
-    car1_v_z = state[..., 3]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_y = state[..., 6]
-    car2_z = state[..., 7]
-    car2_v_y = state[..., 8]
-    car2_v_z = state[..., 9]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    goal1_y = state[..., 12]
-    goal1_z = state[..., 13]
-    goal1_v_y = state[..., 14]
-    goal1_v_z = state[..., 15]
-    goal1_h_y = state[..., 16]
-    goal1_h_z = state[..., 17]
-    goal2_y = state[..., 18]
-    goal2_z = state[..., 19]
-    goal2_v_y = state[..., 20]
-    goal2_v_z = state[..., 21]
-    goal2_h_y = state[..., 22]
-    goal2_h_z = state[..., 23]
+    car1_ty = group[..., 0:1]
+    car1_tz = group[..., 1:2]
+    car1_theta = group[..., 2:3]
+    car1_y__goal2_y = state[..., 0:19:6]
+    car1_z__goal2_z = state[..., 1:20:6]
+    car1_v_y__goal2_v_y = state[..., 2:21:6]
+    car1_v_z__goal2_v_z = state[..., 3:22:6]
+    car1_h_y__goal2_h_y = state[..., 4:23:6]
+    car1_h_z__goal2_h_z = state[..., 5:24:6]
     _t0 = numpy.cos(car1_theta)
     _t1 = numpy.sin(car1_theta)
-    out[..., 0] = _t0*car1_y - _t1*car1_z + car1_ty
-    out[..., 1] = _t0*car1_z + _t1*car1_y + car1_tz
-    out[..., 2] = _t0*car1_v_y - _t1*car1_v_z
-    out[..., 3] = _t0*car1_v_z + _t1*car1_v_y
-    out[..., 4] = _t0*car1_h_y - _t1*car1_h_z
-    out[..., 5] = _t0*car1_h_z + _t1*car1_h_y
-    out[..., 6] = _t0*car2_y - _t1*car2_z + car1_ty
-    out[..., 7] = _t0*car2_z + _t1*car2_y + car1_tz
-    out[..., 8] = _t0*car2_v_y - _t1*car2_v_z
-    out[..., 9] = _t0*car2_v_z + _t1*car2_v_y
-    out[..., 10] = _t0*car2_h_y - _t1*car2_h_z
-    out[..., 11] = _t0*car2_h_z + _t1*car2_h_y
-    out[..., 12] = _t0*goal1_y - _t1*goal1_z + car1_ty
-    out[..., 13] = _t0*goal1_z + _t1*goal1_y + car1_tz
-    out[..., 14] = _t0*goal1_v_y - _t1*goal1_v_z
-    out[..., 15] = _t0*goal1_v_z + _t1*goal1_v_y
-    out[..., 16] = _t0*goal1_h_y - _t1*goal1_h_z
-    out[..., 17] = _t0*goal1_h_z + _t1*goal1_h_y
-    out[..., 18] = _t0*goal2_y - _t1*goal2_z + car1_ty
-    out[..., 19] = _t0*goal2_z + _t1*goal2_y + car1_tz
-    out[..., 20] = _t0*goal2_v_y - _t1*goal2_v_z
-    out[..., 21] = _t0*goal2_v_z + _t1*goal2_v_y
-    out[..., 22] = _t0*goal2_h_y - _t1*goal2_h_z
-    out[..., 23] = _t0*goal2_h_z + _t1*goal2_h_y
+    out[..., 0:19:6] = _t0*car1_y__goal2_y - _t1*car1_z__goal2_z + car1_ty
+    out[..., 1:20:6] = _t0*car1_z__goal2_z + _t1*car1_y__goal2_y + car1_tz
+    out[..., 2:21:6] = _t0*car1_v_y__goal2_v_y - _t1*car1_v_z__goal2_v_z
+    out[..., 3:22:6] = _t0*car1_v_z__goal2_v_z + _t1*car1_v_y__goal2_v_y
+    out[..., 4:23:6] = _t0*car1_h_y__goal2_h_y - _t1*car1_h_z__goal2_h_z
+    out[..., 5:24:6] = _t0*car1_h_z__goal2_h_z + _t1*car1_h_y__goal2_h_y
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -313,61 +254,23 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    car1_ty = group[..., 0]
-    car1_tz = group[..., 1]
-    car1_theta = group[..., 2]
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_v_y = state[..., 2]
-    car1_v_z = state[..., 3]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_y = state[..., 6]
-    car2_z = state[..., 7]
-    car2_v_y = state[..., 8]
-    car2_v_z = state[..., 9]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    goal1_y = state[..., 12]
-    goal1_z = state[..., 13]
-    goal1_v_y = state[..., 14]
-    goal1_v_z = state[..., 15]
-    goal1_h_y = state[..., 16]
-    goal1_h_z = state[..., 17]
-    goal2_y = state[..., 18]
-    goal2_z = state[..., 19]
-    goal2_v_y = state[..., 20]
-    goal2_v_z = state[..., 21]
-    goal2_h_y = state[..., 22]
-    goal2_h_z = state[..., 23]
+    car1_ty = group[..., 0:1]
+    car1_tz = group[..., 1:2]
+    car1_theta = group[..., 2:3]
+    car1_y__goal2_y = state[..., 0:19:6]
+    car1_z__goal2_z = state[..., 1:20:6]
+    car1_v_y__goal2_v_y = state[..., 2:21:6]
+    car1_v_z__goal2_v_z = state[..., 3:22:6]
+    car1_h_y__goal2_h_y = state[..., 4:23:6]
+    car1_h_z__goal2_h_z = state[..., 5:24:6]
     _t0 = numpy.cos(car1_theta)
     _t1 = numpy.sin(car1_theta)
-    _t2 = _t0*car1_ty + _t1*car1_tz
-    _t3 = -_t0*car1_tz + _t1*car1_ty
-    out[..., 0] = _t0*car1_y + _t1*car1_z - _t2
-    out[..., 1] = _t0*car1_z - _t1*car1_y + _t3
-    out[..., 2] = _t0*car1_v_y + _t1*car1_v_z
-    out[..., 3] = _t0*car1_v_z - _t1*car1_v_y
-    out[..., 4] = _t0*car1_h_y + _t1*car1_h_z
-    out[..., 5] = _t0*car1_h_z - _t1*car1_h_y
-    out[..., 6] = _t0*car2_y + _t1*car2_z - _t2
-    out[..., 7] = _t0*car2_z - _t1*car2_y + _t3
-    out[..., 8] = _t0*car2_v_y + _t1*car2_v_z
-    out[..., 9] = _t0*car2_v_z - _t1*car2_v_y
-    out[..., 10] = _t0*car2_h_y + _t1*car2_h_z
-    out[..., 11] = _t0*car2_h_z - _t1*car2_h_y
-    out[..., 12] = _t0*goal1_y + _t1*goal1_z - _t2
-    out[..., 13] = _t0*goal1_z - _t1*goal1_y + _t3
-    out[..., 14] = _t0*goal1_v_y + _t1*goal1_v_z
-    out[..., 15] = _t0*goal1_v_z - _t1*goal1_v_y
-    out[..., 16] = _t0*goal1_h_y + _t1*goal1_h_z
-    out[..., 17] = _t0*goal1_h_z - _t1*goal1_h_y
-    out[..., 18] = _t0*goal2_y + _t1*goal2_z - _t2
-    out[..., 19] = _t0*goal2_z - _t1*goal2_y + _t3
-    out[..., 20] = _t0*goal2_v_y + _t1*goal2_v_z
-    out[..., 21] = _t0*goal2_v_z - _t1*goal2_v_y
-    out[..., 22] = _t0*goal2_h_y + _t1*goal2_h_z
-    out[..., 23] = _t0*goal2_h_z - _t1*goal2_h_y
+    out[..., 0:19:6] = -_t0*car1_ty + _t0*car1_y__goal2_y - _t1*car1_tz + _t1*car1_z__goal2_z
+    out[..., 1:20:6] = -_t0*car1_tz + _t0*car1_z__goal2_z + _t1*car1_ty - _t1*car1_y__goal2_y
+    out[..., 2:21:6] = _t0*car1_v_y__goal2_v_y + _t1*car1_v_z__goal2_v_z
+    out[..., 3:22:6] = _t0*car1_v_z__goal2_v_z - _t1*car1_v_y__goal2_v_y
+    out[..., 4:23:6] = _t0*car1_h_y__goal2_h_y + _t1*car1_h_z__goal2_h_z
+    out[..., 5:24:6] = _t0*car1_h_z__goal2_h_z - _t1*car1_h_y__goal2_h_y
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -391,17 +294,17 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    car1_ty_1 = group1[..., 0]
-    car1_tz_1 = group1[..., 1]
-    car1_theta_1 = group1[..., 2]
-    car1_ty_2 = group2[..., 0]
-    car1_tz_2 = group2[..., 1]
-    car1_theta_2 = group2[..., 2]
+    car1_ty_1 = group1[..., 0:1]
+    car1_tz_1 = group1[..., 1:2]
+    car1_theta_1 = group1[..., 2:3]
+    car1_ty_2 = group2[..., 0:1]
+    car1_tz_2 = group2[..., 1:2]
+    car1_theta_2 = group2[..., 2:3]
     _t0 = numpy.cos(car1_theta_1)
     _t1 = numpy.sin(car1_theta_1)
-    out[..., 0] = _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1
-    out[..., 1] = _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1
-    out[..., 2] = car1_theta_1 + car1_theta_2
+    out[..., 0:1] = _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1
+    out[..., 1:2] = _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1
+    out[..., 2:3] = car1_theta_1 + car1_theta_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -414,14 +317,14 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    car1_ty = group[..., 0]
-    car1_tz = group[..., 1]
-    car1_theta = group[..., 2]
+    car1_ty = group[..., 0:1]
+    car1_tz = group[..., 1:2]
+    car1_theta = group[..., 2:3]
     _t0 = numpy.cos(car1_theta)
     _t1 = numpy.sin(car1_theta)
-    out[..., 0] = -_t0*car1_ty - _t1*car1_tz
-    out[..., 1] = -_t0*car1_tz + _t1*car1_ty
-    out[..., 2] = -car1_theta
+    out[..., 0:1] = -_t0*car1_ty - _t1*car1_tz
+    out[..., 1:2] = -_t0*car1_tz + _t1*car1_ty
+    out[..., 2:3] = -car1_theta
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -436,52 +339,26 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_v_y = state[..., 2]
-    car1_v_z = state[..., 3]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_y = state[..., 6]
-    car2_z = state[..., 7]
-    car2_v_y = state[..., 8]
-    car2_v_z = state[..., 9]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    goal1_y = state[..., 12]
-    goal1_z = state[..., 13]
-    goal1_v_y = state[..., 14]
-    goal1_v_z = state[..., 15]
-    goal1_h_y = state[..., 16]
-    goal1_h_z = state[..., 17]
-    goal2_y = state[..., 18]
-    goal2_z = state[..., 19]
-    goal2_v_y = state[..., 20]
-    goal2_v_z = state[..., 21]
-    goal2_h_y = state[..., 22]
-    goal2_h_z = state[..., 23]
-    _t0 = car1_h_y*car1_y + car1_h_z*car1_z
-    _t1 = car1_h_y*car1_z - car1_h_z*car1_y
-    out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
-    out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
-    out[..., 2] = -_t0 + car1_h_y*car2_y + car1_h_z*car2_z
-    out[..., 3] = -_t1 + car1_h_y*car2_z - car1_h_z*car2_y
-    out[..., 4] = car1_h_y*car2_v_y + car1_h_z*car2_v_z
-    out[..., 5] = car1_h_y*car2_v_z - car1_h_z*car2_v_y
-    out[..., 6] = car1_h_y*car2_h_y + car1_h_z*car2_h_z
-    out[..., 7] = car1_h_y*car2_h_z - car1_h_z*car2_h_y
-    out[..., 8] = -_t0 + car1_h_y*goal1_y + car1_h_z*goal1_z
-    out[..., 9] = -_t1 + car1_h_y*goal1_z - car1_h_z*goal1_y
-    out[..., 10] = car1_h_y*goal1_v_y + car1_h_z*goal1_v_z
-    out[..., 11] = car1_h_y*goal1_v_z - car1_h_z*goal1_v_y
-    out[..., 12] = car1_h_y*goal1_h_y + car1_h_z*goal1_h_z
-    out[..., 13] = car1_h_y*goal1_h_z - car1_h_z*goal1_h_y
-    out[..., 14] = -_t0 + car1_h_y*goal2_y + car1_h_z*goal2_z
-    out[..., 15] = -_t1 + car1_h_y*goal2_z - car1_h_z*goal2_y
-    out[..., 16] = car1_h_y*goal2_v_y + car1_h_z*goal2_v_z
-    out[..., 17] = car1_h_y*goal2_v_z - car1_h_z*goal2_v_y
-    out[..., 18] = car1_h_y*goal2_h_y + car1_h_z*goal2_h_z
-    out[..., 19] = car1_h_y*goal2_h_z - car1_h_z*goal2_h_y
+    car1_y = state[..., 0:1]
+    car1_z = state[..., 1:2]
+    car1_v_y__car2_v_y = state[..., 2:9:6]
+    car1_v_z__car2_v_z = state[..., 3:10:6]
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    car2_y__goal2_y = state[..., 6:19:6]
+    car2_z__goal2_z = state[..., 7:20:6]
+    car2_h_y__goal2_h_y = state[..., 10:23:6]
+    car2_h_z__goal2_h_z = state[..., 11:24:6]
+    goal1_v_y__goal2_v_y = state[..., 14:21:6]
+    goal1_v_z__goal2_v_z = state[..., 15:22:6]
+    out[..., 0:5:4] = car1_h_y*car1_v_y__car2_v_y + car1_h_z*car1_v_z__car2_v_z
+    out[..., 1:6:4] = car1_h_y*car1_v_z__car2_v_z - car1_h_z*car1_v_y__car2_v_y
+    out[..., 2:15:6] = -car1_h_y*car1_y + car1_h_y*car2_y__goal2_y - car1_h_z*car1_z + car1_h_z*car2_z__goal2_z
+    out[..., 3:16:6] = -car1_h_y*car1_z + car1_h_y*car2_z__goal2_z + car1_h_z*car1_y - car1_h_z*car2_y__goal2_y
+    out[..., 6:19:6] = car1_h_y*car2_h_y__goal2_h_y + car1_h_z*car2_h_z__goal2_h_z
+    out[..., 7:20:6] = car1_h_y*car2_h_z__goal2_h_z - car1_h_z*car2_h_y__goal2_h_y
+    out[..., 10:17:6] = car1_h_y*goal1_v_y__goal2_v_y + car1_h_z*goal1_v_z__goal2_v_z
+    out[..., 11:18:6] = car1_h_y*goal1_v_z__goal2_v_z - car1_h_z*goal1_v_y__goal2_v_y
     _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
@@ -496,56 +373,12 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    delta_car1_y = delta_bar[..., 0]
-    delta_car1_z = delta_bar[..., 1]
-    delta_car1_v_y = delta_bar[..., 2]
-    delta_car1_v_z = delta_bar[..., 3]
-    delta_car1_h_y = delta_bar[..., 4]
-    delta_car1_h_z = delta_bar[..., 5]
-    delta_car2_y = delta_bar[..., 6]
-    delta_car2_z = delta_bar[..., 7]
-    delta_car2_v_y = delta_bar[..., 8]
-    delta_car2_v_z = delta_bar[..., 9]
-    delta_car2_h_y = delta_bar[..., 10]
-    delta_car2_h_z = delta_bar[..., 11]
-    delta_goal1_y = delta_bar[..., 12]
-    delta_goal1_z = delta_bar[..., 13]
-    delta_goal1_v_y = delta_bar[..., 14]
-    delta_goal1_v_z = delta_bar[..., 15]
-    delta_goal1_h_y = delta_bar[..., 16]
-    delta_goal1_h_z = delta_bar[..., 17]
-    delta_goal2_y = delta_bar[..., 18]
-    delta_goal2_z = delta_bar[..., 19]
-    delta_goal2_v_y = delta_bar[..., 20]
-    delta_goal2_v_z = delta_bar[..., 21]
-    delta_goal2_h_y = delta_bar[..., 22]
-    delta_goal2_h_z = delta_bar[..., 23]
-    out[..., 0] = car1_h_y*delta_car1_y - car1_h_z*delta_car1_z
-    out[..., 1] = car1_h_y*delta_car1_z + car1_h_z*delta_car1_y
-    out[..., 2] = car1_h_y*delta_car1_v_y - car1_h_z*delta_car1_v_z
-    out[..., 3] = car1_h_y*delta_car1_v_z + car1_h_z*delta_car1_v_y
-    out[..., 4] = car1_h_y*delta_car1_h_y - car1_h_z*delta_car1_h_z
-    out[..., 5] = car1_h_y*delta_car1_h_z + car1_h_z*delta_car1_h_y
-    out[..., 6] = car1_h_y*delta_car2_y - car1_h_z*delta_car2_z
-    out[..., 7] = car1_h_y*delta_car2_z + car1_h_z*delta_car2_y
-    out[..., 8] = car1_h_y*delta_car2_v_y - car1_h_z*delta_car2_v_z
-    out[..., 9] = car1_h_y*delta_car2_v_z + car1_h_z*delta_car2_v_y
-    out[..., 10] = car1_h_y*delta_car2_h_y - car1_h_z*delta_car2_h_z
-    out[..., 11] = car1_h_y*delta_car2_h_z + car1_h_z*delta_car2_h_y
-    out[..., 12] = car1_h_y*delta_goal1_y - car1_h_z*delta_goal1_z
-    out[..., 13] = car1_h_y*delta_goal1_z + car1_h_z*delta_goal1_y
-    out[..., 14] = car1_h_y*delta_goal1_v_y - car1_h_z*delta_goal1_v_z
-    out[..., 15] = car1_h_y*delta_goal1_v_z + car1_h_z*delta_goal1_v_y
-    out[..., 16] = car1_h_y*delta_goal1_h_y - car1_h_z*delta_goal1_h_z
-    out[..., 17] = car1_h_y*delta_goal1_h_z + car1_h_z*delta_goal1_h_y
-    out[..., 18] = car1_h_y*delta_goal2_y - car1_h_z*delta_goal2_z
-    out[..., 19] = car1_h_y*delta_goal2_z + car1_h_z*delta_goal2_y
-    out[..., 20] = car1_h_y*delta_goal2_v_y - car1_h_z*delta_goal2_v_z
-    out[..., 21] = car1_h_y*delta_goal2_v_z + car1_h_z*delta_goal2_v_y
-    out[..., 22] = car1_h_y*delta_goal2_h_y - car1_h_z*delta_goal2_h_z
-    out[..., 23] = car1_h_y*delta_goal2_h_z + car1_h_z*delta_goal2_h_y
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    delta_car1_y__delta_goal2_h_y = delta_bar[..., 0:23:2]
+    delta_car1_z__delta_goal2_h_z = delta_bar[..., 1:24:2]
+    out[..., 0:23:2] = car1_h_y*delta_car1_y__delta_goal2_h_y - car1_h_z*delta_car1_z__delta_goal2_h_z
+    out[..., 1:24:2] = car1_h_y*delta_car1_z__delta_goal2_h_z + car1_h_z*delta_car1_y__delta_goal2_h_y
     _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
@@ -560,54 +393,10 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    delta_car1_y = delta[..., 0]
-    delta_car1_z = delta[..., 1]
-    delta_car1_v_y = delta[..., 2]
-    delta_car1_v_z = delta[..., 3]
-    delta_car1_h_y = delta[..., 4]
-    delta_car1_h_z = delta[..., 5]
-    delta_car2_y = delta[..., 6]
-    delta_car2_z = delta[..., 7]
-    delta_car2_v_y = delta[..., 8]
-    delta_car2_v_z = delta[..., 9]
-    delta_car2_h_y = delta[..., 10]
-    delta_car2_h_z = delta[..., 11]
-    delta_goal1_y = delta[..., 12]
-    delta_goal1_z = delta[..., 13]
-    delta_goal1_v_y = delta[..., 14]
-    delta_goal1_v_z = delta[..., 15]
-    delta_goal1_h_y = delta[..., 16]
-    delta_goal1_h_z = delta[..., 17]
-    delta_goal2_y = delta[..., 18]
-    delta_goal2_z = delta[..., 19]
-    delta_goal2_v_y = delta[..., 20]
-    delta_goal2_v_z = delta[..., 21]
-    delta_goal2_h_y = delta[..., 22]
-    delta_goal2_h_z = delta[..., 23]
-    out[..., 0] = car1_h_y*delta_car1_y + car1_h_z*delta_car1_z
-    out[..., 1] = car1_h_y*delta_car1_z - car1_h_z*delta_car1_y
-    out[..., 2] = car1_h_y*delta_car1_v_y + car1_h_z*delta_car1_v_z
-    out[..., 3] = car1_h_y*delta_car1_v_z - car1_h_z*delta_car1_v_y
-    out[..., 4] = car1_h_y*delta_car1_h_y + car1_h_z*delta_car1_h_z
-    out[..., 5] = car1_h_y*delta_car1_h_z - car1_h_z*delta_car1_h_y
-    out[..., 6] = car1_h_y*delta_car2_y + car1_h_z*delta_car2_z
-    out[..., 7] = car1_h_y*delta_car2_z - car1_h_z*delta_car2_y
-    out[..., 8] = car1_h_y*delta_car2_v_y + car1_h_z*delta_car2_v_z
-    out[..., 9] = car1_h_y*delta_car2_v_z - car1_h_z*delta_car2_v_y
-    out[..., 10] = car1_h_y*delta_car2_h_y + car1_h_z*delta_car2_h_z
-    out[..., 11] = car1_h_y*delta_car2_h_z - car1_h_z*delta_car2_h_y
-    out[..., 12] = car1_h_y*delta_goal1_y + car1_h_z*delta_goal1_z
-    out[..., 13] = car1_h_y*delta_goal1_z - car1_h_z*delta_goal1_y
-    out[..., 14] = car1_h_y*delta_goal1_v_y + car1_h_z*delta_goal1_v_z
-    out[..., 15] = car1_h_y*delta_goal1_v_z - car1_h_z*delta_goal1_v_y
-    out[..., 16] = car1_h_y*delta_goal1_h_y + car1_h_z*delta_goal1_h_z
-    out[..., 17] = car1_h_y*delta_goal1_h_z - car1_h_z*delta_goal1_h_y
-    out[..., 18] = car1_h_y*delta_goal2_y + car1_h_z*delta_goal2_z
-    out[..., 19] = car1_h_y*delta_goal2_z - car1_h_z*delta_goal2_y
-    out[..., 20] = car1_h_y*delta_goal2_v_y + car1_h_z*delta_goal2_v_z
-    out[..., 21] = car1_h_y*delta_goal2_v_z - car1_h_z*delta_goal2_v_y
-    out[..., 22] = car1_h_y*delta_goal2_h_y + car1_h_z*delta_goal2_h_z
-    out[..., 23] = car1_h_y*delta_goal2_h_z - car1_h_z*delta_goal2_h_y
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    delta_car1_y__delta_goal2_h_y = delta[..., 0:23:2]
+    delta_car1_z__delta_goal2_h_z = delta[..., 1:24:2]
+    out[..., 0:23:2] = car1_h_y*delta_car1_y__delta_goal2_h_y + car1_h_z*delta_car1_z__delta_goal2_h_z
+    out[..., 1:24:2] = car1_h_y*delta_car1_z__delta_goal2_h_z - car1_h_z*delta_car1_y__delta_goal2_h_y
     _undefined((car1_h_y == 0) & (car1_h_z == 0), out)

@@ -108,10 +108,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -151,10 +156,13 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    car1_y, car1_z, _, _, car1_h_y, car1_h_z, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
-    out[..., 0] = -car1_h_y*car1_y - car1_h_z*car1_z
-    out[..., 1] = -car1_h_y*car1_z + car1_h_z*car1_y
-    out[..., 2] = torch.atan2(-car1_h_z, car1_h_y)
+    car1_y = state[..., 0:1]
+    car1_z = state[..., 1:2]
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    out[..., 0:1] = -car1_h_y*car1_y - car1_h_z*car1_z
+    out[..., 1:2] = -car1_h_y*car1_z + car1_h_z*car1_y
+    out[..., 2:3] = torch.atan2(-car1_h_z, car1_h_y)
     _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
@@ -168,10 +176,11 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    car1_y, car1_z, _, _, car1_h_y, car1_h_z, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
-    out[..., 0] = car1_y
-    out[..., 1] = car1_z
-    out[..., 2] = torch.atan2(car1_h_z, car1_h_y)
+    car1_y__car1_z = state[..., 0:2]
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    out[..., 0:2] = car1_y__car1_z
+    out[..., 2:3] = torch.atan2(car1_h_z, car1_h_y)
     _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
@@ -185,29 +194,26 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    car1_y, car1_z, car1_v_y, car1_v_z, car1_h_y, car1_h_z, car2_y, car2_z, car2_v_y, car2_v_z, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
-    _t0 = car1_h_y*car1_y + car1_h_z*car1_z
-    _t1 = car1_h_y*car1_z - car1_h_z*car1_y
-    out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
-    out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
-    out[..., 2] = -_t0 + car1_h_y*car2_y + car1_h_z*car2_z
-    out[..., 3] = -_t1 + car1_h_y*car2_z - car1_h_z*car2_y
-    out[..., 4] = car1_h_y*car2_v_y + car1_h_z*car2_v_z
-    out[..., 5] = car1_h_y*car2_v_z - car1_h_z*car2_v_y
-    out[..., 6] = car1_h_y*car2_h_y + car1_h_z*car2_h_z
-    out[..., 7] = car1_h_y*car2_h_z - car1_h_z*car2_h_y
-    out[..., 8] = -_t0 + car1_h_y*goal1_y + car1_h_z*goal1_z
-    out[..., 9] = -_t1 + car1_h_y*goal1_z - car1_h_z*goal1_y
-    out[..., 10] = car1_h_y*goal1_v_y + car1_h_z*goal1_v_z
-    out[..., 11] = car1_h_y*goal1_v_z - car1_h_z*goal1_v_y
-    out[..., 12] = car1_h_y*goal1_h_y + car1_h_z*goal1_h_z
-    out[..., 13] = car1_h_y*goal1_h_z - car1_h_z*goal1_h_y
-    out[..., 14] = -_t0 + car1_h_y*goal2_y + car1_h_z*goal2_z
-    out[..., 15] = -_t1 + car1_h_y*goal2_z - car1_h_z*goal2_y
-    out[..., 16] = car1_h_y*goal2_v_y + car1_h_z*goal2_v_z
-    out[..., 17] = car1_h_y*goal2_v_z - car1_h_z*goal2_v_y
-    out[..., 18] = car1_h_y*goal2_h_y + car1_h_z*goal2_h_z
-    out[..., 19] = car1_h_y*goal2_h_z - car1_h_z*goal2_h_y
+    car1_y = state[..., 0:1]
+    car1_z = state[..., 1:2]
+    car1_v_y__car2_v_y = state[..., 2:9:6]
+    car1_v_z__car2_v_z = state[..., 3:10:6]
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    car2_y__goal2_y = state[..., 6:19:6]
+    car2_z__goal2_z = state[..., 7:20:6]
+    car2_h_y__goal2_h_y = state[..., 10:23:6]
+    car2_h_z__goal2_h_z = state[..., 11:24:6]
+    goal1_v_y__goal2_v_y = state[..., 14:21:6]
+    goal1_v_z__goal2_v_z = state[..., 15:22:6]
+    out[..., 0:5:4] = car1_h_y*car1_v_y__car2_v_y + car1_h_z*car1_v_z__car2_v_z
+    out[..., 1:6:4] = car1_h_y*car1_v_z__car2_v_z - car1_h_z*car1_v_y__car2_v_y
+    out[..., 2:15:6] = -car1_h_y*car1_y + car1_h_y*car2_y__goal2_y - car1_h_z*car1_z + car1_h_z*car2_z__goal2_z
+    out[..., 3:16:6] = -car1_h_y*car1_z + car1_h_y*car2_z__goal2_z + car1_h_z*car1_y - car1_h_z*car2_y__goal2_y
+    out[..., 6:19:6] = car1_h_y*car2_h_y__goal2_h_y + car1_h_z*car2_h_z__goal2_h_z
+    out[..., 7:20:6] = car1_h_y*car2_h_z__goal2_h_z - car1_h_z*car2_h_y__goal2_h_y
+    out[..., 10:17:6] = car1_h_y*goal1_v_y__goal2_v_y + car1_h_z*goal1_v_z__goal2_v_z
+    out[..., 11:18:6] = car1_h_y*goal1_v_z__goal2_v_z - car1_h_z*goal1_v_y__goal2_v_y
     _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
@@ -222,34 +228,23 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    car1_ty, car1_tz, car1_theta = group.unbind(-1)
-    car1_y, car1_z, car1_v_y, car1_v_z, car1_h_y, car1_h_z, car2_y, car2_z, car2_v_y, car2_v_z, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
+    car1_ty = group[..., 0:1]
+    car1_tz = group[..., 1:2]
+    car1_theta = group[..., 2:3]
+    car1_y__goal2_y = state[..., 0:19:6]
+    car1_z__goal2_z = state[..., 1:20:6]
+    car1_v_y__goal2_v_y = state[..., 2:21:6]
+    car1_v_z__goal2_v_z = state[..., 3:22:6]
+    car1_h_y__goal2_h_y = state[..., 4:23:6]
+    car1_h_z__goal2_h_z = state[..., 5:24:6]
     _t0 = torch.cos(car1_theta)
     _t1 = torch.sin(car1_theta)
-    out[..., 0] = _t0*car1_y - _t1*car1_z + car1_ty
-    out[..., 1] = _t0*car1_z + _t1*car1_y + car1_tz
-    out[..., 2] = _t0*car1_v_y - _t1*car1_v_z
-    out[..., 3] = _t0*car1_v_z + _t1*car1_v_y
-    out[..., 4] = _t0*car1_h_y - _t1*car1_h_z
-    out[..., 5] = _t0*car1_h_z + _t1*car1_h_y
-    out[..., 6] = _t0*car2_y - _t1*car2_z + car1_ty
-    out[..., 7] = _t0*car2_z + _t1*car2_y + car1_tz
-    out[..., 8] = _t0*car2_v_y - _t1*car2_v_z
-    out[..., 9] = _t0*car2_v_z + _t1*car2_v_y
-    out[..., 10] = _t0*car2_h_y - _t1*car2_h_z
-    out[..., 11] = _t0*car2_h_z + _t1*car2_h_y
-    out[..., 12] = _t0*goal1_y - _t1*goal1_z + car1_ty
-    out[..., 13] = _t0*goal1_z + _t1*goal1_y + car1_tz
-    out[..., 14] = _t0*goal1_v_y - _t1*goal1_v_z
-    out[..., 15] = _t0*goal1_v_z + _t1*goal1_v_y
-    out[..., 16] = _t0*goal1_h_y - _t1*goal1_h_z
-    out[..., 17] = _t0*goal1_h_z + _t1*goal1_h_y
-    out[..., 18] = _t0*goal2_y - _t1*goal2_z + car1_ty
-    out[..., 19] = _t0*goal2_z + _t1*goal2_y + car1_tz
-    out[..., 20] = _t0*goal2_v_y - _t1*goal2_v_z
-    out[..., 21] = _t0*goal2_v_z + _t1*goal2_v_y
-    out[..., 22] = _t0*goal2_h_y - _t1*goal2_h_z
-    out[..., 23] = _t0*goal2_h_z + _t1*goal2_h_y
+    out[..., 0:19:6] = _t0*car1_y__goal2_y - _t1*car1_z__goal2_z + car1_ty
+    out[..., 1:20:6] = _t0*car1_z__goal2_z + _t1*car1_y__goal2_y + car1_tz
+    out[..., 2:21:6] = _t0*car1_v_y__goal2_v_y - _t1*car1_v_z__goal2_v_z
+    out[..., 3:22:6] = _t0*car1_v_z__goal2_v_z + _t1*car1_v_y__goal2_v_y
+    out[..., 4:23:6] = _t0*car1_h_y__goal2_h_y - _t1*car1_h_z__goal2_h_z
+    out[..., 5:24:6] = _t0*car1_h_z__goal2_h_z + _t1*car1_h_y__goal2_h_y
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -263,36 +258,23 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    car1_ty, car1_tz, car1_theta = group.unbind(-1)
-    car1_y, car1_z, car1_v_y, car1_v_z, car1_h_y, car1_h_z, car2_y, car2_z, car2_v_y, car2_v_z, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
+    car1_ty = group[..., 0:1]
+    car1_tz = group[..., 1:2]
+    car1_theta = group[..., 2:3]
+    car1_y__goal2_y = state[..., 0:19:6]
+    car1_z__goal2_z = state[..., 1:20:6]
+    car1_v_y__goal2_v_y = state[..., 2:21:6]
+    car1_v_z__goal2_v_z = state[..., 3:22:6]
+    car1_h_y__goal2_h_y = state[..., 4:23:6]
+    car1_h_z__goal2_h_z = state[..., 5:24:6]
     _t0 = torch.cos(car1_theta)
     _t1 = torch.sin(car1_theta)
-    _t2 = _t0*car1_ty + _t1*car1_tz
-    _t3 = -_t0*car1_tz + _t1*car1_ty
-    out[..., 0] = _t0*car1_y + _t1*car1_z - _t2
-    out[..., 1] = _t0*car1_z - _t1*car1_y + _t3
-    out[..., 2] = _t0*car1_v_y + _t1*car1_v_z
-    out[..., 3] = _t0*car1_v_z - _t1*car1_v_y
-    out[..., 4] = _t0*car1_h_y + _t1*car1_h_z
-    out[..., 5] = _t0*car1_h_z - _t1*car1_h_y
-    out[..., 6] = _t0*car2_y + _t1*car2_z - _t2
-    out[..., 7] = _t0*car2_z - _t1*car2_y + _t3
-    out[..., 8] = _t0*car2_v_y + _t1*car2_v_z
-    out[..., 9] = _t0*car2_v_z - _t1*car2_v_y
-    out[..., 10] = _t0*car2_h_y + _t1*car2_h_z
-    out[..., 11] = _t0*car2_h_z - _t1*car2_h_y
-    out[..., 12] = _t0*goal1_y + _t1*goal1_z - _t2
-    out[..., 13] = _t0*goal1_z - _t1*goal1_y + _t3
-    out[..., 14] = _t0*goal1_v_y + _t1*goal1_v_z
-    out[..., 15] = _t0*goal1_v_z - _t1*goal1_v_y
-    out[..., 16] = _t0*goal1_h_y + _t1*goal1_h_z
-    out[..., 17] = _t0*goal1_h_z - _t1*goal1_h_y
-    out[..., 18] = _t0*goal2_y + _t1*goal2_z - _t2
-    out[..., 19] = _t0*goal2_z - _t1*goal2_y + _t3
-    out[..., 20] = _t0*goal2_v_y + _t1*goal2_v_z
-    out[..., 21] = _t0*goal2_v_z - _t1*goal2_v_y
-    out[..., 22] = _t0*goal2_h_y + _t1*goal2_h_z
-    out[..., 23] = _t0*goal2_h_z - _t1*goal2_h_y
+    out[..., 0:19:6] = -_t0*car1_ty + _t0*car1_y__goal2_y - _t1*car1_tz + _t1*car1_z__goal2_z
+    out[..., 1:20:6] = -_t0*car1_tz + _t0*car1_z__goal2_z + _t1*car1_ty - _t1*car1_y__goal2_y
+    out[..., 2:21:6] = _t0*car1_v_y__goal2_v_y + _t1*car1_v_z__goal2_v_z
+    out[..., 3:22:6] = _t0*car1_v_z__goal2_v_z - _t1*car1_v_y__goal2_v_y
+    out[..., 4:23:6] = _t0*car1_h_y__goal2_h_y + _t1*car1_h_z__goal2_h_z
+    out[..., 5:24:6] = _t0*car1_h_z__goal2_h_z - _t1*car1_h_y__goal2_h_y
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -316,13 +298,17 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    car1_ty_1, car1_tz_1, car1_theta_1 = group1.unbind(-1)
-    car1_ty_2, car1_tz_2, car1_theta_2 = group2.unbind(-1)
+    car1_ty_1 = group1[..., 0:1]
+    car1_tz_1 = group1[..., 1:2]
+    car1_theta_1 = group1[..., 2:3]
+    car1_ty_2 = group2[..., 0:1]
+    car1_tz_2 = group2[..., 1:2]
+    car1_theta_2 = group2[..., 2:3]
     _t0 = torch.cos(car1_theta_1)
     _t1 = torch.sin(car1_theta_1)
-    out[..., 0] = _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1
-    out[..., 1] = _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1
-    out[..., 2] = car1_theta_1 + car1_theta_2
+    out[..., 0:1] = _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1
+    out[..., 1:2] = _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1
+    out[..., 2:3] = car1_theta_1 + car1_theta_2
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -335,12 +321,14 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    car1_ty, car1_tz, car1_theta = group.unbind(-1)
+    car1_ty = group[..., 0:1]
+    car1_tz = group[..., 1:2]
+    car1_theta = group[..., 2:3]
     _t0 = torch.cos(car1_theta)
     _t1 = torch.sin(car1_theta)
-    out[..., 0] = -_t0*car1_ty - _t1*car1_tz
-    out[..., 1] = -_t0*car1_tz + _t1*car1_ty
-    out[..., 2] = -car1_theta
+    out[..., 0:1] = -_t0*car1_ty - _t1*car1_tz
+    out[..., 1:2] = -_t0*car1_tz + _t1*car1_ty
+    out[..., 2:3] = -car1_theta
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -355,29 +343,26 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out):
-    car1_y, car1_z, car1_v_y, car1_v_z, car1_h_y, car1_h_z, car2_y, car2_z, car2_v_y, car2_v_z, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
-    _t0 = car1_h_y*car1_y + car1_h_z*car1_z
-    _t1 = car1_h_y*car1_z - car1_h_z*car1_y
-    out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
-    out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
-    out[..., 2] = -_t0 + car1_h_y*car2_y + car1_h_z*car2_z
-    out[..., 3] = -_t1 + car1_h_y*car2_z - car1_h_z*car2_y
-    out[..., 4] = car1_h_y*car2_v_y + car1_h_z*car2_v_z
-    out[..., 5] = car1_h_y*car2_v_z - car1_h_z*car2_v_y
-    out[..., 6] = car1_h_y*car2_h_y + car1_h_z*car2_h_z
-    out[..., 7] = car1_h_y*car2_h_z - car1_h_z*car2_h_y
-    out[..., 8] = -_t0 + car1_h_y*goal1_y + car1_h_z*goal1_z
-    out[..., 9] = -_t1 + car1_h_y*goal1_z - car1_h_z*goal1_y
-    out[..., 10] = car1_h_y*goal1_v_y + car1_h_z*goal1_v_z
-    out[..., 11] = car1_h_y*goal1_v_z - car1_h_z*goal1_v_y
-    out[..., 12] = car1_h_y*goal1_h_y + car1_h_z*goal1_h_z
-    out[..., 13] = car1_h_y*goal1_h_z - car1_h_z*goal1_h_y
-    out[..., 14] = -_t0 + car1_h_y*goal2_y + car1_h_z*goal2_z
-    out[..., 15] = -_t1 + car1_h_y*goal2_z - car1_h_z*goal2_y
-    out[..., 16] = car1_h_y*goal2_v_y + car1_h_z*goal2_v_z
-    out[..., 17] = car1_h_y*goal2_v_z - car1_h_z*goal2_v_y
-    out[..., 18] = car1_h_y*goal2_h_y + car1_h_z*goal2_h_z
-    out[..., 19] = car1_h_y*goal2_h_z - car1_h_z*goal2_h_y
+    car1_y = state[..., 0:1]
+    car1_z = state[..., 1:2]
+    car1_v_y__car2_v_y = state[..., 2:9:6]
+    car1_v_z__car2_v_z = state[..., 3:10:6]
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    car2_y__goal2_y = state[..., 6:19:6]
+    car2_z__goal2_z = state[..., 7:20:6]
+    car2_h_y__goal2_h_y = state[..., 10:23:6]
+    car2_h_z__goal2_h_z = state[..., 11:24:6]
+    goal1_v_y__goal2_v_y = state[..., 14:21:6]
+    goal1_v_z__goal2_v_z = state[..., 15:22:6]
+    out[..., 0:5:4] = car1_h_y*car1_v_y__car2_v_y + car1_h_z*car1_v_z__car2_v_z
+    out[..., 1:6:4] = car1_h_y*car1_v_z__car2_v_z - car1_h_z*car1_v_y__car2_v_y
+    out[..., 2:15:6] = -car1_h_y*car1_y + car1_h_y*car2_y__goal2_y - car1_h_z*car1_z + car1_h_z*car2_z__goal2_z
+    out[..., 3:16:6] = -car1_h_y*car1_z + car1_h_y*car2_z__goal2_z + car1_h_z*car1_y - car1_h_z*car2_y__goal2_y
+    out[..., 6:19:6] = car1_h_y*car2_h_y__goal2_h_y + car1_h_z*car2_h_z__goal2_h_z
+    out[..., 7:20:6] = car1_h_y*car2_h_z__goal2_h_z - car1_h_z*car2_h_y__goal2_h_y
+    out[..., 10:17:6] = car1_h_y*goal1_v_y__goal2_v_y + car1_h_z*goal1_v_z__goal2_v_z
+    out[..., 11:18:6] = car1_h_y*goal1_v_z__goal2_v_z - car1_h_z*goal1_v_y__goal2_v_y
     _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
@@ -392,32 +377,12 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    _, _, _, _, car1_h_y, car1_h_z, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
-    delta_car1_y, delta_car1_z, delta_car1_v_y, delta_car1_v_z, delta_car1_h_y, delta_car1_h_z, delta_car2_y, delta_car2_z, delta_car2_v_y, delta_car2_v_z, delta_car2_h_y, delta_car2_h_z, delta_goal1_y, delta_goal1_z, delta_goal1_v_y, delta_goal1_v_z, delta_goal1_h_y, delta_goal1_h_z, delta_goal2_y, delta_goal2_z, delta_goal2_v_y, delta_goal2_v_z, delta_goal2_h_y, delta_goal2_h_z = delta_bar.unbind(-1)
-    out[..., 0] = car1_h_y*delta_car1_y - car1_h_z*delta_car1_z
-    out[..., 1] = car1_h_y*delta_car1_z + car1_h_z*delta_car1_y
-    out[..., 2] = car1_h_y*delta_car1_v_y - car1_h_z*delta_car1_v_z
-    out[..., 3] = car1_h_y*delta_car1_v_z + car1_h_z*delta_car1_v_y
-    out[..., 4] = car1_h_y*delta_car1_h_y - car1_h_z*delta_car1_h_z
-    out[..., 5] = car1_h_y*delta_car1_h_z + car1_h_z*delta_car1_h_y
-    out[..., 6] = car1_h_y*delta_car2_y - car1_h_z*delta_car2_z
-    out[..., 7] = car1_h_y*delta_car2_z + car1_h_z*delta_car2_y
-    out[..., 8] = car1_h_y*delta_car2_v_y - car1_h_z*delta_car2_v_z
-    out[..., 9] = car1_h_y*delta_car2_v_z + car1_h_z*delta_car2_v_y
-    out[..., 10] = car1_h_y*delta_car2_h_y - car1_h_z*delta_car2_h_z
-    out[..., 11] = car1_h_y*delta_car2_h_z + car1_h_z*delta_car2_h_y
-    out[..., 12] = car1_h_y*delta_goal1_y - car1_h_z*delta_goal1_z
-    out[..., 13] = car1_h_y*delta_goal1_z + car1_h_z*delta_goal1_y
-    out[..., 14] = car1_h_y*delta_goal1_v_y - car1_h_z*delta_goal1_v_z
-    out[..., 15] = car1_h_y*delta_goal1_v_z + car1_h_z*delta_goal1_v_y
-    out[..., 16] = car1_h_y*delta_goal1_h_y - car1_h_z*delta_goal1_h_z
-    out[..., 17] = car1_h_y*delta_goal1_h_z + car1_h_z*delta_goal1_h_y
-    out[..., 18] = car1_h_y*delta_goal2_y - car1_h_z*delta_goal2_z
-    out[..., 19] = car1_h_y*delta_goal2_z + car1_h_z*delta_goal2_y
-    out[..., 20] = car1_h_y*delta_goal2_v_y - car1_h_z*delta_goal2_v_z
-    out[..., 21] = car1_h_y*delta_goal2_v_z + car1_h_z*delta_goal2_v_y
-    out[..., 22] = car1_h_y*delta_goal2_h_y - car1_h_z*delta_goal2_h_z
-    out[..., 23] = car1_h_y*delta_goal2_h_z + car1_h_z*delta_goal2_h_y
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    delta_car1_y__delta_goal2_h_y = delta_bar[..., 0:23:2]
+    delta_car1_z__delta_goal2_h_z = delta_bar[..., 1:24:2]
+    out[..., 0:23:2] = car1_h_y*delta_car1_y__delta_goal2_h_y - car1_h_z*delta_car1_z__delta_goal2_h_z
+    out[..., 1:24:2] = car1_h_y*delta_car1_z__delta_goal2_h_z + car1_h_z*delta_car1_y__delta_goal2_h_y
     _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
@@ -432,30 +397,10 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    _, _, _, _, car1_h_y, car1_h_z, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
-    delta_car1_y, delta_car1_z, delta_car1_v_y, delta_car1_v_z, delta_car1_h_y, delta_car1_h_z, delta_car2_y, delta_car2_z, delta_car2_v_y, delta_car2_v_z, delta_car2_h_y, delta_car2_h_z, delta_goal1_y, delta_goal1_z, delta_goal1_v_y, delta_goal1_v_z, delta_goal1_h_y, delta_goal1_h_z, delta_goal2_y, delta_goal2_z, delta_goal2_v_y, delta_goal2_v_z, delta_goal2_h_y, delta_goal2_h_z = delta.unbind(-1)
-    out[..., 0] = car1_h_y*delta_car1_y + car1_h_z*delta_car1_z
-    out[..., 1] = car1_h_y*delta_car1_z - car1_h_z*delta_car1_y
-    out[..., 2] = car1_h_y*delta_car1_v_y + car1_h_z*delta_car1_v_z
-    out[..., 3] = car1_h_y*delta_car1_v_z - car1_h_z*delta_car1_v_y
-    out[..., 4] = car1_h_y*delta_car1_h_y + car1_h_z*delta_car1_h_z
-    out[..., 5] = car1_h_y*delta_car1_h_z - car1_h_z*delta_car1_h_y
-    out[..., 6] = car1_h_y*delta_car2_y + car1_h_z*delta_car2_z
-    out[..., 7] = car1_h_y*delta_car2_z - car1_h_z*delta_car2_y
-    out[..., 8] = car1_h_y*delta_car2_v_y + car1_h_z*delta_car2_v_z
-    out[..., 9] = car1_h_y*delta_car2_v_z - car1_h_z*delta_car2_v_y
-    out[..., 10] = car1_h_y*delta_car2_h_y + car1_h_z*delta_car2_h_z
-    out[..., 11] = car1_h_y*delta_car2_h_z - car1_h_z*delta_car2_h_y
-    out[..., 12] = car1_h_y*delta_goal1_y + car1_h_z*delta_goal1_z
-    out[..., 13] = car1_h_y*delta_goal1_z - car1_h_z*delta_goal1_y
-    out[..., 14] = car1_h_y*delta_goal1_v_y + car1_h_z*delta_goal1_v_z
-    out[..., 15] = car1_h_y*delta_goal1_v_z - car1_h_z*delta_goal1_v_y
-    out[..., 16] = car1_h_y*delta_goal1_h_y + car1_h_z*delta_goal1_h_z
-    out[..., 17] = car1_h_y*delta_goal1_h_z - car1_h_z*delta_goal1_h_y
-    out[..., 18] = car1_h_y*delta_goal2_y + car1_h_z*delta_goal2_z
-    out[..., 19] = car1_h_y*delta_goal2_z - car1_h_z*delta_goal2_y
-    out[..., 20] = car1_h_y*delta_goal2_v_y + car1_h_z*delta_goal2_v_z
-    out[..., 21] = car1_h_y*delta_goal2_v_z - car1_h_z*delta_goal2_v_y
-    out[..., 22] = car1_h_y*delta_goal2_h_y + car1_h_z*delta_goal2_h_z
-    out[..., 23] = car1_h_y*delta_goal2_h_z - car1_h_z*delta_goal2_h_y
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    delta_car1_y__delta_goal2_h_y = delta[..., 0:23:2]
+    delta_car1_z__delta_goal2_h_z = delta[..., 1:24:2]
+    out[..., 0:23:2] = car1_h_y*delta_car1_y__delta_goal2_h_y + car1_h_z*delta_car1_z__delta_goal2_h_z
+    out[..., 1:24:2] = car1_h_y*delta_car1_z__delta_goal2_h_z - car1_h_z*delta_car1_y__delta_goal2_h_y
     _undefined((car1_h_y == 0) & (car1_h_z == 0), out)

@@ -108,11 +108,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -167,45 +172,16 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_y = state[..., 6]
-    car2_z = state[..., 7]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    goal1_y = state[..., 12]
-    goal1_z = state[..., 13]
-    goal1_v_y = state[..., 14]
-    goal1_v_z = state[..., 15]
-    goal1_h_y = state[..., 16]
-    goal1_h_z = state[..., 17]
-    goal2_y = state[..., 18]
-    goal2_z = state[..., 19]
-    goal2_v_y = state[..., 20]
-    goal2_v_z = state[..., 21]
-    goal2_h_y = state[..., 22]
-    goal2_h_z = state[..., 23]
-    out[..., 0] = -car1_h_y*car1_y - car1_h_z*car1_z
-    out[..., 1] = -car1_h_y*car1_z + car1_h_z*car1_y
-    out[..., 2] = numpy.arctan2(-car1_h_z, car1_h_y)
-    out[..., 3] = -car2_h_y*car2_y - car2_h_z*car2_z
-    out[..., 4] = -car2_h_y*car2_z + car2_h_z*car2_y
-    out[..., 5] = numpy.arctan2(-car2_h_z, car2_h_y)
-    out[..., 6] = -goal1_y
-    out[..., 7] = -goal1_z
-    out[..., 8] = -goal1_v_y
-    out[..., 9] = -goal1_v_z
-    out[..., 10] = -goal1_h_y
-    out[..., 11] = -goal1_h_z
-    out[..., 12] = -goal2_y
-    out[..., 13] = -goal2_z
-    out[..., 14] = -goal2_v_y
-    out[..., 15] = -goal2_v_z
-    out[..., 16] = -goal2_h_y
-    out[..., 17] = -goal2_h_z
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    car1_y__car2_y = state[..., 0:7:6]
+    car1_z__car2_z = state[..., 1:8:6]
+    car1_h_y__car2_h_y = state[..., 4:11:6]
+    car1_h_z__car2_h_z = state[..., 5:12:6]
+    goal1_y__goal2_h_z = state[..., 12:24]
+    out[..., 0:4:3] = -car1_h_y__car2_h_y*car1_y__car2_y - car1_h_z__car2_h_z*car1_z__car2_z
+    out[..., 1:5:3] = -car1_h_y__car2_h_y*car1_z__car2_z + car1_h_z__car2_h_z*car1_y__car2_y
+    out[..., 2:6:3] = numpy.arctan2(-car1_h_z__car2_h_z, car1_h_y__car2_h_y)
+    out[..., 6:18] = -goal1_y__goal2_h_z
+    _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdims=True), out)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -218,45 +194,16 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_y = state[..., 6]
-    car2_z = state[..., 7]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    goal1_y = state[..., 12]
-    goal1_z = state[..., 13]
-    goal1_v_y = state[..., 14]
-    goal1_v_z = state[..., 15]
-    goal1_h_y = state[..., 16]
-    goal1_h_z = state[..., 17]
-    goal2_y = state[..., 18]
-    goal2_z = state[..., 19]
-    goal2_v_y = state[..., 20]
-    goal2_v_z = state[..., 21]
-    goal2_h_y = state[..., 22]
-    goal2_h_z = state[..., 23]
-    out[..., 0] = car1_y
-    out[..., 1] = car1_z
-    out[..., 2] = numpy.arctan2(car1_h_z, car1_h_y)
-    out[..., 3] = car2_y
-    out[..., 4] = car2_z
-    out[..., 5] = numpy.arctan2(car2_h_z, car2_h_y)
-    out[..., 6] = goal1_y
-    out[..., 7] = goal1_z
-    out[..., 8] = goal1_v_y
-    out[..., 9] = goal1_v_z
-    out[..., 10] = goal1_h_y
-    out[..., 11] = goal1_h_z
-    out[..., 12] = goal2_y
-    out[..., 13] = goal2_z
-    out[..., 14] = goal2_v_y
-    out[..., 15] = goal2_v_z
-    out[..., 16] = goal2_h_y
-    out[..., 17] = goal2_h_z
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    car1_y__goal1_y = state[..., 0:13:6]
+    car1_z__goal1_z = state[..., 1:14:6]
+    car1_h_y__car2_h_y = state[..., 4:11:6]
+    car1_h_z__car2_h_z = state[..., 5:12:6]
+    goal1_v_y__goal2_h_z = state[..., 14:24]
+    out[..., 0:7:3] = car1_y__goal1_y
+    out[..., 1:8:3] = car1_z__goal1_z
+    out[..., 2:6:3] = numpy.arctan2(car1_h_z__car2_h_z, car1_h_y__car2_h_y)
+    out[..., 8:18] = goal1_v_y__goal2_h_z
+    _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdims=True), out)
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -269,19 +216,13 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    car1_v_y = state[..., 2]
-    car1_v_z = state[..., 3]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_v_y = state[..., 8]
-    car2_v_z = state[..., 9]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
-    out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
-    out[..., 2] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
-    out[..., 3] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    car1_v_y__car2_v_y = state[..., 2:9:6]
+    car1_v_z__car2_v_z = state[..., 3:10:6]
+    car1_h_y__car2_h_y = state[..., 4:11:6]
+    car1_h_z__car2_h_z = state[..., 5:12:6]
+    out[..., 0:3:2] = car1_h_y__car2_h_y*car1_v_y__car2_v_y + car1_h_z__car2_h_z*car1_v_z__car2_v_z
+    out[..., 1:4:2] = car1_h_y__car2_h_y*car1_v_z__car2_v_z - car1_h_z__car2_h_z*car1_v_y__car2_v_y
+    _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdims=True), out)
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -295,76 +236,32 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    car1_ty = group[..., 0]
-    car1_tz = group[..., 1]
-    car1_theta = group[..., 2]
-    car2_ty = group[..., 3]
-    car2_tz = group[..., 4]
-    car2_theta = group[..., 5]
-    goal1_d1 = group[..., 6]
-    goal1_d2 = group[..., 7]
-    goal1_d3 = group[..., 8]
-    goal1_d4 = group[..., 9]
-    goal1_d5 = group[..., 10]
-    goal1_d6 = group[..., 11]
-    goal2_d1 = group[..., 12]
-    goal2_d2 = group[..., 13]
-    goal2_d3 = group[..., 14]
-    goal2_d4 = group[..., 15]
-    goal2_d5 = group[..., 16]
-    goal2_d6 = group[..., 17]
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_v_y = state[..., 2]
-    car1_v_z = state[..., 3]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_y = state[..., 6]
-    car2_z = state[..., 7]
-    car2_v_y = state[..., 8]
-    car2_v_z = state[..., 9]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    goal1_y = state[..., 12]
-    goal1_z = state[..., 13]
-    goal1_v_y = state[..., 14]
-    goal1_v_z = state[..., 15]
-    goal1_h_y = state[..., 16]
-    goal1_h_z = state[..., 17]
-    goal2_y = state[..., 18]
-    goal2_z = state[..., 19]
-    goal2_v_y = state[..., 20]
-    goal2_v_z = state[..., 21]
-    goal2_h_y = state[..., 22]
-    goal2_h_z = state[..., 23]
-    _t0 = numpy.cos(car1_theta)
-    _t1 = numpy.sin(car1_theta)
-    _t2 = numpy.cos(car2_theta)
-    _t3 = numpy.sin(car2_theta)
-    out[..., 0] = _t0*car1_y - _t1*car1_z + car1_ty
-    out[..., 1] = _t0*car1_z + _t1*car1_y + car1_tz
-    out[..., 2] = _t0*car1_v_y - _t1*car1_v_z
-    out[..., 3] = _t0*car1_v_z + _t1*car1_v_y
-    out[..., 4] = _t0*car1_h_y - _t1*car1_h_z
-    out[..., 5] = _t0*car1_h_z + _t1*car1_h_y
-    out[..., 6] = _t2*car2_y - _t3*car2_z + car2_ty
-    out[..., 7] = _t2*car2_z + _t3*car2_y + car2_tz
-    out[..., 8] = _t2*car2_v_y - _t3*car2_v_z
-    out[..., 9] = _t2*car2_v_z + _t3*car2_v_y
-    out[..., 10] = _t2*car2_h_y - _t3*car2_h_z
-    out[..., 11] = _t2*car2_h_z + _t3*car2_h_y
-    out[..., 12] = goal1_d1 + goal1_y
-    out[..., 13] = goal1_d2 + goal1_z
-    out[..., 14] = goal1_d3 + goal1_v_y
-    out[..., 15] = goal1_d4 + goal1_v_z
-    out[..., 16] = goal1_d5 + goal1_h_y
-    out[..., 17] = goal1_d6 + goal1_h_z
-    out[..., 18] = goal2_d1 + goal2_y
-    out[..., 19] = goal2_d2 + goal2_z
-    out[..., 20] = goal2_d3 + goal2_v_y
-    out[..., 21] = goal2_d4 + goal2_v_z
-    out[..., 22] = goal2_d5 + goal2_h_y
-    out[..., 23] = goal2_d6 + goal2_h_z
+    car1_ty__car2_ty = group[..., 0:4:3]
+    car1_tz__car2_tz = group[..., 1:5:3]
+    car1_theta = group[..., 2:3]
+    car1_theta__car2_theta = group[..., 2:6:3]
+    car2_theta = group[..., 5:6]
+    goal1_d1__goal2_d6 = group[..., 6:18]
+    car1_y__car2_y = state[..., 0:7:6]
+    car1_z__car2_z = state[..., 1:8:6]
+    car1_v_y__car1_h_y = state[..., 2:5:2]
+    car1_v_z__car1_h_z = state[..., 3:6:2]
+    car2_v_y__car2_h_y = state[..., 8:11:2]
+    car2_v_z__car2_h_z = state[..., 9:12:2]
+    goal1_y__goal2_h_z = state[..., 12:24]
+    _t0 = numpy.cos(car1_theta__car2_theta)
+    _t1 = numpy.sin(car1_theta__car2_theta)
+    _t2 = numpy.cos(car1_theta)
+    _t3 = numpy.sin(car1_theta)
+    _t4 = numpy.cos(car2_theta)
+    _t5 = numpy.sin(car2_theta)
+    out[..., 0:7:6] = _t0*car1_y__car2_y - _t1*car1_z__car2_z + car1_ty__car2_ty
+    out[..., 1:8:6] = _t0*car1_z__car2_z + _t1*car1_y__car2_y + car1_tz__car2_tz
+    out[..., 2:5:2] = _t2*car1_v_y__car1_h_y - _t3*car1_v_z__car1_h_z
+    out[..., 3:6:2] = _t2*car1_v_z__car1_h_z + _t3*car1_v_y__car1_h_y
+    out[..., 8:11:2] = _t4*car2_v_y__car2_h_y - _t5*car2_v_z__car2_h_z
+    out[..., 9:12:2] = _t4*car2_v_z__car2_h_z + _t5*car2_v_y__car2_h_y
+    out[..., 12:24] = goal1_d1__goal2_d6 + goal1_y__goal2_h_z
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -378,76 +275,32 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    car1_ty = group[..., 0]
-    car1_tz = group[..., 1]
-    car1_theta = group[..., 2]
-    car2_ty = group[..., 3]
-    car2_tz = group[..., 4]
-    car2_theta = group[..., 5]
-    goal1_d1 = group[..., 6]
-    goal1_d2 = group[..., 7]
-    goal1_d3 = group[..., 8]
-    goal1_d4 = group[..., 9]
-    goal1_d5 = group[..., 10]
-    goal1_d6 = group[..., 11]
-    goal2_d1 = group[..., 12]
-    goal2_d2 = group[..., 13]
-    goal2_d3 = group[..., 14]
-    goal2_d4 = group[..., 15]
-    goal2_d5 = group[..., 16]
-    goal2_d6 = group[..., 17]
-    car1_y = state[..., 0]
-    car1_z = state[..., 1]
-    car1_v_y = state[..., 2]
-    car1_v_z = state[..., 3]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_y = state[..., 6]
-    car2_z = state[..., 7]
-    car2_v_y = state[..., 8]
-    car2_v_z = state[..., 9]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    goal1_y = state[..., 12]
-    goal1_z = state[..., 13]
-    goal1_v_y = state[..., 14]
-    goal1_v_z = state[..., 15]
-    goal1_h_y = state[..., 16]
-    goal1_h_z = state[..., 17]
-    goal2_y = state[..., 18]
-    goal2_z = state[..., 19]
-    goal2_v_y = state[..., 20]
-    goal2_v_z = state[..., 21]
-    goal2_h_y = state[..., 22]
-    goal2_h_z = state[..., 23]
-    _t0 = numpy.cos(car1_theta)
-    _t1 = numpy.sin(car1_theta)
-    _t2 = numpy.cos(car2_theta)
-    _t3 = numpy.sin(car2_theta)
-    out[..., 0] = -_t0*car1_ty + _t0*car1_y - _t1*car1_tz + _t1*car1_z
-    out[..., 1] = -_t0*car1_tz + _t0*car1_z + _t1*car1_ty - _t1*car1_y
-    out[..., 2] = _t0*car1_v_y + _t1*car1_v_z
-    out[..., 3] = _t0*car1_v_z - _t1*car1_v_y
-    out[..., 4] = _t0*car1_h_y + _t1*car1_h_z
-    out[..., 5] = _t0*car1_h_z - _t1*car1_h_y
-    out[..., 6] = -_t2*car2_ty + _t2*car2_y - _t3*car2_tz + _t3*car2_z
-    out[..., 7] = -_t2*car2_tz + _t2*car2_z + _t3*car2_ty - _t3*car2_y
-    out[..., 8] = _t2*car2_v_y + _t3*car2_v_z
-    out[..., 9] = _t2*car2_v_z - _t3*car2_v_y
-    out[..., 10] = _t2*car2_h_y + _t3*car2_h_z
-    out[..., 11] = _t2*car2_h_z - _t3*car2_h_y
-    out[..., 12] = -goal1_d1 + goal1_y
-    out[..., 13] = -goal1_d2 + goal1_z
-    out[..., 14] = -goal1_d3 + goal1_v_y
-    out[..., 15] = -goal1_d4 + goal1_v_z
-    out[..., 16] = -goal1_d5 + goal1_h_y
-    out[..., 17] = -goal1_d6 + goal1_h_z
-    out[..., 18] = -goal2_d1 + goal2_y
-    out[..., 19] = -goal2_d2 + goal2_z
-    out[..., 20] = -goal2_d3 + goal2_v_y
-    out[..., 21] = -goal2_d4 + goal2_v_z
-    out[..., 22] = -goal2_d5 + goal2_h_y
-    out[..., 23] = -goal2_d6 + goal2_h_z
+    car1_ty__car2_ty = group[..., 0:4:3]
+    car1_tz__car2_tz = group[..., 1:5:3]
+    car1_theta = group[..., 2:3]
+    car1_theta__car2_theta = group[..., 2:6:3]
+    car2_theta = group[..., 5:6]
+    goal1_d1__goal2_d6 = group[..., 6:18]
+    car1_y__car2_y = state[..., 0:7:6]
+    car1_z__car2_z = state[..., 1:8:6]
+    car1_v_y__car1_h_y = state[..., 2:5:2]
+    car1_v_z__car1_h_z = state[..., 3:6:2]
+    car2_v_y__car2_h_y = state[..., 8:11:2]
+    car2_v_z__car2_h_z = state[..., 9:12:2]
+    goal1_y__goal2_h_z = state[..., 12:24]
+    _t0 = numpy.cos(car1_theta__car2_theta)
+    _t1 = numpy.sin(car1_theta__car2_theta)
+    _t2 = numpy.cos(car1_theta)
+    _t3 = numpy.sin(car1_theta)
+    _t4 = numpy.cos(car2_theta)
+    _t5 = numpy.sin(car2_theta)
+    out[..., 0:7:6] = -_t0*car1_ty__car2_ty + _t0*car1_y__car2_y - _t1*car1_tz__car2_tz + _t1*car1_z__car2_z
+    out[..., 1:8:6] = -_t0*car1_tz__car2_tz + _t0*car1_z__car2_z + _t1*car1_ty__car2_ty - _t1*car1_y__car2_y
+    out[..., 2:5:2] = _t2*car1_v_y__car1_h_y + _t3*car1_v_z__car1_h_z
+    out[..., 3:6:2] = _t2*car1_v_z__car1_h_z - _t3*car1_v_y__car1_h_y
+    out[..., 8:11:2] = _t4*car2_v_y__car2_h_y + _t5*car2_v_z__car2_h_z
+    out[..., 9:12:2] = _t4*car2_v_z__car2_h_z - _t5*car2_v_y__car2_h_y
+    out[..., 12:24] = -goal1_d1__goal2_d6 + goal1_y__goal2_h_z
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -471,64 +324,24 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    car1_ty_1 = group1[..., 0]
-    car1_tz_1 = group1[..., 1]
-    car1_theta_1 = group1[..., 2]
-    car2_ty_1 = group1[..., 3]
-    car2_tz_1 = group1[..., 4]
-    car2_theta_1 = group1[..., 5]
-    goal1_d1_1 = group1[..., 6]
-    goal1_d2_1 = group1[..., 7]
-    goal1_d3_1 = group1[..., 8]
-    goal1_d4_1 = group1[..., 9]
-    goal1_d5_1 = group1[..., 10]
-    goal1_d6_1 = group1[..., 11]
-    goal2_d1_1 = group1[..., 12]
-    goal2_d2_1 = group1[..., 13]
-    goal2_d3_1 = group1[..., 14]
-    goal2_d4_1 = group1[..., 15]
-    goal2_d5_1 = group1[..., 16]
-    goal2_d6_1 = group1[..., 17]
-    car1_ty_2 = group2[..., 0]
-    car1_tz_2 = group2[..., 1]
-    car1_theta_2 = group2[..., 2]
-    car2_ty_2 = group2[..., 3]
-    car2_tz_2 = group2[..., 4]
-    car2_theta_2 = group2[..., 5]
-    goal1_d1_2 = group2[..., 6]
-    goal1_d2_2 = group2[..., 7]
-    goal1_d3_2 = group2[..., 8]
-    goal1_d4_2 = group2[..., 9]
-    goal1_d5_2 = group2[..., 10]
-    goal1_d6_2 = group2[..., 11]
-    goal2_d1_2 = group2[..., 12]
-    goal2_d2_2 = group2[..., 13]
-    goal2_d3_2 = group2[..., 14]
-    goal2_d4_2 = group2[..., 15]
-    goal2_d5_2 = group2[..., 16]
-    goal2_d6_2 = group2[..., 17]
-    _t0 = numpy.cos(car1_theta_1)
-    _t1 = numpy.sin(car1_theta_1)
-    _t2 = numpy.cos(car2_theta_1)
-    _t3 = numpy.sin(car2_theta_1)
-    out[..., 0] = _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1
-    out[..., 1] = _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1
-    out[..., 2] = car1_theta_1 + car1_theta_2
-    out[..., 3] = _t2*car2_ty_2 - _t3*car2_tz_2 + car2_ty_1
-    out[..., 4] = _t2*car2_tz_2 + _t3*car2_ty_2 + car2_tz_1
-    out[..., 5] = car2_theta_1 + car2_theta_2
-    out[..., 6] = goal1_d1_1 + goal1_d1_2
-    out[..., 7] = goal1_d2_1 + goal1_d2_2
-    out[..., 8] = goal1_d3_1 + goal1_d3_2
-    out[..., 9] = goal1_d4_1 + goal1_d4_2
-    out[..., 10] = goal1_d5_1 + goal1_d5_2
-    out[..., 11] = goal1_d6_1 + goal1_d6_2
-    out[..., 12] = goal2_d1_1 + goal2_d1_2
-    out[..., 13] = goal2_d2_1 + goal2_d2_2
-    out[..., 14] = goal2_d3_1 + goal2_d3_2
-    out[..., 15] = goal2_d4_1 + goal2_d4_2
-    out[..., 16] = goal2_d5_1 + goal2_d5_2
-    out[..., 17] = goal2_d6_1 + goal2_d6_2
+    car1_ty_1__car2_ty_1 = group1[..., 0:4:3]
+    car1_tz_1__car2_tz_1 = group1[..., 1:5:3]
+    car1_theta_1__car2_theta_1 = group1[..., 2:6:3]
+    car1_theta_1__goal2_d6_1 = group1[..., 2:18:3]
+    goal1_d1_1__goal2_d4_1 = group1[..., 6:16:3]
+    goal1_d2_1__goal2_d5_1 = group1[..., 7:17:3]
+    car1_ty_2__car2_ty_2 = group2[..., 0:4:3]
+    car1_tz_2__car2_tz_2 = group2[..., 1:5:3]
+    car1_theta_2__goal2_d6_2 = group2[..., 2:18:3]
+    goal1_d1_2__goal2_d4_2 = group2[..., 6:16:3]
+    goal1_d2_2__goal2_d5_2 = group2[..., 7:17:3]
+    _t0 = numpy.cos(car1_theta_1__car2_theta_1)
+    _t1 = numpy.sin(car1_theta_1__car2_theta_1)
+    out[..., 0:4:3] = _t0*car1_ty_2__car2_ty_2 - _t1*car1_tz_2__car2_tz_2 + car1_ty_1__car2_ty_1
+    out[..., 1:5:3] = _t0*car1_tz_2__car2_tz_2 + _t1*car1_ty_2__car2_ty_2 + car1_tz_1__car2_tz_1
+    out[..., 2:18:3] = car1_theta_1__goal2_d6_1 + car1_theta_2__goal2_d6_2
+    out[..., 6:16:3] = goal1_d1_1__goal2_d4_1 + goal1_d1_2__goal2_d4_2
+    out[..., 7:17:3] = goal1_d2_1__goal2_d5_1 + goal1_d2_2__goal2_d5_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -541,46 +354,19 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    car1_ty = group[..., 0]
-    car1_tz = group[..., 1]
-    car1_theta = group[..., 2]
-    car2_ty = group[..., 3]
-    car2_tz = group[..., 4]
-    car2_theta = group[..., 5]
-    goal1_d1 = group[..., 6]
-    goal1_d2 = group[..., 7]
-    goal1_d3 = group[..., 8]
-    goal1_d4 = group[..., 9]
-    goal1_d5 = group[..., 10]
-    goal1_d6 = group[..., 11]
-    goal2_d1 = group[..., 12]
-    goal2_d2 = group[..., 13]
-    goal2_d3 = group[..., 14]
-    goal2_d4 = group[..., 15]
-    goal2_d5 = group[..., 16]
-    goal2_d6 = group[..., 17]
-    _t0 = numpy.cos(car1_theta)
-    _t1 = numpy.sin(car1_theta)
-    _t2 = numpy.cos(car2_theta)
-    _t3 = numpy.sin(car2_theta)
-    out[..., 0] = -_t0*car1_ty - _t1*car1_tz
-    out[..., 1] = -_t0*car1_tz + _t1*car1_ty
-    out[..., 2] = -car1_theta
-    out[..., 3] = -_t2*car2_ty - _t3*car2_tz
-    out[..., 4] = -_t2*car2_tz + _t3*car2_ty
-    out[..., 5] = -car2_theta
-    out[..., 6] = -goal1_d1
-    out[..., 7] = -goal1_d2
-    out[..., 8] = -goal1_d3
-    out[..., 9] = -goal1_d4
-    out[..., 10] = -goal1_d5
-    out[..., 11] = -goal1_d6
-    out[..., 12] = -goal2_d1
-    out[..., 13] = -goal2_d2
-    out[..., 14] = -goal2_d3
-    out[..., 15] = -goal2_d4
-    out[..., 16] = -goal2_d5
-    out[..., 17] = -goal2_d6
+    car1_ty__car2_ty = group[..., 0:4:3]
+    car1_tz__car2_tz = group[..., 1:5:3]
+    car1_theta__car2_theta = group[..., 2:6:3]
+    car1_theta__goal2_d6 = group[..., 2:18:3]
+    goal1_d1__goal2_d4 = group[..., 6:16:3]
+    goal1_d2__goal2_d5 = group[..., 7:17:3]
+    _t0 = numpy.cos(car1_theta__car2_theta)
+    _t1 = numpy.sin(car1_theta__car2_theta)
+    out[..., 0:4:3] = -_t0*car1_ty__car2_ty - _t1*car1_tz__car2_tz
+    out[..., 1:5:3] = -_t0*car1_tz__car2_tz + _t1*car1_ty__car2_ty
+    out[..., 2:18:3] = -car1_theta__goal2_d6
+    out[..., 6:16:3] = -goal1_d1__goal2_d4
+    out[..., 7:17:3] = -goal1_d2__goal2_d5
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -595,19 +381,13 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    car1_v_y = state[..., 2]
-    car1_v_z = state[..., 3]
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_v_y = state[..., 8]
-    car2_v_z = state[..., 9]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
-    out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
-    out[..., 2] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
-    out[..., 3] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    car1_v_y__car2_v_y = state[..., 2:9:6]
+    car1_v_z__car2_v_z = state[..., 3:10:6]
+    car1_h_y__car2_h_y = state[..., 4:11:6]
+    car1_h_z__car2_h_z = state[..., 5:12:6]
+    out[..., 0:3:2] = car1_h_y__car2_h_y*car1_v_y__car2_v_y + car1_h_z__car2_h_z*car1_v_z__car2_v_z
+    out[..., 1:4:2] = car1_h_y__car2_h_y*car1_v_z__car2_v_z - car1_h_z__car2_h_z*car1_v_y__car2_v_y
+    _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdims=True), out)
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -621,59 +401,15 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    delta_car1_y = delta_bar[..., 0]
-    delta_car1_z = delta_bar[..., 1]
-    delta_car1_v_y = delta_bar[..., 2]
-    delta_car1_v_z = delta_bar[..., 3]
-    delta_car1_h_y = delta_bar[..., 4]
-    delta_car1_h_z = delta_bar[..., 5]
-    delta_car2_y = delta_bar[..., 6]
-    delta_car2_z = delta_bar[..., 7]
-    delta_car2_v_y = delta_bar[..., 8]
-    delta_car2_v_z = delta_bar[..., 9]
-    delta_car2_h_y = delta_bar[..., 10]
-    delta_car2_h_z = delta_bar[..., 11]
-    delta_goal1_y = delta_bar[..., 12]
-    delta_goal1_z = delta_bar[..., 13]
-    delta_goal1_v_y = delta_bar[..., 14]
-    delta_goal1_v_z = delta_bar[..., 15]
-    delta_goal1_h_y = delta_bar[..., 16]
-    delta_goal1_h_z = delta_bar[..., 17]
-    delta_goal2_y = delta_bar[..., 18]
-    delta_goal2_z = delta_bar[..., 19]
-    delta_goal2_v_y = delta_bar[..., 20]
-    delta_goal2_v_z = delta_bar[..., 21]
-    delta_goal2_h_y = delta_bar[..., 22]
-    delta_goal2_h_z = delta_bar[..., 23]
-    out[..., 0] = car1_h_y*delta_car1_y - car1_h_z*delta_car1_z
-    out[..., 1] = car1_h_y*delta_car1_z + car1_h_z*delta_car1_y
-    out[..., 2] = car1_h_y*delta_car1_v_y - car1_h_z*delta_car1_v_z
-    out[..., 3] = car1_h_y*delta_car1_v_z + car1_h_z*delta_car1_v_y
-    out[..., 4] = car1_h_y*delta_car1_h_y - car1_h_z*delta_car1_h_z
-    out[..., 5] = car1_h_y*delta_car1_h_z + car1_h_z*delta_car1_h_y
-    out[..., 6] = car2_h_y*delta_car2_y - car2_h_z*delta_car2_z
-    out[..., 7] = car2_h_y*delta_car2_z + car2_h_z*delta_car2_y
-    out[..., 8] = car2_h_y*delta_car2_v_y - car2_h_z*delta_car2_v_z
-    out[..., 9] = car2_h_y*delta_car2_v_z + car2_h_z*delta_car2_v_y
-    out[..., 10] = car2_h_y*delta_car2_h_y - car2_h_z*delta_car2_h_z
-    out[..., 11] = car2_h_y*delta_car2_h_z + car2_h_z*delta_car2_h_y
-    out[..., 12] = delta_goal1_y
-    out[..., 13] = delta_goal1_z
-    out[..., 14] = delta_goal1_v_y
-    out[..., 15] = delta_goal1_v_z
-    out[..., 16] = delta_goal1_h_y
-    out[..., 17] = delta_goal1_h_z
-    out[..., 18] = delta_goal2_y
-    out[..., 19] = delta_goal2_z
-    out[..., 20] = delta_goal2_v_y
-    out[..., 21] = delta_goal2_v_z
-    out[..., 22] = delta_goal2_h_y
-    out[..., 23] = delta_goal2_h_z
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    car1_h_y__car2_h_y = state[..., 4:11:6, None]
+    car1_h_z__car2_h_z = state[..., 5:12:6, None]
+    delta_car1_y__delta_car2_h_y = _split(delta_bar[..., 0:11:2], 2)
+    delta_car1_z__delta_car2_h_z = _split(delta_bar[..., 1:12:2], 2)
+    delta_goal1_y__delta_goal2_h_z = delta_bar[..., 12:24]
+    _split(out[..., 0:11:2], 2)[...] = car1_h_y__car2_h_y*delta_car1_y__delta_car2_h_y - car1_h_z__car2_h_z*delta_car1_z__delta_car2_h_z
+    _split(out[..., 1:12:2], 2)[...] = car1_h_y__car2_h_y*delta_car1_z__delta_car2_h_z + car1_h_z__car2_h_z*delta_car1_y__delta_car2_h_y
+    out[..., 12:24] = delta_goal1_y__delta_goal2_h_z
+    _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-2), out)
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -687,56 +423,12 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    car1_h_y = state[..., 4]
-    car1_h_z = state[..., 5]
-    car2_h_y = state[..., 10]
-    car2_h_z = state[..., 11]
-    delta_car1_y = delta[..., 0]
-    delta_car1_z = delta[..., 1]
-    delta_car1_v_y = delta[..., 2]
-    delta_car1_v_z = delta[..., 3]
-    delta_car1_h_y = delta[..., 4]
-    delta_car1_h_z = delta[..., 5]
-    delta_car2_y = delta[..., 6]
-    delta_car2_z = delta[..., 7]
-    delta_car2_v_y = delta[..., 8]
-    delta_car2_v_z = delta[..., 9]
-    delta_car2_h_y = delta[..., 10]
-    delta_car2_h_z = delta[..., 11]
-    delta_goal1_y = delta[..., 12]
-    delta_goal1_z = delta[..., 13]
-    delta_goal1_v_y = delta[..., 14]
-    delta_goal1_v_z = delta[..., 15]
-    delta_goal1_h_y = delta[..., 16]
-    delta_goal1_h_z = delta[..., 17]
-    delta_goal2_y = delta[..., 18]
-    delta_goal2_z = delta[..., 19]
-    delta_goal2_v_y = delta[..., 20]
-    delta_goal2_v_z = delta[..., 21]
-    delta_goal2_h_y = delta[..., 22]
-    delta_goal2_h_z = delta[..., 23]
-    out[..., 0] = car1_h_y*delta_car1_y + car1_h_z*delta_car1_z
-    out[..., 1] = car1_h_y*delta_car1_z - car1_h_z*delta_car1_y
-    out[..., 2] = car1_h_y*delta_car1_v_y + car1_h_z*delta_car1_v_z
-    out[..., 3] = car1_h_y*delta_car1_v_z - car1_h_z*delta_car1_v_y
-    out[..., 4] = car1_h_y*delta_car1_h_y + car1_h_z*delta_car1_h_z
-    out[..., 5] = car1_h_y*delta_car1_h_z - car1_h_z*delta_car1_h_y
-    out[..., 6] = car2_h_y*delta_car2_y + car2_h_z*delta_car2_z
-    out[..., 7] = car2_h_y*delta_car2_z - car2_h_z*delta_car2_y
-    out[..., 8] = car2_h_y*delta_car2_v_y + car2_h_z*delta_car2_v_z
-    out[..., 9] = car2_h_y*delta_car2_v_z - car2_h_z*delta_car2_v_y
-    out[..., 10] = car2_h_y*delta_car2_h_y + car2_h_z*delta_car2_h_z
-    out[..., 11] = car2_h_y*delta_car2_h_z - car2_h_z*delta_car2_h_y
-    out[..., 12] = delta_goal1_y
-    out[..., 13] = delta_goal1_z
-    out[..., 14] = delta_goal1_v_y
-    out[..., 15] = delta_goal1_v_z
-    out[..., 16] = delta_goal1_h_y
-    out[..., 17] = delta_goal1_h_z
-    out[..., 18] = delta_goal2_y
-    out[..., 19] = delta_goal2_z
-    out[..., 20] = delta_goal2_v_y
-    out[..., 21] = delta_goal2_v_z
-    out[..., 22] = delta_goal2_h_y
-    out[..., 23] = delta_goal2_h_z
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    car1_h_y__car2_h_y = state[..., 4:11:6, None]
+    car1_h_z__car2_h_z = state[..., 5:12:6, None]
+    delta_car1_y__delta_car2_h_y = _split(delta[..., 0:11:2], 2)
+    delta_car1_z__delta_car2_h_z = _split(delta[..., 1:12:2], 2)
+    delta_goal1_y__delta_goal2_h_z = delta[..., 12:24]
+    _split(out[..., 0:11:2], 2)[...] = car1_h_y__car2_h_y*delta_car1_y__delta_car2_h_y + car1_h_z__car2_h_z*delta_car1_z__delta_car2_h_z
+    _split(out[..., 1:12:2], 2)[...] = car1_h_y__car2_h_y*delta_car1_z__delta_car2_h_z - car1_h_z__car2_h_z*delta_car1_y__delta_car2_h_y
+    out[..., 12:24] = delta_goal1_y__delta_goal2_h_z
+    _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-2), out)

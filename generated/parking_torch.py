@@ -113,10 +113,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -171,26 +176,16 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    car1_y, car1_z, _, _, car1_h_y, car1_h_z, car2_y, car2_z, _, _, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
-    out[..., 0] = -car1_h_y*car1_y - car1_h_z*car1_z
-    out[..., 1] = -car1_h_y*car1_z + car1_h_z*car1_y
-    out[..., 2] = torch.atan2(-car1_h_z, car1_h_y)
-    out[..., 3] = -car2_h_y*car2_y - car2_h_z*car2_z
-    out[..., 4] = -car2_h_y*car2_z + car2_h_z*car2_y
-    out[..., 5] = torch.atan2(-car2_h_z, car2_h_y)
-    out[..., 6] = -goal1_y
-    out[..., 7] = -goal1_z
-    out[..., 8] = -goal1_v_y
-    out[..., 9] = -goal1_v_z
-    out[..., 10] = -goal1_h_y
-    out[..., 11] = -goal1_h_z
-    out[..., 12] = -goal2_y
-    out[..., 13] = -goal2_z
-    out[..., 14] = -goal2_v_y
-    out[..., 15] = -goal2_v_z
-    out[..., 16] = -goal2_h_y
-    out[..., 17] = -goal2_h_z
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    car1_y__car2_y = state[..., 0:7:6]
+    car1_z__car2_z = state[..., 1:8:6]
+    car1_h_y__car2_h_y = state[..., 4:11:6]
+    car1_h_z__car2_h_z = state[..., 5:12:6]
+    goal1_y__goal2_h_z = state[..., 12:24]
+    out[..., 0:4:3] = -car1_h_y__car2_h_y*car1_y__car2_y - car1_h_z__car2_h_z*car1_z__car2_z
+    out[..., 1:5:3] = -car1_h_y__car2_h_y*car1_z__car2_z + car1_h_z__car2_h_z*car1_y__car2_y
+    out[..., 2:6:3] = torch.atan2(-car1_h_z__car2_h_z, car1_h_y__car2_h_y)
+    out[..., 6:18] = -goal1_y__goal2_h_z
+    _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdim=True), out)
 
 
 def gamma_inv(state: torch.Tensor) -> torch.Tensor:
@@ -203,26 +198,16 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    car1_y, car1_z, _, _, car1_h_y, car1_h_z, car2_y, car2_z, _, _, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
-    out[..., 0] = car1_y
-    out[..., 1] = car1_z
-    out[..., 2] = torch.atan2(car1_h_z, car1_h_y)
-    out[..., 3] = car2_y
-    out[..., 4] = car2_z
-    out[..., 5] = torch.atan2(car2_h_z, car2_h_y)
-    out[..., 6] = goal1_y
-    out[..., 7] = goal1_z
-    out[..., 8] = goal1_v_y
-    out[..., 9] = goal1_v_z
-    out[..., 10] = goal1_h_y
-    out[..., 11] = goal1_h_z
-    out[..., 12] = goal2_y
-    out[..., 13] = goal2_z
-    out[..., 14] = goal2_v_y
-    out[..., 15] = goal2_v_z
-    out[..., 16] = goal2_h_y
-    out[..., 17] = goal2_h_z
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    car1_y__goal1_y = state[..., 0:13:6]
+    car1_z__goal1_z = state[..., 1:14:6]
+    car1_h_y__car2_h_y = state[..., 4:11:6]
+    car1_h_z__car2_h_z = state[..., 5:12:6]
+    goal1_v_y__goal2_h_z = state[..., 14:24]
+    out[..., 0:7:3] = car1_y__goal1_y
+    out[..., 1:8:3] = car1_z__goal1_z
+    out[..., 2:6:3] = torch.atan2(car1_h_z__car2_h_z, car1_h_y__car2_h_y)
+    out[..., 8:18] = goal1_v_y__goal2_h_z
+    _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdim=True), out)
 
 
 def rho(state: torch.Tensor) -> torch.Tensor:
@@ -235,12 +220,13 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    _, _, car1_v_y, car1_v_z, car1_h_y, car1_h_z, _, _, car2_v_y, car2_v_z, car2_h_y, car2_h_z, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
-    out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
-    out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
-    out[..., 2] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
-    out[..., 3] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    car1_v_y__car2_v_y = state[..., 2:9:6]
+    car1_v_z__car2_v_z = state[..., 3:10:6]
+    car1_h_y__car2_h_y = state[..., 4:11:6]
+    car1_h_z__car2_h_z = state[..., 5:12:6]
+    out[..., 0:3:2] = car1_h_y__car2_h_y*car1_v_y__car2_v_y + car1_h_z__car2_h_z*car1_v_z__car2_v_z
+    out[..., 1:4:2] = car1_h_y__car2_h_y*car1_v_z__car2_v_z - car1_h_z__car2_h_z*car1_v_y__car2_v_y
+    _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdim=True), out)
 
 
 def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -254,36 +240,32 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    car1_ty, car1_tz, car1_theta, car2_ty, car2_tz, car2_theta, goal1_d1, goal1_d2, goal1_d3, goal1_d4, goal1_d5, goal1_d6, goal2_d1, goal2_d2, goal2_d3, goal2_d4, goal2_d5, goal2_d6 = group.unbind(-1)
-    car1_y, car1_z, car1_v_y, car1_v_z, car1_h_y, car1_h_z, car2_y, car2_z, car2_v_y, car2_v_z, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
-    _t0 = torch.cos(car1_theta)
-    _t1 = torch.sin(car1_theta)
-    _t2 = torch.cos(car2_theta)
-    _t3 = torch.sin(car2_theta)
-    out[..., 0] = _t0*car1_y - _t1*car1_z + car1_ty
-    out[..., 1] = _t0*car1_z + _t1*car1_y + car1_tz
-    out[..., 2] = _t0*car1_v_y - _t1*car1_v_z
-    out[..., 3] = _t0*car1_v_z + _t1*car1_v_y
-    out[..., 4] = _t0*car1_h_y - _t1*car1_h_z
-    out[..., 5] = _t0*car1_h_z + _t1*car1_h_y
-    out[..., 6] = _t2*car2_y - _t3*car2_z + car2_ty
-    out[..., 7] = _t2*car2_z + _t3*car2_y + car2_tz
-    out[..., 8] = _t2*car2_v_y - _t3*car2_v_z
-    out[..., 9] = _t2*car2_v_z + _t3*car2_v_y
-    out[..., 10] = _t2*car2_h_y - _t3*car2_h_z
-    out[..., 11] = _t2*car2_h_z + _t3*car2_h_y
-    out[..., 12] = goal1_d1 + goal1_y
-    out[..., 13] = goal1_d2 + goal1_z
-    out[..., 14] = goal1_d3 + goal1_v_y
-    out[..., 15] = goal1_d4 + goal1_v_z
-    out[..., 16] = goal1_d5 + goal1_h_y
-    out[..., 17] = goal1_d6 + goal1_h_z
-    out[..., 18] = goal2_d1 + goal2_y
-    out[..., 19] = goal2_d2 + goal2_z
-    out[..., 20] = goal2_d3 + goal2_v_y
-    out[..., 21] = goal2_d4 + goal2_v_z
-    out[..., 22] = goal2_d5 + goal2_h_y
-    out[..., 23] = goal2_d6 + goal2_h_z
+    car1_ty__car2_ty = group[..., 0:4:3]
+    car1_tz__car2_tz = group[..., 1:5:3]
+    car1_theta = group[..., 2:3]
+    car1_theta__car2_theta = group[..., 2:6:3]
+    car2_theta = group[..., 5:6]
+    goal1_d1__goal2_d6 = group[..., 6:18]
+    car1_y__car2_y = state[..., 0:7:6]
+    car1_z__car2_z = state[..., 1:8:6]
+    car1_v_y__car1_h_y = state[..., 2:5:2]
+    car1_v_z__car1_h_z = state[..., 3:6:2]
+    car2_v_y__car2_h_y = state[..., 8:11:2]
+    car2_v_z__car2_h_z = state[..., 9:12:2]
+    goal1_y__goal2_h_z = state[..., 12:24]
+    _t0 = torch.cos(car1_theta__car2_theta)
+    _t1 = torch.sin(car1_theta__car2_theta)
+    _t2 = torch.cos(car1_theta)
+    _t3 = torch.sin(car1_theta)
+    _t4 = torch.cos(car2_theta)
+    _t5 = torch.sin(car2_theta)
+    out[..., 0:7:6] = _t0*car1_y__car2_y - _t1*car1_z__car2_z + car1_ty__car2_ty
+    out[..., 1:8:6] = _t0*car1_z__car2_z + _t1*car1_y__car2_y + car1_tz__car2_tz
+    out[..., 2:5:2] = _t2*car1_v_y__car1_h_y - _t3*car1_v_z__car1_h_z
+    out[..., 3:6:2] = _t2*car1_v_z__car1_h_z + _t3*car1_v_y__car1_h_y
+    out[..., 8:11:2] = _t4*car2_v_y__car2_h_y - _t5*car2_v_z__car2_h_z
+    out[..., 9:12:2] = _t4*car2_v_z__car2_h_z + _t5*car2_v_y__car2_h_y
+    out[..., 12:24] = goal1_d1__goal2_d6 + goal1_y__goal2_h_z
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -297,36 +279,32 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    car1_ty, car1_tz, car1_theta, car2_ty, car2_tz, car2_theta, goal1_d1, goal1_d2, goal1_d3, goal1_d4, goal1_d5, goal1_d6, goal2_d1, goal2_d2, goal2_d3, goal2_d4, goal2_d5, goal2_d6 = group.unbind(-1)
-    car1_y, car1_z, car1_v_y, car1_v_z, car1_h_y, car1_h_z, car2_y, car2_z, car2_v_y, car2_v_z, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
-    _t0 = torch.cos(car1_theta)
-    _t1 = torch.sin(car1_theta)
-    _t2 = torch.cos(car2_theta)
-    _t3 = torch.sin(car2_theta)
-    out[..., 0] = -_t0*car1_ty + _t0*car1_y - _t1*car1_tz + _t1*car1_z
-    out[..., 1] = -_t0*car1_tz + _t0*car1_z + _t1*car1_ty - _t1*car1_y
-    out[..., 2] = _t0*car1_v_y + _t1*car1_v_z
-    out[..., 3] = _t0*car1_v_z - _t1*car1_v_y
-    out[..., 4] = _t0*car1_h_y + _t1*car1_h_z
-    out[..., 5] = _t0*car1_h_z - _t1*car1_h_y
-    out[..., 6] = -_t2*car2_ty + _t2*car2_y - _t3*car2_tz + _t3*car2_z
-    out[..., 7] = -_t2*car2_tz + _t2*car2_z + _t3*car2_ty - _t3*car2_y
-    out[..., 8] = _t2*car2_v_y + _t3*car2_v_z
-    out[..., 9] = _t2*car2_v_z - _t3*car2_v_y
-    out[..., 10] = _t2*car2_h_y + _t3*car2_h_z
-    out[..., 11] = _t2*car2_h_z - _t3*car2_h_y
-    out[..., 12] = -goal1_d1 + goal1_y
-    out[..., 13] = -goal1_d2 + goal1_z
-    out[..., 14] = -goal1_d3 + goal1_v_y
-    out[..., 15] = -goal1_d4 + goal1_v_z
-    out[..., 16] = -goal1_d5 + goal1_h_y
-    out[..., 17] = -goal1_d6 + goal1_h_z
-    out[..., 18] = -goal2_d1 + goal2_y
-    out[..., 19] = -goal2_d2 + goal2_z
-    out[..., 20] = -goal2_d3 + goal2_v_y
-    out[..., 21] = -goal2_d4 + goal2_v_z
-    out[..., 22] = -goal2_d5 + goal2_h_y
-    out[..., 23] = -goal2_d6 + goal2_h_z
+    car1_ty__car2_ty = group[..., 0:4:3]
+    car1_tz__car2_tz = group[..., 1:5:3]
+    car1_theta = group[..., 2:3]
+    car1_theta__car2_theta = group[..., 2:6:3]
+    car2_theta = group[..., 5:6]
+    goal1_d1__goal2_d6 = group[..., 6:18]
+    car1_y__car2_y = state[..., 0:7:6]
+    car1_z__car2_z = state[..., 1:8:6]
+    car1_v_y__car1_h_y = state[..., 2:5:2]
+    car1_v_z__car1_h_z = state[..., 3:6:2]
+    car2_v_y__car2_h_y = state[..., 8:11:2]
+    car2_v_z__car2_h_z = state[..., 9:12:2]
+    goal1_y__goal2_h_z = state[..., 12:24]
+    _t0 = torch.cos(car1_theta__car2_theta)
+    _t1 = torch.sin(car1_theta__car2_theta)
+    _t2 = torch.cos(car1_theta)
+    _t3 = torch.sin(car1_theta)
+    _t4 = torch.cos(car2_theta)
+    _t5 = torch.sin(car2_theta)
+    out[..., 0:7:6] = -_t0*car1_ty__car2_ty + _t0*car1_y__car2_y - _t1*car1_tz__car2_tz + _t1*car1_z__car2_z
+    out[..., 1:8:6] = -_t0*car1_tz__car2_tz + _t0*car1_z__car2_z + _t1*car1_ty__car2_ty - _t1*car1_y__car2_y
+    out[..., 2:5:2] = _t2*car1_v_y__car1_h_y + _t3*car1_v_z__car1_h_z
+    out[..., 3:6:2] = _t2*car1_v_z__car1_h_z - _t3*car1_v_y__car1_h_y
+    out[..., 8:11:2] = _t4*car2_v_y__car2_h_y + _t5*car2_v_z__car2_h_z
+    out[..., 9:12:2] = _t4*car2_v_z__car2_h_z - _t5*car2_v_y__car2_h_y
+    out[..., 12:24] = -goal1_d1__goal2_d6 + goal1_y__goal2_h_z
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -350,30 +328,24 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    car1_ty_1, car1_tz_1, car1_theta_1, car2_ty_1, car2_tz_1, car2_theta_1, goal1_d1_1, goal1_d2_1, goal1_d3_1, goal1_d4_1, goal1_d5_1, goal1_d6_1, goal2_d1_1, goal2_d2_1, goal2_d3_1, goal2_d4_1, goal2_d5_1, goal2_d6_1 = group1.unbind(-1)
-    car1_ty_2, car1_tz_2, car1_theta_2, car2_ty_2, car2_tz_2, car2_theta_2, goal1_d1_2, goal1_d2_2, goal1_d3_2, goal1_d4_2, goal1_d5_2, goal1_d6_2, goal2_d1_2, goal2_d2_2, goal2_d3_2, goal2_d4_2, goal2_d5_2, goal2_d6_2 = group2.unbind(-1)
-    _t0 = torch.cos(car1_theta_1)
-    _t1 = torch.sin(car1_theta_1)
-    _t2 = torch.cos(car2_theta_1)
-    _t3 = torch.sin(car2_theta_1)
-    out[..., 0] = _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1
-    out[..., 1] = _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1
-    out[..., 2] = car1_theta_1 + car1_theta_2
-    out[..., 3] = _t2*car2_ty_2 - _t3*car2_tz_2 + car2_ty_1
-    out[..., 4] = _t2*car2_tz_2 + _t3*car2_ty_2 + car2_tz_1
-    out[..., 5] = car2_theta_1 + car2_theta_2
-    out[..., 6] = goal1_d1_1 + goal1_d1_2
-    out[..., 7] = goal1_d2_1 + goal1_d2_2
-    out[..., 8] = goal1_d3_1 + goal1_d3_2
-    out[..., 9] = goal1_d4_1 + goal1_d4_2
-    out[..., 10] = goal1_d5_1 + goal1_d5_2
-    out[..., 11] = goal1_d6_1 + goal1_d6_2
-    out[..., 12] = goal2_d1_1 + goal2_d1_2
-    out[..., 13] = goal2_d2_1 + goal2_d2_2
-    out[..., 14] = goal2_d3_1 + goal2_d3_2
-    out[..., 15] = goal2_d4_1 + goal2_d4_2
-    out[..., 16] = goal2_d5_1 + goal2_d5_2
-    out[..., 17] = goal2_d6_1 + goal2_d6_2
+    car1_ty_1__car2_ty_1 = group1[..., 0:4:3]
+    car1_tz_1__car2_tz_1 = group1[..., 1:5:3]
+    car1_theta_1__car2_theta_1 = group1[..., 2:6:3]
+    car1_theta_1__goal2_d6_1 = group1[..., 2:18:3]
+    goal1_d1_1__goal2_d4_1 = group1[..., 6:16:3]
+    goal1_d2_1__goal2_d5_1 = group1[..., 7:17:3]
+    car1_ty_2__car2_ty_2 = group2[..., 0:4:3]
+    car1_tz_2__car2_tz_2 = group2[..., 1:5:3]
+    car1_theta_2__goal2_d6_2 = group2[..., 2:18:3]
+    goal1_d1_2__goal2_d4_2 = group2[..., 6:16:3]
+    goal1_d2_2__goal2_d5_2 = group2[..., 7:17:3]
+    _t0 = torch.cos(car1_theta_1__car2_theta_1)
+    _t1 = torch.sin(car1_theta_1__car2_theta_1)
+    out[..., 0:4:3] = _t0*car1_ty_2__car2_ty_2 - _t1*car1_tz_2__car2_tz_2 + car1_ty_1__car2_ty_1
+    out[..., 1:5:3] = _t0*car1_tz_2__car2_tz_2 + _t1*car1_ty_2__car2_ty_2 + car1_tz_1__car2_tz_1
+    out[..., 2:18:3] = car1_theta_1__goal2_d6_1 + car1_theta_2__goal2_d6_2
+    out[..., 6:16:3] = goal1_d1_1__goal2_d4_1 + goal1_d1_2__goal2_d4_2
+    out[..., 7:17:3] = goal1_d2_1__goal2_d5_1 + goal1_d2_2__goal2_d5_2
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -386,29 +358,19 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    car1_ty, car1_tz, car1_theta, car2_ty, car2_tz, car2_theta, goal1_d1, goal1_d2, goal1_d3, goal1_d4, goal1_d5, goal1_d6, goal2_d1, goal2_d2, goal2_d3, goal2_d4, goal2_d5, goal2_d6 = group.unbind(-1)
-    _t0 = torch.cos(car1_theta)
-    _t1 = torch.sin(car1_theta)
-    _t2 = torch.cos(car2_theta)
-    _t3 = torch.sin(car2_theta)
-    out[..., 0] = -_t0*car1_ty - _t1*car1_tz
-    out[..., 1] = -_t0*car1_tz + _t1*car1_ty
-    out[..., 2] = -car1_theta
-    out[..., 3] = -_t2*car2_ty - _t3*car2_tz
-    out[..., 4] = -_t2*car2_tz + _t3*car2_ty
-    out[..., 5] = -car2_theta
-    out[..., 6] = -goal1_d1
-    out[..., 7] = -goal1_d2
-    out[..., 8] = -goal1_d3
-    out[..., 9] = -goal1_d4
-    out[..., 10] = -goal1_d5
-    out[..., 11] = -goal1_d6
-    out[..., 12] = -goal2_d1
-    out[..., 13] = -goal2_d2
-    out[..., 14] = -goal2_d3
-    out[..., 15] = -goal2_d4
-    out[..., 16] = -goal2_d5
-    out[..., 17] = -goal2_d6
+    car1_ty__car2_ty = group[..., 0:4:3]
+    car1_tz__car2_tz = group[..., 1:5:3]
+    car1_theta__car2_theta = group[..., 2:6:3]
+    car1_theta__goal2_d6 = group[..., 2:18:3]
+    goal1_d1__goal2_d4 = group[..., 6:16:3]
+    goal1_d2__goal2_d5 = group[..., 7:17:3]
+    _t0 = torch.cos(car1_theta__car2_theta)
+    _t1 = torch.sin(car1_theta__car2_theta)
+    out[..., 0:4:3] = -_t0*car1_ty__car2_ty - _t1*car1_tz__car2_tz
+    out[..., 1:5:3] = -_t0*car1_tz__car2_tz + _t1*car1_ty__car2_ty
+    out[..., 2:18:3] = -car1_theta__goal2_d6
+    out[..., 6:16:3] = -goal1_d1__goal2_d4
+    out[..., 7:17:3] = -goal1_d2__goal2_d5
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -423,12 +385,13 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out):
-    _, _, car1_v_y, car1_v_z, car1_h_y, car1_h_z, _, _, car2_v_y, car2_v_z, car2_h_y, car2_h_z, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
-    out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
-    out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
-    out[..., 2] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
-    out[..., 3] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    car1_v_y__car2_v_y = state[..., 2:9:6]
+    car1_v_z__car2_v_z = state[..., 3:10:6]
+    car1_h_y__car2_h_y = state[..., 4:11:6]
+    car1_h_z__car2_h_z = state[..., 5:12:6]
+    out[..., 0:3:2] = car1_h_y__car2_h_y*car1_v_y__car2_v_y + car1_h_z__car2_h_z*car1_v_z__car2_v_z
+    out[..., 1:4:2] = car1_h_y__car2_h_y*car1_v_z__car2_v_z - car1_h_z__car2_h_z*car1_v_y__car2_v_y
+    _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdim=True), out)
 
 
 def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
@@ -442,33 +405,15 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    _, _, _, _, car1_h_y, car1_h_z, _, _, _, _, car2_h_y, car2_h_z, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
-    delta_car1_y, delta_car1_z, delta_car1_v_y, delta_car1_v_z, delta_car1_h_y, delta_car1_h_z, delta_car2_y, delta_car2_z, delta_car2_v_y, delta_car2_v_z, delta_car2_h_y, delta_car2_h_z, delta_goal1_y, delta_goal1_z, delta_goal1_v_y, delta_goal1_v_z, delta_goal1_h_y, delta_goal1_h_z, delta_goal2_y, delta_goal2_z, delta_goal2_v_y, delta_goal2_v_z, delta_goal2_h_y, delta_goal2_h_z = delta_bar.unbind(-1)
-    out[..., 0] = car1_h_y*delta_car1_y - car1_h_z*delta_car1_z
-    out[..., 1] = car1_h_y*delta_car1_z + car1_h_z*delta_car1_y
-    out[..., 2] = car1_h_y*delta_car1_v_y - car1_h_z*delta_car1_v_z
-    out[..., 3] = car1_h_y*delta_car1_v_z + car1_h_z*delta_car1_v_y
-    out[..., 4] = car1_h_y*delta_car1_h_y - car1_h_z*delta_car1_h_z
-    out[..., 5] = car1_h_y*delta_car1_h_z + car1_h_z*delta_car1_h_y
-    out[..., 6] = car2_h_y*delta_car2_y - car2_h_z*delta_car2_z
-    out[..., 7] = car2_h_y*delta_car2_z + car2_h_z*delta_car2_y
-    out[..., 8] = car2_h_y*delta_car2_v_y - car2_h_z*delta_car2_v_z
-    out[..., 9] = car2_h_y*delta_car2_v_z + car2_h_z*delta_car2_v_y
-    out[..., 10] = car2_h_y*delta_car2_h_y - car2_h_z*delta_car2_h_z
-    out[..., 11] = car2_h_y*delta_car2_h_z + car2_h_z*delta_car2_h_y
-    out[..., 12] = delta_goal1_y
-    out[..., 13] = delta_goal1_z
-    out[..., 14] = delta_goal1_v_y
-    out[..., 15] = delta_goal1_v_z
-    out[..., 16] = delta_goal1_h_y
-    out[..., 17] = delta_goal1_h_z
-    out[..., 18] = delta_goal2_y
-    out[..., 19] = delta_goal2_z
-    out[..., 20] = delta_goal2_v_y
-    out[..., 21] = delta_goal2_v_z
-    out[..., 22] = delta_goal2_h_y
-    out[..., 23] = delta_goal2_h_z
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    car1_h_y__car2_h_y = state[..., 4:11:6, None]
+    car1_h_z__car2_h_z = state[..., 5:12:6, None]
+    delta_car1_y__delta_car2_h_y = _split(delta_bar[..., 0:11:2], 2)
+    delta_car1_z__delta_car2_h_z = _split(delta_bar[..., 1:12:2], 2)
+    delta_goal1_y__delta_goal2_h_z = delta_bar[..., 12:24]
+    _split(out[..., 0:11:2], 2)[...] = car1_h_y__car2_h_y*delta_car1_y__delta_car2_h_y - car1_h_z__car2_h_z*delta_car1_z__delta_car2_h_z
+    _split(out[..., 1:12:2], 2)[...] = car1_h_y__car2_h_y*delta_car1_z__delta_car2_h_z + car1_h_z__car2_h_z*delta_car1_y__delta_car2_h_y
+    out[..., 12:24] = delta_goal1_y__delta_goal2_h_z
+    _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-2), out)
 
 
 def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
@@ -482,30 +427,12 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    _, _, _, _, car1_h_y, car1_h_z, _, _, _, _, car2_h_y, car2_h_z, _, _, _, _, _, _, _, _, _, _, _, _ = state.unbind(-1)
-    delta_car1_y, delta_car1_z, delta_car1_v_y, delta_car1_v_z, delta_car1_h_y, delta_car1_h_z, delta_car2_y, delta_car2_z, delta_car2_v_y, delta_car2_v_z, delta_car2_h_y, delta_car2_h_z, delta_goal1_y, delta_goal1_z, delta_goal1_v_y, delta_goal1_v_z, delta_goal1_h_y, delta_goal1_h_z, delta_goal2_y, delta_goal2_z, delta_goal2_v_y, delta_goal2_v_z, delta_goal2_h_y, delta_goal2_h_z = delta.unbind(-1)
-    out[..., 0] = car1_h_y*delta_car1_y + car1_h_z*delta_car1_z
-    out[..., 1] = car1_h_y*delta_car1_z - car1_h_z*delta_car1_y
-    out[..., 2] = car1_h_y*delta_car1_v_y + car1_h_z*delta_car1_v_z
-    out[..., 3] = car1_h_y*delta_car1_v_z - car1_h_z*delta_car1_v_y
-    out[..., 4] = car1_h_y*delta_car1_h_y + car1_h_z*delta_car1_h_z
-    out[..., 5] = car1_h_y*delta_car1_h_z - car1_h_z*delta_car1_h_y
-    out[..., 6] = car2_h_y*delta_car2_y + car2_h_z*delta_car2_z
-    out[..., 7] = car2_h_y*delta_car2_z - car2_h_z*delta_car2_y
-    out[..., 8] = car2_h_y*delta_car2_v_y + car2_h_z*delta_car2_v_z
-    out[..., 9] = car2_h_y*delta_car2_v_z - car2_h_z*delta_car2_v_y
-    out[..., 10] = car2_h_y*delta_car2_h_y + car2_h_z*delta_car2_h_z
-    out[..., 11] = car2_h_y*delta_car2_h_z - car2_h_z*delta_car2_h_y
-    out[..., 12] = delta_goal1_y
-    out[..., 13] = delta_goal1_z
-    out[..., 14] = delta_goal1_v_y
-    out[..., 15] = delta_goal1_v_z
-    out[..., 16] = delta_goal1_h_y
-    out[..., 17] = delta_goal1_h_z
-    out[..., 18] = delta_goal2_y
-    out[..., 19] = delta_goal2_z
-    out[..., 20] = delta_goal2_v_y
-    out[..., 21] = delta_goal2_v_z
-    out[..., 22] = delta_goal2_h_y
-    out[..., 23] = delta_goal2_h_z
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
+    car1_h_y__car2_h_y = state[..., 4:11:6, None]
+    car1_h_z__car2_h_z = state[..., 5:12:6, None]
+    delta_car1_y__delta_car2_h_y = _split(delta[..., 0:11:2], 2)
+    delta_car1_z__delta_car2_h_z = _split(delta[..., 1:12:2], 2)
+    delta_goal1_y__delta_goal2_h_z = delta[..., 12:24]
+    _split(out[..., 0:11:2], 2)[...] = car1_h_y__car2_h_y*delta_car1_y__delta_car2_h_y + car1_h_z__car2_h_z*delta_car1_z__delta_car2_h_z
+    _split(out[..., 1:12:2], 2)[...] = car1_h_y__car2_h_y*delta_car1_z__delta_car2_h_z - car1_h_z__car2_h_z*delta_car1_y__delta_car2_h_y
+    out[..., 12:24] = delta_goal1_y__delta_goal2_h_z
+    _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-2), out)

@@ -102,11 +102,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -145,10 +150,8 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    x = state[..., 0]
-    z = state[..., 1]
-    out[..., 0] = -x
-    out[..., 1] = -z
+    x__z = state[..., 0:2]
+    out[..., 0:2] = -x__z
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -161,10 +164,8 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    x = state[..., 0]
-    z = state[..., 1]
-    out[..., 0] = x
-    out[..., 1] = z
+    x__z = state[..., 0:2]
+    out[..., 0:2] = x__z
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -177,14 +178,8 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    theta = state[..., 2]
-    vx = state[..., 3]
-    vz = state[..., 4]
-    omega = state[..., 5]
-    out[..., 0] = theta
-    out[..., 1] = vx
-    out[..., 2] = vz
-    out[..., 3] = omega
+    theta__omega = state[..., 2:6]
+    out[..., 0:4] = theta__omega
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -198,20 +193,11 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    tx = group[..., 0]
-    tz = group[..., 1]
-    x = state[..., 0]
-    z = state[..., 1]
-    theta = state[..., 2]
-    vx = state[..., 3]
-    vz = state[..., 4]
-    omega = state[..., 5]
-    out[..., 0] = tx + x
-    out[..., 1] = tz + z
-    out[..., 2] = theta
-    out[..., 3] = vx
-    out[..., 4] = vz
-    out[..., 5] = omega
+    tx__tz = group[..., 0:2]
+    x__z = state[..., 0:2]
+    theta__omega = state[..., 2:6]
+    out[..., 0:2] = tx__tz + x__z
+    out[..., 2:6] = theta__omega
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -225,20 +211,11 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    tx = group[..., 0]
-    tz = group[..., 1]
-    x = state[..., 0]
-    z = state[..., 1]
-    theta = state[..., 2]
-    vx = state[..., 3]
-    vz = state[..., 4]
-    omega = state[..., 5]
-    out[..., 0] = -tx + x
-    out[..., 1] = -tz + z
-    out[..., 2] = theta
-    out[..., 3] = vx
-    out[..., 4] = vz
-    out[..., 5] = omega
+    tx__tz = group[..., 0:2]
+    x__z = state[..., 0:2]
+    theta__omega = state[..., 2:6]
+    out[..., 0:2] = -tx__tz + x__z
+    out[..., 2:6] = theta__omega
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -262,12 +239,9 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    tx_1 = group1[..., 0]
-    tz_1 = group1[..., 1]
-    tx_2 = group2[..., 0]
-    tz_2 = group2[..., 1]
-    out[..., 0] = tx_1 + tx_2
-    out[..., 1] = tz_1 + tz_2
+    tx_1__tz_1 = group1[..., 0:2]
+    tx_2__tz_2 = group2[..., 0:2]
+    out[..., 0:2] = tx_1__tz_1 + tx_2__tz_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -280,10 +254,8 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    tx = group[..., 0]
-    tz = group[..., 1]
-    out[..., 0] = -tx
-    out[..., 1] = -tz
+    tx__tz = group[..., 0:2]
+    out[..., 0:2] = -tx__tz
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -298,14 +270,8 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    theta = state[..., 2]
-    vx = state[..., 3]
-    vz = state[..., 4]
-    omega = state[..., 5]
-    out[..., 0] = theta
-    out[..., 1] = vx
-    out[..., 2] = vz
-    out[..., 3] = omega
+    theta__omega = state[..., 2:6]
+    out[..., 0:4] = theta__omega
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -319,18 +285,8 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    delta_x = delta_bar[..., 0]
-    delta_z = delta_bar[..., 1]
-    delta_theta = delta_bar[..., 2]
-    delta_vx = delta_bar[..., 3]
-    delta_vz = delta_bar[..., 4]
-    delta_omega = delta_bar[..., 5]
-    out[..., 0] = delta_x
-    out[..., 1] = delta_z
-    out[..., 2] = delta_theta
-    out[..., 3] = delta_vx
-    out[..., 4] = delta_vz
-    out[..., 5] = delta_omega
+    delta_x__delta_omega = delta_bar[..., 0:6]
+    out[..., 0:6] = delta_x__delta_omega
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -344,15 +300,5 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    delta_x = delta[..., 0]
-    delta_z = delta[..., 1]
-    delta_theta = delta[..., 2]
-    delta_vx = delta[..., 3]
-    delta_vz = delta[..., 4]
-    delta_omega = delta[..., 5]
-    out[..., 0] = delta_x
-    out[..., 1] = delta_z
-    out[..., 2] = delta_theta
-    out[..., 3] = delta_vx
-    out[..., 4] = delta_vz
-    out[..., 5] = delta_omega
+    delta_x__delta_omega = delta[..., 0:6]
+    out[..., 0:6] = delta_x__delta_omega

@@ -107,10 +107,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -149,9 +154,8 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    x, z, _, _, _, _ = state.unbind(-1)
-    out[..., 0] = -x
-    out[..., 1] = -z
+    x__z = state[..., 0:2]
+    out[..., 0:2] = -x__z
 
 
 def gamma_inv(state: torch.Tensor) -> torch.Tensor:
@@ -164,9 +168,8 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    x, z, _, _, _, _ = state.unbind(-1)
-    out[..., 0] = x
-    out[..., 1] = z
+    x__z = state[..., 0:2]
+    out[..., 0:2] = x__z
 
 
 def rho(state: torch.Tensor) -> torch.Tensor:
@@ -179,11 +182,8 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    _, _, theta, vx, vz, omega = state.unbind(-1)
-    out[..., 0] = theta
-    out[..., 1] = vx
-    out[..., 2] = vz
-    out[..., 3] = omega
+    theta__omega = state[..., 2:6]
+    out[..., 0:4] = theta__omega
 
 
 def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -197,14 +197,11 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    tx, tz = group.unbind(-1)
-    x, z, theta, vx, vz, omega = state.unbind(-1)
-    out[..., 0] = tx + x
-    out[..., 1] = tz + z
-    out[..., 2] = theta
-    out[..., 3] = vx
-    out[..., 4] = vz
-    out[..., 5] = omega
+    tx__tz = group[..., 0:2]
+    x__z = state[..., 0:2]
+    theta__omega = state[..., 2:6]
+    out[..., 0:2] = tx__tz + x__z
+    out[..., 2:6] = theta__omega
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -218,14 +215,11 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    tx, tz = group.unbind(-1)
-    x, z, theta, vx, vz, omega = state.unbind(-1)
-    out[..., 0] = -tx + x
-    out[..., 1] = -tz + z
-    out[..., 2] = theta
-    out[..., 3] = vx
-    out[..., 4] = vz
-    out[..., 5] = omega
+    tx__tz = group[..., 0:2]
+    x__z = state[..., 0:2]
+    theta__omega = state[..., 2:6]
+    out[..., 0:2] = -tx__tz + x__z
+    out[..., 2:6] = theta__omega
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -249,10 +243,9 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    tx_1, tz_1 = group1.unbind(-1)
-    tx_2, tz_2 = group2.unbind(-1)
-    out[..., 0] = tx_1 + tx_2
-    out[..., 1] = tz_1 + tz_2
+    tx_1__tz_1 = group1[..., 0:2]
+    tx_2__tz_2 = group2[..., 0:2]
+    out[..., 0:2] = tx_1__tz_1 + tx_2__tz_2
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -265,9 +258,8 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    tx, tz = group.unbind(-1)
-    out[..., 0] = -tx
-    out[..., 1] = -tz
+    tx__tz = group[..., 0:2]
+    out[..., 0:2] = -tx__tz
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -282,11 +274,8 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out):
-    _, _, theta, vx, vz, omega = state.unbind(-1)
-    out[..., 0] = theta
-    out[..., 1] = vx
-    out[..., 2] = vz
-    out[..., 3] = omega
+    theta__omega = state[..., 2:6]
+    out[..., 0:4] = theta__omega
 
 
 def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
@@ -300,13 +289,8 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    delta_x, delta_z, delta_theta, delta_vx, delta_vz, delta_omega = delta_bar.unbind(-1)
-    out[..., 0] = delta_x
-    out[..., 1] = delta_z
-    out[..., 2] = delta_theta
-    out[..., 3] = delta_vx
-    out[..., 4] = delta_vz
-    out[..., 5] = delta_omega
+    delta_x__delta_omega = delta_bar[..., 0:6]
+    out[..., 0:6] = delta_x__delta_omega
 
 
 def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
@@ -320,10 +304,5 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    delta_x, delta_z, delta_theta, delta_vx, delta_vz, delta_omega = delta.unbind(-1)
-    out[..., 0] = delta_x
-    out[..., 1] = delta_z
-    out[..., 2] = delta_theta
-    out[..., 3] = delta_vx
-    out[..., 4] = delta_vz
-    out[..., 5] = delta_omega
+    delta_x__delta_omega = delta[..., 0:6]
+    out[..., 0:6] = delta_x__delta_omega

@@ -99,11 +99,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -142,10 +147,8 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    x = state[..., 0]
-    y = state[..., 1]
-    out[..., 0] = -x
-    out[..., 1] = -y
+    x__y = state[..., 0:2]
+    out[..., 0:2] = -x__y
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -158,10 +161,8 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    x = state[..., 0]
-    y = state[..., 1]
-    out[..., 0] = x
-    out[..., 1] = y
+    x__y = state[..., 0:2]
+    out[..., 0:2] = x__y
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -174,10 +175,8 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    vx = state[..., 2]
-    vy = state[..., 3]
-    out[..., 0] = vx
-    out[..., 1] = vy
+    vx__vy = state[..., 2:4]
+    out[..., 0:2] = vx__vy
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -191,16 +190,11 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    tx = group[..., 0]
-    ty = group[..., 1]
-    x = state[..., 0]
-    y = state[..., 1]
-    vx = state[..., 2]
-    vy = state[..., 3]
-    out[..., 0] = tx + x
-    out[..., 1] = ty + y
-    out[..., 2] = vx
-    out[..., 3] = vy
+    tx__ty = group[..., 0:2]
+    x__y = state[..., 0:2]
+    vx__vy = state[..., 2:4]
+    out[..., 0:2] = tx__ty + x__y
+    out[..., 2:4] = vx__vy
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -214,16 +208,11 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    tx = group[..., 0]
-    ty = group[..., 1]
-    x = state[..., 0]
-    y = state[..., 1]
-    vx = state[..., 2]
-    vy = state[..., 3]
-    out[..., 0] = -tx + x
-    out[..., 1] = -ty + y
-    out[..., 2] = vx
-    out[..., 3] = vy
+    tx__ty = group[..., 0:2]
+    x__y = state[..., 0:2]
+    vx__vy = state[..., 2:4]
+    out[..., 0:2] = -tx__ty + x__y
+    out[..., 2:4] = vx__vy
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -247,12 +236,9 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    tx_1 = group1[..., 0]
-    ty_1 = group1[..., 1]
-    tx_2 = group2[..., 0]
-    ty_2 = group2[..., 1]
-    out[..., 0] = tx_1 + tx_2
-    out[..., 1] = ty_1 + ty_2
+    tx_1__ty_1 = group1[..., 0:2]
+    tx_2__ty_2 = group2[..., 0:2]
+    out[..., 0:2] = tx_1__ty_1 + tx_2__ty_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -265,10 +251,8 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    tx = group[..., 0]
-    ty = group[..., 1]
-    out[..., 0] = -tx
-    out[..., 1] = -ty
+    tx__ty = group[..., 0:2]
+    out[..., 0:2] = -tx__ty
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -283,10 +267,8 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    vx = state[..., 2]
-    vy = state[..., 3]
-    out[..., 0] = vx
-    out[..., 1] = vy
+    vx__vy = state[..., 2:4]
+    out[..., 0:2] = vx__vy
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -300,14 +282,8 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    delta_x = delta_bar[..., 0]
-    delta_y = delta_bar[..., 1]
-    delta_vx = delta_bar[..., 2]
-    delta_vy = delta_bar[..., 3]
-    out[..., 0] = delta_x
-    out[..., 1] = delta_y
-    out[..., 2] = delta_vx
-    out[..., 3] = delta_vy
+    delta_x__delta_vy = delta_bar[..., 0:4]
+    out[..., 0:4] = delta_x__delta_vy
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -321,11 +297,5 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    delta_x = delta[..., 0]
-    delta_y = delta[..., 1]
-    delta_vx = delta[..., 2]
-    delta_vy = delta[..., 3]
-    out[..., 0] = delta_x
-    out[..., 1] = delta_y
-    out[..., 2] = delta_vx
-    out[..., 3] = delta_vy
+    delta_x__delta_vy = delta[..., 0:4]
+    out[..., 0:4] = delta_x__delta_vy

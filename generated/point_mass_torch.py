@@ -104,10 +104,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -146,9 +151,8 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    x, y, _, _ = state.unbind(-1)
-    out[..., 0] = -x
-    out[..., 1] = -y
+    x__y = state[..., 0:2]
+    out[..., 0:2] = -x__y
 
 
 def gamma_inv(state: torch.Tensor) -> torch.Tensor:
@@ -161,9 +165,8 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    x, y, _, _ = state.unbind(-1)
-    out[..., 0] = x
-    out[..., 1] = y
+    x__y = state[..., 0:2]
+    out[..., 0:2] = x__y
 
 
 def rho(state: torch.Tensor) -> torch.Tensor:
@@ -176,9 +179,8 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    _, _, vx, vy = state.unbind(-1)
-    out[..., 0] = vx
-    out[..., 1] = vy
+    vx__vy = state[..., 2:4]
+    out[..., 0:2] = vx__vy
 
 
 def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -192,12 +194,11 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    tx, ty = group.unbind(-1)
-    x, y, vx, vy = state.unbind(-1)
-    out[..., 0] = tx + x
-    out[..., 1] = ty + y
-    out[..., 2] = vx
-    out[..., 3] = vy
+    tx__ty = group[..., 0:2]
+    x__y = state[..., 0:2]
+    vx__vy = state[..., 2:4]
+    out[..., 0:2] = tx__ty + x__y
+    out[..., 2:4] = vx__vy
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -211,12 +212,11 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    tx, ty = group.unbind(-1)
-    x, y, vx, vy = state.unbind(-1)
-    out[..., 0] = -tx + x
-    out[..., 1] = -ty + y
-    out[..., 2] = vx
-    out[..., 3] = vy
+    tx__ty = group[..., 0:2]
+    x__y = state[..., 0:2]
+    vx__vy = state[..., 2:4]
+    out[..., 0:2] = -tx__ty + x__y
+    out[..., 2:4] = vx__vy
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -240,10 +240,9 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    tx_1, ty_1 = group1.unbind(-1)
-    tx_2, ty_2 = group2.unbind(-1)
-    out[..., 0] = tx_1 + tx_2
-    out[..., 1] = ty_1 + ty_2
+    tx_1__ty_1 = group1[..., 0:2]
+    tx_2__ty_2 = group2[..., 0:2]
+    out[..., 0:2] = tx_1__ty_1 + tx_2__ty_2
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -256,9 +255,8 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    tx, ty = group.unbind(-1)
-    out[..., 0] = -tx
-    out[..., 1] = -ty
+    tx__ty = group[..., 0:2]
+    out[..., 0:2] = -tx__ty
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -273,9 +271,8 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out):
-    _, _, vx, vy = state.unbind(-1)
-    out[..., 0] = vx
-    out[..., 1] = vy
+    vx__vy = state[..., 2:4]
+    out[..., 0:2] = vx__vy
 
 
 def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
@@ -289,11 +286,8 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    delta_x, delta_y, delta_vx, delta_vy = delta_bar.unbind(-1)
-    out[..., 0] = delta_x
-    out[..., 1] = delta_y
-    out[..., 2] = delta_vx
-    out[..., 3] = delta_vy
+    delta_x__delta_vy = delta_bar[..., 0:4]
+    out[..., 0:4] = delta_x__delta_vy
 
 
 def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
@@ -307,8 +301,5 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    delta_x, delta_y, delta_vx, delta_vy = delta.unbind(-1)
-    out[..., 0] = delta_x
-    out[..., 1] = delta_y
-    out[..., 2] = delta_vx
-    out[..., 3] = delta_vy
+    delta_x__delta_vy = delta[..., 0:4]
+    out[..., 0:4] = delta_x__delta_vy

@@ -102,11 +102,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -149,13 +154,14 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    p_w = state[..., 0]
-    p_x = state[..., 1]
-    p_y = state[..., 2]
-    p_z = state[..., 3]
-    x = state[..., 4]
-    y = state[..., 5]
-    z = state[..., 6]
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_x__p_z = state[..., 1:4]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    x = state[..., 4:5]
+    y = state[..., 5:6]
+    z = state[..., 6:7]
     _t0 = 2*y
     _t1 = p_x*p_y
     _t2 = 2*z
@@ -164,13 +170,11 @@ def _gamma(state, out):
     _t5 = p_z**2
     _t6 = 2*x
     _t7 = p_x**2
-    out[..., 0] = p_w
-    out[..., 1] = -p_x
-    out[..., 2] = -p_y
-    out[..., 3] = -p_z
-    out[..., 4] = -_t0*_t1 - _t0*p_w*p_z - _t3*p_z + 2*_t4*x + 2*_t5*x + 2*p_w*p_y*z - x
-    out[..., 5] = -_t1*_t6 - _t2*p_y*p_z - _t3*p_w + 2*_t5*y + 2*_t7*y + 2*p_w*p_z*x - y
-    out[..., 6] = -_t0*p_y*p_z + 2*_t4*z - _t6*p_w*p_y - _t6*p_x*p_z + 2*_t7*z + 2*p_w*p_x*y - z
+    out[..., 0:1] = p_w
+    out[..., 1:4] = -p_x__p_z
+    out[..., 4:5] = -_t0*_t1 - _t0*p_w*p_z - _t3*p_z + 2*_t4*x + 2*_t5*x + 2*p_w*p_y*z - x
+    out[..., 5:6] = -_t1*_t6 - _t2*p_y*p_z - _t3*p_w + 2*_t5*y + 2*_t7*y + 2*p_w*p_z*x - y
+    out[..., 6:7] = -_t0*p_y*p_z + 2*_t4*z - _t6*p_w*p_y - _t6*p_x*p_z + 2*_t7*z + 2*p_w*p_x*y - z
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -183,20 +187,8 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    p_w = state[..., 0]
-    p_x = state[..., 1]
-    p_y = state[..., 2]
-    p_z = state[..., 3]
-    x = state[..., 4]
-    y = state[..., 5]
-    z = state[..., 6]
-    out[..., 0] = p_w
-    out[..., 1] = p_x
-    out[..., 2] = p_y
-    out[..., 3] = p_z
-    out[..., 4] = x
-    out[..., 5] = y
-    out[..., 6] = z
+    p_w__z = state[..., 0:7]
+    out[..., 0:7] = p_w__z
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -209,18 +201,8 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    v_x = state[..., 7]
-    v_y = state[..., 8]
-    v_z = state[..., 9]
-    omega_x = state[..., 10]
-    omega_y = state[..., 11]
-    omega_z = state[..., 12]
-    out[..., 0] = v_x
-    out[..., 1] = v_y
-    out[..., 2] = v_z
-    out[..., 3] = omega_x
-    out[..., 4] = omega_y
-    out[..., 5] = omega_z
+    v_x__omega_z = state[..., 7:13]
+    out[..., 0:6] = v_x__omega_z
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -234,26 +216,21 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    q_w = group[..., 0]
-    q_x = group[..., 1]
-    q_y = group[..., 2]
-    q_z = group[..., 3]
-    t_x = group[..., 4]
-    t_y = group[..., 5]
-    t_z = group[..., 6]
-    p_w = state[..., 0]
-    p_x = state[..., 1]
-    p_y = state[..., 2]
-    p_z = state[..., 3]
-    x = state[..., 4]
-    y = state[..., 5]
-    z = state[..., 6]
-    v_x = state[..., 7]
-    v_y = state[..., 8]
-    v_z = state[..., 9]
-    omega_x = state[..., 10]
-    omega_y = state[..., 11]
-    omega_z = state[..., 12]
+    q_w = group[..., 0:1]
+    q_x = group[..., 1:2]
+    q_y = group[..., 2:3]
+    q_z = group[..., 3:4]
+    t_x = group[..., 4:5]
+    t_y = group[..., 5:6]
+    t_z = group[..., 6:7]
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    x = state[..., 4:5]
+    y = state[..., 5:6]
+    z = state[..., 6:7]
+    v_x__omega_z = state[..., 7:13]
     _t0 = 2*z
     _t1 = _t0*q_w
     _t2 = 2*y
@@ -264,19 +241,14 @@ def _phi(group, state, out):
     _t7 = 2*x
     _t8 = q_z**2
     _t9 = q_x**2
-    out[..., 0] = p_w*q_w - p_x*q_x - p_y*q_y - p_z*q_z
-    out[..., 1] = p_w*q_x + p_x*q_w - p_y*q_z + p_z*q_y
-    out[..., 2] = p_w*q_y + p_x*q_z + p_y*q_w - p_z*q_x
-    out[..., 3] = p_w*q_z - p_x*q_y + p_y*q_x + p_z*q_w
-    out[..., 4] = _t1*q_y - _t2*_t3 + _t2*_t4 + _t5*q_x - _t6*_t7 - _t7*_t8 + t_x + x
-    out[..., 5] = -_t1*q_x - _t2*_t8 - _t2*_t9 + _t3*_t7 + _t4*_t7 + _t5*q_y + t_y + y
-    out[..., 6] = -_t0*_t6 - _t0*_t9 + _t2*q_w*q_x + _t2*q_y*q_z - _t7*q_w*q_y + _t7*q_x*q_z + t_z + z
-    out[..., 7] = v_x
-    out[..., 8] = v_y
-    out[..., 9] = v_z
-    out[..., 10] = omega_x
-    out[..., 11] = omega_y
-    out[..., 12] = omega_z
+    out[..., 0:1] = p_w*q_w - p_x*q_x - p_y*q_y - p_z*q_z
+    out[..., 1:2] = p_w*q_x + p_x*q_w - p_y*q_z + p_z*q_y
+    out[..., 2:3] = p_w*q_y + p_x*q_z + p_y*q_w - p_z*q_x
+    out[..., 3:4] = p_w*q_z - p_x*q_y + p_y*q_x + p_z*q_w
+    out[..., 4:5] = _t1*q_y - _t2*_t3 + _t2*_t4 + _t5*q_x - _t6*_t7 - _t7*_t8 + t_x + x
+    out[..., 5:6] = -_t1*q_x - _t2*_t8 - _t2*_t9 + _t3*_t7 + _t4*_t7 + _t5*q_y + t_y + y
+    out[..., 6:7] = -_t0*_t6 - _t0*_t9 + _t2*q_w*q_x + _t2*q_y*q_z - _t7*q_w*q_y + _t7*q_x*q_z + t_z + z
+    out[..., 7:13] = v_x__omega_z
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -290,26 +262,21 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    q_w = group[..., 0]
-    q_x = group[..., 1]
-    q_y = group[..., 2]
-    q_z = group[..., 3]
-    t_x = group[..., 4]
-    t_y = group[..., 5]
-    t_z = group[..., 6]
-    p_w = state[..., 0]
-    p_x = state[..., 1]
-    p_y = state[..., 2]
-    p_z = state[..., 3]
-    x = state[..., 4]
-    y = state[..., 5]
-    z = state[..., 6]
-    v_x = state[..., 7]
-    v_y = state[..., 8]
-    v_z = state[..., 9]
-    omega_x = state[..., 10]
-    omega_y = state[..., 11]
-    omega_z = state[..., 12]
+    q_w = group[..., 0:1]
+    q_x = group[..., 1:2]
+    q_y = group[..., 2:3]
+    q_z = group[..., 3:4]
+    t_x = group[..., 4:5]
+    t_y = group[..., 5:6]
+    t_z = group[..., 6:7]
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    x = state[..., 4:5]
+    y = state[..., 5:6]
+    z = state[..., 6:7]
+    v_x__omega_z = state[..., 7:13]
     _t0 = 2*t_z
     _t1 = q_w*q_y
     _t2 = 2*z
@@ -325,19 +292,14 @@ def _phi_inv(group, state, out):
     _t12 = q_w*q_x
     _t13 = q_y*q_z
     _t14 = q_x**2
-    out[..., 0] = p_w*q_w + p_x*q_x + p_y*q_y + p_z*q_z
-    out[..., 1] = -p_w*q_x + p_x*q_w + p_y*q_z - p_z*q_y
-    out[..., 2] = -p_w*q_y - p_x*q_z + p_y*q_w + p_z*q_x
-    out[..., 3] = -p_w*q_z + p_x*q_y - p_y*q_x + p_z*q_w
-    out[..., 4] = _t0*_t1 - _t0*_t7 - _t1*_t2 - _t10*_t11 - _t10*_t8 + _t11*_t9 + _t2*_t7 - _t3*_t4 - _t3*_t6 + _t4*_t5 + _t5*_t6 + _t8*_t9 - t_x + x
-    out[..., 5] = -_t0*_t12 - _t0*_t13 - _t10*_t4 - _t11*_t5 + 2*_t11*t_y - _t14*_t5 + 2*_t14*t_y - _t6*_t9 + 2*q_w*q_x*z + 2*q_w*q_z*t_x + 2*q_x*q_y*x + 2*q_y*q_z*z - t_y + y
-    out[..., 6] = _t0*_t14 + _t0*_t8 + _t1*_t10 - _t1*_t9 + _t10*_t7 + _t12*_t3 - _t12*_t5 - _t13*_t3 + _t13*_t5 - _t14*_t2 - _t2*_t8 - _t7*_t9 - t_z + z
-    out[..., 7] = v_x
-    out[..., 8] = v_y
-    out[..., 9] = v_z
-    out[..., 10] = omega_x
-    out[..., 11] = omega_y
-    out[..., 12] = omega_z
+    out[..., 0:1] = p_w*q_w + p_x*q_x + p_y*q_y + p_z*q_z
+    out[..., 1:2] = -p_w*q_x + p_x*q_w + p_y*q_z - p_z*q_y
+    out[..., 2:3] = -p_w*q_y - p_x*q_z + p_y*q_w + p_z*q_x
+    out[..., 3:4] = -p_w*q_z + p_x*q_y - p_y*q_x + p_z*q_w
+    out[..., 4:5] = _t0*_t1 - _t0*_t7 - _t1*_t2 - _t10*_t11 - _t10*_t8 + _t11*_t9 + _t2*_t7 - _t3*_t4 - _t3*_t6 + _t4*_t5 + _t5*_t6 + _t8*_t9 - t_x + x
+    out[..., 5:6] = -_t0*_t12 - _t0*_t13 - _t10*_t4 - _t11*_t5 + 2*_t11*t_y - _t14*_t5 + 2*_t14*t_y - _t6*_t9 + 2*q_w*q_x*z + 2*q_w*q_z*t_x + 2*q_x*q_y*x + 2*q_y*q_z*z - t_y + y
+    out[..., 6:7] = _t0*_t14 + _t0*_t8 + _t1*_t10 - _t1*_t9 + _t10*_t7 + _t12*_t3 - _t12*_t5 - _t13*_t3 + _t13*_t5 - _t14*_t2 - _t2*_t8 - _t7*_t9 - t_z + z
+    out[..., 7:13] = v_x__omega_z
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -361,20 +323,20 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    q_w_1 = group1[..., 0]
-    q_x_1 = group1[..., 1]
-    q_y_1 = group1[..., 2]
-    q_z_1 = group1[..., 3]
-    t_x_1 = group1[..., 4]
-    t_y_1 = group1[..., 5]
-    t_z_1 = group1[..., 6]
-    q_w_2 = group2[..., 0]
-    q_x_2 = group2[..., 1]
-    q_y_2 = group2[..., 2]
-    q_z_2 = group2[..., 3]
-    t_x_2 = group2[..., 4]
-    t_y_2 = group2[..., 5]
-    t_z_2 = group2[..., 6]
+    q_w_1 = group1[..., 0:1]
+    q_x_1 = group1[..., 1:2]
+    q_y_1 = group1[..., 2:3]
+    q_z_1 = group1[..., 3:4]
+    t_x_1 = group1[..., 4:5]
+    t_y_1 = group1[..., 5:6]
+    t_z_1 = group1[..., 6:7]
+    q_w_2 = group2[..., 0:1]
+    q_x_2 = group2[..., 1:2]
+    q_y_2 = group2[..., 2:3]
+    q_z_2 = group2[..., 3:4]
+    t_x_2 = group2[..., 4:5]
+    t_y_2 = group2[..., 5:6]
+    t_z_2 = group2[..., 6:7]
     _t0 = 2*t_z_2
     _t1 = _t0*q_w_1
     _t2 = 2*t_y_2
@@ -385,13 +347,13 @@ def _compose(group1, group2, out):
     _t7 = 2*t_x_2
     _t8 = q_z_1**2
     _t9 = q_x_1**2
-    out[..., 0] = q_w_1*q_w_2 - q_x_1*q_x_2 - q_y_1*q_y_2 - q_z_1*q_z_2
-    out[..., 1] = q_w_1*q_x_2 + q_w_2*q_x_1 + q_y_1*q_z_2 - q_y_2*q_z_1
-    out[..., 2] = q_w_1*q_y_2 + q_w_2*q_y_1 - q_x_1*q_z_2 + q_x_2*q_z_1
-    out[..., 3] = q_w_1*q_z_2 + q_w_2*q_z_1 + q_x_1*q_y_2 - q_x_2*q_y_1
-    out[..., 4] = _t1*q_y_1 - _t2*_t3 + _t2*_t4 + _t5*q_x_1 - _t6*_t7 - _t7*_t8 + t_x_1 + t_x_2
-    out[..., 5] = -_t1*q_x_1 - _t2*_t8 - _t2*_t9 + _t3*_t7 + _t4*_t7 + _t5*q_y_1 + t_y_1 + t_y_2
-    out[..., 6] = -_t0*_t6 - _t0*_t9 + _t2*q_w_1*q_x_1 + _t2*q_y_1*q_z_1 - _t7*q_w_1*q_y_1 + _t7*q_x_1*q_z_1 + t_z_1 + t_z_2
+    out[..., 0:1] = q_w_1*q_w_2 - q_x_1*q_x_2 - q_y_1*q_y_2 - q_z_1*q_z_2
+    out[..., 1:2] = q_w_1*q_x_2 + q_w_2*q_x_1 + q_y_1*q_z_2 - q_y_2*q_z_1
+    out[..., 2:3] = q_w_1*q_y_2 + q_w_2*q_y_1 - q_x_1*q_z_2 + q_x_2*q_z_1
+    out[..., 3:4] = q_w_1*q_z_2 + q_w_2*q_z_1 + q_x_1*q_y_2 - q_x_2*q_y_1
+    out[..., 4:5] = _t1*q_y_1 - _t2*_t3 + _t2*_t4 + _t5*q_x_1 - _t6*_t7 - _t7*_t8 + t_x_1 + t_x_2
+    out[..., 5:6] = -_t1*q_x_1 - _t2*_t8 - _t2*_t9 + _t3*_t7 + _t4*_t7 + _t5*q_y_1 + t_y_1 + t_y_2
+    out[..., 6:7] = -_t0*_t6 - _t0*_t9 + _t2*q_w_1*q_x_1 + _t2*q_y_1*q_z_1 - _t7*q_w_1*q_y_1 + _t7*q_x_1*q_z_1 + t_z_1 + t_z_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -404,13 +366,14 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    q_w = group[..., 0]
-    q_x = group[..., 1]
-    q_y = group[..., 2]
-    q_z = group[..., 3]
-    t_x = group[..., 4]
-    t_y = group[..., 5]
-    t_z = group[..., 6]
+    q_w = group[..., 0:1]
+    q_x = group[..., 1:2]
+    q_x__q_z = group[..., 1:4]
+    q_y = group[..., 2:3]
+    q_z = group[..., 3:4]
+    t_x = group[..., 4:5]
+    t_y = group[..., 5:6]
+    t_z = group[..., 6:7]
     _t0 = 2*t_y
     _t1 = q_x*q_y
     _t2 = 2*t_z
@@ -419,13 +382,11 @@ def _inverse(group, out):
     _t5 = q_z**2
     _t6 = 2*t_x
     _t7 = q_x**2
-    out[..., 0] = q_w
-    out[..., 1] = -q_x
-    out[..., 2] = -q_y
-    out[..., 3] = -q_z
-    out[..., 4] = -_t0*_t1 - _t0*q_w*q_z - _t3*q_z + 2*_t4*t_x + 2*_t5*t_x + 2*q_w*q_y*t_z - t_x
-    out[..., 5] = -_t1*_t6 - _t2*q_y*q_z - _t3*q_w + 2*_t5*t_y + 2*_t7*t_y + 2*q_w*q_z*t_x - t_y
-    out[..., 6] = -_t0*q_y*q_z + 2*_t4*t_z - _t6*q_w*q_y - _t6*q_x*q_z + 2*_t7*t_z + 2*q_w*q_x*t_y - t_z
+    out[..., 0:1] = q_w
+    out[..., 1:4] = -q_x__q_z
+    out[..., 4:5] = -_t0*_t1 - _t0*q_w*q_z - _t3*q_z + 2*_t4*t_x + 2*_t5*t_x + 2*q_w*q_y*t_z - t_x
+    out[..., 5:6] = -_t1*_t6 - _t2*q_y*q_z - _t3*q_w + 2*_t5*t_y + 2*_t7*t_y + 2*q_w*q_z*t_x - t_y
+    out[..., 6:7] = -_t0*q_y*q_z + 2*_t4*t_z - _t6*q_w*q_y - _t6*q_x*q_z + 2*_t7*t_z + 2*q_w*q_x*t_y - t_z
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -440,18 +401,8 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    v_x = state[..., 7]
-    v_y = state[..., 8]
-    v_z = state[..., 9]
-    omega_x = state[..., 10]
-    omega_y = state[..., 11]
-    omega_z = state[..., 12]
-    out[..., 0] = v_x
-    out[..., 1] = v_y
-    out[..., 2] = v_z
-    out[..., 3] = omega_x
-    out[..., 4] = omega_y
-    out[..., 5] = omega_z
+    v_x__omega_z = state[..., 7:13]
+    out[..., 0:6] = v_x__omega_z
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -465,23 +416,18 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    p_w = state[..., 0]
-    p_x = state[..., 1]
-    p_y = state[..., 2]
-    p_z = state[..., 3]
-    delta_p_w = delta_bar[..., 0]
-    delta_p_x = delta_bar[..., 1]
-    delta_p_y = delta_bar[..., 2]
-    delta_p_z = delta_bar[..., 3]
-    delta_x = delta_bar[..., 4]
-    delta_y = delta_bar[..., 5]
-    delta_z = delta_bar[..., 6]
-    delta_v_x = delta_bar[..., 7]
-    delta_v_y = delta_bar[..., 8]
-    delta_v_z = delta_bar[..., 9]
-    delta_omega_x = delta_bar[..., 10]
-    delta_omega_y = delta_bar[..., 11]
-    delta_omega_z = delta_bar[..., 12]
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    delta_p_w = delta_bar[..., 0:1]
+    delta_p_x = delta_bar[..., 1:2]
+    delta_p_y = delta_bar[..., 2:3]
+    delta_p_z = delta_bar[..., 3:4]
+    delta_x = delta_bar[..., 4:5]
+    delta_y = delta_bar[..., 5:6]
+    delta_z = delta_bar[..., 6:7]
+    delta_v_x__delta_omega_z = delta_bar[..., 7:13]
     _t0 = 2*delta_y
     _t1 = p_w*p_z
     _t2 = p_x*p_y
@@ -492,19 +438,14 @@ def _reconstruct(state, delta_bar, out):
     _t7 = 2*delta_x
     _t8 = p_z**2
     _t9 = p_x**2
-    out[..., 0] = delta_p_w*p_w - delta_p_x*p_x - delta_p_y*p_y - delta_p_z*p_z
-    out[..., 1] = delta_p_w*p_x + delta_p_x*p_w - delta_p_y*p_z + delta_p_z*p_y
-    out[..., 2] = delta_p_w*p_y + delta_p_x*p_z + delta_p_y*p_w - delta_p_z*p_x
-    out[..., 3] = delta_p_w*p_z - delta_p_x*p_y + delta_p_y*p_x + delta_p_z*p_w
-    out[..., 4] = -_t0*_t1 + _t0*_t2 + _t4*p_y + _t5*p_x - _t6*_t7 - _t7*_t8 + delta_x
-    out[..., 5] = -_t0*_t8 - _t0*_t9 + _t1*_t7 + _t2*_t7 - _t4*p_x + _t5*p_y + delta_y
-    out[..., 6] = _t0*p_w*p_x + _t0*p_y*p_z - _t3*_t6 - _t3*_t9 - _t7*p_w*p_y + _t7*p_x*p_z + delta_z
-    out[..., 7] = delta_v_x
-    out[..., 8] = delta_v_y
-    out[..., 9] = delta_v_z
-    out[..., 10] = delta_omega_x
-    out[..., 11] = delta_omega_y
-    out[..., 12] = delta_omega_z
+    out[..., 0:1] = delta_p_w*p_w - delta_p_x*p_x - delta_p_y*p_y - delta_p_z*p_z
+    out[..., 1:2] = delta_p_w*p_x + delta_p_x*p_w - delta_p_y*p_z + delta_p_z*p_y
+    out[..., 2:3] = delta_p_w*p_y + delta_p_x*p_z + delta_p_y*p_w - delta_p_z*p_x
+    out[..., 3:4] = delta_p_w*p_z - delta_p_x*p_y + delta_p_y*p_x + delta_p_z*p_w
+    out[..., 4:5] = -_t0*_t1 + _t0*_t2 + _t4*p_y + _t5*p_x - _t6*_t7 - _t7*_t8 + delta_x
+    out[..., 5:6] = -_t0*_t8 - _t0*_t9 + _t1*_t7 + _t2*_t7 - _t4*p_x + _t5*p_y + delta_y
+    out[..., 6:7] = _t0*p_w*p_x + _t0*p_y*p_z - _t3*_t6 - _t3*_t9 - _t7*p_w*p_y + _t7*p_x*p_z + delta_z
+    out[..., 7:13] = delta_v_x__delta_omega_z
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -518,23 +459,18 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    p_w = state[..., 0]
-    p_x = state[..., 1]
-    p_y = state[..., 2]
-    p_z = state[..., 3]
-    delta_p_w = delta[..., 0]
-    delta_p_x = delta[..., 1]
-    delta_p_y = delta[..., 2]
-    delta_p_z = delta[..., 3]
-    delta_x = delta[..., 4]
-    delta_y = delta[..., 5]
-    delta_z = delta[..., 6]
-    delta_v_x = delta[..., 7]
-    delta_v_y = delta[..., 8]
-    delta_v_z = delta[..., 9]
-    delta_omega_x = delta[..., 10]
-    delta_omega_y = delta[..., 11]
-    delta_omega_z = delta[..., 12]
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    delta_p_w = delta[..., 0:1]
+    delta_p_x = delta[..., 1:2]
+    delta_p_y = delta[..., 2:3]
+    delta_p_z = delta[..., 3:4]
+    delta_x = delta[..., 4:5]
+    delta_y = delta[..., 5:6]
+    delta_z = delta[..., 6:7]
+    delta_v_x__delta_omega_z = delta[..., 7:13]
     _t0 = 2*delta_y
     _t1 = p_w*p_z
     _t2 = p_x*p_y
@@ -545,16 +481,11 @@ def _reduce_delta(state, delta, out):
     _t7 = 2*delta_x
     _t8 = p_z**2
     _t9 = p_x**2
-    out[..., 0] = delta_p_w*p_w + delta_p_x*p_x + delta_p_y*p_y + delta_p_z*p_z
-    out[..., 1] = -delta_p_w*p_x + delta_p_x*p_w + delta_p_y*p_z - delta_p_z*p_y
-    out[..., 2] = -delta_p_w*p_y - delta_p_x*p_z + delta_p_y*p_w + delta_p_z*p_x
-    out[..., 3] = -delta_p_w*p_z + delta_p_x*p_y - delta_p_y*p_x + delta_p_z*p_w
-    out[..., 4] = _t0*_t1 + _t0*_t2 - _t4*p_y + _t5*p_x - _t6*_t7 - _t7*_t8 + delta_x
-    out[..., 5] = -_t0*_t8 - _t0*_t9 - _t1*_t7 + _t2*_t7 + _t4*p_x + _t5*p_y + delta_y
-    out[..., 6] = -_t0*p_w*p_x + _t0*p_y*p_z - _t3*_t6 - _t3*_t9 + _t7*p_w*p_y + _t7*p_x*p_z + delta_z
-    out[..., 7] = delta_v_x
-    out[..., 8] = delta_v_y
-    out[..., 9] = delta_v_z
-    out[..., 10] = delta_omega_x
-    out[..., 11] = delta_omega_y
-    out[..., 12] = delta_omega_z
+    out[..., 0:1] = delta_p_w*p_w + delta_p_x*p_x + delta_p_y*p_y + delta_p_z*p_z
+    out[..., 1:2] = -delta_p_w*p_x + delta_p_x*p_w + delta_p_y*p_z - delta_p_z*p_y
+    out[..., 2:3] = -delta_p_w*p_y - delta_p_x*p_z + delta_p_y*p_w + delta_p_z*p_x
+    out[..., 3:4] = -delta_p_w*p_z + delta_p_x*p_y - delta_p_y*p_x + delta_p_z*p_w
+    out[..., 4:5] = _t0*_t1 + _t0*_t2 - _t4*p_y + _t5*p_x - _t6*_t7 - _t7*_t8 + delta_x
+    out[..., 5:6] = -_t0*_t8 - _t0*_t9 - _t1*_t7 + _t2*_t7 + _t4*p_x + _t5*p_y + delta_y
+    out[..., 6:7] = -_t0*p_w*p_x + _t0*p_y*p_z - _t3*_t6 - _t3*_t9 + _t7*p_w*p_y + _t7*p_x*p_z + delta_z
+    out[..., 7:13] = delta_v_x__delta_omega_z

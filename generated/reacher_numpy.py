@@ -104,11 +104,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -149,15 +154,13 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    x1 = state[..., 0]
-    x3 = state[..., 2]
-    x5 = state[..., 4]
-    x6 = state[..., 5]
-    x11 = state[..., 10]
-    out[..., 0] = numpy.arctan2(-x3, x1)
-    out[..., 1] = -x5
-    out[..., 2] = -x6
-    out[..., 3] = -x11
+    x1 = state[..., 0:1]
+    x3 = state[..., 2:3]
+    x5__x6 = state[..., 4:6]
+    x11 = state[..., 10:11]
+    out[..., 0:1] = numpy.arctan2(-x3, x1)
+    out[..., 1:3] = -x5__x6
+    out[..., 3:4] = -x11
     _undefined((x1 == 0) & (x3 == 0), out)
 
 
@@ -171,15 +174,15 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    x1 = state[..., 0]
-    x3 = state[..., 2]
-    x5 = state[..., 4]
-    x6 = state[..., 5]
-    x11 = state[..., 10]
-    out[..., 0] = numpy.arctan2(x3, x1)
-    out[..., 1] = x1*x5 + x3*x6
-    out[..., 2] = x1*x6 - x3*x5
-    out[..., 3] = x11
+    x1 = state[..., 0:1]
+    x3 = state[..., 2:3]
+    x5 = state[..., 4:5]
+    x6 = state[..., 5:6]
+    x11 = state[..., 10:11]
+    out[..., 0:1] = numpy.arctan2(x3, x1)
+    out[..., 1:2] = x1*x5 + x3*x6
+    out[..., 2:3] = x1*x6 - x3*x5
+    out[..., 3:4] = x11
     _undefined((x1 == 0) & (x3 == 0), out)
 
 
@@ -193,22 +196,18 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    x1 = state[..., 0]
-    x2 = state[..., 1]
-    x3 = state[..., 2]
-    x4 = state[..., 3]
-    x5 = state[..., 4]
-    x6 = state[..., 5]
-    x7 = state[..., 6]
-    x8 = state[..., 7]
-    x9 = state[..., 8]
-    x10 = state[..., 9]
-    out[..., 0] = x2
-    out[..., 1] = x4
-    out[..., 2] = x7
-    out[..., 3] = x8
-    out[..., 4] = x1*x5 + x1*x9 + x10*x3 + x3*x6
-    out[..., 5] = x1*x10 + x1*x6 - x3*x5 - x3*x9
+    x1 = state[..., 0:1]
+    x2__x4 = state[..., 1:4:2]
+    x3 = state[..., 2:3]
+    x5 = state[..., 4:5]
+    x6 = state[..., 5:6]
+    x7__x8 = state[..., 6:8]
+    x9 = state[..., 8:9]
+    x10 = state[..., 9:10]
+    out[..., 0:2] = x2__x4
+    out[..., 2:4] = x7__x8
+    out[..., 4:5] = x1*x5 + x1*x9 + x10*x3 + x3*x6
+    out[..., 5:6] = x1*x10 + x1*x6 - x3*x5 - x3*x9
     _undefined((x1 == 0) & (x3 == 0), out)
 
 
@@ -223,36 +222,32 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    theta = group[..., 0]
-    d1 = group[..., 1]
-    d2 = group[..., 2]
-    d3 = group[..., 3]
-    x1 = state[..., 0]
-    x2 = state[..., 1]
-    x3 = state[..., 2]
-    x4 = state[..., 3]
-    x5 = state[..., 4]
-    x6 = state[..., 5]
-    x7 = state[..., 6]
-    x8 = state[..., 7]
-    x9 = state[..., 8]
-    x10 = state[..., 9]
-    x11 = state[..., 10]
+    theta = group[..., 0:1]
+    d1 = group[..., 1:2]
+    d2 = group[..., 2:3]
+    d3 = group[..., 3:4]
+    x1 = state[..., 0:1]
+    x2__x4 = state[..., 1:4:2]
+    x3 = state[..., 2:3]
+    x5 = state[..., 4:5]
+    x6 = state[..., 5:6]
+    x7__x8 = state[..., 6:8]
+    x9 = state[..., 8:9]
+    x10 = state[..., 9:10]
+    x11 = state[..., 10:11]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
     _t2 = _t0*d1 - _t1*d2
     _t3 = _t0*d2 + _t1*d1
-    out[..., 0] = _t0*x1 - _t1*x3
-    out[..., 1] = x2
-    out[..., 2] = _t0*x3 + _t1*x1
-    out[..., 3] = x4
-    out[..., 4] = _t0*x5 - _t1*x6 + _t2
-    out[..., 5] = _t0*x6 + _t1*x5 + _t3
-    out[..., 6] = x7
-    out[..., 7] = x8
-    out[..., 8] = _t0*x9 - _t1*x10 - _t2
-    out[..., 9] = _t0*x10 + _t1*x9 - _t3
-    out[..., 10] = d3 + x11
+    out[..., 0:1] = _t0*x1 - _t1*x3
+    out[..., 1:4:2] = x2__x4
+    out[..., 2:3] = _t0*x3 + _t1*x1
+    out[..., 4:5] = _t0*x5 - _t1*x6 + _t2
+    out[..., 5:6] = _t0*x6 + _t1*x5 + _t3
+    out[..., 6:8] = x7__x8
+    out[..., 8:9] = _t0*x9 - _t1*x10 - _t2
+    out[..., 9:10] = _t0*x10 + _t1*x9 - _t3
+    out[..., 10:11] = d3 + x11
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -266,38 +261,34 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    theta = group[..., 0]
-    d1 = group[..., 1]
-    d2 = group[..., 2]
-    d3 = group[..., 3]
-    x1 = state[..., 0]
-    x2 = state[..., 1]
-    x3 = state[..., 2]
-    x4 = state[..., 3]
-    x5 = state[..., 4]
-    x6 = state[..., 5]
-    x7 = state[..., 6]
-    x8 = state[..., 7]
-    x9 = state[..., 8]
-    x10 = state[..., 9]
-    x11 = state[..., 10]
+    theta = group[..., 0:1]
+    d1 = group[..., 1:2]
+    d2 = group[..., 2:3]
+    d3 = group[..., 3:4]
+    x1 = state[..., 0:1]
+    x2__x4 = state[..., 1:4:2]
+    x3 = state[..., 2:3]
+    x5 = state[..., 4:5]
+    x6 = state[..., 5:6]
+    x7__x8 = state[..., 6:8]
+    x9 = state[..., 8:9]
+    x10 = state[..., 9:10]
+    x11 = state[..., 10:11]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
     _t2 = _t0**2
     _t3 = _t1**2
     _t4 = _t2*d1 + _t3*d1
     _t5 = _t2*d2 + _t3*d2
-    out[..., 0] = _t0*x1 + _t1*x3
-    out[..., 1] = x2
-    out[..., 2] = _t0*x3 - _t1*x1
-    out[..., 3] = x4
-    out[..., 4] = _t0*x5 + _t1*x6 - _t4
-    out[..., 5] = _t0*x6 - _t1*x5 - _t5
-    out[..., 6] = x7
-    out[..., 7] = x8
-    out[..., 8] = _t0*x9 + _t1*x10 + _t4
-    out[..., 9] = _t0*x10 - _t1*x9 + _t5
-    out[..., 10] = -d3 + x11
+    out[..., 0:1] = _t0*x1 + _t1*x3
+    out[..., 1:4:2] = x2__x4
+    out[..., 2:3] = _t0*x3 - _t1*x1
+    out[..., 4:5] = _t0*x5 + _t1*x6 - _t4
+    out[..., 5:6] = _t0*x6 - _t1*x5 - _t5
+    out[..., 6:8] = x7__x8
+    out[..., 8:9] = _t0*x9 + _t1*x10 + _t4
+    out[..., 9:10] = _t0*x10 - _t1*x9 + _t5
+    out[..., 10:11] = -d3 + x11
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -321,20 +312,18 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    theta_1 = group1[..., 0]
-    d1_1 = group1[..., 1]
-    d2_1 = group1[..., 2]
-    d3_1 = group1[..., 3]
-    theta_2 = group2[..., 0]
-    d1_2 = group2[..., 1]
-    d2_2 = group2[..., 2]
-    d3_2 = group2[..., 3]
+    theta_1__d3_1 = group1[..., 0:4:3]
+    d1_1 = group1[..., 1:2]
+    d2_1 = group1[..., 2:3]
+    theta_2 = group2[..., 0:1]
+    theta_2__d3_2 = group2[..., 0:4:3]
+    d1_2 = group2[..., 1:2]
+    d2_2 = group2[..., 2:3]
     _t0 = numpy.cos(theta_2)
     _t1 = numpy.sin(theta_2)
-    out[..., 0] = theta_1 + theta_2
-    out[..., 1] = _t0*d1_1 + _t1*d2_1 + d1_2
-    out[..., 2] = _t0*d2_1 - _t1*d1_1 + d2_2
-    out[..., 3] = d3_1 + d3_2
+    out[..., 0:4:3] = theta_1__d3_1 + theta_2__d3_2
+    out[..., 1:2] = _t0*d1_1 + _t1*d2_1 + d1_2
+    out[..., 2:3] = _t0*d2_1 - _t1*d1_1 + d2_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -347,16 +336,15 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    theta = group[..., 0]
-    d1 = group[..., 1]
-    d2 = group[..., 2]
-    d3 = group[..., 3]
+    theta = group[..., 0:1]
+    theta__d3 = group[..., 0:4:3]
+    d1 = group[..., 1:2]
+    d2 = group[..., 2:3]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    out[..., 0] = -theta
-    out[..., 1] = -_t0*d1 + _t1*d2
-    out[..., 2] = -_t0*d2 - _t1*d1
-    out[..., 3] = -d3
+    out[..., 0:4:3] = -theta__d3
+    out[..., 1:2] = -_t0*d1 + _t1*d2
+    out[..., 2:3] = -_t0*d2 - _t1*d1
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -371,22 +359,18 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    x1 = state[..., 0]
-    x2 = state[..., 1]
-    x3 = state[..., 2]
-    x4 = state[..., 3]
-    x5 = state[..., 4]
-    x6 = state[..., 5]
-    x7 = state[..., 6]
-    x8 = state[..., 7]
-    x9 = state[..., 8]
-    x10 = state[..., 9]
-    out[..., 0] = x2
-    out[..., 1] = x4
-    out[..., 2] = x7
-    out[..., 3] = x8
-    out[..., 4] = x1*x5 + x1*x9 + x10*x3 + x3*x6
-    out[..., 5] = x1*x10 + x1*x6 - x3*x5 - x3*x9
+    x1 = state[..., 0:1]
+    x2__x4 = state[..., 1:4:2]
+    x3 = state[..., 2:3]
+    x5 = state[..., 4:5]
+    x6 = state[..., 5:6]
+    x7__x8 = state[..., 6:8]
+    x9 = state[..., 8:9]
+    x10 = state[..., 9:10]
+    out[..., 0:2] = x2__x4
+    out[..., 2:4] = x7__x8
+    out[..., 4:5] = x1*x5 + x1*x9 + x10*x3 + x3*x6
+    out[..., 5:6] = x1*x10 + x1*x6 - x3*x5 - x3*x9
     _undefined((x1 == 0) & (x3 == 0), out)
 
 
@@ -401,30 +385,22 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    x1 = state[..., 0]
-    x3 = state[..., 2]
-    delta_x1 = delta_bar[..., 0]
-    delta_x2 = delta_bar[..., 1]
-    delta_x3 = delta_bar[..., 2]
-    delta_x4 = delta_bar[..., 3]
-    delta_x5 = delta_bar[..., 4]
-    delta_x6 = delta_bar[..., 5]
-    delta_x7 = delta_bar[..., 6]
-    delta_x8 = delta_bar[..., 7]
-    delta_x9 = delta_bar[..., 8]
-    delta_x10 = delta_bar[..., 9]
-    delta_x11 = delta_bar[..., 10]
-    out[..., 0] = delta_x1*x1 - delta_x3*x3
-    out[..., 1] = delta_x2
-    out[..., 2] = delta_x1*x3 + delta_x3*x1
-    out[..., 3] = delta_x4
-    out[..., 4] = delta_x5*x1 - delta_x6*x3
-    out[..., 5] = delta_x5*x3 + delta_x6*x1
-    out[..., 6] = delta_x7
-    out[..., 7] = delta_x8
-    out[..., 8] = -delta_x10*x3 + delta_x9*x1
-    out[..., 9] = delta_x10*x1 + delta_x9*x3
-    out[..., 10] = delta_x11
+    x1 = state[..., 0:1]
+    x3 = state[..., 2:3]
+    delta_x1__delta_x5 = delta_bar[..., 0:5:4]
+    delta_x2__delta_x4 = delta_bar[..., 1:4:2]
+    delta_x3__delta_x6 = delta_bar[..., 2:6:3]
+    delta_x7__delta_x8 = delta_bar[..., 6:8]
+    delta_x9 = delta_bar[..., 8:9]
+    delta_x10 = delta_bar[..., 9:10]
+    delta_x11 = delta_bar[..., 10:11]
+    out[..., 0:5:4] = delta_x1__delta_x5*x1 - delta_x3__delta_x6*x3
+    out[..., 1:4:2] = delta_x2__delta_x4
+    out[..., 2:6:3] = delta_x1__delta_x5*x3 + delta_x3__delta_x6*x1
+    out[..., 6:8] = delta_x7__delta_x8
+    out[..., 8:9] = -delta_x10*x3 + delta_x9*x1
+    out[..., 9:10] = delta_x10*x1 + delta_x9*x3
+    out[..., 10:11] = delta_x11
     _undefined((x1 == 0) & (x3 == 0), out)
 
 
@@ -439,28 +415,20 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    x1 = state[..., 0]
-    x3 = state[..., 2]
-    delta_x1 = delta[..., 0]
-    delta_x2 = delta[..., 1]
-    delta_x3 = delta[..., 2]
-    delta_x4 = delta[..., 3]
-    delta_x5 = delta[..., 4]
-    delta_x6 = delta[..., 5]
-    delta_x7 = delta[..., 6]
-    delta_x8 = delta[..., 7]
-    delta_x9 = delta[..., 8]
-    delta_x10 = delta[..., 9]
-    delta_x11 = delta[..., 10]
-    out[..., 0] = delta_x1*x1 + delta_x3*x3
-    out[..., 1] = delta_x2
-    out[..., 2] = -delta_x1*x3 + delta_x3*x1
-    out[..., 3] = delta_x4
-    out[..., 4] = delta_x5*x1 + delta_x6*x3
-    out[..., 5] = -delta_x5*x3 + delta_x6*x1
-    out[..., 6] = delta_x7
-    out[..., 7] = delta_x8
-    out[..., 8] = delta_x10*x3 + delta_x9*x1
-    out[..., 9] = delta_x10*x1 - delta_x9*x3
-    out[..., 10] = delta_x11
+    x1 = state[..., 0:1]
+    x3 = state[..., 2:3]
+    delta_x1__delta_x5 = delta[..., 0:5:4]
+    delta_x2__delta_x4 = delta[..., 1:4:2]
+    delta_x3__delta_x6 = delta[..., 2:6:3]
+    delta_x7__delta_x8 = delta[..., 6:8]
+    delta_x9 = delta[..., 8:9]
+    delta_x10 = delta[..., 9:10]
+    delta_x11 = delta[..., 10:11]
+    out[..., 0:5:4] = delta_x1__delta_x5*x1 + delta_x3__delta_x6*x3
+    out[..., 1:4:2] = delta_x2__delta_x4
+    out[..., 2:6:3] = -delta_x1__delta_x5*x3 + delta_x3__delta_x6*x1
+    out[..., 6:8] = delta_x7__delta_x8
+    out[..., 8:9] = delta_x10*x3 + delta_x9*x1
+    out[..., 9:10] = delta_x10*x1 - delta_x9*x3
+    out[..., 10:11] = delta_x11
     _undefined((x1 == 0) & (x3 == 0), out)

@@ -107,10 +107,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -150,10 +155,11 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    x1, _, x3, _, x5, x6, _, _, _, _ = state.unbind(-1)
-    out[..., 0] = torch.atan2(-x3, x1)
-    out[..., 1] = -x5
-    out[..., 2] = -x6
+    x1 = state[..., 0:1]
+    x3 = state[..., 2:3]
+    x5__x6 = state[..., 4:6]
+    out[..., 0:1] = torch.atan2(-x3, x1)
+    out[..., 1:3] = -x5__x6
     _undefined((x1 == 0) & (x3 == 0), out)
 
 
@@ -167,10 +173,13 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    x1, _, x3, _, x5, x6, _, _, _, _ = state.unbind(-1)
-    out[..., 0] = torch.atan2(x3, x1)
-    out[..., 1] = x1*x5 + x3*x6
-    out[..., 2] = x1*x6 - x3*x5
+    x1 = state[..., 0:1]
+    x3 = state[..., 2:3]
+    x5 = state[..., 4:5]
+    x6 = state[..., 5:6]
+    out[..., 0:1] = torch.atan2(x3, x1)
+    out[..., 1:2] = x1*x5 + x3*x6
+    out[..., 2:3] = x1*x6 - x3*x5
     _undefined((x1 == 0) & (x3 == 0), out)
 
 
@@ -184,13 +193,18 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    x1, x2, x3, x4, x5, x6, x7, x8, x9, x10 = state.unbind(-1)
-    out[..., 0] = x2
-    out[..., 1] = x4
-    out[..., 2] = x7
-    out[..., 3] = x8
-    out[..., 4] = x1*x5 + x1*x9 + x10*x3 + x3*x6
-    out[..., 5] = x1*x10 + x1*x6 - x3*x5 - x3*x9
+    x1 = state[..., 0:1]
+    x2__x4 = state[..., 1:4:2]
+    x3 = state[..., 2:3]
+    x5 = state[..., 4:5]
+    x6 = state[..., 5:6]
+    x7__x8 = state[..., 6:8]
+    x9 = state[..., 8:9]
+    x10 = state[..., 9:10]
+    out[..., 0:2] = x2__x4
+    out[..., 2:4] = x7__x8
+    out[..., 4:5] = x1*x5 + x1*x9 + x10*x3 + x3*x6
+    out[..., 5:6] = x1*x10 + x1*x6 - x3*x5 - x3*x9
     _undefined((x1 == 0) & (x3 == 0), out)
 
 
@@ -205,22 +219,29 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    theta, d1, d2 = group.unbind(-1)
-    x1, x2, x3, x4, x5, x6, x7, x8, x9, x10 = state.unbind(-1)
+    theta = group[..., 0:1]
+    d1 = group[..., 1:2]
+    d2 = group[..., 2:3]
+    x1 = state[..., 0:1]
+    x2__x4 = state[..., 1:4:2]
+    x3 = state[..., 2:3]
+    x5 = state[..., 4:5]
+    x6 = state[..., 5:6]
+    x7__x8 = state[..., 6:8]
+    x9 = state[..., 8:9]
+    x10 = state[..., 9:10]
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
     _t2 = _t0*d1 - _t1*d2
     _t3 = _t0*d2 + _t1*d1
-    out[..., 0] = _t0*x1 - _t1*x3
-    out[..., 1] = x2
-    out[..., 2] = _t0*x3 + _t1*x1
-    out[..., 3] = x4
-    out[..., 4] = _t0*x5 - _t1*x6 + _t2
-    out[..., 5] = _t0*x6 + _t1*x5 + _t3
-    out[..., 6] = x7
-    out[..., 7] = x8
-    out[..., 8] = _t0*x9 - _t1*x10 - _t2
-    out[..., 9] = _t0*x10 + _t1*x9 - _t3
+    out[..., 0:1] = _t0*x1 - _t1*x3
+    out[..., 1:4:2] = x2__x4
+    out[..., 2:3] = _t0*x3 + _t1*x1
+    out[..., 4:5] = _t0*x5 - _t1*x6 + _t2
+    out[..., 5:6] = _t0*x6 + _t1*x5 + _t3
+    out[..., 6:8] = x7__x8
+    out[..., 8:9] = _t0*x9 - _t1*x10 - _t2
+    out[..., 9:10] = _t0*x10 + _t1*x9 - _t3
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -234,24 +255,31 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    theta, d1, d2 = group.unbind(-1)
-    x1, x2, x3, x4, x5, x6, x7, x8, x9, x10 = state.unbind(-1)
+    theta = group[..., 0:1]
+    d1 = group[..., 1:2]
+    d2 = group[..., 2:3]
+    x1 = state[..., 0:1]
+    x2__x4 = state[..., 1:4:2]
+    x3 = state[..., 2:3]
+    x5 = state[..., 4:5]
+    x6 = state[..., 5:6]
+    x7__x8 = state[..., 6:8]
+    x9 = state[..., 8:9]
+    x10 = state[..., 9:10]
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
     _t2 = _t0**2
     _t3 = _t1**2
     _t4 = _t2*d1 + _t3*d1
     _t5 = _t2*d2 + _t3*d2
-    out[..., 0] = _t0*x1 + _t1*x3
-    out[..., 1] = x2
-    out[..., 2] = _t0*x3 - _t1*x1
-    out[..., 3] = x4
-    out[..., 4] = _t0*x5 + _t1*x6 - _t4
-    out[..., 5] = _t0*x6 - _t1*x5 - _t5
-    out[..., 6] = x7
-    out[..., 7] = x8
-    out[..., 8] = _t0*x9 + _t1*x10 + _t4
-    out[..., 9] = _t0*x10 - _t1*x9 + _t5
+    out[..., 0:1] = _t0*x1 + _t1*x3
+    out[..., 1:4:2] = x2__x4
+    out[..., 2:3] = _t0*x3 - _t1*x1
+    out[..., 4:5] = _t0*x5 + _t1*x6 - _t4
+    out[..., 5:6] = _t0*x6 - _t1*x5 - _t5
+    out[..., 6:8] = x7__x8
+    out[..., 8:9] = _t0*x9 + _t1*x10 + _t4
+    out[..., 9:10] = _t0*x10 - _t1*x9 + _t5
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -275,13 +303,17 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    theta_1, d1_1, d2_1 = group1.unbind(-1)
-    theta_2, d1_2, d2_2 = group2.unbind(-1)
+    theta_1 = group1[..., 0:1]
+    d1_1 = group1[..., 1:2]
+    d2_1 = group1[..., 2:3]
+    theta_2 = group2[..., 0:1]
+    d1_2 = group2[..., 1:2]
+    d2_2 = group2[..., 2:3]
     _t0 = torch.cos(theta_2)
     _t1 = torch.sin(theta_2)
-    out[..., 0] = theta_1 + theta_2
-    out[..., 1] = _t0*d1_1 + _t1*d2_1 + d1_2
-    out[..., 2] = _t0*d2_1 - _t1*d1_1 + d2_2
+    out[..., 0:1] = theta_1 + theta_2
+    out[..., 1:2] = _t0*d1_1 + _t1*d2_1 + d1_2
+    out[..., 2:3] = _t0*d2_1 - _t1*d1_1 + d2_2
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -294,12 +326,14 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    theta, d1, d2 = group.unbind(-1)
+    theta = group[..., 0:1]
+    d1 = group[..., 1:2]
+    d2 = group[..., 2:3]
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    out[..., 0] = -theta
-    out[..., 1] = -_t0*d1 + _t1*d2
-    out[..., 2] = -_t0*d2 - _t1*d1
+    out[..., 0:1] = -theta
+    out[..., 1:2] = -_t0*d1 + _t1*d2
+    out[..., 2:3] = -_t0*d2 - _t1*d1
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -314,13 +348,18 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out):
-    x1, x2, x3, x4, x5, x6, x7, x8, x9, x10 = state.unbind(-1)
-    out[..., 0] = x2
-    out[..., 1] = x4
-    out[..., 2] = x7
-    out[..., 3] = x8
-    out[..., 4] = x1*x5 + x1*x9 + x10*x3 + x3*x6
-    out[..., 5] = x1*x10 + x1*x6 - x3*x5 - x3*x9
+    x1 = state[..., 0:1]
+    x2__x4 = state[..., 1:4:2]
+    x3 = state[..., 2:3]
+    x5 = state[..., 4:5]
+    x6 = state[..., 5:6]
+    x7__x8 = state[..., 6:8]
+    x9 = state[..., 8:9]
+    x10 = state[..., 9:10]
+    out[..., 0:2] = x2__x4
+    out[..., 2:4] = x7__x8
+    out[..., 4:5] = x1*x5 + x1*x9 + x10*x3 + x3*x6
+    out[..., 5:6] = x1*x10 + x1*x6 - x3*x5 - x3*x9
     _undefined((x1 == 0) & (x3 == 0), out)
 
 
@@ -335,18 +374,20 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    x1, _, x3, _, _, _, _, _, _, _ = state.unbind(-1)
-    delta_x1, delta_x2, delta_x3, delta_x4, delta_x5, delta_x6, delta_x7, delta_x8, delta_x9, delta_x10 = delta_bar.unbind(-1)
-    out[..., 0] = delta_x1*x1 - delta_x3*x3
-    out[..., 1] = delta_x2
-    out[..., 2] = delta_x1*x3 + delta_x3*x1
-    out[..., 3] = delta_x4
-    out[..., 4] = delta_x5*x1 - delta_x6*x3
-    out[..., 5] = delta_x5*x3 + delta_x6*x1
-    out[..., 6] = delta_x7
-    out[..., 7] = delta_x8
-    out[..., 8] = -delta_x10*x3 + delta_x9*x1
-    out[..., 9] = delta_x10*x1 + delta_x9*x3
+    x1 = state[..., 0:1]
+    x3 = state[..., 2:3]
+    delta_x1__delta_x5 = delta_bar[..., 0:5:4]
+    delta_x2__delta_x4 = delta_bar[..., 1:4:2]
+    delta_x3__delta_x6 = delta_bar[..., 2:6:3]
+    delta_x7__delta_x8 = delta_bar[..., 6:8]
+    delta_x9 = delta_bar[..., 8:9]
+    delta_x10 = delta_bar[..., 9:10]
+    out[..., 0:5:4] = delta_x1__delta_x5*x1 - delta_x3__delta_x6*x3
+    out[..., 1:4:2] = delta_x2__delta_x4
+    out[..., 2:6:3] = delta_x1__delta_x5*x3 + delta_x3__delta_x6*x1
+    out[..., 6:8] = delta_x7__delta_x8
+    out[..., 8:9] = -delta_x10*x3 + delta_x9*x1
+    out[..., 9:10] = delta_x10*x1 + delta_x9*x3
     _undefined((x1 == 0) & (x3 == 0), out)
 
 
@@ -361,16 +402,18 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    x1, _, x3, _, _, _, _, _, _, _ = state.unbind(-1)
-    delta_x1, delta_x2, delta_x3, delta_x4, delta_x5, delta_x6, delta_x7, delta_x8, delta_x9, delta_x10 = delta.unbind(-1)
-    out[..., 0] = delta_x1*x1 + delta_x3*x3
-    out[..., 1] = delta_x2
-    out[..., 2] = -delta_x1*x3 + delta_x3*x1
-    out[..., 3] = delta_x4
-    out[..., 4] = delta_x5*x1 + delta_x6*x3
-    out[..., 5] = -delta_x5*x3 + delta_x6*x1
-    out[..., 6] = delta_x7
-    out[..., 7] = delta_x8
-    out[..., 8] = delta_x10*x3 + delta_x9*x1
-    out[..., 9] = delta_x10*x1 - delta_x9*x3
+    x1 = state[..., 0:1]
+    x3 = state[..., 2:3]
+    delta_x1__delta_x5 = delta[..., 0:5:4]
+    delta_x2__delta_x4 = delta[..., 1:4:2]
+    delta_x3__delta_x6 = delta[..., 2:6:3]
+    delta_x7__delta_x8 = delta[..., 6:8]
+    delta_x9 = delta[..., 8:9]
+    delta_x10 = delta[..., 9:10]
+    out[..., 0:5:4] = delta_x1__delta_x5*x1 + delta_x3__delta_x6*x3
+    out[..., 1:4:2] = delta_x2__delta_x4
+    out[..., 2:6:3] = -delta_x1__delta_x5*x3 + delta_x3__delta_x6*x1
+    out[..., 6:8] = delta_x7__delta_x8
+    out[..., 8:9] = delta_x10*x3 + delta_x9*x1
+    out[..., 9:10] = delta_x10*x1 - delta_x9*x3
     _undefined((x1 == 0) & (x3 == 0), out)

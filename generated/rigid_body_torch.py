@@ -105,10 +105,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -148,11 +153,10 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    p_w, p_x, p_y, p_z, _, _, _ = state.unbind(-1)
-    out[..., 0] = p_w
-    out[..., 1] = -p_x
-    out[..., 2] = -p_y
-    out[..., 3] = -p_z
+    p_w = state[..., 0:1]
+    p_x__p_z = state[..., 1:4]
+    out[..., 0:1] = p_w
+    out[..., 1:4] = -p_x__p_z
 
 
 def gamma_inv(state: torch.Tensor) -> torch.Tensor:
@@ -165,11 +169,8 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    p_w, p_x, p_y, p_z, _, _, _ = state.unbind(-1)
-    out[..., 0] = p_w
-    out[..., 1] = p_x
-    out[..., 2] = p_y
-    out[..., 3] = p_z
+    p_w__p_z = state[..., 0:4]
+    out[..., 0:4] = p_w__p_z
 
 
 def rho(state: torch.Tensor) -> torch.Tensor:
@@ -182,10 +183,8 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    _, _, _, _, omega_x, omega_y, omega_z = state.unbind(-1)
-    out[..., 0] = omega_x
-    out[..., 1] = omega_y
-    out[..., 2] = omega_z
+    omega_x__omega_z = state[..., 4:7]
+    out[..., 0:3] = omega_x__omega_z
 
 
 def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -199,15 +198,20 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    q_w, q_x, q_y, q_z = group.unbind(-1)
-    p_w, p_x, p_y, p_z, omega_x, omega_y, omega_z = state.unbind(-1)
-    out[..., 0] = p_w*q_w - p_x*q_x - p_y*q_y - p_z*q_z
-    out[..., 1] = p_w*q_x + p_x*q_w - p_y*q_z + p_z*q_y
-    out[..., 2] = p_w*q_y + p_x*q_z + p_y*q_w - p_z*q_x
-    out[..., 3] = p_w*q_z - p_x*q_y + p_y*q_x + p_z*q_w
-    out[..., 4] = omega_x
-    out[..., 5] = omega_y
-    out[..., 6] = omega_z
+    q_w = group[..., 0:1]
+    q_x = group[..., 1:2]
+    q_y = group[..., 2:3]
+    q_z = group[..., 3:4]
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    omega_x__omega_z = state[..., 4:7]
+    out[..., 0:1] = p_w*q_w - p_x*q_x - p_y*q_y - p_z*q_z
+    out[..., 1:2] = p_w*q_x + p_x*q_w - p_y*q_z + p_z*q_y
+    out[..., 2:3] = p_w*q_y + p_x*q_z + p_y*q_w - p_z*q_x
+    out[..., 3:4] = p_w*q_z - p_x*q_y + p_y*q_x + p_z*q_w
+    out[..., 4:7] = omega_x__omega_z
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -221,15 +225,20 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    q_w, q_x, q_y, q_z = group.unbind(-1)
-    p_w, p_x, p_y, p_z, omega_x, omega_y, omega_z = state.unbind(-1)
-    out[..., 0] = p_w*q_w + p_x*q_x + p_y*q_y + p_z*q_z
-    out[..., 1] = -p_w*q_x + p_x*q_w + p_y*q_z - p_z*q_y
-    out[..., 2] = -p_w*q_y - p_x*q_z + p_y*q_w + p_z*q_x
-    out[..., 3] = -p_w*q_z + p_x*q_y - p_y*q_x + p_z*q_w
-    out[..., 4] = omega_x
-    out[..., 5] = omega_y
-    out[..., 6] = omega_z
+    q_w = group[..., 0:1]
+    q_x = group[..., 1:2]
+    q_y = group[..., 2:3]
+    q_z = group[..., 3:4]
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    omega_x__omega_z = state[..., 4:7]
+    out[..., 0:1] = p_w*q_w + p_x*q_x + p_y*q_y + p_z*q_z
+    out[..., 1:2] = -p_w*q_x + p_x*q_w + p_y*q_z - p_z*q_y
+    out[..., 2:3] = -p_w*q_y - p_x*q_z + p_y*q_w + p_z*q_x
+    out[..., 3:4] = -p_w*q_z + p_x*q_y - p_y*q_x + p_z*q_w
+    out[..., 4:7] = omega_x__omega_z
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -253,12 +262,18 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    q_w_1, q_x_1, q_y_1, q_z_1 = group1.unbind(-1)
-    q_w_2, q_x_2, q_y_2, q_z_2 = group2.unbind(-1)
-    out[..., 0] = q_w_1*q_w_2 - q_x_1*q_x_2 - q_y_1*q_y_2 - q_z_1*q_z_2
-    out[..., 1] = q_w_1*q_x_2 + q_w_2*q_x_1 + q_y_1*q_z_2 - q_y_2*q_z_1
-    out[..., 2] = q_w_1*q_y_2 + q_w_2*q_y_1 - q_x_1*q_z_2 + q_x_2*q_z_1
-    out[..., 3] = q_w_1*q_z_2 + q_w_2*q_z_1 + q_x_1*q_y_2 - q_x_2*q_y_1
+    q_w_1 = group1[..., 0:1]
+    q_x_1 = group1[..., 1:2]
+    q_y_1 = group1[..., 2:3]
+    q_z_1 = group1[..., 3:4]
+    q_w_2 = group2[..., 0:1]
+    q_x_2 = group2[..., 1:2]
+    q_y_2 = group2[..., 2:3]
+    q_z_2 = group2[..., 3:4]
+    out[..., 0:1] = q_w_1*q_w_2 - q_x_1*q_x_2 - q_y_1*q_y_2 - q_z_1*q_z_2
+    out[..., 1:2] = q_w_1*q_x_2 + q_w_2*q_x_1 + q_y_1*q_z_2 - q_y_2*q_z_1
+    out[..., 2:3] = q_w_1*q_y_2 + q_w_2*q_y_1 - q_x_1*q_z_2 + q_x_2*q_z_1
+    out[..., 3:4] = q_w_1*q_z_2 + q_w_2*q_z_1 + q_x_1*q_y_2 - q_x_2*q_y_1
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -271,11 +286,10 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    q_w, q_x, q_y, q_z = group.unbind(-1)
-    out[..., 0] = q_w
-    out[..., 1] = -q_x
-    out[..., 2] = -q_y
-    out[..., 3] = -q_z
+    q_w = group[..., 0:1]
+    q_x__q_z = group[..., 1:4]
+    out[..., 0:1] = q_w
+    out[..., 1:4] = -q_x__q_z
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -290,10 +304,8 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out):
-    _, _, _, _, omega_x, omega_y, omega_z = state.unbind(-1)
-    out[..., 0] = omega_x
-    out[..., 1] = omega_y
-    out[..., 2] = omega_z
+    omega_x__omega_z = state[..., 4:7]
+    out[..., 0:3] = omega_x__omega_z
 
 
 def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
@@ -307,15 +319,20 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    p_w, p_x, p_y, p_z, _, _, _ = state.unbind(-1)
-    delta_p_w, delta_p_x, delta_p_y, delta_p_z, delta_omega_x, delta_omega_y, delta_omega_z = delta_bar.unbind(-1)
-    out[..., 0] = delta_p_w*p_w - delta_p_x*p_x - delta_p_y*p_y - delta_p_z*p_z
-    out[..., 1] = delta_p_w*p_x + delta_p_x*p_w - delta_p_y*p_z + delta_p_z*p_y
-    out[..., 2] = delta_p_w*p_y + delta_p_x*p_z + delta_p_y*p_w - delta_p_z*p_x
-    out[..., 3] = delta_p_w*p_z - delta_p_x*p_y + delta_p_y*p_x + delta_p_z*p_w
-    out[..., 4] = delta_omega_x
-    out[..., 5] = delta_omega_y
-    out[..., 6] = delta_omega_z
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    delta_p_w = delta_bar[..., 0:1]
+    delta_p_x = delta_bar[..., 1:2]
+    delta_p_y = delta_bar[..., 2:3]
+    delta_p_z = delta_bar[..., 3:4]
+    delta_omega_x__delta_omega_z = delta_bar[..., 4:7]
+    out[..., 0:1] = delta_p_w*p_w - delta_p_x*p_x - delta_p_y*p_y - delta_p_z*p_z
+    out[..., 1:2] = delta_p_w*p_x + delta_p_x*p_w - delta_p_y*p_z + delta_p_z*p_y
+    out[..., 2:3] = delta_p_w*p_y + delta_p_x*p_z + delta_p_y*p_w - delta_p_z*p_x
+    out[..., 3:4] = delta_p_w*p_z - delta_p_x*p_y + delta_p_y*p_x + delta_p_z*p_w
+    out[..., 4:7] = delta_omega_x__delta_omega_z
 
 
 def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
@@ -329,12 +346,17 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    p_w, p_x, p_y, p_z, _, _, _ = state.unbind(-1)
-    delta_p_w, delta_p_x, delta_p_y, delta_p_z, delta_omega_x, delta_omega_y, delta_omega_z = delta.unbind(-1)
-    out[..., 0] = delta_p_w*p_w + delta_p_x*p_x + delta_p_y*p_y + delta_p_z*p_z
-    out[..., 1] = -delta_p_w*p_x + delta_p_x*p_w + delta_p_y*p_z - delta_p_z*p_y
-    out[..., 2] = -delta_p_w*p_y - delta_p_x*p_z + delta_p_y*p_w + delta_p_z*p_x
-    out[..., 3] = -delta_p_w*p_z + delta_p_x*p_y - delta_p_y*p_x + delta_p_z*p_w
-    out[..., 4] = delta_omega_x
-    out[..., 5] = delta_omega_y
-    out[..., 6] = delta_omega_z
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    delta_p_w = delta[..., 0:1]
+    delta_p_x = delta[..., 1:2]
+    delta_p_y = delta[..., 2:3]
+    delta_p_z = delta[..., 3:4]
+    delta_omega_x__delta_omega_z = delta[..., 4:7]
+    out[..., 0:1] = delta_p_w*p_w + delta_p_x*p_x + delta_p_y*p_y + delta_p_z*p_z
+    out[..., 1:2] = -delta_p_w*p_x + delta_p_x*p_w + delta_p_y*p_z - delta_p_z*p_y
+    out[..., 2:3] = -delta_p_w*p_y - delta_p_x*p_z + delta_p_y*p_w + delta_p_z*p_x
+    out[..., 3:4] = -delta_p_w*p_z + delta_p_x*p_y - delta_p_y*p_x + delta_p_z*p_w
+    out[..., 4:7] = delta_omega_x__delta_omega_z

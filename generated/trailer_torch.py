@@ -105,10 +105,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -148,12 +153,14 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    x, y, theta, _ = state.unbind(-1)
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    theta = state[..., 2:3]
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    out[..., 0] = -_t0*x - _t1*y
-    out[..., 1] = -_t0*y + _t1*x
-    out[..., 2] = torch.atan2(-_t1, _t0)
+    out[..., 0:1] = -_t0*x - _t1*y
+    out[..., 1:2] = -_t0*y + _t1*x
+    out[..., 2:3] = torch.atan2(-_t1, _t0)
 
 
 def gamma_inv(state: torch.Tensor) -> torch.Tensor:
@@ -166,10 +173,10 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    x, y, theta, _ = state.unbind(-1)
-    out[..., 0] = x
-    out[..., 1] = y
-    out[..., 2] = torch.atan2(torch.sin(theta), torch.cos(theta))
+    x__y = state[..., 0:2]
+    theta = state[..., 2:3]
+    out[..., 0:2] = x__y
+    out[..., 2:3] = torch.atan2(torch.sin(theta), torch.cos(theta))
 
 
 def rho(state: torch.Tensor) -> torch.Tensor:
@@ -182,12 +189,13 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    _, _, theta, psi_ = state.unbind(-1)
+    theta = state[..., 2:3]
+    psi_ = state[..., 3:4]
     _t0 = torch.sin(psi_)
     _t1 = torch.cos(theta)
     _t2 = torch.sin(theta)
     _t3 = torch.cos(psi_)
-    out[..., 0] = torch.atan2(_t0*_t1 - _t2*_t3, _t0*_t2 + _t1*_t3)
+    out[..., 0:1] = torch.atan2(_t0*_t1 - _t2*_t3, _t0*_t2 + _t1*_t3)
 
 
 def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -201,18 +209,19 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    tx, ty, alpha = group.unbind(-1)
-    x, y, theta, psi_ = state.unbind(-1)
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    alpha = group[..., 2:3]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    theta__psi = state[..., 2:4]
     _t0 = torch.cos(alpha)
     _t1 = torch.sin(alpha)
-    _t2 = torch.cos(theta)
-    _t3 = torch.sin(theta)
-    _t4 = torch.cos(psi_)
-    _t5 = torch.sin(psi_)
-    out[..., 0] = _t0*x - _t1*y + tx
-    out[..., 1] = _t0*y + _t1*x + ty
-    out[..., 2] = torch.atan2(_t0*_t3 + _t1*_t2, _t0*_t2 - _t1*_t3)
-    out[..., 3] = torch.atan2(_t0*_t5 + _t1*_t4, _t0*_t4 - _t1*_t5)
+    _t2 = torch.cos(theta__psi)
+    _t3 = torch.sin(theta__psi)
+    out[..., 0:1] = _t0*x - _t1*y + tx
+    out[..., 1:2] = _t0*y + _t1*x + ty
+    out[..., 2:4] = torch.atan2(_t0*_t3 + _t1*_t2, _t0*_t2 - _t1*_t3)
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -226,18 +235,19 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    tx, ty, alpha = group.unbind(-1)
-    x, y, theta, psi_ = state.unbind(-1)
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    alpha = group[..., 2:3]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    theta__psi = state[..., 2:4]
     _t0 = torch.cos(alpha)
     _t1 = torch.sin(alpha)
-    _t2 = torch.cos(theta)
-    _t3 = torch.sin(theta)
-    _t4 = torch.cos(psi_)
-    _t5 = torch.sin(psi_)
-    out[..., 0] = -_t0*tx + _t0*x - _t1*ty + _t1*y
-    out[..., 1] = -_t0*ty + _t0*y + _t1*tx - _t1*x
-    out[..., 2] = torch.atan2(_t0*_t3 - _t1*_t2, _t0*_t2 + _t1*_t3)
-    out[..., 3] = torch.atan2(_t0*_t5 - _t1*_t4, _t0*_t4 + _t1*_t5)
+    _t2 = torch.cos(theta__psi)
+    _t3 = torch.sin(theta__psi)
+    out[..., 0:1] = -_t0*tx + _t0*x - _t1*ty + _t1*y
+    out[..., 1:2] = -_t0*ty + _t0*y + _t1*tx - _t1*x
+    out[..., 2:4] = torch.atan2(_t0*_t3 - _t1*_t2, _t0*_t2 + _t1*_t3)
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -261,13 +271,17 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    tx_1, ty_1, alpha_1 = group1.unbind(-1)
-    tx_2, ty_2, alpha_2 = group2.unbind(-1)
+    tx_1 = group1[..., 0:1]
+    ty_1 = group1[..., 1:2]
+    alpha_1 = group1[..., 2:3]
+    tx_2 = group2[..., 0:1]
+    ty_2 = group2[..., 1:2]
+    alpha_2 = group2[..., 2:3]
     _t0 = torch.cos(alpha_1)
     _t1 = torch.sin(alpha_1)
-    out[..., 0] = _t0*tx_2 - _t1*ty_2 + tx_1
-    out[..., 1] = _t0*ty_2 + _t1*tx_2 + ty_1
-    out[..., 2] = alpha_1 + alpha_2
+    out[..., 0:1] = _t0*tx_2 - _t1*ty_2 + tx_1
+    out[..., 1:2] = _t0*ty_2 + _t1*tx_2 + ty_1
+    out[..., 2:3] = alpha_1 + alpha_2
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -280,12 +294,14 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    tx, ty, alpha = group.unbind(-1)
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    alpha = group[..., 2:3]
     _t0 = torch.cos(alpha)
     _t1 = torch.sin(alpha)
-    out[..., 0] = -_t0*tx - _t1*ty
-    out[..., 1] = -_t0*ty + _t1*tx
-    out[..., 2] = -alpha
+    out[..., 0:1] = -_t0*tx - _t1*ty
+    out[..., 1:2] = -_t0*ty + _t1*tx
+    out[..., 2:3] = -alpha
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -300,12 +316,13 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out):
-    _, _, theta, psi_ = state.unbind(-1)
+    theta = state[..., 2:3]
+    psi_ = state[..., 3:4]
     _t0 = torch.sin(psi_)
     _t1 = torch.cos(theta)
     _t2 = torch.sin(theta)
     _t3 = torch.cos(psi_)
-    out[..., 0] = torch.atan2(_t0*_t1 - _t2*_t3, _t0*_t2 + _t1*_t3)
+    out[..., 0:1] = torch.atan2(_t0*_t1 - _t2*_t3, _t0*_t2 + _t1*_t3)
 
 
 def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
@@ -319,14 +336,15 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    _, _, theta, _ = state.unbind(-1)
-    delta_x, delta_y, delta_theta, delta_psi = delta_bar.unbind(-1)
+    theta = state[..., 2:3]
+    delta_x = delta_bar[..., 0:1]
+    delta_y = delta_bar[..., 1:2]
+    delta_theta__delta_psi = delta_bar[..., 2:4]
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    out[..., 0] = _t0*delta_x - _t1*delta_y
-    out[..., 1] = _t0*delta_y + _t1*delta_x
-    out[..., 2] = torch.atan2(torch.sin(delta_theta), torch.cos(delta_theta))
-    out[..., 3] = torch.atan2(torch.sin(delta_psi), torch.cos(delta_psi))
+    out[..., 0:1] = _t0*delta_x - _t1*delta_y
+    out[..., 1:2] = _t0*delta_y + _t1*delta_x
+    out[..., 2:4] = torch.atan2(torch.sin(delta_theta__delta_psi), torch.cos(delta_theta__delta_psi))
 
 
 def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
@@ -340,11 +358,12 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    _, _, theta, _ = state.unbind(-1)
-    delta_x, delta_y, delta_theta, delta_psi = delta.unbind(-1)
+    theta = state[..., 2:3]
+    delta_x = delta[..., 0:1]
+    delta_y = delta[..., 1:2]
+    delta_theta__delta_psi = delta[..., 2:4]
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    out[..., 0] = _t0*delta_x + _t1*delta_y
-    out[..., 1] = _t0*delta_y - _t1*delta_x
-    out[..., 2] = torch.atan2(torch.sin(delta_theta), torch.cos(delta_theta))
-    out[..., 3] = torch.atan2(torch.sin(delta_psi), torch.cos(delta_psi))
+    out[..., 0:1] = _t0*delta_x + _t1*delta_y
+    out[..., 1:2] = _t0*delta_y - _t1*delta_x
+    out[..., 2:4] = torch.atan2(torch.sin(delta_theta__delta_psi), torch.cos(delta_theta__delta_psi))

@@ -106,11 +106,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -150,17 +155,17 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    x1 = state[..., 0]
-    y1 = state[..., 1]
-    x2 = state[..., 2]
-    y2 = state[..., 3]
+    x1 = state[..., 0:1]
+    y1 = state[..., 1:2]
+    x2 = state[..., 2:3]
+    y2 = state[..., 3:4]
     _t0 = x1*x2
     _t1 = y1*y2
     _t2 = x1**2 + y1**2
     _t3 = 1/numpy.sqrt(-2*_t0 - 2*_t1 + _t2 + x2**2 + y2**2)
-    out[..., 0] = _t3*(-_t0 - _t1 + _t2)
-    out[..., 1] = _t3*(x1*y2 - x2*y1)
-    out[..., 2] = numpy.arctan2(y1 - y2, -x1 + x2)
+    out[..., 0:1] = _t3*(-_t0 - _t1 + _t2)
+    out[..., 1:2] = _t3*(x1*y2 - x2*y1)
+    out[..., 2:3] = numpy.arctan2(y1 - y2, -x1 + x2)
     _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
@@ -174,13 +179,13 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    x1 = state[..., 0]
-    y1 = state[..., 1]
-    x2 = state[..., 2]
-    y2 = state[..., 3]
-    out[..., 0] = x1
-    out[..., 1] = y1
-    out[..., 2] = numpy.arctan2(-y1 + y2, -x1 + x2)
+    x1 = state[..., 0:1]
+    x1__y1 = state[..., 0:2]
+    y1 = state[..., 1:2]
+    x2 = state[..., 2:3]
+    y2 = state[..., 3:4]
+    out[..., 0:2] = x1__y1
+    out[..., 2:3] = numpy.arctan2(-y1 + y2, -x1 + x2)
     _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
@@ -194,11 +199,11 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    x1 = state[..., 0]
-    y1 = state[..., 1]
-    x2 = state[..., 2]
-    y2 = state[..., 3]
-    out[..., 0] = numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
+    x1 = state[..., 0:1]
+    y1 = state[..., 1:2]
+    x2 = state[..., 2:3]
+    y2 = state[..., 3:4]
+    out[..., 0:1] = numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
     _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
@@ -213,19 +218,15 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    tx = group[..., 0]
-    ty = group[..., 1]
-    theta = group[..., 2]
-    x1 = state[..., 0]
-    y1 = state[..., 1]
-    x2 = state[..., 2]
-    y2 = state[..., 3]
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    theta = group[..., 2:3]
+    x1__x2 = state[..., 0:3:2]
+    y1__y2 = state[..., 1:4:2]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    out[..., 0] = _t0*x1 - _t1*y1 + tx
-    out[..., 1] = _t0*y1 + _t1*x1 + ty
-    out[..., 2] = _t0*x2 - _t1*y2 + tx
-    out[..., 3] = _t0*y2 + _t1*x2 + ty
+    out[..., 0:3:2] = _t0*x1__x2 - _t1*y1__y2 + tx
+    out[..., 1:4:2] = _t0*y1__y2 + _t1*x1__x2 + ty
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -239,21 +240,15 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    tx = group[..., 0]
-    ty = group[..., 1]
-    theta = group[..., 2]
-    x1 = state[..., 0]
-    y1 = state[..., 1]
-    x2 = state[..., 2]
-    y2 = state[..., 3]
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    theta = group[..., 2:3]
+    x1__x2 = state[..., 0:3:2]
+    y1__y2 = state[..., 1:4:2]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    _t2 = _t0*tx + _t1*ty
-    _t3 = -_t0*ty + _t1*tx
-    out[..., 0] = _t0*x1 + _t1*y1 - _t2
-    out[..., 1] = _t0*y1 - _t1*x1 + _t3
-    out[..., 2] = _t0*x2 + _t1*y2 - _t2
-    out[..., 3] = _t0*y2 - _t1*x2 + _t3
+    out[..., 0:3:2] = -_t0*tx + _t0*x1__x2 - _t1*ty + _t1*y1__y2
+    out[..., 1:4:2] = -_t0*ty + _t0*y1__y2 + _t1*tx - _t1*x1__x2
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -277,17 +272,17 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    tx_1 = group1[..., 0]
-    ty_1 = group1[..., 1]
-    theta_1 = group1[..., 2]
-    tx_2 = group2[..., 0]
-    ty_2 = group2[..., 1]
-    theta_2 = group2[..., 2]
+    tx_1 = group1[..., 0:1]
+    ty_1 = group1[..., 1:2]
+    theta_1 = group1[..., 2:3]
+    tx_2 = group2[..., 0:1]
+    ty_2 = group2[..., 1:2]
+    theta_2 = group2[..., 2:3]
     _t0 = numpy.cos(theta_1)
     _t1 = numpy.sin(theta_1)
-    out[..., 0] = _t0*tx_2 - _t1*ty_2 + tx_1
-    out[..., 1] = _t0*ty_2 + _t1*tx_2 + ty_1
-    out[..., 2] = theta_1 + theta_2
+    out[..., 0:1] = _t0*tx_2 - _t1*ty_2 + tx_1
+    out[..., 1:2] = _t0*ty_2 + _t1*tx_2 + ty_1
+    out[..., 2:3] = theta_1 + theta_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -300,14 +295,14 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    tx = group[..., 0]
-    ty = group[..., 1]
-    theta = group[..., 2]
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    theta = group[..., 2:3]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    out[..., 0] = -_t0*tx - _t1*ty
-    out[..., 1] = -_t0*ty + _t1*tx
-    out[..., 2] = -theta
+    out[..., 0:1] = -_t0*tx - _t1*ty
+    out[..., 1:2] = -_t0*ty + _t1*tx
+    out[..., 2:3] = -theta
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -322,11 +317,11 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    x1 = state[..., 0]
-    y1 = state[..., 1]
-    x2 = state[..., 2]
-    y2 = state[..., 3]
-    out[..., 0] = numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
+    x1 = state[..., 0:1]
+    y1 = state[..., 1:2]
+    x2 = state[..., 2:3]
+    y2 = state[..., 3:4]
+    out[..., 0:1] = numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
     _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
@@ -341,19 +336,15 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    x1 = state[..., 0]
-    y1 = state[..., 1]
-    x2 = state[..., 2]
-    y2 = state[..., 3]
-    delta_x1 = delta_bar[..., 0]
-    delta_y1 = delta_bar[..., 1]
-    delta_x2 = delta_bar[..., 2]
-    delta_y2 = delta_bar[..., 3]
+    x1 = state[..., 0:1]
+    y1 = state[..., 1:2]
+    x2 = state[..., 2:3]
+    y2 = state[..., 3:4]
+    delta_x1__delta_x2 = delta_bar[..., 0:3:2]
+    delta_y1__delta_y2 = delta_bar[..., 1:4:2]
     _t0 = 1/numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
-    out[..., 0] = _t0*(-delta_x1*x1 + delta_x1*x2 + delta_y1*y1 - delta_y1*y2)
-    out[..., 1] = _t0*(-delta_x1*y1 + delta_x1*y2 - delta_y1*x1 + delta_y1*x2)
-    out[..., 2] = _t0*(-delta_x2*x1 + delta_x2*x2 + delta_y2*y1 - delta_y2*y2)
-    out[..., 3] = _t0*(-delta_x2*y1 + delta_x2*y2 - delta_y2*x1 + delta_y2*x2)
+    out[..., 0:3:2] = _t0*(-delta_x1__delta_x2*x1 + delta_x1__delta_x2*x2 + delta_y1__delta_y2*y1 - delta_y1__delta_y2*y2)
+    out[..., 1:4:2] = _t0*(-delta_x1__delta_x2*y1 + delta_x1__delta_x2*y2 - delta_y1__delta_y2*x1 + delta_y1__delta_y2*x2)
     _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
@@ -368,17 +359,13 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    x1 = state[..., 0]
-    y1 = state[..., 1]
-    x2 = state[..., 2]
-    y2 = state[..., 3]
-    delta_x1 = delta[..., 0]
-    delta_y1 = delta[..., 1]
-    delta_x2 = delta[..., 2]
-    delta_y2 = delta[..., 3]
+    x1 = state[..., 0:1]
+    y1 = state[..., 1:2]
+    x2 = state[..., 2:3]
+    y2 = state[..., 3:4]
+    delta_x1__delta_x2 = delta[..., 0:3:2]
+    delta_y1__delta_y2 = delta[..., 1:4:2]
     _t0 = 1/numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
-    out[..., 0] = _t0*(-delta_x1*x1 + delta_x1*x2 - delta_y1*y1 + delta_y1*y2)
-    out[..., 1] = _t0*(delta_x1*y1 - delta_x1*y2 - delta_y1*x1 + delta_y1*x2)
-    out[..., 2] = _t0*(-delta_x2*x1 + delta_x2*x2 - delta_y2*y1 + delta_y2*y2)
-    out[..., 3] = _t0*(delta_x2*y1 - delta_x2*y2 - delta_y2*x1 + delta_y2*x2)
+    out[..., 0:3:2] = _t0*(-delta_x1__delta_x2*x1 + delta_x1__delta_x2*x2 - delta_y1__delta_y2*y1 + delta_y1__delta_y2*y2)
+    out[..., 1:4:2] = _t0*(delta_x1__delta_x2*y1 - delta_x1__delta_x2*y2 - delta_y1__delta_y2*x1 + delta_y1__delta_y2*x2)
     _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)

@@ -111,10 +111,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -154,14 +159,17 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    x1, y1, x2, y2 = state.unbind(-1)
+    x1 = state[..., 0:1]
+    y1 = state[..., 1:2]
+    x2 = state[..., 2:3]
+    y2 = state[..., 3:4]
     _t0 = x1*x2
     _t1 = y1*y2
     _t2 = x1**2 + y1**2
     _t3 = 1/torch.sqrt(-2*_t0 - 2*_t1 + _t2 + x2**2 + y2**2)
-    out[..., 0] = _t3*(-_t0 - _t1 + _t2)
-    out[..., 1] = _t3*(x1*y2 - x2*y1)
-    out[..., 2] = torch.atan2(y1 - y2, -x1 + x2)
+    out[..., 0:1] = _t3*(-_t0 - _t1 + _t2)
+    out[..., 1:2] = _t3*(x1*y2 - x2*y1)
+    out[..., 2:3] = torch.atan2(y1 - y2, -x1 + x2)
     _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
@@ -175,10 +183,13 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    x1, y1, x2, y2 = state.unbind(-1)
-    out[..., 0] = x1
-    out[..., 1] = y1
-    out[..., 2] = torch.atan2(-y1 + y2, -x1 + x2)
+    x1 = state[..., 0:1]
+    x1__y1 = state[..., 0:2]
+    y1 = state[..., 1:2]
+    x2 = state[..., 2:3]
+    y2 = state[..., 3:4]
+    out[..., 0:2] = x1__y1
+    out[..., 2:3] = torch.atan2(-y1 + y2, -x1 + x2)
     _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
@@ -192,8 +203,11 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    x1, y1, x2, y2 = state.unbind(-1)
-    out[..., 0] = torch.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
+    x1 = state[..., 0:1]
+    y1 = state[..., 1:2]
+    x2 = state[..., 2:3]
+    y2 = state[..., 3:4]
+    out[..., 0:1] = torch.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
     _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
@@ -208,14 +222,15 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    tx, ty, theta = group.unbind(-1)
-    x1, y1, x2, y2 = state.unbind(-1)
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    theta = group[..., 2:3]
+    x1__x2 = state[..., 0:3:2]
+    y1__y2 = state[..., 1:4:2]
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    out[..., 0] = _t0*x1 - _t1*y1 + tx
-    out[..., 1] = _t0*y1 + _t1*x1 + ty
-    out[..., 2] = _t0*x2 - _t1*y2 + tx
-    out[..., 3] = _t0*y2 + _t1*x2 + ty
+    out[..., 0:3:2] = _t0*x1__x2 - _t1*y1__y2 + tx
+    out[..., 1:4:2] = _t0*y1__y2 + _t1*x1__x2 + ty
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -229,16 +244,15 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    tx, ty, theta = group.unbind(-1)
-    x1, y1, x2, y2 = state.unbind(-1)
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    theta = group[..., 2:3]
+    x1__x2 = state[..., 0:3:2]
+    y1__y2 = state[..., 1:4:2]
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    _t2 = _t0*tx + _t1*ty
-    _t3 = -_t0*ty + _t1*tx
-    out[..., 0] = _t0*x1 + _t1*y1 - _t2
-    out[..., 1] = _t0*y1 - _t1*x1 + _t3
-    out[..., 2] = _t0*x2 + _t1*y2 - _t2
-    out[..., 3] = _t0*y2 - _t1*x2 + _t3
+    out[..., 0:3:2] = -_t0*tx + _t0*x1__x2 - _t1*ty + _t1*y1__y2
+    out[..., 1:4:2] = -_t0*ty + _t0*y1__y2 + _t1*tx - _t1*x1__x2
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -262,13 +276,17 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    tx_1, ty_1, theta_1 = group1.unbind(-1)
-    tx_2, ty_2, theta_2 = group2.unbind(-1)
+    tx_1 = group1[..., 0:1]
+    ty_1 = group1[..., 1:2]
+    theta_1 = group1[..., 2:3]
+    tx_2 = group2[..., 0:1]
+    ty_2 = group2[..., 1:2]
+    theta_2 = group2[..., 2:3]
     _t0 = torch.cos(theta_1)
     _t1 = torch.sin(theta_1)
-    out[..., 0] = _t0*tx_2 - _t1*ty_2 + tx_1
-    out[..., 1] = _t0*ty_2 + _t1*tx_2 + ty_1
-    out[..., 2] = theta_1 + theta_2
+    out[..., 0:1] = _t0*tx_2 - _t1*ty_2 + tx_1
+    out[..., 1:2] = _t0*ty_2 + _t1*tx_2 + ty_1
+    out[..., 2:3] = theta_1 + theta_2
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -281,12 +299,14 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    tx, ty, theta = group.unbind(-1)
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    theta = group[..., 2:3]
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    out[..., 0] = -_t0*tx - _t1*ty
-    out[..., 1] = -_t0*ty + _t1*tx
-    out[..., 2] = -theta
+    out[..., 0:1] = -_t0*tx - _t1*ty
+    out[..., 1:2] = -_t0*ty + _t1*tx
+    out[..., 2:3] = -theta
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -301,8 +321,11 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out):
-    x1, y1, x2, y2 = state.unbind(-1)
-    out[..., 0] = torch.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
+    x1 = state[..., 0:1]
+    y1 = state[..., 1:2]
+    x2 = state[..., 2:3]
+    y2 = state[..., 3:4]
+    out[..., 0:1] = torch.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
     _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
@@ -317,13 +340,15 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    x1, y1, x2, y2 = state.unbind(-1)
-    delta_x1, delta_y1, delta_x2, delta_y2 = delta_bar.unbind(-1)
+    x1 = state[..., 0:1]
+    y1 = state[..., 1:2]
+    x2 = state[..., 2:3]
+    y2 = state[..., 3:4]
+    delta_x1__delta_x2 = delta_bar[..., 0:3:2]
+    delta_y1__delta_y2 = delta_bar[..., 1:4:2]
     _t0 = 1/torch.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
-    out[..., 0] = _t0*(-delta_x1*x1 + delta_x1*x2 + delta_y1*y1 - delta_y1*y2)
-    out[..., 1] = _t0*(-delta_x1*y1 + delta_x1*y2 - delta_y1*x1 + delta_y1*x2)
-    out[..., 2] = _t0*(-delta_x2*x1 + delta_x2*x2 + delta_y2*y1 - delta_y2*y2)
-    out[..., 3] = _t0*(-delta_x2*y1 + delta_x2*y2 - delta_y2*x1 + delta_y2*x2)
+    out[..., 0:3:2] = _t0*(-delta_x1__delta_x2*x1 + delta_x1__delta_x2*x2 + delta_y1__delta_y2*y1 - delta_y1__delta_y2*y2)
+    out[..., 1:4:2] = _t0*(-delta_x1__delta_x2*y1 + delta_x1__delta_x2*y2 - delta_y1__delta_y2*x1 + delta_y1__delta_y2*x2)
     _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
@@ -338,11 +363,13 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    x1, y1, x2, y2 = state.unbind(-1)
-    delta_x1, delta_y1, delta_x2, delta_y2 = delta.unbind(-1)
+    x1 = state[..., 0:1]
+    y1 = state[..., 1:2]
+    x2 = state[..., 2:3]
+    y2 = state[..., 3:4]
+    delta_x1__delta_x2 = delta[..., 0:3:2]
+    delta_y1__delta_y2 = delta[..., 1:4:2]
     _t0 = 1/torch.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
-    out[..., 0] = _t0*(-delta_x1*x1 + delta_x1*x2 - delta_y1*y1 + delta_y1*y2)
-    out[..., 1] = _t0*(delta_x1*y1 - delta_x1*y2 - delta_y1*x1 + delta_y1*x2)
-    out[..., 2] = _t0*(-delta_x2*x1 + delta_x2*x2 - delta_y2*y1 + delta_y2*y2)
-    out[..., 3] = _t0*(delta_x2*y1 - delta_x2*y2 - delta_y2*x1 + delta_y2*x2)
+    out[..., 0:3:2] = _t0*(-delta_x1__delta_x2*x1 + delta_x1__delta_x2*x2 - delta_y1__delta_y2*y1 + delta_y1__delta_y2*y2)
+    out[..., 1:4:2] = _t0*(delta_x1__delta_x2*y1 - delta_x1__delta_x2*y2 - delta_y1__delta_y2*x1 + delta_y1__delta_y2*x2)
     _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)

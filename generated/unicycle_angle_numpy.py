@@ -101,11 +101,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -145,14 +150,14 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    x = state[..., 0]
-    y = state[..., 1]
-    theta = state[..., 2]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    theta = state[..., 2:3]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    out[..., 0] = -_t0*x - _t1*y
-    out[..., 1] = -_t0*y + _t1*x
-    out[..., 2] = numpy.arctan2(-_t1, _t0)
+    out[..., 0:1] = -_t0*x - _t1*y
+    out[..., 1:2] = -_t0*y + _t1*x
+    out[..., 2:3] = numpy.arctan2(-_t1, _t0)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -165,12 +170,10 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    x = state[..., 0]
-    y = state[..., 1]
-    theta = state[..., 2]
-    out[..., 0] = x
-    out[..., 1] = y
-    out[..., 2] = numpy.arctan2(numpy.sin(theta), numpy.cos(theta))
+    x__y = state[..., 0:2]
+    theta = state[..., 2:3]
+    out[..., 0:2] = x__y
+    out[..., 2:3] = numpy.arctan2(numpy.sin(theta), numpy.cos(theta))
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -197,19 +200,19 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    tx = group[..., 0]
-    ty = group[..., 1]
-    alpha = group[..., 2]
-    x = state[..., 0]
-    y = state[..., 1]
-    theta = state[..., 2]
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    alpha = group[..., 2:3]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    theta = state[..., 2:3]
     _t0 = numpy.cos(alpha)
     _t1 = numpy.sin(alpha)
     _t2 = numpy.cos(theta)
     _t3 = numpy.sin(theta)
-    out[..., 0] = _t0*x - _t1*y + tx
-    out[..., 1] = _t0*y + _t1*x + ty
-    out[..., 2] = numpy.arctan2(_t0*_t3 + _t1*_t2, _t0*_t2 - _t1*_t3)
+    out[..., 0:1] = _t0*x - _t1*y + tx
+    out[..., 1:2] = _t0*y + _t1*x + ty
+    out[..., 2:3] = numpy.arctan2(_t0*_t3 + _t1*_t2, _t0*_t2 - _t1*_t3)
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -223,19 +226,19 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    tx = group[..., 0]
-    ty = group[..., 1]
-    alpha = group[..., 2]
-    x = state[..., 0]
-    y = state[..., 1]
-    theta = state[..., 2]
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    alpha = group[..., 2:3]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    theta = state[..., 2:3]
     _t0 = numpy.cos(alpha)
     _t1 = numpy.sin(alpha)
     _t2 = numpy.cos(theta)
     _t3 = numpy.sin(theta)
-    out[..., 0] = -_t0*tx + _t0*x - _t1*ty + _t1*y
-    out[..., 1] = -_t0*ty + _t0*y + _t1*tx - _t1*x
-    out[..., 2] = numpy.arctan2(_t0*_t3 - _t1*_t2, _t0*_t2 + _t1*_t3)
+    out[..., 0:1] = -_t0*tx + _t0*x - _t1*ty + _t1*y
+    out[..., 1:2] = -_t0*ty + _t0*y + _t1*tx - _t1*x
+    out[..., 2:3] = numpy.arctan2(_t0*_t3 - _t1*_t2, _t0*_t2 + _t1*_t3)
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -259,17 +262,17 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    tx_1 = group1[..., 0]
-    ty_1 = group1[..., 1]
-    alpha_1 = group1[..., 2]
-    tx_2 = group2[..., 0]
-    ty_2 = group2[..., 1]
-    alpha_2 = group2[..., 2]
+    tx_1 = group1[..., 0:1]
+    ty_1 = group1[..., 1:2]
+    alpha_1 = group1[..., 2:3]
+    tx_2 = group2[..., 0:1]
+    ty_2 = group2[..., 1:2]
+    alpha_2 = group2[..., 2:3]
     _t0 = numpy.cos(alpha_1)
     _t1 = numpy.sin(alpha_1)
-    out[..., 0] = _t0*tx_2 - _t1*ty_2 + tx_1
-    out[..., 1] = _t0*ty_2 + _t1*tx_2 + ty_1
-    out[..., 2] = alpha_1 + alpha_2
+    out[..., 0:1] = _t0*tx_2 - _t1*ty_2 + tx_1
+    out[..., 1:2] = _t0*ty_2 + _t1*tx_2 + ty_1
+    out[..., 2:3] = alpha_1 + alpha_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -282,14 +285,14 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    tx = group[..., 0]
-    ty = group[..., 1]
-    alpha = group[..., 2]
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    alpha = group[..., 2:3]
     _t0 = numpy.cos(alpha)
     _t1 = numpy.sin(alpha)
-    out[..., 0] = -_t0*tx - _t1*ty
-    out[..., 1] = -_t0*ty + _t1*tx
-    out[..., 2] = -alpha
+    out[..., 0:1] = -_t0*tx - _t1*ty
+    out[..., 1:2] = -_t0*ty + _t1*tx
+    out[..., 2:3] = -alpha
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -318,15 +321,15 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    theta = state[..., 2]
-    delta_x = delta_bar[..., 0]
-    delta_y = delta_bar[..., 1]
-    delta_theta = delta_bar[..., 2]
+    theta = state[..., 2:3]
+    delta_x = delta_bar[..., 0:1]
+    delta_y = delta_bar[..., 1:2]
+    delta_theta = delta_bar[..., 2:3]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    out[..., 0] = _t0*delta_x - _t1*delta_y
-    out[..., 1] = _t0*delta_y + _t1*delta_x
-    out[..., 2] = numpy.arctan2(numpy.sin(delta_theta), numpy.cos(delta_theta))
+    out[..., 0:1] = _t0*delta_x - _t1*delta_y
+    out[..., 1:2] = _t0*delta_y + _t1*delta_x
+    out[..., 2:3] = numpy.arctan2(numpy.sin(delta_theta), numpy.cos(delta_theta))
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -340,12 +343,12 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    theta = state[..., 2]
-    delta_x = delta[..., 0]
-    delta_y = delta[..., 1]
-    delta_theta = delta[..., 2]
+    theta = state[..., 2:3]
+    delta_x = delta[..., 0:1]
+    delta_y = delta[..., 1:2]
+    delta_theta = delta[..., 2:3]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    out[..., 0] = _t0*delta_x + _t1*delta_y
-    out[..., 1] = _t0*delta_y - _t1*delta_x
-    out[..., 2] = numpy.arctan2(numpy.sin(delta_theta), numpy.cos(delta_theta))
+    out[..., 0:1] = _t0*delta_x + _t1*delta_y
+    out[..., 1:2] = _t0*delta_y - _t1*delta_x
+    out[..., 2:3] = numpy.arctan2(numpy.sin(delta_theta), numpy.cos(delta_theta))

@@ -103,11 +103,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -147,13 +152,13 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    x = state[..., 0]
-    y = state[..., 1]
-    c = state[..., 2]
-    s = state[..., 3]
-    out[..., 0] = -c*x - s*y
-    out[..., 1] = -c*y + s*x
-    out[..., 2] = numpy.arctan2(-s, c)
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    c = state[..., 2:3]
+    s = state[..., 3:4]
+    out[..., 0:1] = -c*x - s*y
+    out[..., 1:2] = -c*y + s*x
+    out[..., 2:3] = numpy.arctan2(-s, c)
     _undefined((c == 0) & (s == 0), out)
 
 
@@ -167,13 +172,11 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    x = state[..., 0]
-    y = state[..., 1]
-    c = state[..., 2]
-    s = state[..., 3]
-    out[..., 0] = x
-    out[..., 1] = y
-    out[..., 2] = numpy.arctan2(s, c)
+    x__y = state[..., 0:2]
+    c = state[..., 2:3]
+    s = state[..., 3:4]
+    out[..., 0:2] = x__y
+    out[..., 2:3] = numpy.arctan2(s, c)
     _undefined((c == 0) & (s == 0), out)
 
 
@@ -187,8 +190,8 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    c = state[..., 2]
-    s = state[..., 3]
+    c = state[..., 2:3]
+    s = state[..., 3:4]
     _undefined((c == 0) & (s == 0), out)
     pass  # zero-width output
 
@@ -204,19 +207,19 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    tx = group[..., 0]
-    ty = group[..., 1]
-    theta = group[..., 2]
-    x = state[..., 0]
-    y = state[..., 1]
-    c = state[..., 2]
-    s = state[..., 3]
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    theta = group[..., 2:3]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    c = state[..., 2:3]
+    s = state[..., 3:4]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    out[..., 0] = _t0*x - _t1*y + tx
-    out[..., 1] = _t0*y + _t1*x + ty
-    out[..., 2] = _t0*c - _t1*s
-    out[..., 3] = _t0*s + _t1*c
+    out[..., 0:1] = _t0*x - _t1*y + tx
+    out[..., 1:2] = _t0*y + _t1*x + ty
+    out[..., 2:3] = _t0*c - _t1*s
+    out[..., 3:4] = _t0*s + _t1*c
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -230,19 +233,19 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    tx = group[..., 0]
-    ty = group[..., 1]
-    theta = group[..., 2]
-    x = state[..., 0]
-    y = state[..., 1]
-    c = state[..., 2]
-    s = state[..., 3]
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    theta = group[..., 2:3]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    c = state[..., 2:3]
+    s = state[..., 3:4]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    out[..., 0] = -_t0*tx + _t0*x - _t1*ty + _t1*y
-    out[..., 1] = -_t0*ty + _t0*y + _t1*tx - _t1*x
-    out[..., 2] = _t0*c + _t1*s
-    out[..., 3] = _t0*s - _t1*c
+    out[..., 0:1] = -_t0*tx + _t0*x - _t1*ty + _t1*y
+    out[..., 1:2] = -_t0*ty + _t0*y + _t1*tx - _t1*x
+    out[..., 2:3] = _t0*c + _t1*s
+    out[..., 3:4] = _t0*s - _t1*c
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -266,17 +269,17 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    tx_1 = group1[..., 0]
-    ty_1 = group1[..., 1]
-    theta_1 = group1[..., 2]
-    tx_2 = group2[..., 0]
-    ty_2 = group2[..., 1]
-    theta_2 = group2[..., 2]
+    tx_1 = group1[..., 0:1]
+    ty_1 = group1[..., 1:2]
+    theta_1 = group1[..., 2:3]
+    tx_2 = group2[..., 0:1]
+    ty_2 = group2[..., 1:2]
+    theta_2 = group2[..., 2:3]
     _t0 = numpy.cos(theta_1)
     _t1 = numpy.sin(theta_1)
-    out[..., 0] = _t0*tx_2 - _t1*ty_2 + tx_1
-    out[..., 1] = _t0*ty_2 + _t1*tx_2 + ty_1
-    out[..., 2] = theta_1 + theta_2
+    out[..., 0:1] = _t0*tx_2 - _t1*ty_2 + tx_1
+    out[..., 1:2] = _t0*ty_2 + _t1*tx_2 + ty_1
+    out[..., 2:3] = theta_1 + theta_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -289,14 +292,14 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    tx = group[..., 0]
-    ty = group[..., 1]
-    theta = group[..., 2]
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    theta = group[..., 2:3]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    out[..., 0] = -_t0*tx - _t1*ty
-    out[..., 1] = -_t0*ty + _t1*tx
-    out[..., 2] = -theta
+    out[..., 0:1] = -_t0*tx - _t1*ty
+    out[..., 1:2] = -_t0*ty + _t1*tx
+    out[..., 2:3] = -theta
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -311,8 +314,8 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    c = state[..., 2]
-    s = state[..., 3]
+    c = state[..., 2:3]
+    s = state[..., 3:4]
     _undefined((c == 0) & (s == 0), out)
     pass  # zero-width output
 
@@ -328,16 +331,12 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    c = state[..., 2]
-    s = state[..., 3]
-    delta_x = delta_bar[..., 0]
-    delta_y = delta_bar[..., 1]
-    delta_c = delta_bar[..., 2]
-    delta_s = delta_bar[..., 3]
-    out[..., 0] = c*delta_x - delta_y*s
-    out[..., 1] = c*delta_y + delta_x*s
-    out[..., 2] = c*delta_c - delta_s*s
-    out[..., 3] = c*delta_s + delta_c*s
+    c = state[..., 2:3]
+    s = state[..., 3:4]
+    delta_x__delta_c = delta_bar[..., 0:3:2]
+    delta_y__delta_s = delta_bar[..., 1:4:2]
+    out[..., 0:3:2] = c*delta_x__delta_c - delta_y__delta_s*s
+    out[..., 1:4:2] = c*delta_y__delta_s + delta_x__delta_c*s
     _undefined((c == 0) & (s == 0), out)
 
 
@@ -352,14 +351,10 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    c = state[..., 2]
-    s = state[..., 3]
-    delta_x = delta[..., 0]
-    delta_y = delta[..., 1]
-    delta_c = delta[..., 2]
-    delta_s = delta[..., 3]
-    out[..., 0] = c*delta_x + delta_y*s
-    out[..., 1] = c*delta_y - delta_x*s
-    out[..., 2] = c*delta_c + delta_s*s
-    out[..., 3] = c*delta_s - delta_c*s
+    c = state[..., 2:3]
+    s = state[..., 3:4]
+    delta_x__delta_c = delta[..., 0:3:2]
+    delta_y__delta_s = delta[..., 1:4:2]
+    out[..., 0:3:2] = c*delta_x__delta_c + delta_y__delta_s*s
+    out[..., 1:4:2] = c*delta_y__delta_s - delta_x__delta_c*s
     _undefined((c == 0) & (s == 0), out)

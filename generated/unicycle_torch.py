@@ -108,10 +108,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -151,10 +156,13 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    x, y, c, s = state.unbind(-1)
-    out[..., 0] = -c*x - s*y
-    out[..., 1] = -c*y + s*x
-    out[..., 2] = torch.atan2(-s, c)
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    c = state[..., 2:3]
+    s = state[..., 3:4]
+    out[..., 0:1] = -c*x - s*y
+    out[..., 1:2] = -c*y + s*x
+    out[..., 2:3] = torch.atan2(-s, c)
     _undefined((c == 0) & (s == 0), out)
 
 
@@ -168,10 +176,11 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    x, y, c, s = state.unbind(-1)
-    out[..., 0] = x
-    out[..., 1] = y
-    out[..., 2] = torch.atan2(s, c)
+    x__y = state[..., 0:2]
+    c = state[..., 2:3]
+    s = state[..., 3:4]
+    out[..., 0:2] = x__y
+    out[..., 2:3] = torch.atan2(s, c)
     _undefined((c == 0) & (s == 0), out)
 
 
@@ -185,7 +194,8 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    _, _, c, s = state.unbind(-1)
+    c = state[..., 2:3]
+    s = state[..., 3:4]
     _undefined((c == 0) & (s == 0), out)
     pass  # zero-width output
 
@@ -201,14 +211,19 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    tx, ty, theta = group.unbind(-1)
-    x, y, c, s = state.unbind(-1)
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    theta = group[..., 2:3]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    c = state[..., 2:3]
+    s = state[..., 3:4]
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    out[..., 0] = _t0*x - _t1*y + tx
-    out[..., 1] = _t0*y + _t1*x + ty
-    out[..., 2] = _t0*c - _t1*s
-    out[..., 3] = _t0*s + _t1*c
+    out[..., 0:1] = _t0*x - _t1*y + tx
+    out[..., 1:2] = _t0*y + _t1*x + ty
+    out[..., 2:3] = _t0*c - _t1*s
+    out[..., 3:4] = _t0*s + _t1*c
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -222,14 +237,19 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    tx, ty, theta = group.unbind(-1)
-    x, y, c, s = state.unbind(-1)
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    theta = group[..., 2:3]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    c = state[..., 2:3]
+    s = state[..., 3:4]
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    out[..., 0] = -_t0*tx + _t0*x - _t1*ty + _t1*y
-    out[..., 1] = -_t0*ty + _t0*y + _t1*tx - _t1*x
-    out[..., 2] = _t0*c + _t1*s
-    out[..., 3] = _t0*s - _t1*c
+    out[..., 0:1] = -_t0*tx + _t0*x - _t1*ty + _t1*y
+    out[..., 1:2] = -_t0*ty + _t0*y + _t1*tx - _t1*x
+    out[..., 2:3] = _t0*c + _t1*s
+    out[..., 3:4] = _t0*s - _t1*c
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -253,13 +273,17 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    tx_1, ty_1, theta_1 = group1.unbind(-1)
-    tx_2, ty_2, theta_2 = group2.unbind(-1)
+    tx_1 = group1[..., 0:1]
+    ty_1 = group1[..., 1:2]
+    theta_1 = group1[..., 2:3]
+    tx_2 = group2[..., 0:1]
+    ty_2 = group2[..., 1:2]
+    theta_2 = group2[..., 2:3]
     _t0 = torch.cos(theta_1)
     _t1 = torch.sin(theta_1)
-    out[..., 0] = _t0*tx_2 - _t1*ty_2 + tx_1
-    out[..., 1] = _t0*ty_2 + _t1*tx_2 + ty_1
-    out[..., 2] = theta_1 + theta_2
+    out[..., 0:1] = _t0*tx_2 - _t1*ty_2 + tx_1
+    out[..., 1:2] = _t0*ty_2 + _t1*tx_2 + ty_1
+    out[..., 2:3] = theta_1 + theta_2
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -272,12 +296,14 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    tx, ty, theta = group.unbind(-1)
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    theta = group[..., 2:3]
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    out[..., 0] = -_t0*tx - _t1*ty
-    out[..., 1] = -_t0*ty + _t1*tx
-    out[..., 2] = -theta
+    out[..., 0:1] = -_t0*tx - _t1*ty
+    out[..., 1:2] = -_t0*ty + _t1*tx
+    out[..., 2:3] = -theta
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -292,7 +318,8 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out):
-    _, _, c, s = state.unbind(-1)
+    c = state[..., 2:3]
+    s = state[..., 3:4]
     _undefined((c == 0) & (s == 0), out)
     pass  # zero-width output
 
@@ -308,12 +335,12 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    _, _, c, s = state.unbind(-1)
-    delta_x, delta_y, delta_c, delta_s = delta_bar.unbind(-1)
-    out[..., 0] = c*delta_x - delta_y*s
-    out[..., 1] = c*delta_y + delta_x*s
-    out[..., 2] = c*delta_c - delta_s*s
-    out[..., 3] = c*delta_s + delta_c*s
+    c = state[..., 2:3]
+    s = state[..., 3:4]
+    delta_x__delta_c = delta_bar[..., 0:3:2]
+    delta_y__delta_s = delta_bar[..., 1:4:2]
+    out[..., 0:3:2] = c*delta_x__delta_c - delta_y__delta_s*s
+    out[..., 1:4:2] = c*delta_y__delta_s + delta_x__delta_c*s
     _undefined((c == 0) & (s == 0), out)
 
 
@@ -328,10 +355,10 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    _, _, c, s = state.unbind(-1)
-    delta_x, delta_y, delta_c, delta_s = delta.unbind(-1)
-    out[..., 0] = c*delta_x + delta_y*s
-    out[..., 1] = c*delta_y - delta_x*s
-    out[..., 2] = c*delta_c + delta_s*s
-    out[..., 3] = c*delta_s - delta_c*s
+    c = state[..., 2:3]
+    s = state[..., 3:4]
+    delta_x__delta_c = delta[..., 0:3:2]
+    delta_y__delta_s = delta[..., 1:4:2]
+    out[..., 0:3:2] = c*delta_x__delta_c + delta_y__delta_s*s
+    out[..., 1:4:2] = c*delta_y__delta_s - delta_x__delta_c*s
     _undefined((c == 0) & (s == 0), out)
