@@ -206,6 +206,7 @@ class Function:
     lines: list  # (local name, printed expression): common subexpressions
     assigns: list  # (target, printed expression): one statement per run of output columns
     undefined: str  # the kernel's last statement setting the singular set's rows to NaN, or ""
+    guard: str  # numpy: a cheap necessary condition for any row to be singular, tested first, or ""
 
 
 HINTS = {"numpy": ("ArrayLike", "numpy.ndarray"), "torch": ("torch.Tensor", "torch.Tensor")}
@@ -462,6 +463,7 @@ def _function(backend, name, inputs, outputs, summary, shapes, singular=()):
         lines=[(names[t], printer.doprint(e)) for t, e in replacements],
         assigns=assigns,
         undefined=f"_undefined({mask}, {', '.join(out_names)})" if mask else "",
+        guard=" or ".join(f"({printer.doprint(r[4][0])} == 0).any()" for r in mask_runs) if mask and backend == "numpy" else "",
     )
 
 

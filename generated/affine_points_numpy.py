@@ -173,7 +173,8 @@ def _gamma(state, out):
     out[..., 3:4] = _t4*(-_t3 - x1 + x2)
     out[..., 4:5] = _t4*(_t0 - _t1)
     out[..., 5:6] = _t2*_t4
-    _undefined((x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0), out)
+    if (x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0), out)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -198,7 +199,8 @@ def _gamma_inv(state, out):
     out[..., 1:2] = -x1 + x3
     out[..., 2:3] = -y1 + y2
     out[..., 4:6] = x1__y1
-    _undefined((x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0), out)
+    if (x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0), out)
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -225,7 +227,8 @@ def _rho(state, out):
     _t3 = 1/(-_t0 + _t2 + x2*y3 + x3*y1 - x3*y2)
     out[..., 0:1] = _t3*(-_t0 - _t1 + x3*y1 - x3*y4 + x4*y3)
     out[..., 1:2] = _t3*(_t1 + _t2 + x2*y4 - x4*y2)
-    _undefined((x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0), out)
+    if (x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0), out)
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -374,7 +377,8 @@ def _canonicalize(state, control, out):
     _t3 = 1/(-_t0 + _t2 + x2*y3 + x3*y1 - x3*y2)
     out[..., 0:1] = _t3*(-_t0 - _t1 + x3*y1 - x3*y4 + x4*y3)
     out[..., 1:2] = _t3*(_t1 + _t2 + x2*y4 - x4*y2)
-    _undefined((x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0), out)
+    if (x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0), out)
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -398,7 +402,8 @@ def _reconstruct(state, delta_bar, out):
     delta_y1__delta_y4 = delta_bar[..., 1:8:2]
     out[..., 0:7:2] = -delta_x1__delta_x4*x1 + delta_x1__delta_x4*x2 - delta_y1__delta_y4*x1 + delta_y1__delta_y4*x3
     out[..., 1:8:2] = -delta_x1__delta_x4*y1 + delta_x1__delta_x4*y2 - delta_y1__delta_y4*y1 + delta_y1__delta_y4*y3
-    _undefined((x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0), out)
+    if (x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0), out)
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -424,4 +429,5 @@ def _reduce_delta(state, delta, out):
     _t1 = 1/(x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2)
     out[..., 0:7:2] = _t1*(-_t0 + delta_x1__delta_x4*y3 - delta_y1__delta_y4*x3)
     out[..., 1:8:2] = _t1*(_t0 - delta_x1__delta_x4*y2 + delta_y1__delta_y4*x2)
-    _undefined((x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0), out)
+    if (x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0), out)

@@ -172,7 +172,8 @@ def _gamma(state, out):
     out[..., 0:1] = numpy.arctan2(-qz, qw)
     out[..., 1:2] = _t2*(-_t0*x + _t1*x - _t3*y)
     out[..., 2:3] = _t2*(-_t0*y + _t1*y + _t3*x)
-    _undefined(((qw == 0) & (qz == 0)) | (qw**2 + qz**2 == 0), out)
+    if (qw == 0).any() or (qw**2 + qz**2 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((qw == 0) & (qz == 0)) | (qw**2 + qz**2 == 0), out)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -190,7 +191,8 @@ def _gamma_inv(state, out):
     qz = state[..., 6:7]
     out[..., 0:1] = numpy.arctan2(qz, qw)
     out[..., 1:3] = x__y
-    _undefined(((qw == 0) & (qz == 0)) | (qw**2 + qz**2 == 0), out)
+    if (qw == 0).any() or (qw**2 + qz**2 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((qw == 0) & (qz == 0)) | (qw**2 + qz**2 == 0), out)
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -227,7 +229,8 @@ def _rho(state, out):
     out[..., 12:13] = _t5*(_t0*vx - _t1*vx + _t6*vy)
     out[..., 13:14] = _t5*(_t0*vy - _t1*vy - _t6*vx)
     out[..., 14:26] = vz__v_ankle_4
-    _undefined(((qw == 0) & (qz == 0)) | (qw**2 + qz**2 == 0), out)
+    if (qw == 0).any() or (qw**2 + qz**2 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((qw == 0) & (qz == 0)) | (qw**2 + qz**2 == 0), out)
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -421,7 +424,8 @@ def _canonicalize(state, control, out):
     out[..., 12:13] = _t5*(_t0*vx - _t1*vx + _t6*vy)
     out[..., 13:14] = _t5*(_t0*vy - _t1*vy - _t6*vx)
     out[..., 14:26] = vz__v_ankle_4
-    _undefined(((qw == 0) & (qz == 0)) | (qw**2 + qz**2 == 0), out)
+    if (qw == 0).any() or (qw**2 + qz**2 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((qw == 0) & (qz == 0)) | (qw**2 + qz**2 == 0), out)
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -467,7 +471,8 @@ def _reconstruct(state, delta_bar, out):
     out[..., 10:12] = delta_ankle_2__delta_hip_3
     out[..., 20:22] = delta_wz__delta_v_hip_1
     out[..., 25:27] = delta_v_hip_3__delta_v_ankle_3
-    _undefined(((qw == 0) & (qz == 0)) | (qw**2 + qz**2 == 0), out)
+    if (qw == 0).any() or (qw**2 + qz**2 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((qw == 0) & (qz == 0)) | (qw**2 + qz**2 == 0), out)
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -513,4 +518,5 @@ def _reduce_delta(state, delta, out):
     out[..., 10:12] = delta_ankle_2__delta_hip_3
     out[..., 20:22] = delta_wz__delta_v_hip_1
     out[..., 25:27] = delta_v_hip_3__delta_v_ankle_3
-    _undefined(((qw == 0) & (qz == 0)) | (qw**2 + qz**2 == 0), out)
+    if (qw == 0).any() or (qw**2 + qz**2 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((qw == 0) & (qz == 0)) | (qw**2 + qz**2 == 0), out)

@@ -155,7 +155,8 @@ def _gamma(state, out):
     t = state[..., 0:1]
     x = state[..., 1:2]
     out[..., 0:1] = numpy.log(numpy.sqrt((t - x)/(t + x)))
-    _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
+    if (t/(t + x) - x/(t + x) == 0).any() or (t + x == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -171,7 +172,8 @@ def _gamma_inv(state, out):
     t = state[..., 0:1]
     x = state[..., 1:2]
     out[..., 0:1] = numpy.log(1/numpy.sqrt((t - x)/(t + x)))
-    _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
+    if (t/(t + x) - x/(t + x) == 0).any() or (t + x == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -195,7 +197,8 @@ def _rho(state, out):
     out[..., 0:1] = _t0*_t2
     out[..., 1:2] = _t3*(t*t2 - x*x2)
     out[..., 2:3] = _t3*(t*x2 - t2*x)
-    _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
+    if (t/(t + x) - x/(t + x) == 0).any() or (t + x == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -301,7 +304,8 @@ def _canonicalize(state, control, out):
     out[..., 0:1] = _t0*_t2
     out[..., 1:2] = _t3*(t*t2 - x*x2)
     out[..., 2:3] = _t3*(t*x2 - t2*x)
-    _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
+    if (t/(t + x) - x/(t + x) == 0).any() or (t + x == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -323,7 +327,8 @@ def _reconstruct(state, delta_bar, out):
     _t1 = _t0/numpy.sqrt(_t0*(t - x))
     out[..., 0:3:2] = _t1*(delta_t__delta_t2*t + delta_x__delta_x2*x)
     out[..., 1:4:2] = _t1*(delta_t__delta_t2*x + delta_x__delta_x2*t)
-    _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
+    if (t/(t + x) - x/(t + x) == 0).any() or (t + x == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -345,4 +350,5 @@ def _reduce_delta(state, delta, out):
     _t1 = _t0/numpy.sqrt(_t0*(t - x))
     out[..., 0:3:2] = _t1*(delta_t__delta_t2*t - delta_x__delta_x2*x)
     out[..., 1:4:2] = _t1*(-delta_t__delta_t2*x + delta_x__delta_x2*t)
-    _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
+    if (t/(t + x) - x/(t + x) == 0).any() or (t + x == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)

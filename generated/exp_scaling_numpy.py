@@ -151,7 +151,8 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 def _gamma(state, out):
     x = state[..., 0:1]
     out[..., 0:1] = numpy.log(1/x)
-    _undefined((x == 0), out)
+    if (x == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x == 0), out)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -166,7 +167,8 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 def _gamma_inv(state, out):
     x = state[..., 0:1]
     out[..., 0:1] = numpy.log(x)
-    _undefined((x == 0), out)
+    if (x == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x == 0), out)
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -182,7 +184,8 @@ def _rho(state, out):
     x = state[..., 0:1]
     v = state[..., 1:2]
     out[..., 0:1] = v/x
-    _undefined((x == 0), out)
+    if (x == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x == 0), out)
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -281,7 +284,8 @@ def _canonicalize(state, control, out0, out1):
     _t0 = 1/x
     out0[..., 0:1] = _t0*v
     out1[..., 0:1] = _t0*u
-    _undefined((x == 0), out0, out1)
+    if (x == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x == 0), out0, out1)
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -298,7 +302,8 @@ def _reconstruct(state, delta_bar, out):
     x = state[..., 0:1]
     delta_x__delta_v = delta_bar[..., 0:2]
     out[..., 0:2] = delta_x__delta_v*x
-    _undefined((x == 0), out)
+    if (x == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x == 0), out)
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -315,4 +320,5 @@ def _reduce_delta(state, delta, out):
     x = state[..., 0:1]
     delta_x__delta_v = delta[..., 0:2]
     out[..., 0:2] = delta_x__delta_v/x
-    _undefined((x == 0), out)
+    if (x == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x == 0), out)

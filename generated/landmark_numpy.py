@@ -157,7 +157,8 @@ def _gamma(state, out):
     out[..., 0:1] = -h_y*y - h_z*z
     out[..., 1:2] = -h_y*z + h_z*y
     out[..., 2:3] = numpy.arctan2(-h_z, h_y)
-    _undefined((h_y == 0) & (h_z == 0), out)
+    if (h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((h_y == 0) & (h_z == 0), out)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -175,7 +176,8 @@ def _gamma_inv(state, out):
     h_z = state[..., 5:6]
     out[..., 0:2] = y__z
     out[..., 2:3] = numpy.arctan2(h_z, h_y)
-    _undefined((h_y == 0) & (h_z == 0), out)
+    if (h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((h_y == 0) & (h_z == 0), out)
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -194,7 +196,8 @@ def _rho(state, out):
     h_z = state[..., 5:6]
     out[..., 0:1] = h_y*v_y + h_z*v_z
     out[..., 1:2] = h_y*v_z - h_z*v_y
-    _undefined((h_y == 0) & (h_z == 0), out)
+    if (h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((h_y == 0) & (h_z == 0), out)
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -321,7 +324,8 @@ def _canonicalize(state, control, out):
     h_z = state[..., 5:6]
     out[..., 0:1] = h_y*v_y + h_z*v_z
     out[..., 1:2] = h_y*v_z - h_z*v_y
-    _undefined((h_y == 0) & (h_z == 0), out)
+    if (h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((h_y == 0) & (h_z == 0), out)
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -341,7 +345,8 @@ def _reconstruct(state, delta_bar, out):
     delta_z__delta_h_z = delta_bar[..., 1:6:2]
     out[..., 0:5:2] = delta_y__delta_h_y*h_y - delta_z__delta_h_z*h_z
     out[..., 1:6:2] = delta_y__delta_h_y*h_z + delta_z__delta_h_z*h_y
-    _undefined((h_y == 0) & (h_z == 0), out)
+    if (h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((h_y == 0) & (h_z == 0), out)
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -361,4 +366,5 @@ def _reduce_delta(state, delta, out):
     delta_z__delta_h_z = delta[..., 1:6:2]
     out[..., 0:5:2] = delta_y__delta_h_y*h_y + delta_z__delta_h_z*h_z
     out[..., 1:6:2] = -delta_y__delta_h_y*h_z + delta_z__delta_h_z*h_y
-    _undefined((h_y == 0) & (h_z == 0), out)
+    if (h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((h_y == 0) & (h_z == 0), out)

@@ -152,7 +152,8 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 def _gamma(state, out):
     x1 = state[..., 0:1]
     out[..., 0:1] = 1/x1
-    _undefined((x1 == 0), out)
+    if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1 == 0), out)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -167,7 +168,8 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 def _gamma_inv(state, out):
     x1 = state[..., 0:1]
     out[..., 0:1] = x1
-    _undefined((x1 == 0), out)
+    if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1 == 0), out)
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -183,7 +185,8 @@ def _rho(state, out):
     x1 = state[..., 0:1]
     x2 = state[..., 1:2]
     out[..., 0:1] = x2/x1
-    _undefined((x1 == 0), out)
+    if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1 == 0), out)
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -282,7 +285,8 @@ def _canonicalize(state, control, out0, out1):
     _t0 = 1/x1
     out0[..., 0:1] = _t0*x2
     out1[..., 0:1] = _t0*u1
-    _undefined((x1 == 0), out0, out1)
+    if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1 == 0), out0, out1)
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -299,7 +303,8 @@ def _reconstruct(state, delta_bar, out):
     x1 = state[..., 0:1]
     delta_x1__delta_x2 = delta_bar[..., 0:2]
     out[..., 0:2] = delta_x1__delta_x2*x1
-    _undefined((x1 == 0), out)
+    if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1 == 0), out)
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -316,4 +321,5 @@ def _reduce_delta(state, delta, out):
     x1 = state[..., 0:1]
     delta_x1__delta_x2 = delta[..., 0:2]
     out[..., 0:2] = delta_x1__delta_x2/x1
-    _undefined((x1 == 0), out)
+    if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1 == 0), out)

@@ -159,7 +159,8 @@ def _gamma(state, out):
     out[..., 0:1] = -car1_h_y*car1_y - car1_h_z*car1_z
     out[..., 1:2] = -car1_h_y*car1_z + car1_h_z*car1_y
     out[..., 2:3] = numpy.arctan2(-car1_h_z, car1_h_y)
-    _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
+    if (car1_h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -177,7 +178,8 @@ def _gamma_inv(state, out):
     car1_h_z = state[..., 5:6]
     out[..., 0:2] = car1_y__car1_z
     out[..., 2:3] = numpy.arctan2(car1_h_z, car1_h_y)
-    _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
+    if (car1_h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -210,7 +212,8 @@ def _rho(state, out):
     out[..., 7:20:6] = car1_h_y*car2_h_z__goal2_h_z - car1_h_z*car2_h_y__goal2_h_y
     out[..., 10:17:6] = car1_h_y*goal1_v_y__goal2_v_y + car1_h_z*goal1_v_z__goal2_v_z
     out[..., 11:18:6] = car1_h_y*goal1_v_z__goal2_v_z - car1_h_z*goal1_v_y__goal2_v_y
-    _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
+    if (car1_h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -359,7 +362,8 @@ def _canonicalize(state, control, out):
     out[..., 7:20:6] = car1_h_y*car2_h_z__goal2_h_z - car1_h_z*car2_h_y__goal2_h_y
     out[..., 10:17:6] = car1_h_y*goal1_v_y__goal2_v_y + car1_h_z*goal1_v_z__goal2_v_z
     out[..., 11:18:6] = car1_h_y*goal1_v_z__goal2_v_z - car1_h_z*goal1_v_y__goal2_v_y
-    _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
+    if (car1_h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -379,7 +383,8 @@ def _reconstruct(state, delta_bar, out):
     delta_car1_z__delta_goal2_h_z = delta_bar[..., 1:24:2]
     out[..., 0:23:2] = car1_h_y*delta_car1_y__delta_goal2_h_y - car1_h_z*delta_car1_z__delta_goal2_h_z
     out[..., 1:24:2] = car1_h_y*delta_car1_z__delta_goal2_h_z + car1_h_z*delta_car1_y__delta_goal2_h_y
-    _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
+    if (car1_h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -399,4 +404,5 @@ def _reduce_delta(state, delta, out):
     delta_car1_z__delta_goal2_h_z = delta[..., 1:24:2]
     out[..., 0:23:2] = car1_h_y*delta_car1_y__delta_goal2_h_y + car1_h_z*delta_car1_z__delta_goal2_h_z
     out[..., 1:24:2] = car1_h_y*delta_car1_z__delta_goal2_h_z - car1_h_z*delta_car1_y__delta_goal2_h_y
-    _undefined((car1_h_y == 0) & (car1_h_z == 0), out)
+    if (car1_h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((car1_h_y == 0) & (car1_h_z == 0), out)

@@ -181,7 +181,8 @@ def _gamma(state, out):
     out[..., 1:5:3] = -car1_h_y__car2_h_y*car1_z__car2_z + car1_h_z__car2_h_z*car1_y__car2_y
     out[..., 2:6:3] = numpy.arctan2(-car1_h_z__car2_h_z, car1_h_y__car2_h_y)
     out[..., 6:18] = -goal1_y__goal2_h_z
-    _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdims=True), out)
+    if (car1_h_y__car2_h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdims=True), out)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -203,7 +204,8 @@ def _gamma_inv(state, out):
     out[..., 1:8:3] = car1_z__goal1_z
     out[..., 2:6:3] = numpy.arctan2(car1_h_z__car2_h_z, car1_h_y__car2_h_y)
     out[..., 8:18] = goal1_v_y__goal2_h_z
-    _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdims=True), out)
+    if (car1_h_y__car2_h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdims=True), out)
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -222,7 +224,8 @@ def _rho(state, out):
     car1_h_z__car2_h_z = state[..., 5:12:6]
     out[..., 0:3:2] = car1_h_y__car2_h_y*car1_v_y__car2_v_y + car1_h_z__car2_h_z*car1_v_z__car2_v_z
     out[..., 1:4:2] = car1_h_y__car2_h_y*car1_v_z__car2_v_z - car1_h_z__car2_h_z*car1_v_y__car2_v_y
-    _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdims=True), out)
+    if (car1_h_y__car2_h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdims=True), out)
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -387,7 +390,8 @@ def _canonicalize(state, control, out):
     car1_h_z__car2_h_z = state[..., 5:12:6]
     out[..., 0:3:2] = car1_h_y__car2_h_y*car1_v_y__car2_v_y + car1_h_z__car2_h_z*car1_v_z__car2_v_z
     out[..., 1:4:2] = car1_h_y__car2_h_y*car1_v_z__car2_v_z - car1_h_z__car2_h_z*car1_v_y__car2_v_y
-    _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdims=True), out)
+    if (car1_h_y__car2_h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdims=True), out)
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -409,7 +413,8 @@ def _reconstruct(state, delta_bar, out):
     _split(out[..., 0:11:2], 2)[...] = car1_h_y__car2_h_y*delta_car1_y__delta_car2_h_y - car1_h_z__car2_h_z*delta_car1_z__delta_car2_h_z
     _split(out[..., 1:12:2], 2)[...] = car1_h_y__car2_h_y*delta_car1_z__delta_car2_h_z + car1_h_z__car2_h_z*delta_car1_y__delta_car2_h_y
     out[..., 12:24] = delta_goal1_y__delta_goal2_h_z
-    _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-2), out)
+    if (car1_h_y__car2_h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-2), out)
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -431,4 +436,5 @@ def _reduce_delta(state, delta, out):
     _split(out[..., 0:11:2], 2)[...] = car1_h_y__car2_h_y*delta_car1_y__delta_car2_h_y + car1_h_z__car2_h_z*delta_car1_z__delta_car2_h_z
     _split(out[..., 1:12:2], 2)[...] = car1_h_y__car2_h_y*delta_car1_z__delta_car2_h_z - car1_h_z__car2_h_z*delta_car1_y__delta_car2_h_y
     out[..., 12:24] = delta_goal1_y__delta_goal2_h_z
-    _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-2), out)
+    if (car1_h_y__car2_h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-2), out)

@@ -161,7 +161,8 @@ def _gamma(state, out):
     out[..., 0:1] = numpy.arctan2(-x3, x1)
     out[..., 1:3] = -x5__x6
     out[..., 3:4] = -x11
-    _undefined((x1 == 0) & (x3 == 0), out)
+    if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1 == 0) & (x3 == 0), out)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -183,7 +184,8 @@ def _gamma_inv(state, out):
     out[..., 1:2] = x1*x5 + x3*x6
     out[..., 2:3] = x1*x6 - x3*x5
     out[..., 3:4] = x11
-    _undefined((x1 == 0) & (x3 == 0), out)
+    if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1 == 0) & (x3 == 0), out)
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -208,7 +210,8 @@ def _rho(state, out):
     out[..., 2:4] = x7__x8
     out[..., 4:5] = x1*x5 + x1*x9 + x10*x3 + x3*x6
     out[..., 5:6] = x1*x10 + x1*x6 - x3*x5 - x3*x9
-    _undefined((x1 == 0) & (x3 == 0), out)
+    if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1 == 0) & (x3 == 0), out)
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -371,7 +374,8 @@ def _canonicalize(state, control, out):
     out[..., 2:4] = x7__x8
     out[..., 4:5] = x1*x5 + x1*x9 + x10*x3 + x3*x6
     out[..., 5:6] = x1*x10 + x1*x6 - x3*x5 - x3*x9
-    _undefined((x1 == 0) & (x3 == 0), out)
+    if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1 == 0) & (x3 == 0), out)
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -401,7 +405,8 @@ def _reconstruct(state, delta_bar, out):
     out[..., 8:9] = -delta_x10*x3 + delta_x9*x1
     out[..., 9:10] = delta_x10*x1 + delta_x9*x3
     out[..., 10:11] = delta_x11
-    _undefined((x1 == 0) & (x3 == 0), out)
+    if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1 == 0) & (x3 == 0), out)
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -431,4 +436,5 @@ def _reduce_delta(state, delta, out):
     out[..., 8:9] = delta_x10*x3 + delta_x9*x1
     out[..., 9:10] = delta_x10*x1 - delta_x9*x3
     out[..., 10:11] = delta_x11
-    _undefined((x1 == 0) & (x3 == 0), out)
+    if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1 == 0) & (x3 == 0), out)

@@ -156,7 +156,8 @@ def _gamma(state, out):
     x5__x6 = state[..., 4:6]
     out[..., 0:1] = numpy.arctan2(-x3, x1)
     out[..., 1:3] = -x5__x6
-    _undefined((x1 == 0) & (x3 == 0), out)
+    if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1 == 0) & (x3 == 0), out)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -176,7 +177,8 @@ def _gamma_inv(state, out):
     out[..., 0:1] = numpy.arctan2(x3, x1)
     out[..., 1:2] = x1*x5 + x3*x6
     out[..., 2:3] = x1*x6 - x3*x5
-    _undefined((x1 == 0) & (x3 == 0), out)
+    if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1 == 0) & (x3 == 0), out)
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -201,7 +203,8 @@ def _rho(state, out):
     out[..., 2:4] = x7__x8
     out[..., 4:5] = x1*x5 + x1*x9 + x10*x3 + x3*x6
     out[..., 5:6] = x1*x10 + x1*x6 - x3*x5 - x3*x9
-    _undefined((x1 == 0) & (x3 == 0), out)
+    if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1 == 0) & (x3 == 0), out)
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -356,7 +359,8 @@ def _canonicalize(state, control, out):
     out[..., 2:4] = x7__x8
     out[..., 4:5] = x1*x5 + x1*x9 + x10*x3 + x3*x6
     out[..., 5:6] = x1*x10 + x1*x6 - x3*x5 - x3*x9
-    _undefined((x1 == 0) & (x3 == 0), out)
+    if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1 == 0) & (x3 == 0), out)
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -384,7 +388,8 @@ def _reconstruct(state, delta_bar, out):
     out[..., 6:8] = delta_x7__delta_x8
     out[..., 8:9] = -delta_x10*x3 + delta_x9*x1
     out[..., 9:10] = delta_x10*x1 + delta_x9*x3
-    _undefined((x1 == 0) & (x3 == 0), out)
+    if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1 == 0) & (x3 == 0), out)
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -412,4 +417,5 @@ def _reduce_delta(state, delta, out):
     out[..., 6:8] = delta_x7__delta_x8
     out[..., 8:9] = delta_x10*x3 + delta_x9*x1
     out[..., 9:10] = delta_x10*x1 - delta_x9*x3
-    _undefined((x1 == 0) & (x3 == 0), out)
+    if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x1 == 0) & (x3 == 0), out)

@@ -166,7 +166,8 @@ def _gamma(state, out):
     out[..., 0:1] = _t3*(-_t0 - _t1 + _t2)
     out[..., 1:2] = _t3*(x1*y2 - x2*y1)
     out[..., 2:3] = numpy.arctan2(y1 - y2, -x1 + x2)
-    _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
+    if (x1 - x2 == 0).any() or (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -186,7 +187,8 @@ def _gamma_inv(state, out):
     y2 = state[..., 3:4]
     out[..., 0:2] = x1__y1
     out[..., 2:3] = numpy.arctan2(-y1 + y2, -x1 + x2)
-    _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
+    if (x1 - x2 == 0).any() or (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -204,7 +206,8 @@ def _rho(state, out):
     x2 = state[..., 2:3]
     y2 = state[..., 3:4]
     out[..., 0:1] = numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
-    _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
+    if (x1 - x2 == 0).any() or (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -322,7 +325,8 @@ def _canonicalize(state, control, out):
     x2 = state[..., 2:3]
     y2 = state[..., 3:4]
     out[..., 0:1] = numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
-    _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
+    if (x1 - x2 == 0).any() or (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -345,7 +349,8 @@ def _reconstruct(state, delta_bar, out):
     _t0 = 1/numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
     out[..., 0:3:2] = _t0*(-delta_x1__delta_x2*x1 + delta_x1__delta_x2*x2 + delta_y1__delta_y2*y1 - delta_y1__delta_y2*y2)
     out[..., 1:4:2] = _t0*(-delta_x1__delta_x2*y1 + delta_x1__delta_x2*y2 - delta_y1__delta_y2*x1 + delta_y1__delta_y2*x2)
-    _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
+    if (x1 - x2 == 0).any() or (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -368,4 +373,5 @@ def _reduce_delta(state, delta, out):
     _t0 = 1/numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
     out[..., 0:3:2] = _t0*(-delta_x1__delta_x2*x1 + delta_x1__delta_x2*x2 - delta_y1__delta_y2*y1 + delta_y1__delta_y2*y2)
     out[..., 1:4:2] = _t0*(delta_x1__delta_x2*y1 - delta_x1__delta_x2*y2 - delta_y1__delta_y2*x1 + delta_y1__delta_y2*x2)
-    _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
+    if (x1 - x2 == 0).any() or (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)

@@ -159,7 +159,8 @@ def _gamma(state, out):
     out[..., 0:1] = -c*x - s*y
     out[..., 1:2] = -c*y + s*x
     out[..., 2:3] = numpy.arctan2(-s, c)
-    _undefined((c == 0) & (s == 0), out)
+    if (c == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((c == 0) & (s == 0), out)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -177,7 +178,8 @@ def _gamma_inv(state, out):
     s = state[..., 3:4]
     out[..., 0:2] = x__y
     out[..., 2:3] = numpy.arctan2(s, c)
-    _undefined((c == 0) & (s == 0), out)
+    if (c == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((c == 0) & (s == 0), out)
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -192,7 +194,8 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 def _rho(state, out):
     c = state[..., 2:3]
     s = state[..., 3:4]
-    _undefined((c == 0) & (s == 0), out)
+    if (c == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((c == 0) & (s == 0), out)
     pass  # zero-width output
 
 
@@ -316,7 +319,8 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 def _canonicalize(state, control, out):
     c = state[..., 2:3]
     s = state[..., 3:4]
-    _undefined((c == 0) & (s == 0), out)
+    if (c == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((c == 0) & (s == 0), out)
     pass  # zero-width output
 
 
@@ -337,7 +341,8 @@ def _reconstruct(state, delta_bar, out):
     delta_y__delta_s = delta_bar[..., 1:4:2]
     out[..., 0:3:2] = c*delta_x__delta_c - delta_y__delta_s*s
     out[..., 1:4:2] = c*delta_y__delta_s + delta_x__delta_c*s
-    _undefined((c == 0) & (s == 0), out)
+    if (c == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((c == 0) & (s == 0), out)
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -357,4 +362,5 @@ def _reduce_delta(state, delta, out):
     delta_y__delta_s = delta[..., 1:4:2]
     out[..., 0:3:2] = c*delta_x__delta_c + delta_y__delta_s*s
     out[..., 1:4:2] = c*delta_y__delta_s - delta_x__delta_c*s
-    _undefined((c == 0) & (s == 0), out)
+    if (c == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((c == 0) & (s == 0), out)
