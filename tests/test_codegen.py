@@ -396,3 +396,86 @@ def test_output_does_not_depend_on_the_hash_seed(tmp_path):
         outs.append({f.name: f.read_bytes() for f in folder.iterdir()})
     assert outs[0] == outs[1]
     assert outs[0]["car_numpy.py"] == (ROOT / "generated" / "car_numpy.py").read_bytes()
+
+
+# --------------------------------------------------------------------------- runs of columns
+
+def test_runs_group_isomorphic_entries_in_arithmetic_progressions():
+    """Hand-worked: two rotations of pairs by one angle each (columns 0-3 by (c1, s1) at input
+    columns 0, 1, columns 4-7 by (c2, s2) at 2, 3), then a copied block."""
+    c1, s1, c2, s2, a0, a1, a2, a3, b0, b1, b2, b3, g0, g1 = sp.symbols("c1 s1 c2 s2 a0 a1 a2 a3 b0 b1 b2 b3 g0 g1")
+    state = (c1, s1, c2, s2)
+    delta = (a0, a1, a2, a3, b0, b1, b2, b3, g0, g1)
+    exprs = [c1 * a0 - s1 * a1, s1 * a0 + c1 * a1, c1 * a2 - s1 * a3, s1 * a2 + c1 * a3,
+             c2 * b0 - s2 * b1, s2 * b0 + c2 * b1, c2 * b2 - s2 * b3, s2 * b2 + c2 * b3, g0, g1]
+    views = codegen._Views([("state", state, "S"), ("delta", delta, "D")])
+    runs = [(start, step, count, n) for start, step, count, n, _ in views.vectorized(exprs)]
+    # the "c a - s b" entries 0, 2 | 4, 6 and the "s a + c b" entries 1, 3 | 5, 7: runs of 2 merged
+    # across the two angles (columns 0, 2, 4, 6 as a (2, 2) view), the copies 8, 9 as one slice
+    assert runs == [(0, 2, 2, 2), (1, 2, 2, 2), (8, 1, 2, 1)]
+    codes = sorted(views.code(k, ("state", "delta")[k[0]]) for k in views.symbols)
+    assert "state[..., 0:3:2, None]" in codes  # c1, c2: one column per run, broadcast over the pair
+    assert "_split(delta[..., 0:7:2], 2)" in codes  # a0, a2, b0, b2 as (..., 2, 2)
+    assert "delta[..., 8:10]" in codes
+    # a negative step or a change of argument ends a run
+    p = [codegen._pattern(e)[0] for e in (a1, a0)]
+    assert codegen._runs(p, [((1, 1),), ((1, 0),)]) == [(0, 1, 1, (0,)), (1, 1, 1, (0,))]
+    assert codegen._runs(p[:1] * 2, [((0, 1),), ((1, 2),)]) == [(0, 1, 1, (0,)), (1, 1, 1, (0,))]
+
+
+def test_repeated_blocks_take_one_statement_per_run():
+    """parking's reconstruct: the two cars' three rotated pairs in two statements (first and
+    second members of the pairs), the goals' 12 components in one."""
+    source = (ROOT / "generated" / "parking_torch.py").read_text()
+    kernel = source.split("def _reconstruct(", 1)[1].split("\n\n\n", 1)[0]
+    assigns = [line for line in kernel.splitlines() if "] = " in line and not line.lstrip().startswith("#")]
+    assert len(assigns) == 3, kernel
+
+
+@pytest.mark.parametrize("stem", ["parking", "reacher", "two_points", "pose"])
+def test_vectorized_kernels_match_sympy_column_by_column_with_broadcast_batches(stem):
+    """Every computed output against the frame's own expressions evaluated one column at a time
+    (sympy.lambdify, numpy), with arguments of different batch shapes (broadcast) and more rows
+    than one block (row-blocked path) for both backends."""
+    from cartan.solver import delta_symbol
+
+    d = cartan.derive(ROOT / "specs" / f"{stem}.yaml")
+    f, s = d.frame, d.system
+    x, u = s.state, s.control
+    rng = np.random.default_rng(5)
+    X = d.sample_states(rng, 3 * 5).reshape(3, 5, len(x))
+    D = rng.normal(size=(1, 5, len(x)))
+    cases = {"rho": ((X,), [list(x)], f.rho),
+             "reconstruct": ((X, D), [list(x), [delta_symbol(v) for v in x]], f.reconstruct),
+             "reduce_delta": ((X, D), [list(x), [delta_symbol(v) for v in x]], f.reduce_delta)}
+    big = d.sample_states(rng, 4096 * 2 + 3)
+    for name, (args, syms, exprs) in cases.items():
+        flat = [a for ss in syms for a in ss]
+        cols = [np.broadcast_to(c, np.broadcast_shapes(*(a.shape[:-1] for a in args)))
+                for a in args for c in np.moveaxis(a, -1, 0)]
+        want = np.stack([np.broadcast_to(sp.lambdify(flat, e, "numpy")(*cols), cols[0].shape) for e in exprs], -1)
+        for backend in codegen.BACKENDS:
+            m = _module(stem, backend)
+            conv = torch.from_numpy if backend == "torch" else np.asarray
+            got = np.asarray(getattr(m, name)(*(conv(np.ascontiguousarray(a)) for a in args)))
+            np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10, err_msg=f"{stem} {backend} {name}")
+    rho_big = np.stack([sp.lambdify(list(x), e, "numpy")(*big.T) * np.ones(len(big)) for e in f.rho], -1)
+    for backend in codegen.BACKENDS:
+        conv = torch.from_numpy if backend == "torch" else np.asarray
+        got = np.asarray(_module(stem, backend).rho(conv(big)))
+        np.testing.assert_allclose(got, rho_big, rtol=1e-10, atol=1e-10, err_msg=f"{stem} {backend} rho, blocked")
+
+
+@pytest.mark.parametrize("name", ["canonicalize", "reconstruct", "reduce_delta", "phi"])
+def test_torch_gradients_through_column_views_match_finite_differences(name):
+    """autograd through the strided and split views of the parking kernels (torch.autograd.gradcheck)."""
+    m = _module("parking", "torch")
+    d = cartan.derive(ROOT / "specs" / "parking.yaml")
+    rng = np.random.default_rng(2)
+    x = torch.tensor(d.sample_states(rng, 3), requires_grad=True)
+    other = {"canonicalize": rng.normal(size=(3, 4)), "reconstruct": rng.normal(size=(3, 24)),
+             "reduce_delta": rng.normal(size=(3, 24)), "phi": d.sample_group(rng, 3)}[name]
+    y = torch.tensor(other, requires_grad=True)
+    fn = {"phi": lambda a, b: m.phi(b, a),
+          "canonicalize": lambda a, b: torch.cat(m.canonicalize(a, b), -1)}.get(name, getattr(m, name))
+    assert torch.autograd.gradcheck(fn, (x, y))
