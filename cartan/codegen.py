@@ -211,6 +211,11 @@ class Function:
 
 HINTS = {"numpy": ("ArrayLike", "numpy.ndarray"), "torch": ("torch.Tensor", "torch.Tensor")}
 ANY = {"numpy": "any(-1, keepdims=True)", "torch": "any(-1, keepdim=True)"}
+# Backends printed one statement per output column. numpy iterates an operation over a (rows, k)
+# view of k strided columns with the k axis innermost (its smallest stride), so a run's statement
+# loops k elements at a time: measured (benchmarks/results/before_after_runs_everywhere.md) 1.4-2.3x slower than
+# one statement per column at 256-4,096 rows, for at most 2x at one row. torch keeps the runs.
+COLUMN_BACKENDS = ("numpy",)
 
 
 # --------------------------------------------------------------------------- runs of columns
@@ -326,8 +331,9 @@ class _Views:
     """The column views a kernel reads: one symbol per view, keyed (argument, start, inner step,
     inner count, outer step, outer count, dimensions)."""
 
-    def __init__(self, inputs):
+    def __init__(self, inputs, columns=False):
         self.inputs = inputs  # [(argument, symbols, names constant)]
+        self.columns = columns  # one statement per column (no runs)
         self.where = {s: (a, i) for a, (_, syms, _) in enumerate(inputs) for i, s in enumerate(syms)}
         self.symbols = {}  # key -> sympy symbol standing for the view
 
@@ -352,7 +358,8 @@ class _Views:
             p, syms = _pattern(e)
             patterns.append(p)
             sources.append(tuple(self.where[s] for s in syms))
-        runs = _runs(patterns, sources)
+        runs = ([(j, 1, 1, (0,) * len(sources[j])) for j in range(len(exprs))] if self.columns
+                else _runs(patterns, sources))
         groups = _merged(runs, patterns, sources) if merge else [([i], None) for i in range(len(runs))]
         out = []
         for members, outer in groups:
@@ -418,7 +425,7 @@ def _function(backend, name, inputs, outputs, summary, shapes, singular=()):
     for arg in arg_names:
         kernel.claim(arg)
     out_names = [kernel.claim("out")] if len(computed) == 1 else [kernel.claim(f"out{k}") for k in range(len(computed))]
-    views = _Views(inputs)
+    views = _Views(inputs, columns=backend in COLUMN_BACKENDS)
     runs = [(out, r) for out, exprs in zip(out_names, computed) for r in views.vectorized(exprs)]
     mask_runs = views.mask([sp.Tuple(*c) for c in singular]) if singular and computed else []
     flat = [r[4] for _, r in runs]

@@ -188,17 +188,17 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 def _gamma_inv(state, out):
     x1 = state[..., 0:1]
-    x1__y1 = state[..., 0:2]
     y1 = state[..., 1:2]
     x2 = state[..., 2:3]
-    x2__y3 = state[..., 2:6:3]
     y2 = state[..., 3:4]
     x3 = state[..., 4:5]
     y3 = state[..., 5:6]
-    out[..., 0:4:3] = -x1__y1 + x2__y3 - 1
+    out[..., 0:1] = -x1 + x2 - 1
     out[..., 1:2] = -x1 + x3
     out[..., 2:3] = -y1 + y2
-    out[..., 4:6] = x1__y1
+    out[..., 3:4] = -y1 + y3 - 1
+    out[..., 4:5] = x1
+    out[..., 5:6] = y1
     if (x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined((x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0), out)
 
@@ -248,10 +248,22 @@ def _phi(group, state, out):
     b22 = group[..., 3:4]
     t1 = group[..., 4:5]
     t2 = group[..., 5:6]
-    x1__x4 = state[..., 0:7:2]
-    y1__y4 = state[..., 1:8:2]
-    out[..., 0:7:2] = b11*x1__x4 + b12*y1__y4 + t1 + x1__x4
-    out[..., 1:8:2] = b21*x1__x4 + b22*y1__y4 + t2 + y1__y4
+    x1 = state[..., 0:1]
+    y1 = state[..., 1:2]
+    x2 = state[..., 2:3]
+    y2 = state[..., 3:4]
+    x3 = state[..., 4:5]
+    y3 = state[..., 5:6]
+    x4 = state[..., 6:7]
+    y4 = state[..., 7:8]
+    out[..., 0:1] = b11*x1 + b12*y1 + t1 + x1
+    out[..., 1:2] = b21*x1 + b22*y1 + t2 + y1
+    out[..., 2:3] = b11*x2 + b12*y2 + t1 + x2
+    out[..., 3:4] = b21*x2 + b22*y2 + t2 + y2
+    out[..., 4:5] = b11*x3 + b12*y3 + t1 + x3
+    out[..., 5:6] = b21*x3 + b22*y3 + t2 + y3
+    out[..., 6:7] = b11*x4 + b12*y4 + t1 + x4
+    out[..., 7:8] = b21*x4 + b22*y4 + t2 + y4
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -271,16 +283,36 @@ def _phi_inv(group, state, out):
     b22 = group[..., 3:4]
     t1 = group[..., 4:5]
     t2 = group[..., 5:6]
-    x1__x4 = state[..., 0:7:2]
-    y1__y4 = state[..., 1:8:2]
+    x1 = state[..., 0:1]
+    y1 = state[..., 1:2]
+    x2 = state[..., 2:3]
+    y2 = state[..., 3:4]
+    x3 = state[..., 4:5]
+    y3 = state[..., 5:6]
+    x4 = state[..., 6:7]
+    y4 = state[..., 7:8]
     _t0 = b11*b22
     _t1 = 1/(_t0 + b11 - b12*b21 + b22 + 1)
-    _t2 = _t1*t1
-    _t3 = _t1*x1__x4
-    _t4 = _t1*y1__y4
-    _t5 = _t1*t2
-    out[..., 0:7:2] = -_t0*_t3 + _t1*b12*b21*x1__x4 + _t1*b12*t2 - _t2*b22 - _t2 - _t3*b11 - _t4*b12 + x1__x4
-    out[..., 1:8:2] = -_t0*_t4 + _t1*b12*b21*y1__y4 + _t1*b21*t1 - _t3*b21 - _t4*b22 - _t5*b11 - _t5 + y1__y4
+    _t2 = _t1*x1
+    _t3 = _t1*y1
+    _t4 = _t1*t1
+    _t5 = -_t1*b12*t2 + _t4*b22 + _t4
+    _t6 = _t1*t2
+    _t7 = -_t1*b21*t1 + _t6*b11 + _t6
+    _t8 = _t1*x2
+    _t9 = _t1*y2
+    _t10 = _t1*x3
+    _t11 = _t1*y3
+    _t12 = _t1*x4
+    _t13 = _t1*y4
+    out[..., 0:1] = -_t0*_t2 + _t1*b12*b21*x1 - _t2*b11 - _t3*b12 - _t5 + x1
+    out[..., 1:2] = -_t0*_t3 + _t1*b12*b21*y1 - _t2*b21 - _t3*b22 - _t7 + y1
+    out[..., 2:3] = -_t0*_t8 + _t1*b12*b21*x2 - _t5 - _t8*b11 - _t9*b12 + x2
+    out[..., 3:4] = -_t0*_t9 + _t1*b12*b21*y2 - _t7 - _t8*b21 - _t9*b22 + y2
+    out[..., 4:5] = -_t0*_t10 + _t1*b12*b21*x3 - _t10*b11 - _t11*b12 - _t5 + x3
+    out[..., 5:6] = -_t0*_t11 + _t1*b12*b21*y3 - _t10*b21 - _t11*b22 - _t7 + y3
+    out[..., 6:7] = -_t0*_t12 + _t1*b12*b21*x4 - _t12*b11 - _t13*b12 - _t5 + x4
+    out[..., 7:8] = -_t0*_t13 + _t1*b12*b21*y4 - _t12*b21 - _t13*b22 - _t7 + y4
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -398,10 +430,22 @@ def _reconstruct(state, delta_bar, out):
     y2 = state[..., 3:4]
     x3 = state[..., 4:5]
     y3 = state[..., 5:6]
-    delta_x1__delta_x4 = delta_bar[..., 0:7:2]
-    delta_y1__delta_y4 = delta_bar[..., 1:8:2]
-    out[..., 0:7:2] = -delta_x1__delta_x4*x1 + delta_x1__delta_x4*x2 - delta_y1__delta_y4*x1 + delta_y1__delta_y4*x3
-    out[..., 1:8:2] = -delta_x1__delta_x4*y1 + delta_x1__delta_x4*y2 - delta_y1__delta_y4*y1 + delta_y1__delta_y4*y3
+    delta_x1 = delta_bar[..., 0:1]
+    delta_y1 = delta_bar[..., 1:2]
+    delta_x2 = delta_bar[..., 2:3]
+    delta_y2 = delta_bar[..., 3:4]
+    delta_x3 = delta_bar[..., 4:5]
+    delta_y3 = delta_bar[..., 5:6]
+    delta_x4 = delta_bar[..., 6:7]
+    delta_y4 = delta_bar[..., 7:8]
+    out[..., 0:1] = -delta_x1*x1 + delta_x1*x2 - delta_y1*x1 + delta_y1*x3
+    out[..., 1:2] = -delta_x1*y1 + delta_x1*y2 - delta_y1*y1 + delta_y1*y3
+    out[..., 2:3] = -delta_x2*x1 + delta_x2*x2 - delta_y2*x1 + delta_y2*x3
+    out[..., 3:4] = -delta_x2*y1 + delta_x2*y2 - delta_y2*y1 + delta_y2*y3
+    out[..., 4:5] = -delta_x3*x1 + delta_x3*x2 - delta_y3*x1 + delta_y3*x3
+    out[..., 5:6] = -delta_x3*y1 + delta_x3*y2 - delta_y3*y1 + delta_y3*y3
+    out[..., 6:7] = -delta_x4*x1 + delta_x4*x2 - delta_y4*x1 + delta_y4*x3
+    out[..., 7:8] = -delta_x4*y1 + delta_x4*y2 - delta_y4*y1 + delta_y4*y3
     if (x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined((x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0), out)
 
@@ -423,11 +467,26 @@ def _reduce_delta(state, delta, out):
     y2 = state[..., 3:4]
     x3 = state[..., 4:5]
     y3 = state[..., 5:6]
-    delta_x1__delta_x4 = delta[..., 0:7:2]
-    delta_y1__delta_y4 = delta[..., 1:8:2]
-    _t0 = delta_x1__delta_x4*y1 - delta_y1__delta_y4*x1
+    delta_x1 = delta[..., 0:1]
+    delta_y1 = delta[..., 1:2]
+    delta_x2 = delta[..., 2:3]
+    delta_y2 = delta[..., 3:4]
+    delta_x3 = delta[..., 4:5]
+    delta_y3 = delta[..., 5:6]
+    delta_x4 = delta[..., 6:7]
+    delta_y4 = delta[..., 7:8]
+    _t0 = delta_x1*y1 - delta_y1*x1
     _t1 = 1/(x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2)
-    out[..., 0:7:2] = _t1*(-_t0 + delta_x1__delta_x4*y3 - delta_y1__delta_y4*x3)
-    out[..., 1:8:2] = _t1*(_t0 - delta_x1__delta_x4*y2 + delta_y1__delta_y4*x2)
+    _t2 = delta_x2*y1 - delta_y2*x1
+    _t3 = delta_x3*y1 - delta_y3*x1
+    _t4 = delta_x4*y1 - delta_y4*x1
+    out[..., 0:1] = _t1*(-_t0 + delta_x1*y3 - delta_y1*x3)
+    out[..., 1:2] = _t1*(_t0 - delta_x1*y2 + delta_y1*x2)
+    out[..., 2:3] = _t1*(-_t2 + delta_x2*y3 - delta_y2*x3)
+    out[..., 3:4] = _t1*(_t2 - delta_x2*y2 + delta_y2*x2)
+    out[..., 4:5] = _t1*(-_t3 + delta_x3*y3 - delta_y3*x3)
+    out[..., 5:6] = _t1*(_t3 - delta_x3*y2 + delta_y3*x2)
+    out[..., 6:7] = _t1*(-_t4 + delta_x4*y3 - delta_y4*x3)
+    out[..., 7:8] = _t1*(_t4 - delta_x4*y2 + delta_y4*x2)
     if (x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined((x1*y2 - x1*y3 - x2*y1 + x2*y3 + x3*y1 - x3*y2 == 0), out)

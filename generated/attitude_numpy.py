@@ -151,9 +151,13 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 def _gamma(state, out):
     p_w = state[..., 0:1]
-    p_x__p_z = state[..., 1:4]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
     out[..., 0:1] = p_w
-    out[..., 1:4] = -p_x__p_z
+    out[..., 1:2] = -p_x
+    out[..., 2:3] = -p_y
+    out[..., 3:4] = -p_z
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -166,8 +170,14 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    p_w__p_z = state[..., 0:4]
-    out[..., 0:4] = p_w__p_z
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    out[..., 0:1] = p_w
+    out[..., 1:2] = p_x
+    out[..., 2:3] = p_y
+    out[..., 3:4] = p_z
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -279,9 +289,13 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 def _inverse(group, out):
     q_w = group[..., 0:1]
-    q_x__q_z = group[..., 1:4]
+    q_x = group[..., 1:2]
+    q_y = group[..., 2:3]
+    q_z = group[..., 3:4]
     out[..., 0:1] = q_w
-    out[..., 1:4] = -q_x__q_z
+    out[..., 1:2] = -q_x
+    out[..., 2:3] = -q_y
+    out[..., 3:4] = -q_z
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:

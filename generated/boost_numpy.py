@@ -213,12 +213,16 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 def _phi(group, state, out):
     b = group[..., 0:1]
-    t__t2 = state[..., 0:3:2]
-    x__x2 = state[..., 1:4:2]
+    t = state[..., 0:1]
+    x = state[..., 1:2]
+    t2 = state[..., 2:3]
+    x2 = state[..., 3:4]
     _t0 = numpy.cosh(b)
     _t1 = numpy.sinh(b)
-    out[..., 0:3:2] = _t0*t__t2 + _t1*x__x2
-    out[..., 1:4:2] = _t0*x__x2 + _t1*t__t2
+    out[..., 0:1] = _t0*t + _t1*x
+    out[..., 1:2] = _t0*x + _t1*t
+    out[..., 2:3] = _t0*t2 + _t1*x2
+    out[..., 3:4] = _t0*x2 + _t1*t2
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -233,12 +237,16 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 def _phi_inv(group, state, out):
     b = group[..., 0:1]
-    t__t2 = state[..., 0:3:2]
-    x__x2 = state[..., 1:4:2]
+    t = state[..., 0:1]
+    x = state[..., 1:2]
+    t2 = state[..., 2:3]
+    x2 = state[..., 3:4]
     _t0 = numpy.cosh(b)
     _t1 = numpy.sinh(b)
-    out[..., 0:3:2] = _t0*t__t2 - _t1*x__x2
-    out[..., 1:4:2] = _t0*x__x2 - _t1*t__t2
+    out[..., 0:1] = _t0*t - _t1*x
+    out[..., 1:2] = _t0*x - _t1*t
+    out[..., 2:3] = _t0*t2 - _t1*x2
+    out[..., 3:4] = _t0*x2 - _t1*t2
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -321,12 +329,16 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 def _reconstruct(state, delta_bar, out):
     t = state[..., 0:1]
     x = state[..., 1:2]
-    delta_t__delta_t2 = delta_bar[..., 0:3:2]
-    delta_x__delta_x2 = delta_bar[..., 1:4:2]
+    delta_t = delta_bar[..., 0:1]
+    delta_x = delta_bar[..., 1:2]
+    delta_t2 = delta_bar[..., 2:3]
+    delta_x2 = delta_bar[..., 3:4]
     _t0 = 1/(t + x)
     _t1 = _t0/numpy.sqrt(_t0*(t - x))
-    out[..., 0:3:2] = _t1*(delta_t__delta_t2*t + delta_x__delta_x2*x)
-    out[..., 1:4:2] = _t1*(delta_t__delta_t2*x + delta_x__delta_x2*t)
+    out[..., 0:1] = _t1*(delta_t*t + delta_x*x)
+    out[..., 1:2] = _t1*(delta_t*x + delta_x*t)
+    out[..., 2:3] = _t1*(delta_t2*t + delta_x2*x)
+    out[..., 3:4] = _t1*(delta_t2*x + delta_x2*t)
     if (t/(t + x) - x/(t + x) == 0).any() or (t + x == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)
 
@@ -344,11 +356,15 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 def _reduce_delta(state, delta, out):
     t = state[..., 0:1]
     x = state[..., 1:2]
-    delta_t__delta_t2 = delta[..., 0:3:2]
-    delta_x__delta_x2 = delta[..., 1:4:2]
+    delta_t = delta[..., 0:1]
+    delta_x = delta[..., 1:2]
+    delta_t2 = delta[..., 2:3]
+    delta_x2 = delta[..., 3:4]
     _t0 = 1/(t + x)
     _t1 = _t0/numpy.sqrt(_t0*(t - x))
-    out[..., 0:3:2] = _t1*(delta_t__delta_t2*t - delta_x__delta_x2*x)
-    out[..., 1:4:2] = _t1*(-delta_t__delta_t2*x + delta_x__delta_x2*t)
+    out[..., 0:1] = _t1*(delta_t*t - delta_x*x)
+    out[..., 1:2] = _t1*(-delta_t*x + delta_x*t)
+    out[..., 2:3] = _t1*(delta_t2*t - delta_x2*x)
+    out[..., 3:4] = _t1*(-delta_t2*x + delta_x2*t)
     if (t/(t + x) - x/(t + x) == 0).any() or (t + x == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined((t/(t + x) - x/(t + x) == 0) | (t + x == 0), out)

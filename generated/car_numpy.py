@@ -173,10 +173,12 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    y__z = state[..., 0:2]
+    y = state[..., 0:1]
+    z = state[..., 1:2]
     h_y = state[..., 4:5]
     h_z = state[..., 5:6]
-    out[..., 0:2] = y__z
+    out[..., 0:1] = y
+    out[..., 1:2] = z
     out[..., 2:3] = numpy.arctan2(h_z, h_y)
     if (h_y == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined((h_y == 0) & (h_z == 0), out)
@@ -218,14 +220,18 @@ def _phi(group, state, out):
     theta = group[..., 2:3]
     y = state[..., 0:1]
     z = state[..., 1:2]
-    v_y__h_y = state[..., 2:5:2]
-    v_z__h_z = state[..., 3:6:2]
+    v_y = state[..., 2:3]
+    v_z = state[..., 3:4]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
     out[..., 0:1] = _t0*y - _t1*z + ty
     out[..., 1:2] = _t0*z + _t1*y + tz
-    out[..., 2:5:2] = _t0*v_y__h_y - _t1*v_z__h_z
-    out[..., 3:6:2] = _t0*v_z__h_z + _t1*v_y__h_y
+    out[..., 2:3] = _t0*v_y - _t1*v_z
+    out[..., 3:4] = _t0*v_z + _t1*v_y
+    out[..., 4:5] = _t0*h_y - _t1*h_z
+    out[..., 5:6] = _t0*h_z + _t1*h_y
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -244,14 +250,18 @@ def _phi_inv(group, state, out):
     theta = group[..., 2:3]
     y = state[..., 0:1]
     z = state[..., 1:2]
-    v_y__h_y = state[..., 2:5:2]
-    v_z__h_z = state[..., 3:6:2]
+    v_y = state[..., 2:3]
+    v_z = state[..., 3:4]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
     out[..., 0:1] = -_t0*ty + _t0*y - _t1*tz + _t1*z
     out[..., 1:2] = -_t0*tz + _t0*z + _t1*ty - _t1*y
-    out[..., 2:5:2] = _t0*v_y__h_y + _t1*v_z__h_z
-    out[..., 3:6:2] = _t0*v_z__h_z - _t1*v_y__h_y
+    out[..., 2:3] = _t0*v_y + _t1*v_z
+    out[..., 3:4] = _t0*v_z - _t1*v_y
+    out[..., 4:5] = _t0*h_y + _t1*h_z
+    out[..., 5:6] = _t0*h_z - _t1*h_y
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -343,10 +353,18 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 def _reconstruct(state, delta_bar, out):
     h_y = state[..., 4:5]
     h_z = state[..., 5:6]
-    delta_y__delta_h_y = delta_bar[..., 0:5:2]
-    delta_z__delta_h_z = delta_bar[..., 1:6:2]
-    out[..., 0:5:2] = delta_y__delta_h_y*h_y - delta_z__delta_h_z*h_z
-    out[..., 1:6:2] = delta_y__delta_h_y*h_z + delta_z__delta_h_z*h_y
+    delta_y = delta_bar[..., 0:1]
+    delta_z = delta_bar[..., 1:2]
+    delta_v_y = delta_bar[..., 2:3]
+    delta_v_z = delta_bar[..., 3:4]
+    delta_h_y = delta_bar[..., 4:5]
+    delta_h_z = delta_bar[..., 5:6]
+    out[..., 0:1] = delta_y*h_y - delta_z*h_z
+    out[..., 1:2] = delta_y*h_z + delta_z*h_y
+    out[..., 2:3] = delta_v_y*h_y - delta_v_z*h_z
+    out[..., 3:4] = delta_v_y*h_z + delta_v_z*h_y
+    out[..., 4:5] = delta_h_y*h_y - delta_h_z*h_z
+    out[..., 5:6] = delta_h_y*h_z + delta_h_z*h_y
     if (h_y == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined((h_y == 0) & (h_z == 0), out)
 
@@ -364,9 +382,17 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 def _reduce_delta(state, delta, out):
     h_y = state[..., 4:5]
     h_z = state[..., 5:6]
-    delta_y__delta_h_y = delta[..., 0:5:2]
-    delta_z__delta_h_z = delta[..., 1:6:2]
-    out[..., 0:5:2] = delta_y__delta_h_y*h_y + delta_z__delta_h_z*h_z
-    out[..., 1:6:2] = -delta_y__delta_h_y*h_z + delta_z__delta_h_z*h_y
+    delta_y = delta[..., 0:1]
+    delta_z = delta[..., 1:2]
+    delta_v_y = delta[..., 2:3]
+    delta_v_z = delta[..., 3:4]
+    delta_h_y = delta[..., 4:5]
+    delta_h_z = delta[..., 5:6]
+    out[..., 0:1] = delta_y*h_y + delta_z*h_z
+    out[..., 1:2] = -delta_y*h_z + delta_z*h_y
+    out[..., 2:3] = delta_v_y*h_y + delta_v_z*h_z
+    out[..., 3:4] = -delta_v_y*h_z + delta_v_z*h_y
+    out[..., 4:5] = delta_h_y*h_y + delta_h_z*h_z
+    out[..., 5:6] = -delta_h_y*h_z + delta_h_z*h_y
     if (h_y == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined((h_y == 0) & (h_z == 0), out)

@@ -176,8 +176,12 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    x_dot__theta_dot = state[..., 1:4]
-    out[..., 0:3] = x_dot__theta_dot
+    x_dot = state[..., 1:2]
+    theta = state[..., 2:3]
+    theta_dot = state[..., 3:4]
+    out[..., 0:1] = x_dot
+    out[..., 1:2] = theta
+    out[..., 2:3] = theta_dot
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -193,9 +197,13 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 def _phi(group, state, out):
     shift = group[..., 0:1]
     x = state[..., 0:1]
-    x_dot__theta_dot = state[..., 1:4]
+    x_dot = state[..., 1:2]
+    theta = state[..., 2:3]
+    theta_dot = state[..., 3:4]
     out[..., 0:1] = shift + x
-    out[..., 1:4] = x_dot__theta_dot
+    out[..., 1:2] = x_dot
+    out[..., 2:3] = theta
+    out[..., 3:4] = theta_dot
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -211,9 +219,13 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 def _phi_inv(group, state, out):
     shift = group[..., 0:1]
     x = state[..., 0:1]
-    x_dot__theta_dot = state[..., 1:4]
+    x_dot = state[..., 1:2]
+    theta = state[..., 2:3]
+    theta_dot = state[..., 3:4]
     out[..., 0:1] = -shift + x
-    out[..., 1:4] = x_dot__theta_dot
+    out[..., 1:2] = x_dot
+    out[..., 2:3] = theta
+    out[..., 3:4] = theta_dot
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -268,8 +280,12 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    x_dot__theta_dot = state[..., 1:4]
-    out[..., 0:3] = x_dot__theta_dot
+    x_dot = state[..., 1:2]
+    theta = state[..., 2:3]
+    theta_dot = state[..., 3:4]
+    out[..., 0:1] = x_dot
+    out[..., 1:2] = theta
+    out[..., 2:3] = theta_dot
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -283,8 +299,14 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    delta_x__delta_theta_dot = delta_bar[..., 0:4]
-    out[..., 0:4] = delta_x__delta_theta_dot
+    delta_x = delta_bar[..., 0:1]
+    delta_x_dot = delta_bar[..., 1:2]
+    delta_theta = delta_bar[..., 2:3]
+    delta_theta_dot = delta_bar[..., 3:4]
+    out[..., 0:1] = delta_x
+    out[..., 1:2] = delta_x_dot
+    out[..., 2:3] = delta_theta
+    out[..., 3:4] = delta_theta_dot
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -298,5 +320,11 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    delta_x__delta_theta_dot = delta[..., 0:4]
-    out[..., 0:4] = delta_x__delta_theta_dot
+    delta_x = delta[..., 0:1]
+    delta_x_dot = delta[..., 1:2]
+    delta_theta = delta[..., 2:3]
+    delta_theta_dot = delta[..., 3:4]
+    out[..., 0:1] = delta_x
+    out[..., 1:2] = delta_x_dot
+    out[..., 2:3] = delta_theta
+    out[..., 3:4] = delta_theta_dot

@@ -200,8 +200,11 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 def _phi(group, state, out):
     s = group[..., 0:1]
-    x__v = state[..., 0:2]
-    out[..., 0:2] = x__v*numpy.exp(s)
+    x = state[..., 0:1]
+    v = state[..., 1:2]
+    _t0 = numpy.exp(s)
+    out[..., 0:1] = _t0*x
+    out[..., 1:2] = _t0*v
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -216,8 +219,11 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 def _phi_inv(group, state, out):
     s = group[..., 0:1]
-    x__v = state[..., 0:2]
-    out[..., 0:2] = x__v*numpy.exp(-s)
+    x = state[..., 0:1]
+    v = state[..., 1:2]
+    _t0 = numpy.exp(-s)
+    out[..., 0:1] = _t0*x
+    out[..., 1:2] = _t0*v
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -300,8 +306,10 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 def _reconstruct(state, delta_bar, out):
     x = state[..., 0:1]
-    delta_x__delta_v = delta_bar[..., 0:2]
-    out[..., 0:2] = delta_x__delta_v*x
+    delta_x = delta_bar[..., 0:1]
+    delta_v = delta_bar[..., 1:2]
+    out[..., 0:1] = delta_x*x
+    out[..., 1:2] = delta_v*x
     if (x == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined((x == 0), out)
 
@@ -318,7 +326,10 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 def _reduce_delta(state, delta, out):
     x = state[..., 0:1]
-    delta_x__delta_v = delta[..., 0:2]
-    out[..., 0:2] = delta_x__delta_v/x
+    delta_x = delta[..., 0:1]
+    delta_v = delta[..., 1:2]
+    _t0 = 1/x
+    out[..., 0:1] = _t0*delta_x
+    out[..., 1:2] = _t0*delta_v
     if (x == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined((x == 0), out)

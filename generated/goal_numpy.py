@@ -152,8 +152,18 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    y__h_z = state[..., 0:6]
-    out[..., 0:6] = -y__h_z
+    y = state[..., 0:1]
+    z = state[..., 1:2]
+    v_y = state[..., 2:3]
+    v_z = state[..., 3:4]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    out[..., 0:1] = -y
+    out[..., 1:2] = -z
+    out[..., 2:3] = -v_y
+    out[..., 3:4] = -v_z
+    out[..., 4:5] = -h_y
+    out[..., 5:6] = -h_z
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -166,8 +176,18 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    y__h_z = state[..., 0:6]
-    out[..., 0:6] = y__h_z
+    y = state[..., 0:1]
+    z = state[..., 1:2]
+    v_y = state[..., 2:3]
+    v_z = state[..., 3:4]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    out[..., 0:1] = y
+    out[..., 1:2] = z
+    out[..., 2:3] = v_y
+    out[..., 3:4] = v_z
+    out[..., 4:5] = h_y
+    out[..., 5:6] = h_z
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -194,9 +214,24 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    d1__d6 = group[..., 0:6]
-    y__h_z = state[..., 0:6]
-    out[..., 0:6] = d1__d6 + y__h_z
+    d1 = group[..., 0:1]
+    d2 = group[..., 1:2]
+    d3 = group[..., 2:3]
+    d4 = group[..., 3:4]
+    d5 = group[..., 4:5]
+    d6 = group[..., 5:6]
+    y = state[..., 0:1]
+    z = state[..., 1:2]
+    v_y = state[..., 2:3]
+    v_z = state[..., 3:4]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    out[..., 0:1] = d1 + y
+    out[..., 1:2] = d2 + z
+    out[..., 2:3] = d3 + v_y
+    out[..., 3:4] = d4 + v_z
+    out[..., 4:5] = d5 + h_y
+    out[..., 5:6] = d6 + h_z
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -210,9 +245,24 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    d1__d6 = group[..., 0:6]
-    y__h_z = state[..., 0:6]
-    out[..., 0:6] = -d1__d6 + y__h_z
+    d1 = group[..., 0:1]
+    d2 = group[..., 1:2]
+    d3 = group[..., 2:3]
+    d4 = group[..., 3:4]
+    d5 = group[..., 4:5]
+    d6 = group[..., 5:6]
+    y = state[..., 0:1]
+    z = state[..., 1:2]
+    v_y = state[..., 2:3]
+    v_z = state[..., 3:4]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    out[..., 0:1] = -d1 + y
+    out[..., 1:2] = -d2 + z
+    out[..., 2:3] = -d3 + v_y
+    out[..., 3:4] = -d4 + v_z
+    out[..., 4:5] = -d5 + h_y
+    out[..., 5:6] = -d6 + h_z
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -236,9 +286,24 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    d1_1__d6_1 = group1[..., 0:6]
-    d1_2__d6_2 = group2[..., 0:6]
-    out[..., 0:6] = d1_1__d6_1 + d1_2__d6_2
+    d1_1 = group1[..., 0:1]
+    d2_1 = group1[..., 1:2]
+    d3_1 = group1[..., 2:3]
+    d4_1 = group1[..., 3:4]
+    d5_1 = group1[..., 4:5]
+    d6_1 = group1[..., 5:6]
+    d1_2 = group2[..., 0:1]
+    d2_2 = group2[..., 1:2]
+    d3_2 = group2[..., 2:3]
+    d4_2 = group2[..., 3:4]
+    d5_2 = group2[..., 4:5]
+    d6_2 = group2[..., 5:6]
+    out[..., 0:1] = d1_1 + d1_2
+    out[..., 1:2] = d2_1 + d2_2
+    out[..., 2:3] = d3_1 + d3_2
+    out[..., 3:4] = d4_1 + d4_2
+    out[..., 4:5] = d5_1 + d5_2
+    out[..., 5:6] = d6_1 + d6_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -251,8 +316,18 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    d1__d6 = group[..., 0:6]
-    out[..., 0:6] = -d1__d6
+    d1 = group[..., 0:1]
+    d2 = group[..., 1:2]
+    d3 = group[..., 2:3]
+    d4 = group[..., 3:4]
+    d5 = group[..., 4:5]
+    d6 = group[..., 5:6]
+    out[..., 0:1] = -d1
+    out[..., 1:2] = -d2
+    out[..., 2:3] = -d3
+    out[..., 3:4] = -d4
+    out[..., 4:5] = -d5
+    out[..., 5:6] = -d6
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -281,8 +356,18 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    delta_y__delta_h_z = delta_bar[..., 0:6]
-    out[..., 0:6] = delta_y__delta_h_z
+    delta_y = delta_bar[..., 0:1]
+    delta_z = delta_bar[..., 1:2]
+    delta_v_y = delta_bar[..., 2:3]
+    delta_v_z = delta_bar[..., 3:4]
+    delta_h_y = delta_bar[..., 4:5]
+    delta_h_z = delta_bar[..., 5:6]
+    out[..., 0:1] = delta_y
+    out[..., 1:2] = delta_z
+    out[..., 2:3] = delta_v_y
+    out[..., 3:4] = delta_v_z
+    out[..., 4:5] = delta_h_y
+    out[..., 5:6] = delta_h_z
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -296,5 +381,15 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    delta_y__delta_h_z = delta[..., 0:6]
-    out[..., 0:6] = delta_y__delta_h_z
+    delta_y = delta[..., 0:1]
+    delta_z = delta[..., 1:2]
+    delta_v_y = delta[..., 2:3]
+    delta_v_z = delta[..., 3:4]
+    delta_h_y = delta[..., 4:5]
+    delta_h_z = delta[..., 5:6]
+    out[..., 0:1] = delta_y
+    out[..., 1:2] = delta_z
+    out[..., 2:3] = delta_v_y
+    out[..., 3:4] = delta_v_z
+    out[..., 4:5] = delta_h_y
+    out[..., 5:6] = delta_h_z

@@ -178,8 +178,40 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    rootz__v_ffoot = state[..., 1:18]
-    out[..., 0:17] = rootz__v_ffoot
+    rootz = state[..., 1:2]
+    rooty = state[..., 2:3]
+    bthigh = state[..., 3:4]
+    bshin = state[..., 4:5]
+    bfoot = state[..., 5:6]
+    fthigh = state[..., 6:7]
+    fshin = state[..., 7:8]
+    ffoot = state[..., 8:9]
+    v_rootx = state[..., 9:10]
+    v_rootz = state[..., 10:11]
+    v_rooty = state[..., 11:12]
+    v_bthigh = state[..., 12:13]
+    v_bshin = state[..., 13:14]
+    v_bfoot = state[..., 14:15]
+    v_fthigh = state[..., 15:16]
+    v_fshin = state[..., 16:17]
+    v_ffoot = state[..., 17:18]
+    out[..., 0:1] = rootz
+    out[..., 1:2] = rooty
+    out[..., 2:3] = bthigh
+    out[..., 3:4] = bshin
+    out[..., 4:5] = bfoot
+    out[..., 5:6] = fthigh
+    out[..., 6:7] = fshin
+    out[..., 7:8] = ffoot
+    out[..., 8:9] = v_rootx
+    out[..., 9:10] = v_rootz
+    out[..., 10:11] = v_rooty
+    out[..., 11:12] = v_bthigh
+    out[..., 12:13] = v_bshin
+    out[..., 13:14] = v_bfoot
+    out[..., 14:15] = v_fthigh
+    out[..., 15:16] = v_fshin
+    out[..., 16:17] = v_ffoot
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -195,9 +227,41 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 def _phi(group, state, out):
     t = group[..., 0:1]
     rootx = state[..., 0:1]
-    rootz__v_ffoot = state[..., 1:18]
+    rootz = state[..., 1:2]
+    rooty = state[..., 2:3]
+    bthigh = state[..., 3:4]
+    bshin = state[..., 4:5]
+    bfoot = state[..., 5:6]
+    fthigh = state[..., 6:7]
+    fshin = state[..., 7:8]
+    ffoot = state[..., 8:9]
+    v_rootx = state[..., 9:10]
+    v_rootz = state[..., 10:11]
+    v_rooty = state[..., 11:12]
+    v_bthigh = state[..., 12:13]
+    v_bshin = state[..., 13:14]
+    v_bfoot = state[..., 14:15]
+    v_fthigh = state[..., 15:16]
+    v_fshin = state[..., 16:17]
+    v_ffoot = state[..., 17:18]
     out[..., 0:1] = rootx + t
-    out[..., 1:18] = rootz__v_ffoot
+    out[..., 1:2] = rootz
+    out[..., 2:3] = rooty
+    out[..., 3:4] = bthigh
+    out[..., 4:5] = bshin
+    out[..., 5:6] = bfoot
+    out[..., 6:7] = fthigh
+    out[..., 7:8] = fshin
+    out[..., 8:9] = ffoot
+    out[..., 9:10] = v_rootx
+    out[..., 10:11] = v_rootz
+    out[..., 11:12] = v_rooty
+    out[..., 12:13] = v_bthigh
+    out[..., 13:14] = v_bshin
+    out[..., 14:15] = v_bfoot
+    out[..., 15:16] = v_fthigh
+    out[..., 16:17] = v_fshin
+    out[..., 17:18] = v_ffoot
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -213,9 +277,41 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 def _phi_inv(group, state, out):
     t = group[..., 0:1]
     rootx = state[..., 0:1]
-    rootz__v_ffoot = state[..., 1:18]
+    rootz = state[..., 1:2]
+    rooty = state[..., 2:3]
+    bthigh = state[..., 3:4]
+    bshin = state[..., 4:5]
+    bfoot = state[..., 5:6]
+    fthigh = state[..., 6:7]
+    fshin = state[..., 7:8]
+    ffoot = state[..., 8:9]
+    v_rootx = state[..., 9:10]
+    v_rootz = state[..., 10:11]
+    v_rooty = state[..., 11:12]
+    v_bthigh = state[..., 12:13]
+    v_bshin = state[..., 13:14]
+    v_bfoot = state[..., 14:15]
+    v_fthigh = state[..., 15:16]
+    v_fshin = state[..., 16:17]
+    v_ffoot = state[..., 17:18]
     out[..., 0:1] = rootx - t
-    out[..., 1:18] = rootz__v_ffoot
+    out[..., 1:2] = rootz
+    out[..., 2:3] = rooty
+    out[..., 3:4] = bthigh
+    out[..., 4:5] = bshin
+    out[..., 5:6] = bfoot
+    out[..., 6:7] = fthigh
+    out[..., 7:8] = fshin
+    out[..., 8:9] = ffoot
+    out[..., 9:10] = v_rootx
+    out[..., 10:11] = v_rootz
+    out[..., 11:12] = v_rooty
+    out[..., 12:13] = v_bthigh
+    out[..., 13:14] = v_bshin
+    out[..., 14:15] = v_bfoot
+    out[..., 15:16] = v_fthigh
+    out[..., 16:17] = v_fshin
+    out[..., 17:18] = v_ffoot
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -270,8 +366,40 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    rootz__v_ffoot = state[..., 1:18]
-    out[..., 0:17] = rootz__v_ffoot
+    rootz = state[..., 1:2]
+    rooty = state[..., 2:3]
+    bthigh = state[..., 3:4]
+    bshin = state[..., 4:5]
+    bfoot = state[..., 5:6]
+    fthigh = state[..., 6:7]
+    fshin = state[..., 7:8]
+    ffoot = state[..., 8:9]
+    v_rootx = state[..., 9:10]
+    v_rootz = state[..., 10:11]
+    v_rooty = state[..., 11:12]
+    v_bthigh = state[..., 12:13]
+    v_bshin = state[..., 13:14]
+    v_bfoot = state[..., 14:15]
+    v_fthigh = state[..., 15:16]
+    v_fshin = state[..., 16:17]
+    v_ffoot = state[..., 17:18]
+    out[..., 0:1] = rootz
+    out[..., 1:2] = rooty
+    out[..., 2:3] = bthigh
+    out[..., 3:4] = bshin
+    out[..., 4:5] = bfoot
+    out[..., 5:6] = fthigh
+    out[..., 6:7] = fshin
+    out[..., 7:8] = ffoot
+    out[..., 8:9] = v_rootx
+    out[..., 9:10] = v_rootz
+    out[..., 10:11] = v_rooty
+    out[..., 11:12] = v_bthigh
+    out[..., 12:13] = v_bshin
+    out[..., 13:14] = v_bfoot
+    out[..., 14:15] = v_fthigh
+    out[..., 15:16] = v_fshin
+    out[..., 16:17] = v_ffoot
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -285,8 +413,42 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    delta_rootx__delta_v_ffoot = delta_bar[..., 0:18]
-    out[..., 0:18] = delta_rootx__delta_v_ffoot
+    delta_rootx = delta_bar[..., 0:1]
+    delta_rootz = delta_bar[..., 1:2]
+    delta_rooty = delta_bar[..., 2:3]
+    delta_bthigh = delta_bar[..., 3:4]
+    delta_bshin = delta_bar[..., 4:5]
+    delta_bfoot = delta_bar[..., 5:6]
+    delta_fthigh = delta_bar[..., 6:7]
+    delta_fshin = delta_bar[..., 7:8]
+    delta_ffoot = delta_bar[..., 8:9]
+    delta_v_rootx = delta_bar[..., 9:10]
+    delta_v_rootz = delta_bar[..., 10:11]
+    delta_v_rooty = delta_bar[..., 11:12]
+    delta_v_bthigh = delta_bar[..., 12:13]
+    delta_v_bshin = delta_bar[..., 13:14]
+    delta_v_bfoot = delta_bar[..., 14:15]
+    delta_v_fthigh = delta_bar[..., 15:16]
+    delta_v_fshin = delta_bar[..., 16:17]
+    delta_v_ffoot = delta_bar[..., 17:18]
+    out[..., 0:1] = delta_rootx
+    out[..., 1:2] = delta_rootz
+    out[..., 2:3] = delta_rooty
+    out[..., 3:4] = delta_bthigh
+    out[..., 4:5] = delta_bshin
+    out[..., 5:6] = delta_bfoot
+    out[..., 6:7] = delta_fthigh
+    out[..., 7:8] = delta_fshin
+    out[..., 8:9] = delta_ffoot
+    out[..., 9:10] = delta_v_rootx
+    out[..., 10:11] = delta_v_rootz
+    out[..., 11:12] = delta_v_rooty
+    out[..., 12:13] = delta_v_bthigh
+    out[..., 13:14] = delta_v_bshin
+    out[..., 14:15] = delta_v_bfoot
+    out[..., 15:16] = delta_v_fthigh
+    out[..., 16:17] = delta_v_fshin
+    out[..., 17:18] = delta_v_ffoot
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -300,5 +462,39 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    delta_rootx__delta_v_ffoot = delta[..., 0:18]
-    out[..., 0:18] = delta_rootx__delta_v_ffoot
+    delta_rootx = delta[..., 0:1]
+    delta_rootz = delta[..., 1:2]
+    delta_rooty = delta[..., 2:3]
+    delta_bthigh = delta[..., 3:4]
+    delta_bshin = delta[..., 4:5]
+    delta_bfoot = delta[..., 5:6]
+    delta_fthigh = delta[..., 6:7]
+    delta_fshin = delta[..., 7:8]
+    delta_ffoot = delta[..., 8:9]
+    delta_v_rootx = delta[..., 9:10]
+    delta_v_rootz = delta[..., 10:11]
+    delta_v_rooty = delta[..., 11:12]
+    delta_v_bthigh = delta[..., 12:13]
+    delta_v_bshin = delta[..., 13:14]
+    delta_v_bfoot = delta[..., 14:15]
+    delta_v_fthigh = delta[..., 15:16]
+    delta_v_fshin = delta[..., 16:17]
+    delta_v_ffoot = delta[..., 17:18]
+    out[..., 0:1] = delta_rootx
+    out[..., 1:2] = delta_rootz
+    out[..., 2:3] = delta_rooty
+    out[..., 3:4] = delta_bthigh
+    out[..., 4:5] = delta_bshin
+    out[..., 5:6] = delta_bfoot
+    out[..., 6:7] = delta_fthigh
+    out[..., 7:8] = delta_fshin
+    out[..., 8:9] = delta_ffoot
+    out[..., 9:10] = delta_v_rootx
+    out[..., 10:11] = delta_v_rootz
+    out[..., 11:12] = delta_v_rooty
+    out[..., 12:13] = delta_v_bthigh
+    out[..., 13:14] = delta_v_bshin
+    out[..., 14:15] = delta_v_bfoot
+    out[..., 15:16] = delta_v_fthigh
+    out[..., 16:17] = delta_v_fshin
+    out[..., 17:18] = delta_v_ffoot

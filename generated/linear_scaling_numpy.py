@@ -201,8 +201,10 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 def _phi(group, state, out):
     lam = group[..., 0:1]
-    x1__x2 = state[..., 0:2]
-    out[..., 0:2] = lam*x1__x2
+    x1 = state[..., 0:1]
+    x2 = state[..., 1:2]
+    out[..., 0:1] = lam*x1
+    out[..., 1:2] = lam*x2
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -217,8 +219,11 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 def _phi_inv(group, state, out):
     lam = group[..., 0:1]
-    x1__x2 = state[..., 0:2]
-    out[..., 0:2] = x1__x2/lam
+    x1 = state[..., 0:1]
+    x2 = state[..., 1:2]
+    _t0 = 1/lam
+    out[..., 0:1] = _t0*x1
+    out[..., 1:2] = _t0*x2
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -301,8 +306,10 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 def _reconstruct(state, delta_bar, out):
     x1 = state[..., 0:1]
-    delta_x1__delta_x2 = delta_bar[..., 0:2]
-    out[..., 0:2] = delta_x1__delta_x2*x1
+    delta_x1 = delta_bar[..., 0:1]
+    delta_x2 = delta_bar[..., 1:2]
+    out[..., 0:1] = delta_x1*x1
+    out[..., 1:2] = delta_x2*x1
     if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined((x1 == 0), out)
 
@@ -319,7 +326,10 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 def _reduce_delta(state, delta, out):
     x1 = state[..., 0:1]
-    delta_x1__delta_x2 = delta[..., 0:2]
-    out[..., 0:2] = delta_x1__delta_x2/x1
+    delta_x1 = delta[..., 0:1]
+    delta_x2 = delta[..., 1:2]
+    _t0 = 1/x1
+    out[..., 0:1] = _t0*delta_x1
+    out[..., 1:2] = _t0*delta_x2
     if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined((x1 == 0), out)

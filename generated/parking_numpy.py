@@ -172,17 +172,46 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    car1_y__car2_y = state[..., 0:7:6]
-    car1_z__car2_z = state[..., 1:8:6]
-    car1_h_y__car2_h_y = state[..., 4:11:6]
-    car1_h_z__car2_h_z = state[..., 5:12:6]
-    goal1_y__goal2_h_z = state[..., 12:24]
-    out[..., 0:4:3] = -car1_h_y__car2_h_y*car1_y__car2_y - car1_h_z__car2_h_z*car1_z__car2_z
-    out[..., 1:5:3] = -car1_h_y__car2_h_y*car1_z__car2_z + car1_h_z__car2_h_z*car1_y__car2_y
-    out[..., 2:6:3] = numpy.arctan2(-car1_h_z__car2_h_z, car1_h_y__car2_h_y)
-    out[..., 6:18] = -goal1_y__goal2_h_z
-    if (car1_h_y__car2_h_y == 0).any():  # rows on the singular set must have this: only then the full test
-        _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdims=True), out)
+    car1_y = state[..., 0:1]
+    car1_z = state[..., 1:2]
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    car2_y = state[..., 6:7]
+    car2_z = state[..., 7:8]
+    car2_h_y = state[..., 10:11]
+    car2_h_z = state[..., 11:12]
+    goal1_y = state[..., 12:13]
+    goal1_z = state[..., 13:14]
+    goal1_v_y = state[..., 14:15]
+    goal1_v_z = state[..., 15:16]
+    goal1_h_y = state[..., 16:17]
+    goal1_h_z = state[..., 17:18]
+    goal2_y = state[..., 18:19]
+    goal2_z = state[..., 19:20]
+    goal2_v_y = state[..., 20:21]
+    goal2_v_z = state[..., 21:22]
+    goal2_h_y = state[..., 22:23]
+    goal2_h_z = state[..., 23:24]
+    out[..., 0:1] = -car1_h_y*car1_y - car1_h_z*car1_z
+    out[..., 1:2] = -car1_h_y*car1_z + car1_h_z*car1_y
+    out[..., 2:3] = numpy.arctan2(-car1_h_z, car1_h_y)
+    out[..., 3:4] = -car2_h_y*car2_y - car2_h_z*car2_z
+    out[..., 4:5] = -car2_h_y*car2_z + car2_h_z*car2_y
+    out[..., 5:6] = numpy.arctan2(-car2_h_z, car2_h_y)
+    out[..., 6:7] = -goal1_y
+    out[..., 7:8] = -goal1_z
+    out[..., 8:9] = -goal1_v_y
+    out[..., 9:10] = -goal1_v_z
+    out[..., 10:11] = -goal1_h_y
+    out[..., 11:12] = -goal1_h_z
+    out[..., 12:13] = -goal2_y
+    out[..., 13:14] = -goal2_z
+    out[..., 14:15] = -goal2_v_y
+    out[..., 15:16] = -goal2_v_z
+    out[..., 16:17] = -goal2_h_y
+    out[..., 17:18] = -goal2_h_z
+    if (car1_h_y == 0).any() or (car2_h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -195,17 +224,46 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    car1_y__goal1_y = state[..., 0:13:6]
-    car1_z__goal1_z = state[..., 1:14:6]
-    car1_h_y__car2_h_y = state[..., 4:11:6]
-    car1_h_z__car2_h_z = state[..., 5:12:6]
-    goal1_v_y__goal2_h_z = state[..., 14:24]
-    out[..., 0:7:3] = car1_y__goal1_y
-    out[..., 1:8:3] = car1_z__goal1_z
-    out[..., 2:6:3] = numpy.arctan2(car1_h_z__car2_h_z, car1_h_y__car2_h_y)
-    out[..., 8:18] = goal1_v_y__goal2_h_z
-    if (car1_h_y__car2_h_y == 0).any():  # rows on the singular set must have this: only then the full test
-        _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdims=True), out)
+    car1_y = state[..., 0:1]
+    car1_z = state[..., 1:2]
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    car2_y = state[..., 6:7]
+    car2_z = state[..., 7:8]
+    car2_h_y = state[..., 10:11]
+    car2_h_z = state[..., 11:12]
+    goal1_y = state[..., 12:13]
+    goal1_z = state[..., 13:14]
+    goal1_v_y = state[..., 14:15]
+    goal1_v_z = state[..., 15:16]
+    goal1_h_y = state[..., 16:17]
+    goal1_h_z = state[..., 17:18]
+    goal2_y = state[..., 18:19]
+    goal2_z = state[..., 19:20]
+    goal2_v_y = state[..., 20:21]
+    goal2_v_z = state[..., 21:22]
+    goal2_h_y = state[..., 22:23]
+    goal2_h_z = state[..., 23:24]
+    out[..., 0:1] = car1_y
+    out[..., 1:2] = car1_z
+    out[..., 2:3] = numpy.arctan2(car1_h_z, car1_h_y)
+    out[..., 3:4] = car2_y
+    out[..., 4:5] = car2_z
+    out[..., 5:6] = numpy.arctan2(car2_h_z, car2_h_y)
+    out[..., 6:7] = goal1_y
+    out[..., 7:8] = goal1_z
+    out[..., 8:9] = goal1_v_y
+    out[..., 9:10] = goal1_v_z
+    out[..., 10:11] = goal1_h_y
+    out[..., 11:12] = goal1_h_z
+    out[..., 12:13] = goal2_y
+    out[..., 13:14] = goal2_z
+    out[..., 14:15] = goal2_v_y
+    out[..., 15:16] = goal2_v_z
+    out[..., 16:17] = goal2_h_y
+    out[..., 17:18] = goal2_h_z
+    if (car1_h_y == 0).any() or (car2_h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -218,14 +276,20 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    car1_v_y__car2_v_y = state[..., 2:9:6]
-    car1_v_z__car2_v_z = state[..., 3:10:6]
-    car1_h_y__car2_h_y = state[..., 4:11:6]
-    car1_h_z__car2_h_z = state[..., 5:12:6]
-    out[..., 0:3:2] = car1_h_y__car2_h_y*car1_v_y__car2_v_y + car1_h_z__car2_h_z*car1_v_z__car2_v_z
-    out[..., 1:4:2] = car1_h_y__car2_h_y*car1_v_z__car2_v_z - car1_h_z__car2_h_z*car1_v_y__car2_v_y
-    if (car1_h_y__car2_h_y == 0).any():  # rows on the singular set must have this: only then the full test
-        _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdims=True), out)
+    car1_v_y = state[..., 2:3]
+    car1_v_z = state[..., 3:4]
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    car2_v_y = state[..., 8:9]
+    car2_v_z = state[..., 9:10]
+    car2_h_y = state[..., 10:11]
+    car2_h_z = state[..., 11:12]
+    out[..., 0:1] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
+    out[..., 1:2] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
+    out[..., 2:3] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
+    out[..., 3:4] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
+    if (car1_h_y == 0).any() or (car2_h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -239,32 +303,76 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    car1_ty__car2_ty = group[..., 0:4:3]
-    car1_tz__car2_tz = group[..., 1:5:3]
+    car1_ty = group[..., 0:1]
+    car1_tz = group[..., 1:2]
     car1_theta = group[..., 2:3]
-    car1_theta__car2_theta = group[..., 2:6:3]
+    car2_ty = group[..., 3:4]
+    car2_tz = group[..., 4:5]
     car2_theta = group[..., 5:6]
-    goal1_d1__goal2_d6 = group[..., 6:18]
-    car1_y__car2_y = state[..., 0:7:6]
-    car1_z__car2_z = state[..., 1:8:6]
-    car1_v_y__car1_h_y = state[..., 2:5:2]
-    car1_v_z__car1_h_z = state[..., 3:6:2]
-    car2_v_y__car2_h_y = state[..., 8:11:2]
-    car2_v_z__car2_h_z = state[..., 9:12:2]
-    goal1_y__goal2_h_z = state[..., 12:24]
-    _t0 = numpy.cos(car1_theta__car2_theta)
-    _t1 = numpy.sin(car1_theta__car2_theta)
-    _t2 = numpy.cos(car1_theta)
-    _t3 = numpy.sin(car1_theta)
-    _t4 = numpy.cos(car2_theta)
-    _t5 = numpy.sin(car2_theta)
-    out[..., 0:7:6] = _t0*car1_y__car2_y - _t1*car1_z__car2_z + car1_ty__car2_ty
-    out[..., 1:8:6] = _t0*car1_z__car2_z + _t1*car1_y__car2_y + car1_tz__car2_tz
-    out[..., 2:5:2] = _t2*car1_v_y__car1_h_y - _t3*car1_v_z__car1_h_z
-    out[..., 3:6:2] = _t2*car1_v_z__car1_h_z + _t3*car1_v_y__car1_h_y
-    out[..., 8:11:2] = _t4*car2_v_y__car2_h_y - _t5*car2_v_z__car2_h_z
-    out[..., 9:12:2] = _t4*car2_v_z__car2_h_z + _t5*car2_v_y__car2_h_y
-    out[..., 12:24] = goal1_d1__goal2_d6 + goal1_y__goal2_h_z
+    goal1_d1 = group[..., 6:7]
+    goal1_d2 = group[..., 7:8]
+    goal1_d3 = group[..., 8:9]
+    goal1_d4 = group[..., 9:10]
+    goal1_d5 = group[..., 10:11]
+    goal1_d6 = group[..., 11:12]
+    goal2_d1 = group[..., 12:13]
+    goal2_d2 = group[..., 13:14]
+    goal2_d3 = group[..., 14:15]
+    goal2_d4 = group[..., 15:16]
+    goal2_d5 = group[..., 16:17]
+    goal2_d6 = group[..., 17:18]
+    car1_y = state[..., 0:1]
+    car1_z = state[..., 1:2]
+    car1_v_y = state[..., 2:3]
+    car1_v_z = state[..., 3:4]
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    car2_y = state[..., 6:7]
+    car2_z = state[..., 7:8]
+    car2_v_y = state[..., 8:9]
+    car2_v_z = state[..., 9:10]
+    car2_h_y = state[..., 10:11]
+    car2_h_z = state[..., 11:12]
+    goal1_y = state[..., 12:13]
+    goal1_z = state[..., 13:14]
+    goal1_v_y = state[..., 14:15]
+    goal1_v_z = state[..., 15:16]
+    goal1_h_y = state[..., 16:17]
+    goal1_h_z = state[..., 17:18]
+    goal2_y = state[..., 18:19]
+    goal2_z = state[..., 19:20]
+    goal2_v_y = state[..., 20:21]
+    goal2_v_z = state[..., 21:22]
+    goal2_h_y = state[..., 22:23]
+    goal2_h_z = state[..., 23:24]
+    _t0 = numpy.cos(car1_theta)
+    _t1 = numpy.sin(car1_theta)
+    _t2 = numpy.cos(car2_theta)
+    _t3 = numpy.sin(car2_theta)
+    out[..., 0:1] = _t0*car1_y - _t1*car1_z + car1_ty
+    out[..., 1:2] = _t0*car1_z + _t1*car1_y + car1_tz
+    out[..., 2:3] = _t0*car1_v_y - _t1*car1_v_z
+    out[..., 3:4] = _t0*car1_v_z + _t1*car1_v_y
+    out[..., 4:5] = _t0*car1_h_y - _t1*car1_h_z
+    out[..., 5:6] = _t0*car1_h_z + _t1*car1_h_y
+    out[..., 6:7] = _t2*car2_y - _t3*car2_z + car2_ty
+    out[..., 7:8] = _t2*car2_z + _t3*car2_y + car2_tz
+    out[..., 8:9] = _t2*car2_v_y - _t3*car2_v_z
+    out[..., 9:10] = _t2*car2_v_z + _t3*car2_v_y
+    out[..., 10:11] = _t2*car2_h_y - _t3*car2_h_z
+    out[..., 11:12] = _t2*car2_h_z + _t3*car2_h_y
+    out[..., 12:13] = goal1_d1 + goal1_y
+    out[..., 13:14] = goal1_d2 + goal1_z
+    out[..., 14:15] = goal1_d3 + goal1_v_y
+    out[..., 15:16] = goal1_d4 + goal1_v_z
+    out[..., 16:17] = goal1_d5 + goal1_h_y
+    out[..., 17:18] = goal1_d6 + goal1_h_z
+    out[..., 18:19] = goal2_d1 + goal2_y
+    out[..., 19:20] = goal2_d2 + goal2_z
+    out[..., 20:21] = goal2_d3 + goal2_v_y
+    out[..., 21:22] = goal2_d4 + goal2_v_z
+    out[..., 22:23] = goal2_d5 + goal2_h_y
+    out[..., 23:24] = goal2_d6 + goal2_h_z
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -278,32 +386,76 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    car1_ty__car2_ty = group[..., 0:4:3]
-    car1_tz__car2_tz = group[..., 1:5:3]
+    car1_ty = group[..., 0:1]
+    car1_tz = group[..., 1:2]
     car1_theta = group[..., 2:3]
-    car1_theta__car2_theta = group[..., 2:6:3]
+    car2_ty = group[..., 3:4]
+    car2_tz = group[..., 4:5]
     car2_theta = group[..., 5:6]
-    goal1_d1__goal2_d6 = group[..., 6:18]
-    car1_y__car2_y = state[..., 0:7:6]
-    car1_z__car2_z = state[..., 1:8:6]
-    car1_v_y__car1_h_y = state[..., 2:5:2]
-    car1_v_z__car1_h_z = state[..., 3:6:2]
-    car2_v_y__car2_h_y = state[..., 8:11:2]
-    car2_v_z__car2_h_z = state[..., 9:12:2]
-    goal1_y__goal2_h_z = state[..., 12:24]
-    _t0 = numpy.cos(car1_theta__car2_theta)
-    _t1 = numpy.sin(car1_theta__car2_theta)
-    _t2 = numpy.cos(car1_theta)
-    _t3 = numpy.sin(car1_theta)
-    _t4 = numpy.cos(car2_theta)
-    _t5 = numpy.sin(car2_theta)
-    out[..., 0:7:6] = -_t0*car1_ty__car2_ty + _t0*car1_y__car2_y - _t1*car1_tz__car2_tz + _t1*car1_z__car2_z
-    out[..., 1:8:6] = -_t0*car1_tz__car2_tz + _t0*car1_z__car2_z + _t1*car1_ty__car2_ty - _t1*car1_y__car2_y
-    out[..., 2:5:2] = _t2*car1_v_y__car1_h_y + _t3*car1_v_z__car1_h_z
-    out[..., 3:6:2] = _t2*car1_v_z__car1_h_z - _t3*car1_v_y__car1_h_y
-    out[..., 8:11:2] = _t4*car2_v_y__car2_h_y + _t5*car2_v_z__car2_h_z
-    out[..., 9:12:2] = _t4*car2_v_z__car2_h_z - _t5*car2_v_y__car2_h_y
-    out[..., 12:24] = -goal1_d1__goal2_d6 + goal1_y__goal2_h_z
+    goal1_d1 = group[..., 6:7]
+    goal1_d2 = group[..., 7:8]
+    goal1_d3 = group[..., 8:9]
+    goal1_d4 = group[..., 9:10]
+    goal1_d5 = group[..., 10:11]
+    goal1_d6 = group[..., 11:12]
+    goal2_d1 = group[..., 12:13]
+    goal2_d2 = group[..., 13:14]
+    goal2_d3 = group[..., 14:15]
+    goal2_d4 = group[..., 15:16]
+    goal2_d5 = group[..., 16:17]
+    goal2_d6 = group[..., 17:18]
+    car1_y = state[..., 0:1]
+    car1_z = state[..., 1:2]
+    car1_v_y = state[..., 2:3]
+    car1_v_z = state[..., 3:4]
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    car2_y = state[..., 6:7]
+    car2_z = state[..., 7:8]
+    car2_v_y = state[..., 8:9]
+    car2_v_z = state[..., 9:10]
+    car2_h_y = state[..., 10:11]
+    car2_h_z = state[..., 11:12]
+    goal1_y = state[..., 12:13]
+    goal1_z = state[..., 13:14]
+    goal1_v_y = state[..., 14:15]
+    goal1_v_z = state[..., 15:16]
+    goal1_h_y = state[..., 16:17]
+    goal1_h_z = state[..., 17:18]
+    goal2_y = state[..., 18:19]
+    goal2_z = state[..., 19:20]
+    goal2_v_y = state[..., 20:21]
+    goal2_v_z = state[..., 21:22]
+    goal2_h_y = state[..., 22:23]
+    goal2_h_z = state[..., 23:24]
+    _t0 = numpy.cos(car1_theta)
+    _t1 = numpy.sin(car1_theta)
+    _t2 = numpy.cos(car2_theta)
+    _t3 = numpy.sin(car2_theta)
+    out[..., 0:1] = -_t0*car1_ty + _t0*car1_y - _t1*car1_tz + _t1*car1_z
+    out[..., 1:2] = -_t0*car1_tz + _t0*car1_z + _t1*car1_ty - _t1*car1_y
+    out[..., 2:3] = _t0*car1_v_y + _t1*car1_v_z
+    out[..., 3:4] = _t0*car1_v_z - _t1*car1_v_y
+    out[..., 4:5] = _t0*car1_h_y + _t1*car1_h_z
+    out[..., 5:6] = _t0*car1_h_z - _t1*car1_h_y
+    out[..., 6:7] = -_t2*car2_ty + _t2*car2_y - _t3*car2_tz + _t3*car2_z
+    out[..., 7:8] = -_t2*car2_tz + _t2*car2_z + _t3*car2_ty - _t3*car2_y
+    out[..., 8:9] = _t2*car2_v_y + _t3*car2_v_z
+    out[..., 9:10] = _t2*car2_v_z - _t3*car2_v_y
+    out[..., 10:11] = _t2*car2_h_y + _t3*car2_h_z
+    out[..., 11:12] = _t2*car2_h_z - _t3*car2_h_y
+    out[..., 12:13] = -goal1_d1 + goal1_y
+    out[..., 13:14] = -goal1_d2 + goal1_z
+    out[..., 14:15] = -goal1_d3 + goal1_v_y
+    out[..., 15:16] = -goal1_d4 + goal1_v_z
+    out[..., 16:17] = -goal1_d5 + goal1_h_y
+    out[..., 17:18] = -goal1_d6 + goal1_h_z
+    out[..., 18:19] = -goal2_d1 + goal2_y
+    out[..., 19:20] = -goal2_d2 + goal2_z
+    out[..., 20:21] = -goal2_d3 + goal2_v_y
+    out[..., 21:22] = -goal2_d4 + goal2_v_z
+    out[..., 22:23] = -goal2_d5 + goal2_h_y
+    out[..., 23:24] = -goal2_d6 + goal2_h_z
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -327,24 +479,64 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    car1_ty_1__car2_ty_1 = group1[..., 0:4:3]
-    car1_tz_1__car2_tz_1 = group1[..., 1:5:3]
-    car1_theta_1__car2_theta_1 = group1[..., 2:6:3]
-    car1_theta_1__goal2_d6_1 = group1[..., 2:18:3]
-    goal1_d1_1__goal2_d4_1 = group1[..., 6:16:3]
-    goal1_d2_1__goal2_d5_1 = group1[..., 7:17:3]
-    car1_ty_2__car2_ty_2 = group2[..., 0:4:3]
-    car1_tz_2__car2_tz_2 = group2[..., 1:5:3]
-    car1_theta_2__goal2_d6_2 = group2[..., 2:18:3]
-    goal1_d1_2__goal2_d4_2 = group2[..., 6:16:3]
-    goal1_d2_2__goal2_d5_2 = group2[..., 7:17:3]
-    _t0 = numpy.cos(car1_theta_1__car2_theta_1)
-    _t1 = numpy.sin(car1_theta_1__car2_theta_1)
-    out[..., 0:4:3] = _t0*car1_ty_2__car2_ty_2 - _t1*car1_tz_2__car2_tz_2 + car1_ty_1__car2_ty_1
-    out[..., 1:5:3] = _t0*car1_tz_2__car2_tz_2 + _t1*car1_ty_2__car2_ty_2 + car1_tz_1__car2_tz_1
-    out[..., 2:18:3] = car1_theta_1__goal2_d6_1 + car1_theta_2__goal2_d6_2
-    out[..., 6:16:3] = goal1_d1_1__goal2_d4_1 + goal1_d1_2__goal2_d4_2
-    out[..., 7:17:3] = goal1_d2_1__goal2_d5_1 + goal1_d2_2__goal2_d5_2
+    car1_ty_1 = group1[..., 0:1]
+    car1_tz_1 = group1[..., 1:2]
+    car1_theta_1 = group1[..., 2:3]
+    car2_ty_1 = group1[..., 3:4]
+    car2_tz_1 = group1[..., 4:5]
+    car2_theta_1 = group1[..., 5:6]
+    goal1_d1_1 = group1[..., 6:7]
+    goal1_d2_1 = group1[..., 7:8]
+    goal1_d3_1 = group1[..., 8:9]
+    goal1_d4_1 = group1[..., 9:10]
+    goal1_d5_1 = group1[..., 10:11]
+    goal1_d6_1 = group1[..., 11:12]
+    goal2_d1_1 = group1[..., 12:13]
+    goal2_d2_1 = group1[..., 13:14]
+    goal2_d3_1 = group1[..., 14:15]
+    goal2_d4_1 = group1[..., 15:16]
+    goal2_d5_1 = group1[..., 16:17]
+    goal2_d6_1 = group1[..., 17:18]
+    car1_ty_2 = group2[..., 0:1]
+    car1_tz_2 = group2[..., 1:2]
+    car1_theta_2 = group2[..., 2:3]
+    car2_ty_2 = group2[..., 3:4]
+    car2_tz_2 = group2[..., 4:5]
+    car2_theta_2 = group2[..., 5:6]
+    goal1_d1_2 = group2[..., 6:7]
+    goal1_d2_2 = group2[..., 7:8]
+    goal1_d3_2 = group2[..., 8:9]
+    goal1_d4_2 = group2[..., 9:10]
+    goal1_d5_2 = group2[..., 10:11]
+    goal1_d6_2 = group2[..., 11:12]
+    goal2_d1_2 = group2[..., 12:13]
+    goal2_d2_2 = group2[..., 13:14]
+    goal2_d3_2 = group2[..., 14:15]
+    goal2_d4_2 = group2[..., 15:16]
+    goal2_d5_2 = group2[..., 16:17]
+    goal2_d6_2 = group2[..., 17:18]
+    _t0 = numpy.cos(car1_theta_1)
+    _t1 = numpy.sin(car1_theta_1)
+    _t2 = numpy.cos(car2_theta_1)
+    _t3 = numpy.sin(car2_theta_1)
+    out[..., 0:1] = _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1
+    out[..., 1:2] = _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1
+    out[..., 2:3] = car1_theta_1 + car1_theta_2
+    out[..., 3:4] = _t2*car2_ty_2 - _t3*car2_tz_2 + car2_ty_1
+    out[..., 4:5] = _t2*car2_tz_2 + _t3*car2_ty_2 + car2_tz_1
+    out[..., 5:6] = car2_theta_1 + car2_theta_2
+    out[..., 6:7] = goal1_d1_1 + goal1_d1_2
+    out[..., 7:8] = goal1_d2_1 + goal1_d2_2
+    out[..., 8:9] = goal1_d3_1 + goal1_d3_2
+    out[..., 9:10] = goal1_d4_1 + goal1_d4_2
+    out[..., 10:11] = goal1_d5_1 + goal1_d5_2
+    out[..., 11:12] = goal1_d6_1 + goal1_d6_2
+    out[..., 12:13] = goal2_d1_1 + goal2_d1_2
+    out[..., 13:14] = goal2_d2_1 + goal2_d2_2
+    out[..., 14:15] = goal2_d3_1 + goal2_d3_2
+    out[..., 15:16] = goal2_d4_1 + goal2_d4_2
+    out[..., 16:17] = goal2_d5_1 + goal2_d5_2
+    out[..., 17:18] = goal2_d6_1 + goal2_d6_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -357,19 +549,46 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    car1_ty__car2_ty = group[..., 0:4:3]
-    car1_tz__car2_tz = group[..., 1:5:3]
-    car1_theta__car2_theta = group[..., 2:6:3]
-    car1_theta__goal2_d6 = group[..., 2:18:3]
-    goal1_d1__goal2_d4 = group[..., 6:16:3]
-    goal1_d2__goal2_d5 = group[..., 7:17:3]
-    _t0 = numpy.cos(car1_theta__car2_theta)
-    _t1 = numpy.sin(car1_theta__car2_theta)
-    out[..., 0:4:3] = -_t0*car1_ty__car2_ty - _t1*car1_tz__car2_tz
-    out[..., 1:5:3] = -_t0*car1_tz__car2_tz + _t1*car1_ty__car2_ty
-    out[..., 2:18:3] = -car1_theta__goal2_d6
-    out[..., 6:16:3] = -goal1_d1__goal2_d4
-    out[..., 7:17:3] = -goal1_d2__goal2_d5
+    car1_ty = group[..., 0:1]
+    car1_tz = group[..., 1:2]
+    car1_theta = group[..., 2:3]
+    car2_ty = group[..., 3:4]
+    car2_tz = group[..., 4:5]
+    car2_theta = group[..., 5:6]
+    goal1_d1 = group[..., 6:7]
+    goal1_d2 = group[..., 7:8]
+    goal1_d3 = group[..., 8:9]
+    goal1_d4 = group[..., 9:10]
+    goal1_d5 = group[..., 10:11]
+    goal1_d6 = group[..., 11:12]
+    goal2_d1 = group[..., 12:13]
+    goal2_d2 = group[..., 13:14]
+    goal2_d3 = group[..., 14:15]
+    goal2_d4 = group[..., 15:16]
+    goal2_d5 = group[..., 16:17]
+    goal2_d6 = group[..., 17:18]
+    _t0 = numpy.cos(car1_theta)
+    _t1 = numpy.sin(car1_theta)
+    _t2 = numpy.cos(car2_theta)
+    _t3 = numpy.sin(car2_theta)
+    out[..., 0:1] = -_t0*car1_ty - _t1*car1_tz
+    out[..., 1:2] = -_t0*car1_tz + _t1*car1_ty
+    out[..., 2:3] = -car1_theta
+    out[..., 3:4] = -_t2*car2_ty - _t3*car2_tz
+    out[..., 4:5] = -_t2*car2_tz + _t3*car2_ty
+    out[..., 5:6] = -car2_theta
+    out[..., 6:7] = -goal1_d1
+    out[..., 7:8] = -goal1_d2
+    out[..., 8:9] = -goal1_d3
+    out[..., 9:10] = -goal1_d4
+    out[..., 10:11] = -goal1_d5
+    out[..., 11:12] = -goal1_d6
+    out[..., 12:13] = -goal2_d1
+    out[..., 13:14] = -goal2_d2
+    out[..., 14:15] = -goal2_d3
+    out[..., 15:16] = -goal2_d4
+    out[..., 16:17] = -goal2_d5
+    out[..., 17:18] = -goal2_d6
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -384,14 +603,20 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    car1_v_y__car2_v_y = state[..., 2:9:6]
-    car1_v_z__car2_v_z = state[..., 3:10:6]
-    car1_h_y__car2_h_y = state[..., 4:11:6]
-    car1_h_z__car2_h_z = state[..., 5:12:6]
-    out[..., 0:3:2] = car1_h_y__car2_h_y*car1_v_y__car2_v_y + car1_h_z__car2_h_z*car1_v_z__car2_v_z
-    out[..., 1:4:2] = car1_h_y__car2_h_y*car1_v_z__car2_v_z - car1_h_z__car2_h_z*car1_v_y__car2_v_y
-    if (car1_h_y__car2_h_y == 0).any():  # rows on the singular set must have this: only then the full test
-        _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-1, keepdims=True), out)
+    car1_v_y = state[..., 2:3]
+    car1_v_z = state[..., 3:4]
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    car2_v_y = state[..., 8:9]
+    car2_v_z = state[..., 9:10]
+    car2_h_y = state[..., 10:11]
+    car2_h_z = state[..., 11:12]
+    out[..., 0:1] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
+    out[..., 1:2] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
+    out[..., 2:3] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
+    out[..., 3:4] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
+    if (car1_h_y == 0).any() or (car2_h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -405,16 +630,60 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    car1_h_y__car2_h_y = state[..., 4:11:6, None]
-    car1_h_z__car2_h_z = state[..., 5:12:6, None]
-    delta_car1_y__delta_car2_h_y = _split(delta_bar[..., 0:11:2], 2)
-    delta_car1_z__delta_car2_h_z = _split(delta_bar[..., 1:12:2], 2)
-    delta_goal1_y__delta_goal2_h_z = delta_bar[..., 12:24]
-    _split(out[..., 0:11:2], 2)[...] = car1_h_y__car2_h_y*delta_car1_y__delta_car2_h_y - car1_h_z__car2_h_z*delta_car1_z__delta_car2_h_z
-    _split(out[..., 1:12:2], 2)[...] = car1_h_y__car2_h_y*delta_car1_z__delta_car2_h_z + car1_h_z__car2_h_z*delta_car1_y__delta_car2_h_y
-    out[..., 12:24] = delta_goal1_y__delta_goal2_h_z
-    if (car1_h_y__car2_h_y == 0).any():  # rows on the singular set must have this: only then the full test
-        _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-2), out)
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    car2_h_y = state[..., 10:11]
+    car2_h_z = state[..., 11:12]
+    delta_car1_y = delta_bar[..., 0:1]
+    delta_car1_z = delta_bar[..., 1:2]
+    delta_car1_v_y = delta_bar[..., 2:3]
+    delta_car1_v_z = delta_bar[..., 3:4]
+    delta_car1_h_y = delta_bar[..., 4:5]
+    delta_car1_h_z = delta_bar[..., 5:6]
+    delta_car2_y = delta_bar[..., 6:7]
+    delta_car2_z = delta_bar[..., 7:8]
+    delta_car2_v_y = delta_bar[..., 8:9]
+    delta_car2_v_z = delta_bar[..., 9:10]
+    delta_car2_h_y = delta_bar[..., 10:11]
+    delta_car2_h_z = delta_bar[..., 11:12]
+    delta_goal1_y = delta_bar[..., 12:13]
+    delta_goal1_z = delta_bar[..., 13:14]
+    delta_goal1_v_y = delta_bar[..., 14:15]
+    delta_goal1_v_z = delta_bar[..., 15:16]
+    delta_goal1_h_y = delta_bar[..., 16:17]
+    delta_goal1_h_z = delta_bar[..., 17:18]
+    delta_goal2_y = delta_bar[..., 18:19]
+    delta_goal2_z = delta_bar[..., 19:20]
+    delta_goal2_v_y = delta_bar[..., 20:21]
+    delta_goal2_v_z = delta_bar[..., 21:22]
+    delta_goal2_h_y = delta_bar[..., 22:23]
+    delta_goal2_h_z = delta_bar[..., 23:24]
+    out[..., 0:1] = car1_h_y*delta_car1_y - car1_h_z*delta_car1_z
+    out[..., 1:2] = car1_h_y*delta_car1_z + car1_h_z*delta_car1_y
+    out[..., 2:3] = car1_h_y*delta_car1_v_y - car1_h_z*delta_car1_v_z
+    out[..., 3:4] = car1_h_y*delta_car1_v_z + car1_h_z*delta_car1_v_y
+    out[..., 4:5] = car1_h_y*delta_car1_h_y - car1_h_z*delta_car1_h_z
+    out[..., 5:6] = car1_h_y*delta_car1_h_z + car1_h_z*delta_car1_h_y
+    out[..., 6:7] = car2_h_y*delta_car2_y - car2_h_z*delta_car2_z
+    out[..., 7:8] = car2_h_y*delta_car2_z + car2_h_z*delta_car2_y
+    out[..., 8:9] = car2_h_y*delta_car2_v_y - car2_h_z*delta_car2_v_z
+    out[..., 9:10] = car2_h_y*delta_car2_v_z + car2_h_z*delta_car2_v_y
+    out[..., 10:11] = car2_h_y*delta_car2_h_y - car2_h_z*delta_car2_h_z
+    out[..., 11:12] = car2_h_y*delta_car2_h_z + car2_h_z*delta_car2_h_y
+    out[..., 12:13] = delta_goal1_y
+    out[..., 13:14] = delta_goal1_z
+    out[..., 14:15] = delta_goal1_v_y
+    out[..., 15:16] = delta_goal1_v_z
+    out[..., 16:17] = delta_goal1_h_y
+    out[..., 17:18] = delta_goal1_h_z
+    out[..., 18:19] = delta_goal2_y
+    out[..., 19:20] = delta_goal2_z
+    out[..., 20:21] = delta_goal2_v_y
+    out[..., 21:22] = delta_goal2_v_z
+    out[..., 22:23] = delta_goal2_h_y
+    out[..., 23:24] = delta_goal2_h_z
+    if (car1_h_y == 0).any() or (car2_h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -428,13 +697,57 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    car1_h_y__car2_h_y = state[..., 4:11:6, None]
-    car1_h_z__car2_h_z = state[..., 5:12:6, None]
-    delta_car1_y__delta_car2_h_y = _split(delta[..., 0:11:2], 2)
-    delta_car1_z__delta_car2_h_z = _split(delta[..., 1:12:2], 2)
-    delta_goal1_y__delta_goal2_h_z = delta[..., 12:24]
-    _split(out[..., 0:11:2], 2)[...] = car1_h_y__car2_h_y*delta_car1_y__delta_car2_h_y + car1_h_z__car2_h_z*delta_car1_z__delta_car2_h_z
-    _split(out[..., 1:12:2], 2)[...] = car1_h_y__car2_h_y*delta_car1_z__delta_car2_h_z - car1_h_z__car2_h_z*delta_car1_y__delta_car2_h_y
-    out[..., 12:24] = delta_goal1_y__delta_goal2_h_z
-    if (car1_h_y__car2_h_y == 0).any():  # rows on the singular set must have this: only then the full test
-        _undefined(((car1_h_y__car2_h_y == 0) & (car1_h_z__car2_h_z == 0)).any(-2), out)
+    car1_h_y = state[..., 4:5]
+    car1_h_z = state[..., 5:6]
+    car2_h_y = state[..., 10:11]
+    car2_h_z = state[..., 11:12]
+    delta_car1_y = delta[..., 0:1]
+    delta_car1_z = delta[..., 1:2]
+    delta_car1_v_y = delta[..., 2:3]
+    delta_car1_v_z = delta[..., 3:4]
+    delta_car1_h_y = delta[..., 4:5]
+    delta_car1_h_z = delta[..., 5:6]
+    delta_car2_y = delta[..., 6:7]
+    delta_car2_z = delta[..., 7:8]
+    delta_car2_v_y = delta[..., 8:9]
+    delta_car2_v_z = delta[..., 9:10]
+    delta_car2_h_y = delta[..., 10:11]
+    delta_car2_h_z = delta[..., 11:12]
+    delta_goal1_y = delta[..., 12:13]
+    delta_goal1_z = delta[..., 13:14]
+    delta_goal1_v_y = delta[..., 14:15]
+    delta_goal1_v_z = delta[..., 15:16]
+    delta_goal1_h_y = delta[..., 16:17]
+    delta_goal1_h_z = delta[..., 17:18]
+    delta_goal2_y = delta[..., 18:19]
+    delta_goal2_z = delta[..., 19:20]
+    delta_goal2_v_y = delta[..., 20:21]
+    delta_goal2_v_z = delta[..., 21:22]
+    delta_goal2_h_y = delta[..., 22:23]
+    delta_goal2_h_z = delta[..., 23:24]
+    out[..., 0:1] = car1_h_y*delta_car1_y + car1_h_z*delta_car1_z
+    out[..., 1:2] = car1_h_y*delta_car1_z - car1_h_z*delta_car1_y
+    out[..., 2:3] = car1_h_y*delta_car1_v_y + car1_h_z*delta_car1_v_z
+    out[..., 3:4] = car1_h_y*delta_car1_v_z - car1_h_z*delta_car1_v_y
+    out[..., 4:5] = car1_h_y*delta_car1_h_y + car1_h_z*delta_car1_h_z
+    out[..., 5:6] = car1_h_y*delta_car1_h_z - car1_h_z*delta_car1_h_y
+    out[..., 6:7] = car2_h_y*delta_car2_y + car2_h_z*delta_car2_z
+    out[..., 7:8] = car2_h_y*delta_car2_z - car2_h_z*delta_car2_y
+    out[..., 8:9] = car2_h_y*delta_car2_v_y + car2_h_z*delta_car2_v_z
+    out[..., 9:10] = car2_h_y*delta_car2_v_z - car2_h_z*delta_car2_v_y
+    out[..., 10:11] = car2_h_y*delta_car2_h_y + car2_h_z*delta_car2_h_z
+    out[..., 11:12] = car2_h_y*delta_car2_h_z - car2_h_z*delta_car2_h_y
+    out[..., 12:13] = delta_goal1_y
+    out[..., 13:14] = delta_goal1_z
+    out[..., 14:15] = delta_goal1_v_y
+    out[..., 15:16] = delta_goal1_v_z
+    out[..., 16:17] = delta_goal1_h_y
+    out[..., 17:18] = delta_goal1_h_z
+    out[..., 18:19] = delta_goal2_y
+    out[..., 19:20] = delta_goal2_z
+    out[..., 20:21] = delta_goal2_v_y
+    out[..., 21:22] = delta_goal2_v_z
+    out[..., 22:23] = delta_goal2_h_y
+    out[..., 23:24] = delta_goal2_h_z
+    if (car1_h_y == 0).any() or (car2_h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)), out)

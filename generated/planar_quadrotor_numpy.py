@@ -150,8 +150,10 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    x__z = state[..., 0:2]
-    out[..., 0:2] = -x__z
+    x = state[..., 0:1]
+    z = state[..., 1:2]
+    out[..., 0:1] = -x
+    out[..., 1:2] = -z
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -164,8 +166,10 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    x__z = state[..., 0:2]
-    out[..., 0:2] = x__z
+    x = state[..., 0:1]
+    z = state[..., 1:2]
+    out[..., 0:1] = x
+    out[..., 1:2] = z
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -178,8 +182,14 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    theta__omega = state[..., 2:6]
-    out[..., 0:4] = theta__omega
+    theta = state[..., 2:3]
+    vx = state[..., 3:4]
+    vz = state[..., 4:5]
+    omega = state[..., 5:6]
+    out[..., 0:1] = theta
+    out[..., 1:2] = vx
+    out[..., 2:3] = vz
+    out[..., 3:4] = omega
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -193,11 +203,20 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    tx__tz = group[..., 0:2]
-    x__z = state[..., 0:2]
-    theta__omega = state[..., 2:6]
-    out[..., 0:2] = tx__tz + x__z
-    out[..., 2:6] = theta__omega
+    tx = group[..., 0:1]
+    tz = group[..., 1:2]
+    x = state[..., 0:1]
+    z = state[..., 1:2]
+    theta = state[..., 2:3]
+    vx = state[..., 3:4]
+    vz = state[..., 4:5]
+    omega = state[..., 5:6]
+    out[..., 0:1] = tx + x
+    out[..., 1:2] = tz + z
+    out[..., 2:3] = theta
+    out[..., 3:4] = vx
+    out[..., 4:5] = vz
+    out[..., 5:6] = omega
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -211,11 +230,20 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    tx__tz = group[..., 0:2]
-    x__z = state[..., 0:2]
-    theta__omega = state[..., 2:6]
-    out[..., 0:2] = -tx__tz + x__z
-    out[..., 2:6] = theta__omega
+    tx = group[..., 0:1]
+    tz = group[..., 1:2]
+    x = state[..., 0:1]
+    z = state[..., 1:2]
+    theta = state[..., 2:3]
+    vx = state[..., 3:4]
+    vz = state[..., 4:5]
+    omega = state[..., 5:6]
+    out[..., 0:1] = -tx + x
+    out[..., 1:2] = -tz + z
+    out[..., 2:3] = theta
+    out[..., 3:4] = vx
+    out[..., 4:5] = vz
+    out[..., 5:6] = omega
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -239,9 +267,12 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    tx_1__tz_1 = group1[..., 0:2]
-    tx_2__tz_2 = group2[..., 0:2]
-    out[..., 0:2] = tx_1__tz_1 + tx_2__tz_2
+    tx_1 = group1[..., 0:1]
+    tz_1 = group1[..., 1:2]
+    tx_2 = group2[..., 0:1]
+    tz_2 = group2[..., 1:2]
+    out[..., 0:1] = tx_1 + tx_2
+    out[..., 1:2] = tz_1 + tz_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -254,8 +285,10 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    tx__tz = group[..., 0:2]
-    out[..., 0:2] = -tx__tz
+    tx = group[..., 0:1]
+    tz = group[..., 1:2]
+    out[..., 0:1] = -tx
+    out[..., 1:2] = -tz
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -270,8 +303,14 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    theta__omega = state[..., 2:6]
-    out[..., 0:4] = theta__omega
+    theta = state[..., 2:3]
+    vx = state[..., 3:4]
+    vz = state[..., 4:5]
+    omega = state[..., 5:6]
+    out[..., 0:1] = theta
+    out[..., 1:2] = vx
+    out[..., 2:3] = vz
+    out[..., 3:4] = omega
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -285,8 +324,18 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    delta_x__delta_omega = delta_bar[..., 0:6]
-    out[..., 0:6] = delta_x__delta_omega
+    delta_x = delta_bar[..., 0:1]
+    delta_z = delta_bar[..., 1:2]
+    delta_theta = delta_bar[..., 2:3]
+    delta_vx = delta_bar[..., 3:4]
+    delta_vz = delta_bar[..., 4:5]
+    delta_omega = delta_bar[..., 5:6]
+    out[..., 0:1] = delta_x
+    out[..., 1:2] = delta_z
+    out[..., 2:3] = delta_theta
+    out[..., 3:4] = delta_vx
+    out[..., 4:5] = delta_vz
+    out[..., 5:6] = delta_omega
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -300,5 +349,15 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    delta_x__delta_omega = delta[..., 0:6]
-    out[..., 0:6] = delta_x__delta_omega
+    delta_x = delta[..., 0:1]
+    delta_z = delta[..., 1:2]
+    delta_theta = delta[..., 2:3]
+    delta_vx = delta[..., 3:4]
+    delta_vz = delta[..., 4:5]
+    delta_omega = delta[..., 5:6]
+    out[..., 0:1] = delta_x
+    out[..., 1:2] = delta_z
+    out[..., 2:3] = delta_theta
+    out[..., 3:4] = delta_vx
+    out[..., 4:5] = delta_vz
+    out[..., 5:6] = delta_omega

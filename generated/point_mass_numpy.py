@@ -147,8 +147,10 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    x__y = state[..., 0:2]
-    out[..., 0:2] = -x__y
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    out[..., 0:1] = -x
+    out[..., 1:2] = -y
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -161,8 +163,10 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    x__y = state[..., 0:2]
-    out[..., 0:2] = x__y
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    out[..., 0:1] = x
+    out[..., 1:2] = y
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -175,8 +179,10 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    vx__vy = state[..., 2:4]
-    out[..., 0:2] = vx__vy
+    vx = state[..., 2:3]
+    vy = state[..., 3:4]
+    out[..., 0:1] = vx
+    out[..., 1:2] = vy
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -190,11 +196,16 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    tx__ty = group[..., 0:2]
-    x__y = state[..., 0:2]
-    vx__vy = state[..., 2:4]
-    out[..., 0:2] = tx__ty + x__y
-    out[..., 2:4] = vx__vy
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    vx = state[..., 2:3]
+    vy = state[..., 3:4]
+    out[..., 0:1] = tx + x
+    out[..., 1:2] = ty + y
+    out[..., 2:3] = vx
+    out[..., 3:4] = vy
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -208,11 +219,16 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    tx__ty = group[..., 0:2]
-    x__y = state[..., 0:2]
-    vx__vy = state[..., 2:4]
-    out[..., 0:2] = -tx__ty + x__y
-    out[..., 2:4] = vx__vy
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    vx = state[..., 2:3]
+    vy = state[..., 3:4]
+    out[..., 0:1] = -tx + x
+    out[..., 1:2] = -ty + y
+    out[..., 2:3] = vx
+    out[..., 3:4] = vy
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -236,9 +252,12 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    tx_1__ty_1 = group1[..., 0:2]
-    tx_2__ty_2 = group2[..., 0:2]
-    out[..., 0:2] = tx_1__ty_1 + tx_2__ty_2
+    tx_1 = group1[..., 0:1]
+    ty_1 = group1[..., 1:2]
+    tx_2 = group2[..., 0:1]
+    ty_2 = group2[..., 1:2]
+    out[..., 0:1] = tx_1 + tx_2
+    out[..., 1:2] = ty_1 + ty_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -251,8 +270,10 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    tx__ty = group[..., 0:2]
-    out[..., 0:2] = -tx__ty
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    out[..., 0:1] = -tx
+    out[..., 1:2] = -ty
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -267,8 +288,10 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    vx__vy = state[..., 2:4]
-    out[..., 0:2] = vx__vy
+    vx = state[..., 2:3]
+    vy = state[..., 3:4]
+    out[..., 0:1] = vx
+    out[..., 1:2] = vy
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -282,8 +305,14 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    delta_x__delta_vy = delta_bar[..., 0:4]
-    out[..., 0:4] = delta_x__delta_vy
+    delta_x = delta_bar[..., 0:1]
+    delta_y = delta_bar[..., 1:2]
+    delta_vx = delta_bar[..., 2:3]
+    delta_vy = delta_bar[..., 3:4]
+    out[..., 0:1] = delta_x
+    out[..., 1:2] = delta_y
+    out[..., 2:3] = delta_vx
+    out[..., 3:4] = delta_vy
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -297,5 +326,11 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    delta_x__delta_vy = delta[..., 0:4]
-    out[..., 0:4] = delta_x__delta_vy
+    delta_x = delta[..., 0:1]
+    delta_y = delta[..., 1:2]
+    delta_vx = delta[..., 2:3]
+    delta_vy = delta[..., 3:4]
+    out[..., 0:1] = delta_x
+    out[..., 1:2] = delta_y
+    out[..., 2:3] = delta_vx
+    out[..., 3:4] = delta_vy

@@ -156,7 +156,6 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 def _gamma(state, out):
     p_w = state[..., 0:1]
     p_x = state[..., 1:2]
-    p_x__p_z = state[..., 1:4]
     p_y = state[..., 2:3]
     p_z = state[..., 3:4]
     x = state[..., 4:5]
@@ -171,7 +170,9 @@ def _gamma(state, out):
     _t6 = 2*x
     _t7 = p_x**2
     out[..., 0:1] = p_w
-    out[..., 1:4] = -p_x__p_z
+    out[..., 1:2] = -p_x
+    out[..., 2:3] = -p_y
+    out[..., 3:4] = -p_z
     out[..., 4:5] = -_t0*_t1 - _t0*p_w*p_z - _t3*p_z + 2*_t4*x + 2*_t5*x + 2*p_w*p_y*z - x
     out[..., 5:6] = -_t1*_t6 - _t2*p_y*p_z - _t3*p_w + 2*_t5*y + 2*_t7*y + 2*p_w*p_z*x - y
     out[..., 6:7] = -_t0*p_y*p_z + 2*_t4*z - _t6*p_w*p_y - _t6*p_x*p_z + 2*_t7*z + 2*p_w*p_x*y - z
@@ -187,8 +188,20 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    p_w__z = state[..., 0:7]
-    out[..., 0:7] = p_w__z
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    x = state[..., 4:5]
+    y = state[..., 5:6]
+    z = state[..., 6:7]
+    out[..., 0:1] = p_w
+    out[..., 1:2] = p_x
+    out[..., 2:3] = p_y
+    out[..., 3:4] = p_z
+    out[..., 4:5] = x
+    out[..., 5:6] = y
+    out[..., 6:7] = z
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -201,8 +214,18 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    v_x__omega_z = state[..., 7:13]
-    out[..., 0:6] = v_x__omega_z
+    v_x = state[..., 7:8]
+    v_y = state[..., 8:9]
+    v_z = state[..., 9:10]
+    omega_x = state[..., 10:11]
+    omega_y = state[..., 11:12]
+    omega_z = state[..., 12:13]
+    out[..., 0:1] = v_x
+    out[..., 1:2] = v_y
+    out[..., 2:3] = v_z
+    out[..., 3:4] = omega_x
+    out[..., 4:5] = omega_y
+    out[..., 5:6] = omega_z
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -230,7 +253,12 @@ def _phi(group, state, out):
     x = state[..., 4:5]
     y = state[..., 5:6]
     z = state[..., 6:7]
-    v_x__omega_z = state[..., 7:13]
+    v_x = state[..., 7:8]
+    v_y = state[..., 8:9]
+    v_z = state[..., 9:10]
+    omega_x = state[..., 10:11]
+    omega_y = state[..., 11:12]
+    omega_z = state[..., 12:13]
     _t0 = 2*z
     _t1 = _t0*q_w
     _t2 = 2*y
@@ -248,7 +276,12 @@ def _phi(group, state, out):
     out[..., 4:5] = _t1*q_y - _t2*_t3 + _t2*_t4 + _t5*q_x - _t6*_t7 - _t7*_t8 + t_x + x
     out[..., 5:6] = -_t1*q_x - _t2*_t8 - _t2*_t9 + _t3*_t7 + _t4*_t7 + _t5*q_y + t_y + y
     out[..., 6:7] = -_t0*_t6 - _t0*_t9 + _t2*q_w*q_x + _t2*q_y*q_z - _t7*q_w*q_y + _t7*q_x*q_z + t_z + z
-    out[..., 7:13] = v_x__omega_z
+    out[..., 7:8] = v_x
+    out[..., 8:9] = v_y
+    out[..., 9:10] = v_z
+    out[..., 10:11] = omega_x
+    out[..., 11:12] = omega_y
+    out[..., 12:13] = omega_z
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -276,7 +309,12 @@ def _phi_inv(group, state, out):
     x = state[..., 4:5]
     y = state[..., 5:6]
     z = state[..., 6:7]
-    v_x__omega_z = state[..., 7:13]
+    v_x = state[..., 7:8]
+    v_y = state[..., 8:9]
+    v_z = state[..., 9:10]
+    omega_x = state[..., 10:11]
+    omega_y = state[..., 11:12]
+    omega_z = state[..., 12:13]
     _t0 = 2*t_z
     _t1 = q_w*q_y
     _t2 = 2*z
@@ -299,7 +337,12 @@ def _phi_inv(group, state, out):
     out[..., 4:5] = _t0*_t1 - _t0*_t7 - _t1*_t2 - _t10*_t11 - _t10*_t8 + _t11*_t9 + _t2*_t7 - _t3*_t4 - _t3*_t6 + _t4*_t5 + _t5*_t6 + _t8*_t9 - t_x + x
     out[..., 5:6] = -_t0*_t12 - _t0*_t13 - _t10*_t4 - _t11*_t5 + 2*_t11*t_y - _t14*_t5 + 2*_t14*t_y - _t6*_t9 + 2*q_w*q_x*z + 2*q_w*q_z*t_x + 2*q_x*q_y*x + 2*q_y*q_z*z - t_y + y
     out[..., 6:7] = _t0*_t14 + _t0*_t8 + _t1*_t10 - _t1*_t9 + _t10*_t7 + _t12*_t3 - _t12*_t5 - _t13*_t3 + _t13*_t5 - _t14*_t2 - _t2*_t8 - _t7*_t9 - t_z + z
-    out[..., 7:13] = v_x__omega_z
+    out[..., 7:8] = v_x
+    out[..., 8:9] = v_y
+    out[..., 9:10] = v_z
+    out[..., 10:11] = omega_x
+    out[..., 11:12] = omega_y
+    out[..., 12:13] = omega_z
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -368,7 +411,6 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 def _inverse(group, out):
     q_w = group[..., 0:1]
     q_x = group[..., 1:2]
-    q_x__q_z = group[..., 1:4]
     q_y = group[..., 2:3]
     q_z = group[..., 3:4]
     t_x = group[..., 4:5]
@@ -383,7 +425,9 @@ def _inverse(group, out):
     _t6 = 2*t_x
     _t7 = q_x**2
     out[..., 0:1] = q_w
-    out[..., 1:4] = -q_x__q_z
+    out[..., 1:2] = -q_x
+    out[..., 2:3] = -q_y
+    out[..., 3:4] = -q_z
     out[..., 4:5] = -_t0*_t1 - _t0*q_w*q_z - _t3*q_z + 2*_t4*t_x + 2*_t5*t_x + 2*q_w*q_y*t_z - t_x
     out[..., 5:6] = -_t1*_t6 - _t2*q_y*q_z - _t3*q_w + 2*_t5*t_y + 2*_t7*t_y + 2*q_w*q_z*t_x - t_y
     out[..., 6:7] = -_t0*q_y*q_z + 2*_t4*t_z - _t6*q_w*q_y - _t6*q_x*q_z + 2*_t7*t_z + 2*q_w*q_x*t_y - t_z
@@ -401,8 +445,18 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    v_x__omega_z = state[..., 7:13]
-    out[..., 0:6] = v_x__omega_z
+    v_x = state[..., 7:8]
+    v_y = state[..., 8:9]
+    v_z = state[..., 9:10]
+    omega_x = state[..., 10:11]
+    omega_y = state[..., 11:12]
+    omega_z = state[..., 12:13]
+    out[..., 0:1] = v_x
+    out[..., 1:2] = v_y
+    out[..., 2:3] = v_z
+    out[..., 3:4] = omega_x
+    out[..., 4:5] = omega_y
+    out[..., 5:6] = omega_z
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -427,7 +481,12 @@ def _reconstruct(state, delta_bar, out):
     delta_x = delta_bar[..., 4:5]
     delta_y = delta_bar[..., 5:6]
     delta_z = delta_bar[..., 6:7]
-    delta_v_x__delta_omega_z = delta_bar[..., 7:13]
+    delta_v_x = delta_bar[..., 7:8]
+    delta_v_y = delta_bar[..., 8:9]
+    delta_v_z = delta_bar[..., 9:10]
+    delta_omega_x = delta_bar[..., 10:11]
+    delta_omega_y = delta_bar[..., 11:12]
+    delta_omega_z = delta_bar[..., 12:13]
     _t0 = 2*delta_y
     _t1 = p_w*p_z
     _t2 = p_x*p_y
@@ -445,7 +504,12 @@ def _reconstruct(state, delta_bar, out):
     out[..., 4:5] = -_t0*_t1 + _t0*_t2 + _t4*p_y + _t5*p_x - _t6*_t7 - _t7*_t8 + delta_x
     out[..., 5:6] = -_t0*_t8 - _t0*_t9 + _t1*_t7 + _t2*_t7 - _t4*p_x + _t5*p_y + delta_y
     out[..., 6:7] = _t0*p_w*p_x + _t0*p_y*p_z - _t3*_t6 - _t3*_t9 - _t7*p_w*p_y + _t7*p_x*p_z + delta_z
-    out[..., 7:13] = delta_v_x__delta_omega_z
+    out[..., 7:8] = delta_v_x
+    out[..., 8:9] = delta_v_y
+    out[..., 9:10] = delta_v_z
+    out[..., 10:11] = delta_omega_x
+    out[..., 11:12] = delta_omega_y
+    out[..., 12:13] = delta_omega_z
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -470,7 +534,12 @@ def _reduce_delta(state, delta, out):
     delta_x = delta[..., 4:5]
     delta_y = delta[..., 5:6]
     delta_z = delta[..., 6:7]
-    delta_v_x__delta_omega_z = delta[..., 7:13]
+    delta_v_x = delta[..., 7:8]
+    delta_v_y = delta[..., 8:9]
+    delta_v_z = delta[..., 9:10]
+    delta_omega_x = delta[..., 10:11]
+    delta_omega_y = delta[..., 11:12]
+    delta_omega_z = delta[..., 12:13]
     _t0 = 2*delta_y
     _t1 = p_w*p_z
     _t2 = p_x*p_y
@@ -488,4 +557,9 @@ def _reduce_delta(state, delta, out):
     out[..., 4:5] = _t0*_t1 + _t0*_t2 - _t4*p_y + _t5*p_x - _t6*_t7 - _t7*_t8 + delta_x
     out[..., 5:6] = -_t0*_t8 - _t0*_t9 - _t1*_t7 + _t2*_t7 + _t4*p_x + _t5*p_y + delta_y
     out[..., 6:7] = -_t0*p_w*p_x + _t0*p_y*p_z - _t3*_t6 - _t3*_t9 + _t7*p_w*p_y + _t7*p_x*p_z + delta_z
-    out[..., 7:13] = delta_v_x__delta_omega_z
+    out[..., 7:8] = delta_v_x
+    out[..., 8:9] = delta_v_y
+    out[..., 9:10] = delta_v_z
+    out[..., 10:11] = delta_omega_x
+    out[..., 11:12] = delta_omega_y
+    out[..., 12:13] = delta_omega_z

@@ -156,10 +156,12 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 def _gamma(state, out):
     x1 = state[..., 0:1]
     x3 = state[..., 2:3]
-    x5__x6 = state[..., 4:6]
+    x5 = state[..., 4:5]
+    x6 = state[..., 5:6]
     x11 = state[..., 10:11]
     out[..., 0:1] = numpy.arctan2(-x3, x1)
-    out[..., 1:3] = -x5__x6
+    out[..., 1:2] = -x5
+    out[..., 2:3] = -x6
     out[..., 3:4] = -x11
     if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined((x1 == 0) & (x3 == 0), out)
@@ -199,15 +201,19 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 def _rho(state, out):
     x1 = state[..., 0:1]
-    x2__x4 = state[..., 1:4:2]
+    x2 = state[..., 1:2]
     x3 = state[..., 2:3]
+    x4 = state[..., 3:4]
     x5 = state[..., 4:5]
     x6 = state[..., 5:6]
-    x7__x8 = state[..., 6:8]
+    x7 = state[..., 6:7]
+    x8 = state[..., 7:8]
     x9 = state[..., 8:9]
     x10 = state[..., 9:10]
-    out[..., 0:2] = x2__x4
-    out[..., 2:4] = x7__x8
+    out[..., 0:1] = x2
+    out[..., 1:2] = x4
+    out[..., 2:3] = x7
+    out[..., 3:4] = x8
     out[..., 4:5] = x1*x5 + x1*x9 + x10*x3 + x3*x6
     out[..., 5:6] = x1*x10 + x1*x6 - x3*x5 - x3*x9
     if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
@@ -230,11 +236,13 @@ def _phi(group, state, out):
     d2 = group[..., 2:3]
     d3 = group[..., 3:4]
     x1 = state[..., 0:1]
-    x2__x4 = state[..., 1:4:2]
+    x2 = state[..., 1:2]
     x3 = state[..., 2:3]
+    x4 = state[..., 3:4]
     x5 = state[..., 4:5]
     x6 = state[..., 5:6]
-    x7__x8 = state[..., 6:8]
+    x7 = state[..., 6:7]
+    x8 = state[..., 7:8]
     x9 = state[..., 8:9]
     x10 = state[..., 9:10]
     x11 = state[..., 10:11]
@@ -243,11 +251,13 @@ def _phi(group, state, out):
     _t2 = _t0*d1 - _t1*d2
     _t3 = _t0*d2 + _t1*d1
     out[..., 0:1] = _t0*x1 - _t1*x3
-    out[..., 1:4:2] = x2__x4
+    out[..., 1:2] = x2
     out[..., 2:3] = _t0*x3 + _t1*x1
+    out[..., 3:4] = x4
     out[..., 4:5] = _t0*x5 - _t1*x6 + _t2
     out[..., 5:6] = _t0*x6 + _t1*x5 + _t3
-    out[..., 6:8] = x7__x8
+    out[..., 6:7] = x7
+    out[..., 7:8] = x8
     out[..., 8:9] = _t0*x9 - _t1*x10 - _t2
     out[..., 9:10] = _t0*x10 + _t1*x9 - _t3
     out[..., 10:11] = d3 + x11
@@ -269,11 +279,13 @@ def _phi_inv(group, state, out):
     d2 = group[..., 2:3]
     d3 = group[..., 3:4]
     x1 = state[..., 0:1]
-    x2__x4 = state[..., 1:4:2]
+    x2 = state[..., 1:2]
     x3 = state[..., 2:3]
+    x4 = state[..., 3:4]
     x5 = state[..., 4:5]
     x6 = state[..., 5:6]
-    x7__x8 = state[..., 6:8]
+    x7 = state[..., 6:7]
+    x8 = state[..., 7:8]
     x9 = state[..., 8:9]
     x10 = state[..., 9:10]
     x11 = state[..., 10:11]
@@ -284,11 +296,13 @@ def _phi_inv(group, state, out):
     _t4 = _t2*d1 + _t3*d1
     _t5 = _t2*d2 + _t3*d2
     out[..., 0:1] = _t0*x1 + _t1*x3
-    out[..., 1:4:2] = x2__x4
+    out[..., 1:2] = x2
     out[..., 2:3] = _t0*x3 - _t1*x1
+    out[..., 3:4] = x4
     out[..., 4:5] = _t0*x5 + _t1*x6 - _t4
     out[..., 5:6] = _t0*x6 - _t1*x5 - _t5
-    out[..., 6:8] = x7__x8
+    out[..., 6:7] = x7
+    out[..., 7:8] = x8
     out[..., 8:9] = _t0*x9 + _t1*x10 + _t4
     out[..., 9:10] = _t0*x10 - _t1*x9 + _t5
     out[..., 10:11] = -d3 + x11
@@ -315,18 +329,20 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    theta_1__d3_1 = group1[..., 0:4:3]
+    theta_1 = group1[..., 0:1]
     d1_1 = group1[..., 1:2]
     d2_1 = group1[..., 2:3]
+    d3_1 = group1[..., 3:4]
     theta_2 = group2[..., 0:1]
-    theta_2__d3_2 = group2[..., 0:4:3]
     d1_2 = group2[..., 1:2]
     d2_2 = group2[..., 2:3]
+    d3_2 = group2[..., 3:4]
     _t0 = numpy.cos(theta_2)
     _t1 = numpy.sin(theta_2)
-    out[..., 0:4:3] = theta_1__d3_1 + theta_2__d3_2
+    out[..., 0:1] = theta_1 + theta_2
     out[..., 1:2] = _t0*d1_1 + _t1*d2_1 + d1_2
     out[..., 2:3] = _t0*d2_1 - _t1*d1_1 + d2_2
+    out[..., 3:4] = d3_1 + d3_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -340,14 +356,15 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 def _inverse(group, out):
     theta = group[..., 0:1]
-    theta__d3 = group[..., 0:4:3]
     d1 = group[..., 1:2]
     d2 = group[..., 2:3]
+    d3 = group[..., 3:4]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    out[..., 0:4:3] = -theta__d3
+    out[..., 0:1] = -theta
     out[..., 1:2] = -_t0*d1 + _t1*d2
     out[..., 2:3] = -_t0*d2 - _t1*d1
+    out[..., 3:4] = -d3
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -363,15 +380,19 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 def _canonicalize(state, control, out):
     x1 = state[..., 0:1]
-    x2__x4 = state[..., 1:4:2]
+    x2 = state[..., 1:2]
     x3 = state[..., 2:3]
+    x4 = state[..., 3:4]
     x5 = state[..., 4:5]
     x6 = state[..., 5:6]
-    x7__x8 = state[..., 6:8]
+    x7 = state[..., 6:7]
+    x8 = state[..., 7:8]
     x9 = state[..., 8:9]
     x10 = state[..., 9:10]
-    out[..., 0:2] = x2__x4
-    out[..., 2:4] = x7__x8
+    out[..., 0:1] = x2
+    out[..., 1:2] = x4
+    out[..., 2:3] = x7
+    out[..., 3:4] = x8
     out[..., 4:5] = x1*x5 + x1*x9 + x10*x3 + x3*x6
     out[..., 5:6] = x1*x10 + x1*x6 - x3*x5 - x3*x9
     if (x1 == 0).any():  # rows on the singular set must have this: only then the full test
@@ -391,17 +412,25 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 def _reconstruct(state, delta_bar, out):
     x1 = state[..., 0:1]
     x3 = state[..., 2:3]
-    delta_x1__delta_x5 = delta_bar[..., 0:5:4]
-    delta_x2__delta_x4 = delta_bar[..., 1:4:2]
-    delta_x3__delta_x6 = delta_bar[..., 2:6:3]
-    delta_x7__delta_x8 = delta_bar[..., 6:8]
+    delta_x1 = delta_bar[..., 0:1]
+    delta_x2 = delta_bar[..., 1:2]
+    delta_x3 = delta_bar[..., 2:3]
+    delta_x4 = delta_bar[..., 3:4]
+    delta_x5 = delta_bar[..., 4:5]
+    delta_x6 = delta_bar[..., 5:6]
+    delta_x7 = delta_bar[..., 6:7]
+    delta_x8 = delta_bar[..., 7:8]
     delta_x9 = delta_bar[..., 8:9]
     delta_x10 = delta_bar[..., 9:10]
     delta_x11 = delta_bar[..., 10:11]
-    out[..., 0:5:4] = delta_x1__delta_x5*x1 - delta_x3__delta_x6*x3
-    out[..., 1:4:2] = delta_x2__delta_x4
-    out[..., 2:6:3] = delta_x1__delta_x5*x3 + delta_x3__delta_x6*x1
-    out[..., 6:8] = delta_x7__delta_x8
+    out[..., 0:1] = delta_x1*x1 - delta_x3*x3
+    out[..., 1:2] = delta_x2
+    out[..., 2:3] = delta_x1*x3 + delta_x3*x1
+    out[..., 3:4] = delta_x4
+    out[..., 4:5] = delta_x5*x1 - delta_x6*x3
+    out[..., 5:6] = delta_x5*x3 + delta_x6*x1
+    out[..., 6:7] = delta_x7
+    out[..., 7:8] = delta_x8
     out[..., 8:9] = -delta_x10*x3 + delta_x9*x1
     out[..., 9:10] = delta_x10*x1 + delta_x9*x3
     out[..., 10:11] = delta_x11
@@ -422,17 +451,25 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 def _reduce_delta(state, delta, out):
     x1 = state[..., 0:1]
     x3 = state[..., 2:3]
-    delta_x1__delta_x5 = delta[..., 0:5:4]
-    delta_x2__delta_x4 = delta[..., 1:4:2]
-    delta_x3__delta_x6 = delta[..., 2:6:3]
-    delta_x7__delta_x8 = delta[..., 6:8]
+    delta_x1 = delta[..., 0:1]
+    delta_x2 = delta[..., 1:2]
+    delta_x3 = delta[..., 2:3]
+    delta_x4 = delta[..., 3:4]
+    delta_x5 = delta[..., 4:5]
+    delta_x6 = delta[..., 5:6]
+    delta_x7 = delta[..., 6:7]
+    delta_x8 = delta[..., 7:8]
     delta_x9 = delta[..., 8:9]
     delta_x10 = delta[..., 9:10]
     delta_x11 = delta[..., 10:11]
-    out[..., 0:5:4] = delta_x1__delta_x5*x1 + delta_x3__delta_x6*x3
-    out[..., 1:4:2] = delta_x2__delta_x4
-    out[..., 2:6:3] = -delta_x1__delta_x5*x3 + delta_x3__delta_x6*x1
-    out[..., 6:8] = delta_x7__delta_x8
+    out[..., 0:1] = delta_x1*x1 + delta_x3*x3
+    out[..., 1:2] = delta_x2
+    out[..., 2:3] = -delta_x1*x3 + delta_x3*x1
+    out[..., 3:4] = delta_x4
+    out[..., 4:5] = delta_x5*x1 + delta_x6*x3
+    out[..., 5:6] = -delta_x5*x3 + delta_x6*x1
+    out[..., 6:7] = delta_x7
+    out[..., 7:8] = delta_x8
     out[..., 8:9] = delta_x10*x3 + delta_x9*x1
     out[..., 9:10] = delta_x10*x1 - delta_x9*x3
     out[..., 10:11] = delta_x11

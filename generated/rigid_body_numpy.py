@@ -150,9 +150,13 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 def _gamma(state, out):
     p_w = state[..., 0:1]
-    p_x__p_z = state[..., 1:4]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
     out[..., 0:1] = p_w
-    out[..., 1:4] = -p_x__p_z
+    out[..., 1:2] = -p_x
+    out[..., 2:3] = -p_y
+    out[..., 3:4] = -p_z
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -165,8 +169,14 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    p_w__p_z = state[..., 0:4]
-    out[..., 0:4] = p_w__p_z
+    p_w = state[..., 0:1]
+    p_x = state[..., 1:2]
+    p_y = state[..., 2:3]
+    p_z = state[..., 3:4]
+    out[..., 0:1] = p_w
+    out[..., 1:2] = p_x
+    out[..., 2:3] = p_y
+    out[..., 3:4] = p_z
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -179,8 +189,12 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    omega_x__omega_z = state[..., 4:7]
-    out[..., 0:3] = omega_x__omega_z
+    omega_x = state[..., 4:5]
+    omega_y = state[..., 5:6]
+    omega_z = state[..., 6:7]
+    out[..., 0:1] = omega_x
+    out[..., 1:2] = omega_y
+    out[..., 2:3] = omega_z
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -202,12 +216,16 @@ def _phi(group, state, out):
     p_x = state[..., 1:2]
     p_y = state[..., 2:3]
     p_z = state[..., 3:4]
-    omega_x__omega_z = state[..., 4:7]
+    omega_x = state[..., 4:5]
+    omega_y = state[..., 5:6]
+    omega_z = state[..., 6:7]
     out[..., 0:1] = p_w*q_w - p_x*q_x - p_y*q_y - p_z*q_z
     out[..., 1:2] = p_w*q_x + p_x*q_w - p_y*q_z + p_z*q_y
     out[..., 2:3] = p_w*q_y + p_x*q_z + p_y*q_w - p_z*q_x
     out[..., 3:4] = p_w*q_z - p_x*q_y + p_y*q_x + p_z*q_w
-    out[..., 4:7] = omega_x__omega_z
+    out[..., 4:5] = omega_x
+    out[..., 5:6] = omega_y
+    out[..., 6:7] = omega_z
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -229,12 +247,16 @@ def _phi_inv(group, state, out):
     p_x = state[..., 1:2]
     p_y = state[..., 2:3]
     p_z = state[..., 3:4]
-    omega_x__omega_z = state[..., 4:7]
+    omega_x = state[..., 4:5]
+    omega_y = state[..., 5:6]
+    omega_z = state[..., 6:7]
     out[..., 0:1] = p_w*q_w + p_x*q_x + p_y*q_y + p_z*q_z
     out[..., 1:2] = -p_w*q_x + p_x*q_w + p_y*q_z - p_z*q_y
     out[..., 2:3] = -p_w*q_y - p_x*q_z + p_y*q_w + p_z*q_x
     out[..., 3:4] = -p_w*q_z + p_x*q_y - p_y*q_x + p_z*q_w
-    out[..., 4:7] = omega_x__omega_z
+    out[..., 4:5] = omega_x
+    out[..., 5:6] = omega_y
+    out[..., 6:7] = omega_z
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -283,9 +305,13 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 def _inverse(group, out):
     q_w = group[..., 0:1]
-    q_x__q_z = group[..., 1:4]
+    q_x = group[..., 1:2]
+    q_y = group[..., 2:3]
+    q_z = group[..., 3:4]
     out[..., 0:1] = q_w
-    out[..., 1:4] = -q_x__q_z
+    out[..., 1:2] = -q_x
+    out[..., 2:3] = -q_y
+    out[..., 3:4] = -q_z
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -300,8 +326,12 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    omega_x__omega_z = state[..., 4:7]
-    out[..., 0:3] = omega_x__omega_z
+    omega_x = state[..., 4:5]
+    omega_y = state[..., 5:6]
+    omega_z = state[..., 6:7]
+    out[..., 0:1] = omega_x
+    out[..., 1:2] = omega_y
+    out[..., 2:3] = omega_z
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -323,12 +353,16 @@ def _reconstruct(state, delta_bar, out):
     delta_p_x = delta_bar[..., 1:2]
     delta_p_y = delta_bar[..., 2:3]
     delta_p_z = delta_bar[..., 3:4]
-    delta_omega_x__delta_omega_z = delta_bar[..., 4:7]
+    delta_omega_x = delta_bar[..., 4:5]
+    delta_omega_y = delta_bar[..., 5:6]
+    delta_omega_z = delta_bar[..., 6:7]
     out[..., 0:1] = delta_p_w*p_w - delta_p_x*p_x - delta_p_y*p_y - delta_p_z*p_z
     out[..., 1:2] = delta_p_w*p_x + delta_p_x*p_w - delta_p_y*p_z + delta_p_z*p_y
     out[..., 2:3] = delta_p_w*p_y + delta_p_x*p_z + delta_p_y*p_w - delta_p_z*p_x
     out[..., 3:4] = delta_p_w*p_z - delta_p_x*p_y + delta_p_y*p_x + delta_p_z*p_w
-    out[..., 4:7] = delta_omega_x__delta_omega_z
+    out[..., 4:5] = delta_omega_x
+    out[..., 5:6] = delta_omega_y
+    out[..., 6:7] = delta_omega_z
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -350,9 +384,13 @@ def _reduce_delta(state, delta, out):
     delta_p_x = delta[..., 1:2]
     delta_p_y = delta[..., 2:3]
     delta_p_z = delta[..., 3:4]
-    delta_omega_x__delta_omega_z = delta[..., 4:7]
+    delta_omega_x = delta[..., 4:5]
+    delta_omega_y = delta[..., 5:6]
+    delta_omega_z = delta[..., 6:7]
     out[..., 0:1] = delta_p_w*p_w + delta_p_x*p_x + delta_p_y*p_y + delta_p_z*p_z
     out[..., 1:2] = -delta_p_w*p_x + delta_p_x*p_w + delta_p_y*p_z - delta_p_z*p_y
     out[..., 2:3] = -delta_p_w*p_y - delta_p_x*p_z + delta_p_y*p_w + delta_p_z*p_x
     out[..., 3:4] = -delta_p_w*p_z + delta_p_x*p_y - delta_p_y*p_x + delta_p_z*p_w
-    out[..., 4:7] = delta_omega_x__delta_omega_z
+    out[..., 4:5] = delta_omega_x
+    out[..., 5:6] = delta_omega_y
+    out[..., 6:7] = delta_omega_z

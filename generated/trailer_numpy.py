@@ -169,9 +169,11 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    x__y = state[..., 0:2]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
     theta = state[..., 2:3]
-    out[..., 0:2] = x__y
+    out[..., 0:1] = x
+    out[..., 1:2] = y
     out[..., 2:3] = numpy.arctan2(numpy.sin(theta), numpy.cos(theta))
 
 
@@ -210,14 +212,18 @@ def _phi(group, state, out):
     alpha = group[..., 2:3]
     x = state[..., 0:1]
     y = state[..., 1:2]
-    theta__psi = state[..., 2:4]
+    theta = state[..., 2:3]
+    psi_ = state[..., 3:4]
     _t0 = numpy.cos(alpha)
     _t1 = numpy.sin(alpha)
-    _t2 = numpy.cos(theta__psi)
-    _t3 = numpy.sin(theta__psi)
+    _t2 = numpy.cos(theta)
+    _t3 = numpy.sin(theta)
+    _t4 = numpy.cos(psi_)
+    _t5 = numpy.sin(psi_)
     out[..., 0:1] = _t0*x - _t1*y + tx
     out[..., 1:2] = _t0*y + _t1*x + ty
-    out[..., 2:4] = numpy.arctan2(_t0*_t3 + _t1*_t2, _t0*_t2 - _t1*_t3)
+    out[..., 2:3] = numpy.arctan2(_t0*_t3 + _t1*_t2, _t0*_t2 - _t1*_t3)
+    out[..., 3:4] = numpy.arctan2(_t0*_t5 + _t1*_t4, _t0*_t4 - _t1*_t5)
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -236,14 +242,18 @@ def _phi_inv(group, state, out):
     alpha = group[..., 2:3]
     x = state[..., 0:1]
     y = state[..., 1:2]
-    theta__psi = state[..., 2:4]
+    theta = state[..., 2:3]
+    psi_ = state[..., 3:4]
     _t0 = numpy.cos(alpha)
     _t1 = numpy.sin(alpha)
-    _t2 = numpy.cos(theta__psi)
-    _t3 = numpy.sin(theta__psi)
+    _t2 = numpy.cos(theta)
+    _t3 = numpy.sin(theta)
+    _t4 = numpy.cos(psi_)
+    _t5 = numpy.sin(psi_)
     out[..., 0:1] = -_t0*tx + _t0*x - _t1*ty + _t1*y
     out[..., 1:2] = -_t0*ty + _t0*y + _t1*tx - _t1*x
-    out[..., 2:4] = numpy.arctan2(_t0*_t3 - _t1*_t2, _t0*_t2 + _t1*_t3)
+    out[..., 2:3] = numpy.arctan2(_t0*_t3 - _t1*_t2, _t0*_t2 + _t1*_t3)
+    out[..., 3:4] = numpy.arctan2(_t0*_t5 - _t1*_t4, _t0*_t4 + _t1*_t5)
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -335,12 +345,14 @@ def _reconstruct(state, delta_bar, out):
     theta = state[..., 2:3]
     delta_x = delta_bar[..., 0:1]
     delta_y = delta_bar[..., 1:2]
-    delta_theta__delta_psi = delta_bar[..., 2:4]
+    delta_theta = delta_bar[..., 2:3]
+    delta_psi = delta_bar[..., 3:4]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
     out[..., 0:1] = _t0*delta_x - _t1*delta_y
     out[..., 1:2] = _t0*delta_y + _t1*delta_x
-    out[..., 2:4] = numpy.arctan2(numpy.sin(delta_theta__delta_psi), numpy.cos(delta_theta__delta_psi))
+    out[..., 2:3] = numpy.arctan2(numpy.sin(delta_theta), numpy.cos(delta_theta))
+    out[..., 3:4] = numpy.arctan2(numpy.sin(delta_psi), numpy.cos(delta_psi))
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -357,9 +369,11 @@ def _reduce_delta(state, delta, out):
     theta = state[..., 2:3]
     delta_x = delta[..., 0:1]
     delta_y = delta[..., 1:2]
-    delta_theta__delta_psi = delta[..., 2:4]
+    delta_theta = delta[..., 2:3]
+    delta_psi = delta[..., 3:4]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
     out[..., 0:1] = _t0*delta_x + _t1*delta_y
     out[..., 1:2] = _t0*delta_y - _t1*delta_x
-    out[..., 2:4] = numpy.arctan2(numpy.sin(delta_theta__delta_psi), numpy.cos(delta_theta__delta_psi))
+    out[..., 2:3] = numpy.arctan2(numpy.sin(delta_theta), numpy.cos(delta_theta))
+    out[..., 3:4] = numpy.arctan2(numpy.sin(delta_psi), numpy.cos(delta_psi))

@@ -181,11 +181,11 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 def _gamma_inv(state, out):
     x1 = state[..., 0:1]
-    x1__y1 = state[..., 0:2]
     y1 = state[..., 1:2]
     x2 = state[..., 2:3]
     y2 = state[..., 3:4]
-    out[..., 0:2] = x1__y1
+    out[..., 0:1] = x1
+    out[..., 1:2] = y1
     out[..., 2:3] = numpy.arctan2(-y1 + y2, -x1 + x2)
     if (x1 - x2 == 0).any() or (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
@@ -224,12 +224,16 @@ def _phi(group, state, out):
     tx = group[..., 0:1]
     ty = group[..., 1:2]
     theta = group[..., 2:3]
-    x1__x2 = state[..., 0:3:2]
-    y1__y2 = state[..., 1:4:2]
+    x1 = state[..., 0:1]
+    y1 = state[..., 1:2]
+    x2 = state[..., 2:3]
+    y2 = state[..., 3:4]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    out[..., 0:3:2] = _t0*x1__x2 - _t1*y1__y2 + tx
-    out[..., 1:4:2] = _t0*y1__y2 + _t1*x1__x2 + ty
+    out[..., 0:1] = _t0*x1 - _t1*y1 + tx
+    out[..., 1:2] = _t0*y1 + _t1*x1 + ty
+    out[..., 2:3] = _t0*x2 - _t1*y2 + tx
+    out[..., 3:4] = _t0*y2 + _t1*x2 + ty
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -246,12 +250,18 @@ def _phi_inv(group, state, out):
     tx = group[..., 0:1]
     ty = group[..., 1:2]
     theta = group[..., 2:3]
-    x1__x2 = state[..., 0:3:2]
-    y1__y2 = state[..., 1:4:2]
+    x1 = state[..., 0:1]
+    y1 = state[..., 1:2]
+    x2 = state[..., 2:3]
+    y2 = state[..., 3:4]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    out[..., 0:3:2] = -_t0*tx + _t0*x1__x2 - _t1*ty + _t1*y1__y2
-    out[..., 1:4:2] = -_t0*ty + _t0*y1__y2 + _t1*tx - _t1*x1__x2
+    _t2 = _t0*tx + _t1*ty
+    _t3 = -_t0*ty + _t1*tx
+    out[..., 0:1] = _t0*x1 + _t1*y1 - _t2
+    out[..., 1:2] = _t0*y1 - _t1*x1 + _t3
+    out[..., 2:3] = _t0*x2 + _t1*y2 - _t2
+    out[..., 3:4] = _t0*y2 - _t1*x2 + _t3
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -344,11 +354,15 @@ def _reconstruct(state, delta_bar, out):
     y1 = state[..., 1:2]
     x2 = state[..., 2:3]
     y2 = state[..., 3:4]
-    delta_x1__delta_x2 = delta_bar[..., 0:3:2]
-    delta_y1__delta_y2 = delta_bar[..., 1:4:2]
+    delta_x1 = delta_bar[..., 0:1]
+    delta_y1 = delta_bar[..., 1:2]
+    delta_x2 = delta_bar[..., 2:3]
+    delta_y2 = delta_bar[..., 3:4]
     _t0 = 1/numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
-    out[..., 0:3:2] = _t0*(-delta_x1__delta_x2*x1 + delta_x1__delta_x2*x2 + delta_y1__delta_y2*y1 - delta_y1__delta_y2*y2)
-    out[..., 1:4:2] = _t0*(-delta_x1__delta_x2*y1 + delta_x1__delta_x2*y2 - delta_y1__delta_y2*x1 + delta_y1__delta_y2*x2)
+    out[..., 0:1] = _t0*(-delta_x1*x1 + delta_x1*x2 + delta_y1*y1 - delta_y1*y2)
+    out[..., 1:2] = _t0*(-delta_x1*y1 + delta_x1*y2 - delta_y1*x1 + delta_y1*x2)
+    out[..., 2:3] = _t0*(-delta_x2*x1 + delta_x2*x2 + delta_y2*y1 - delta_y2*y2)
+    out[..., 3:4] = _t0*(-delta_x2*y1 + delta_x2*y2 - delta_y2*x1 + delta_y2*x2)
     if (x1 - x2 == 0).any() or (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)
 
@@ -368,10 +382,14 @@ def _reduce_delta(state, delta, out):
     y1 = state[..., 1:2]
     x2 = state[..., 2:3]
     y2 = state[..., 3:4]
-    delta_x1__delta_x2 = delta[..., 0:3:2]
-    delta_y1__delta_y2 = delta[..., 1:4:2]
+    delta_x1 = delta[..., 0:1]
+    delta_y1 = delta[..., 1:2]
+    delta_x2 = delta[..., 2:3]
+    delta_y2 = delta[..., 3:4]
     _t0 = 1/numpy.sqrt(x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2)
-    out[..., 0:3:2] = _t0*(-delta_x1__delta_x2*x1 + delta_x1__delta_x2*x2 - delta_y1__delta_y2*y1 + delta_y1__delta_y2*y2)
-    out[..., 1:4:2] = _t0*(delta_x1__delta_x2*y1 - delta_x1__delta_x2*y2 - delta_y1__delta_y2*x1 + delta_y1__delta_y2*x2)
+    out[..., 0:1] = _t0*(-delta_x1*x1 + delta_x1*x2 - delta_y1*y1 + delta_y1*y2)
+    out[..., 1:2] = _t0*(delta_x1*y1 - delta_x1*y2 - delta_y1*x1 + delta_y1*x2)
+    out[..., 2:3] = _t0*(-delta_x2*x1 + delta_x2*x2 - delta_y2*y1 + delta_y2*y2)
+    out[..., 3:4] = _t0*(delta_x2*y1 - delta_x2*y2 - delta_y2*x1 + delta_y2*x2)
     if (x1 - x2 == 0).any() or (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined(((x1 - x2 == 0) & (y1 - y2 == 0)) | (x1**2 - 2*x1*x2 + x2**2 + y1**2 - 2*y1*y2 + y2**2 == 0), out)

@@ -170,9 +170,11 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    x__y = state[..., 0:2]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
     theta = state[..., 2:3]
-    out[..., 0:2] = x__y
+    out[..., 0:1] = x
+    out[..., 1:2] = y
     out[..., 2:3] = numpy.arctan2(numpy.sin(theta), numpy.cos(theta))
 
 

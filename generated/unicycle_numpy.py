@@ -173,10 +173,12 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    x__y = state[..., 0:2]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
     c = state[..., 2:3]
     s = state[..., 3:4]
-    out[..., 0:2] = x__y
+    out[..., 0:1] = x
+    out[..., 1:2] = y
     out[..., 2:3] = numpy.arctan2(s, c)
     if (c == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined((c == 0) & (s == 0), out)
@@ -337,10 +339,14 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 def _reconstruct(state, delta_bar, out):
     c = state[..., 2:3]
     s = state[..., 3:4]
-    delta_x__delta_c = delta_bar[..., 0:3:2]
-    delta_y__delta_s = delta_bar[..., 1:4:2]
-    out[..., 0:3:2] = c*delta_x__delta_c - delta_y__delta_s*s
-    out[..., 1:4:2] = c*delta_y__delta_s + delta_x__delta_c*s
+    delta_x = delta_bar[..., 0:1]
+    delta_y = delta_bar[..., 1:2]
+    delta_c = delta_bar[..., 2:3]
+    delta_s = delta_bar[..., 3:4]
+    out[..., 0:1] = c*delta_x - delta_y*s
+    out[..., 1:2] = c*delta_y + delta_x*s
+    out[..., 2:3] = c*delta_c - delta_s*s
+    out[..., 3:4] = c*delta_s + delta_c*s
     if (c == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined((c == 0) & (s == 0), out)
 
@@ -358,9 +364,13 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 def _reduce_delta(state, delta, out):
     c = state[..., 2:3]
     s = state[..., 3:4]
-    delta_x__delta_c = delta[..., 0:3:2]
-    delta_y__delta_s = delta[..., 1:4:2]
-    out[..., 0:3:2] = c*delta_x__delta_c + delta_y__delta_s*s
-    out[..., 1:4:2] = c*delta_y__delta_s - delta_x__delta_c*s
+    delta_x = delta[..., 0:1]
+    delta_y = delta[..., 1:2]
+    delta_c = delta[..., 2:3]
+    delta_s = delta[..., 3:4]
+    out[..., 0:1] = c*delta_x + delta_y*s
+    out[..., 1:2] = c*delta_y - delta_x*s
+    out[..., 2:3] = c*delta_c + delta_s*s
+    out[..., 3:4] = c*delta_s - delta_c*s
     if (c == 0).any():  # rows on the singular set must have this: only then the full test
         _undefined((c == 0) & (s == 0), out)
