@@ -706,8 +706,9 @@ def _previous_derivation(path):
     except OSError:
         return None, None
     m = re.search(r"\n## 1\. Derivation\n(.*?)(?=\n## 2\.|\n## 3\.|\Z)", old, re.S)
-    row = re.search(r"^\| every spec derives.*$", old, re.M)
-    return (m.group(1).strip("\n") if m else None), (row.group(0) if row else None)
+    row = re.search(r"^\| (?:\(earlier run, section 1\) )?every spec derives.*$", old, re.M)
+    row = row.group(0).replace("| (earlier run, section 1) ", "| ", 1) if row else None
+    return (m.group(1).strip("\n") if m else None), row
 
 
 def write_doc(path, info, derive, code, train, tgts, args, elapsed):
