@@ -99,11 +99,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -142,10 +147,10 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    x = state[..., 0]
-    y = state[..., 1]
-    out[..., 0] = -x
-    out[..., 1] = -y
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    out[..., 0:1] = -x
+    out[..., 1:2] = -y
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -158,10 +163,10 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    x = state[..., 0]
-    y = state[..., 1]
-    out[..., 0] = x
-    out[..., 1] = y
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    out[..., 0:1] = x
+    out[..., 1:2] = y
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -174,10 +179,10 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    vx = state[..., 2]
-    vy = state[..., 3]
-    out[..., 0] = vx
-    out[..., 1] = vy
+    vx = state[..., 2:3]
+    vy = state[..., 3:4]
+    out[..., 0:1] = vx
+    out[..., 1:2] = vy
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -191,16 +196,16 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    tx = group[..., 0]
-    ty = group[..., 1]
-    x = state[..., 0]
-    y = state[..., 1]
-    vx = state[..., 2]
-    vy = state[..., 3]
-    out[..., 0] = tx + x
-    out[..., 1] = ty + y
-    out[..., 2] = vx
-    out[..., 3] = vy
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    vx = state[..., 2:3]
+    vy = state[..., 3:4]
+    out[..., 0:1] = tx + x
+    out[..., 1:2] = ty + y
+    out[..., 2:3] = vx
+    out[..., 3:4] = vy
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -214,16 +219,16 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    tx = group[..., 0]
-    ty = group[..., 1]
-    x = state[..., 0]
-    y = state[..., 1]
-    vx = state[..., 2]
-    vy = state[..., 3]
-    out[..., 0] = -tx + x
-    out[..., 1] = -ty + y
-    out[..., 2] = vx
-    out[..., 3] = vy
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    vx = state[..., 2:3]
+    vy = state[..., 3:4]
+    out[..., 0:1] = -tx + x
+    out[..., 1:2] = -ty + y
+    out[..., 2:3] = vx
+    out[..., 3:4] = vy
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -247,12 +252,12 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    tx_1 = group1[..., 0]
-    ty_1 = group1[..., 1]
-    tx_2 = group2[..., 0]
-    ty_2 = group2[..., 1]
-    out[..., 0] = tx_1 + tx_2
-    out[..., 1] = ty_1 + ty_2
+    tx_1 = group1[..., 0:1]
+    ty_1 = group1[..., 1:2]
+    tx_2 = group2[..., 0:1]
+    ty_2 = group2[..., 1:2]
+    out[..., 0:1] = tx_1 + tx_2
+    out[..., 1:2] = ty_1 + ty_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -265,10 +270,10 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    tx = group[..., 0]
-    ty = group[..., 1]
-    out[..., 0] = -tx
-    out[..., 1] = -ty
+    tx = group[..., 0:1]
+    ty = group[..., 1:2]
+    out[..., 0:1] = -tx
+    out[..., 1:2] = -ty
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -283,10 +288,10 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    vx = state[..., 2]
-    vy = state[..., 3]
-    out[..., 0] = vx
-    out[..., 1] = vy
+    vx = state[..., 2:3]
+    vy = state[..., 3:4]
+    out[..., 0:1] = vx
+    out[..., 1:2] = vy
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -300,14 +305,14 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    delta_x = delta_bar[..., 0]
-    delta_y = delta_bar[..., 1]
-    delta_vx = delta_bar[..., 2]
-    delta_vy = delta_bar[..., 3]
-    out[..., 0] = delta_x
-    out[..., 1] = delta_y
-    out[..., 2] = delta_vx
-    out[..., 3] = delta_vy
+    delta_x = delta_bar[..., 0:1]
+    delta_y = delta_bar[..., 1:2]
+    delta_vx = delta_bar[..., 2:3]
+    delta_vy = delta_bar[..., 3:4]
+    out[..., 0:1] = delta_x
+    out[..., 1:2] = delta_y
+    out[..., 2:3] = delta_vx
+    out[..., 3:4] = delta_vy
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -321,11 +326,11 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    delta_x = delta[..., 0]
-    delta_y = delta[..., 1]
-    delta_vx = delta[..., 2]
-    delta_vy = delta[..., 3]
-    out[..., 0] = delta_x
-    out[..., 1] = delta_y
-    out[..., 2] = delta_vx
-    out[..., 3] = delta_vy
+    delta_x = delta[..., 0:1]
+    delta_y = delta[..., 1:2]
+    delta_vx = delta[..., 2:3]
+    delta_vy = delta[..., 3:4]
+    out[..., 0:1] = delta_x
+    out[..., 1:2] = delta_y
+    out[..., 2:3] = delta_vx
+    out[..., 3:4] = delta_vy

@@ -115,11 +115,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -160,22 +165,23 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    x = state[..., 0]
-    y = state[..., 1]
-    z = state[..., 2]
-    p_w = state[..., 3]
-    p_x = state[..., 4]
-    p_y = state[..., 5]
-    p_z = state[..., 6]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    z = state[..., 2:3]
+    p_w = state[..., 3:4]
+    p_x = state[..., 4:5]
+    p_y = state[..., 5:6]
+    p_z = state[..., 6:7]
     _t0 = p_w**2
     _t1 = p_z**2
     _t2 = 1/(_t0 + _t1)
     _t3 = 2*p_w*p_z
-    out[..., 0] = numpy.arctan2(-p_z, p_w)
-    out[..., 1] = _t2*(-_t0*x + _t1*x - _t3*y)
-    out[..., 2] = _t2*(-_t0*y + _t1*y + _t3*x)
-    out[..., 3] = -z
-    _undefined(((p_w == 0) & (p_z == 0)) | (p_w**2 + p_z**2 == 0) | (p_x**2 + p_y**2 - 1 == 0), out)
+    out[..., 0:1] = numpy.arctan2(-p_z, p_w)
+    out[..., 1:2] = _t2*(-_t0*x + _t1*x - _t3*y)
+    out[..., 2:3] = _t2*(-_t0*y + _t1*y + _t3*x)
+    out[..., 3:4] = -z
+    if (p_w == 0).any() or (p_w**2 + p_z**2 == 0).any() or (p_x**2 + p_y**2 - 1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((p_w == 0) & (p_z == 0)) | (p_w**2 + p_z**2 == 0) | (p_x**2 + p_y**2 - 1 == 0), out)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -188,18 +194,19 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    x = state[..., 0]
-    y = state[..., 1]
-    z = state[..., 2]
-    p_w = state[..., 3]
-    p_x = state[..., 4]
-    p_y = state[..., 5]
-    p_z = state[..., 6]
-    out[..., 0] = numpy.arctan2(p_z, p_w)
-    out[..., 1] = x
-    out[..., 2] = y
-    out[..., 3] = z
-    _undefined(((p_w == 0) & (p_z == 0)) | (p_w**2 + p_z**2 == 0) | (p_x**2 + p_y**2 - 1 == 0), out)
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    z = state[..., 2:3]
+    p_w = state[..., 3:4]
+    p_x = state[..., 4:5]
+    p_y = state[..., 5:6]
+    p_z = state[..., 6:7]
+    out[..., 0:1] = numpy.arctan2(p_z, p_w)
+    out[..., 1:2] = x
+    out[..., 2:3] = y
+    out[..., 3:4] = z
+    if (p_w == 0).any() or (p_w**2 + p_z**2 == 0).any() or (p_x**2 + p_y**2 - 1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((p_w == 0) & (p_z == 0)) | (p_w**2 + p_z**2 == 0) | (p_x**2 + p_y**2 - 1 == 0), out)
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -212,16 +219,16 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    p_w = state[..., 3]
-    p_x = state[..., 4]
-    p_y = state[..., 5]
-    p_z = state[..., 6]
-    v_x = state[..., 7]
-    v_y = state[..., 8]
-    v_z = state[..., 9]
-    omega_x = state[..., 10]
-    omega_y = state[..., 11]
-    omega_z = state[..., 12]
+    p_w = state[..., 3:4]
+    p_x = state[..., 4:5]
+    p_y = state[..., 5:6]
+    p_z = state[..., 6:7]
+    v_x = state[..., 7:8]
+    v_y = state[..., 8:9]
+    v_z = state[..., 9:10]
+    omega_x = state[..., 10:11]
+    omega_y = state[..., 11:12]
+    omega_z = state[..., 12:13]
     _t0 = p_z**2
     _t1 = numpy.sqrt(_t0 + p_w**2)
     _t2 = 1/_t1
@@ -229,16 +236,17 @@ def _rho(state, out):
     _t4 = p_y**2
     _t5 = 1/(-_t3 - _t4 + 1)
     _t6 = 2*_t0
-    out[..., 0] = _t1
-    out[..., 1] = _t2*(p_w*p_x + p_y*p_z)
-    out[..., 2] = _t2*(p_w*p_y - p_x*p_z)
-    out[..., 3] = _t5*(-_t3*v_x - _t4*v_x - _t6*v_x + 2*p_w*p_z*v_y + v_x)
-    out[..., 4] = _t5*(-_t3*v_y - _t4*v_y - _t6*v_y - 2*p_w*p_z*v_x + v_y)
-    out[..., 5] = v_z
-    out[..., 6] = omega_x
-    out[..., 7] = omega_y
-    out[..., 8] = omega_z
-    _undefined(((p_w == 0) & (p_z == 0)) | (p_w**2 + p_z**2 == 0) | (p_x**2 + p_y**2 - 1 == 0), out)
+    out[..., 0:1] = _t1
+    out[..., 1:2] = _t2*(p_w*p_x + p_y*p_z)
+    out[..., 2:3] = _t2*(p_w*p_y - p_x*p_z)
+    out[..., 3:4] = _t5*(-_t3*v_x - _t4*v_x - _t6*v_x + 2*p_w*p_z*v_y + v_x)
+    out[..., 4:5] = _t5*(-_t3*v_y - _t4*v_y - _t6*v_y - 2*p_w*p_z*v_x + v_y)
+    out[..., 5:6] = v_z
+    out[..., 6:7] = omega_x
+    out[..., 7:8] = omega_y
+    out[..., 8:9] = omega_z
+    if (p_w == 0).any() or (p_w**2 + p_z**2 == 0).any() or (p_x**2 + p_y**2 - 1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((p_w == 0) & (p_z == 0)) | (p_w**2 + p_z**2 == 0) | (p_x**2 + p_y**2 - 1 == 0), out)
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -252,41 +260,41 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    beta = group[..., 0]
-    t_x = group[..., 1]
-    t_y = group[..., 2]
-    t_z = group[..., 3]
-    x = state[..., 0]
-    y = state[..., 1]
-    z = state[..., 2]
-    p_w = state[..., 3]
-    p_x = state[..., 4]
-    p_y = state[..., 5]
-    p_z = state[..., 6]
-    v_x = state[..., 7]
-    v_y = state[..., 8]
-    v_z = state[..., 9]
-    omega_x = state[..., 10]
-    omega_y = state[..., 11]
-    omega_z = state[..., 12]
+    beta = group[..., 0:1]
+    t_x = group[..., 1:2]
+    t_y = group[..., 2:3]
+    t_z = group[..., 3:4]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    z = state[..., 2:3]
+    p_w = state[..., 3:4]
+    p_x = state[..., 4:5]
+    p_y = state[..., 5:6]
+    p_z = state[..., 6:7]
+    v_x = state[..., 7:8]
+    v_y = state[..., 8:9]
+    v_z = state[..., 9:10]
+    omega_x = state[..., 10:11]
+    omega_y = state[..., 11:12]
+    omega_z = state[..., 12:13]
     _t0 = numpy.cos(beta)
     _t1 = _t0**2
     _t2 = numpy.sin(beta)
     _t3 = _t2**2
     _t4 = 2*_t0*_t2
-    out[..., 0] = _t1*x - _t3*x - _t4*y + t_x
-    out[..., 1] = _t1*y - _t3*y + _t4*x + t_y
-    out[..., 2] = t_z + z
-    out[..., 3] = _t0*p_w - _t2*p_z
-    out[..., 4] = _t0*p_x - _t2*p_y
-    out[..., 5] = _t0*p_y + _t2*p_x
-    out[..., 6] = _t0*p_z + _t2*p_w
-    out[..., 7] = _t1*v_x - _t3*v_x - _t4*v_y
-    out[..., 8] = _t1*v_y - _t3*v_y + _t4*v_x
-    out[..., 9] = v_z
-    out[..., 10] = omega_x
-    out[..., 11] = omega_y
-    out[..., 12] = omega_z
+    out[..., 0:1] = _t1*x - _t3*x - _t4*y + t_x
+    out[..., 1:2] = _t1*y - _t3*y + _t4*x + t_y
+    out[..., 2:3] = t_z + z
+    out[..., 3:4] = _t0*p_w - _t2*p_z
+    out[..., 4:5] = _t0*p_x - _t2*p_y
+    out[..., 5:6] = _t0*p_y + _t2*p_x
+    out[..., 6:7] = _t0*p_z + _t2*p_w
+    out[..., 7:8] = _t1*v_x - _t3*v_x - _t4*v_y
+    out[..., 8:9] = _t1*v_y - _t3*v_y + _t4*v_x
+    out[..., 9:10] = v_z
+    out[..., 10:11] = omega_x
+    out[..., 11:12] = omega_y
+    out[..., 12:13] = omega_z
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -300,42 +308,42 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    beta = group[..., 0]
-    t_x = group[..., 1]
-    t_y = group[..., 2]
-    t_z = group[..., 3]
-    x = state[..., 0]
-    y = state[..., 1]
-    z = state[..., 2]
-    p_w = state[..., 3]
-    p_x = state[..., 4]
-    p_y = state[..., 5]
-    p_z = state[..., 6]
-    v_x = state[..., 7]
-    v_y = state[..., 8]
-    v_z = state[..., 9]
-    omega_x = state[..., 10]
-    omega_y = state[..., 11]
-    omega_z = state[..., 12]
+    beta = group[..., 0:1]
+    t_x = group[..., 1:2]
+    t_y = group[..., 2:3]
+    t_z = group[..., 3:4]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    z = state[..., 2:3]
+    p_w = state[..., 3:4]
+    p_x = state[..., 4:5]
+    p_y = state[..., 5:6]
+    p_z = state[..., 6:7]
+    v_x = state[..., 7:8]
+    v_y = state[..., 8:9]
+    v_z = state[..., 9:10]
+    omega_x = state[..., 10:11]
+    omega_y = state[..., 11:12]
+    omega_z = state[..., 12:13]
     _t0 = numpy.cos(beta)
     _t1 = _t0**2
     _t2 = numpy.sin(beta)
     _t3 = _t2**2
     _t4 = 2*_t3
     _t5 = 2*_t0*_t2
-    out[..., 0] = _t1*x - _t3*x + _t4*t_x - _t5*t_y + _t5*y - t_x
-    out[..., 1] = _t1*y - _t3*y + _t4*t_y + _t5*t_x - _t5*x - t_y
-    out[..., 2] = -t_z + z
-    out[..., 3] = _t0*p_w + _t2*p_z
-    out[..., 4] = _t0*p_x + _t2*p_y
-    out[..., 5] = _t0*p_y - _t2*p_x
-    out[..., 6] = _t0*p_z - _t2*p_w
-    out[..., 7] = _t1*v_x - _t3*v_x + _t5*v_y
-    out[..., 8] = _t1*v_y - _t3*v_y - _t5*v_x
-    out[..., 9] = v_z
-    out[..., 10] = omega_x
-    out[..., 11] = omega_y
-    out[..., 12] = omega_z
+    out[..., 0:1] = _t1*x - _t3*x + _t4*t_x - _t5*t_y + _t5*y - t_x
+    out[..., 1:2] = _t1*y - _t3*y + _t4*t_y + _t5*t_x - _t5*x - t_y
+    out[..., 2:3] = -t_z + z
+    out[..., 3:4] = _t0*p_w + _t2*p_z
+    out[..., 4:5] = _t0*p_x + _t2*p_y
+    out[..., 5:6] = _t0*p_y - _t2*p_x
+    out[..., 6:7] = _t0*p_z - _t2*p_w
+    out[..., 7:8] = _t1*v_x - _t3*v_x + _t5*v_y
+    out[..., 8:9] = _t1*v_y - _t3*v_y - _t5*v_x
+    out[..., 9:10] = v_z
+    out[..., 10:11] = omega_x
+    out[..., 11:12] = omega_y
+    out[..., 12:13] = omega_z
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -359,21 +367,21 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    beta_1 = group1[..., 0]
-    t_x_1 = group1[..., 1]
-    t_y_1 = group1[..., 2]
-    t_z_1 = group1[..., 3]
-    beta_2 = group2[..., 0]
-    t_x_2 = group2[..., 1]
-    t_y_2 = group2[..., 2]
-    t_z_2 = group2[..., 3]
+    beta_1 = group1[..., 0:1]
+    t_x_1 = group1[..., 1:2]
+    t_y_1 = group1[..., 2:3]
+    t_z_1 = group1[..., 3:4]
+    beta_2 = group2[..., 0:1]
+    t_x_2 = group2[..., 1:2]
+    t_y_2 = group2[..., 2:3]
+    t_z_2 = group2[..., 3:4]
     _t0 = numpy.sin(beta_1)
     _t1 = 2*_t0**2
     _t2 = 2*_t0*numpy.cos(beta_1)
-    out[..., 0] = beta_1 + beta_2
-    out[..., 1] = -_t1*t_x_2 - _t2*t_y_2 + t_x_1 + t_x_2
-    out[..., 2] = -_t1*t_y_2 + _t2*t_x_2 + t_y_1 + t_y_2
-    out[..., 3] = t_z_1 + t_z_2
+    out[..., 0:1] = beta_1 + beta_2
+    out[..., 1:2] = -_t1*t_x_2 - _t2*t_y_2 + t_x_1 + t_x_2
+    out[..., 2:3] = -_t1*t_y_2 + _t2*t_x_2 + t_y_1 + t_y_2
+    out[..., 3:4] = t_z_1 + t_z_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -386,17 +394,17 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    beta = group[..., 0]
-    t_x = group[..., 1]
-    t_y = group[..., 2]
-    t_z = group[..., 3]
+    beta = group[..., 0:1]
+    t_x = group[..., 1:2]
+    t_y = group[..., 2:3]
+    t_z = group[..., 3:4]
     _t0 = numpy.sin(beta)
     _t1 = _t0**2
     _t2 = 2*_t0*numpy.cos(beta)
-    out[..., 0] = -beta
-    out[..., 1] = 2*_t1*t_x - _t2*t_y - t_x
-    out[..., 2] = 2*_t1*t_y + _t2*t_x - t_y
-    out[..., 3] = -t_z
+    out[..., 0:1] = -beta
+    out[..., 1:2] = 2*_t1*t_x - _t2*t_y - t_x
+    out[..., 2:3] = 2*_t1*t_y + _t2*t_x - t_y
+    out[..., 3:4] = -t_z
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -411,16 +419,16 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    p_w = state[..., 3]
-    p_x = state[..., 4]
-    p_y = state[..., 5]
-    p_z = state[..., 6]
-    v_x = state[..., 7]
-    v_y = state[..., 8]
-    v_z = state[..., 9]
-    omega_x = state[..., 10]
-    omega_y = state[..., 11]
-    omega_z = state[..., 12]
+    p_w = state[..., 3:4]
+    p_x = state[..., 4:5]
+    p_y = state[..., 5:6]
+    p_z = state[..., 6:7]
+    v_x = state[..., 7:8]
+    v_y = state[..., 8:9]
+    v_z = state[..., 9:10]
+    omega_x = state[..., 10:11]
+    omega_y = state[..., 11:12]
+    omega_z = state[..., 12:13]
     _t0 = p_z**2
     _t1 = numpy.sqrt(_t0 + p_w**2)
     _t2 = 1/_t1
@@ -428,16 +436,17 @@ def _canonicalize(state, control, out):
     _t4 = p_y**2
     _t5 = 1/(-_t3 - _t4 + 1)
     _t6 = 2*_t0
-    out[..., 0] = _t1
-    out[..., 1] = _t2*(p_w*p_x + p_y*p_z)
-    out[..., 2] = _t2*(p_w*p_y - p_x*p_z)
-    out[..., 3] = _t5*(-_t3*v_x - _t4*v_x - _t6*v_x + 2*p_w*p_z*v_y + v_x)
-    out[..., 4] = _t5*(-_t3*v_y - _t4*v_y - _t6*v_y - 2*p_w*p_z*v_x + v_y)
-    out[..., 5] = v_z
-    out[..., 6] = omega_x
-    out[..., 7] = omega_y
-    out[..., 8] = omega_z
-    _undefined(((p_w == 0) & (p_z == 0)) | (p_w**2 + p_z**2 == 0) | (p_x**2 + p_y**2 - 1 == 0), out)
+    out[..., 0:1] = _t1
+    out[..., 1:2] = _t2*(p_w*p_x + p_y*p_z)
+    out[..., 2:3] = _t2*(p_w*p_y - p_x*p_z)
+    out[..., 3:4] = _t5*(-_t3*v_x - _t4*v_x - _t6*v_x + 2*p_w*p_z*v_y + v_x)
+    out[..., 4:5] = _t5*(-_t3*v_y - _t4*v_y - _t6*v_y - 2*p_w*p_z*v_x + v_y)
+    out[..., 5:6] = v_z
+    out[..., 6:7] = omega_x
+    out[..., 7:8] = omega_y
+    out[..., 8:9] = omega_z
+    if (p_w == 0).any() or (p_w**2 + p_z**2 == 0).any() or (p_x**2 + p_y**2 - 1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((p_w == 0) & (p_z == 0)) | (p_w**2 + p_z**2 == 0) | (p_x**2 + p_y**2 - 1 == 0), out)
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -451,23 +460,23 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    p_w = state[..., 3]
-    p_x = state[..., 4]
-    p_y = state[..., 5]
-    p_z = state[..., 6]
-    delta_x = delta_bar[..., 0]
-    delta_y = delta_bar[..., 1]
-    delta_z = delta_bar[..., 2]
-    delta_p_w = delta_bar[..., 3]
-    delta_p_x = delta_bar[..., 4]
-    delta_p_y = delta_bar[..., 5]
-    delta_p_z = delta_bar[..., 6]
-    delta_v_x = delta_bar[..., 7]
-    delta_v_y = delta_bar[..., 8]
-    delta_v_z = delta_bar[..., 9]
-    delta_omega_x = delta_bar[..., 10]
-    delta_omega_y = delta_bar[..., 11]
-    delta_omega_z = delta_bar[..., 12]
+    p_w = state[..., 3:4]
+    p_x = state[..., 4:5]
+    p_y = state[..., 5:6]
+    p_z = state[..., 6:7]
+    delta_x = delta_bar[..., 0:1]
+    delta_y = delta_bar[..., 1:2]
+    delta_z = delta_bar[..., 2:3]
+    delta_p_w = delta_bar[..., 3:4]
+    delta_p_x = delta_bar[..., 4:5]
+    delta_p_y = delta_bar[..., 5:6]
+    delta_p_z = delta_bar[..., 6:7]
+    delta_v_x = delta_bar[..., 7:8]
+    delta_v_y = delta_bar[..., 8:9]
+    delta_v_z = delta_bar[..., 9:10]
+    delta_omega_x = delta_bar[..., 10:11]
+    delta_omega_y = delta_bar[..., 11:12]
+    delta_omega_z = delta_bar[..., 12:13]
     _t0 = p_x**2
     _t1 = p_y**2
     _t2 = _t0 + _t1 - 1
@@ -477,20 +486,21 @@ def _reconstruct(state, delta_bar, out):
     _t6 = 2*_t5
     _t7 = 1/numpy.sqrt(_t5 + p_w**2)
     _t8 = 1/_t2
-    out[..., 0] = _t3*(-_t0*delta_x - _t1*delta_x - _t4*delta_y - _t6*delta_x + delta_x)
-    out[..., 1] = _t3*(-_t0*delta_y - _t1*delta_y - _t6*delta_y + 2*delta_x*p_w*p_z + delta_y)
-    out[..., 2] = delta_z
-    out[..., 3] = _t7*(delta_p_w*p_w - delta_p_z*p_z)
-    out[..., 4] = _t7*(delta_p_x*p_w - delta_p_y*p_z)
-    out[..., 5] = _t7*(delta_p_x*p_z + delta_p_y*p_w)
-    out[..., 6] = _t7*(delta_p_w*p_z + delta_p_z*p_w)
-    out[..., 7] = _t8*(_t0*delta_v_x + _t1*delta_v_x + _t4*delta_v_y + _t6*delta_v_x - delta_v_x)
-    out[..., 8] = _t8*(_t0*delta_v_y + _t1*delta_v_y - _t4*delta_v_x + _t6*delta_v_y - delta_v_y)
-    out[..., 9] = delta_v_z
-    out[..., 10] = delta_omega_x
-    out[..., 11] = delta_omega_y
-    out[..., 12] = delta_omega_z
-    _undefined(((p_w == 0) & (p_z == 0)) | (p_w**2 + p_z**2 == 0) | (p_x**2 + p_y**2 - 1 == 0), out)
+    out[..., 0:1] = _t3*(-_t0*delta_x - _t1*delta_x - _t4*delta_y - _t6*delta_x + delta_x)
+    out[..., 1:2] = _t3*(-_t0*delta_y - _t1*delta_y - _t6*delta_y + 2*delta_x*p_w*p_z + delta_y)
+    out[..., 2:3] = delta_z
+    out[..., 3:4] = _t7*(delta_p_w*p_w - delta_p_z*p_z)
+    out[..., 4:5] = _t7*(delta_p_x*p_w - delta_p_y*p_z)
+    out[..., 5:6] = _t7*(delta_p_x*p_z + delta_p_y*p_w)
+    out[..., 6:7] = _t7*(delta_p_w*p_z + delta_p_z*p_w)
+    out[..., 7:8] = _t8*(_t0*delta_v_x + _t1*delta_v_x + _t4*delta_v_y + _t6*delta_v_x - delta_v_x)
+    out[..., 8:9] = _t8*(_t0*delta_v_y + _t1*delta_v_y - _t4*delta_v_x + _t6*delta_v_y - delta_v_y)
+    out[..., 9:10] = delta_v_z
+    out[..., 10:11] = delta_omega_x
+    out[..., 11:12] = delta_omega_y
+    out[..., 12:13] = delta_omega_z
+    if (p_w == 0).any() or (p_w**2 + p_z**2 == 0).any() or (p_x**2 + p_y**2 - 1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((p_w == 0) & (p_z == 0)) | (p_w**2 + p_z**2 == 0) | (p_x**2 + p_y**2 - 1 == 0), out)
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -504,23 +514,23 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    p_w = state[..., 3]
-    p_x = state[..., 4]
-    p_y = state[..., 5]
-    p_z = state[..., 6]
-    delta_x = delta[..., 0]
-    delta_y = delta[..., 1]
-    delta_z = delta[..., 2]
-    delta_p_w = delta[..., 3]
-    delta_p_x = delta[..., 4]
-    delta_p_y = delta[..., 5]
-    delta_p_z = delta[..., 6]
-    delta_v_x = delta[..., 7]
-    delta_v_y = delta[..., 8]
-    delta_v_z = delta[..., 9]
-    delta_omega_x = delta[..., 10]
-    delta_omega_y = delta[..., 11]
-    delta_omega_z = delta[..., 12]
+    p_w = state[..., 3:4]
+    p_x = state[..., 4:5]
+    p_y = state[..., 5:6]
+    p_z = state[..., 6:7]
+    delta_x = delta[..., 0:1]
+    delta_y = delta[..., 1:2]
+    delta_z = delta[..., 2:3]
+    delta_p_w = delta[..., 3:4]
+    delta_p_x = delta[..., 4:5]
+    delta_p_y = delta[..., 5:6]
+    delta_p_z = delta[..., 6:7]
+    delta_v_x = delta[..., 7:8]
+    delta_v_y = delta[..., 8:9]
+    delta_v_z = delta[..., 9:10]
+    delta_omega_x = delta[..., 10:11]
+    delta_omega_y = delta[..., 11:12]
+    delta_omega_z = delta[..., 12:13]
     _t0 = p_x**2
     _t1 = p_y**2
     _t2 = _t0 + _t1 - 1
@@ -530,17 +540,18 @@ def _reduce_delta(state, delta, out):
     _t6 = 2*p_w*p_z
     _t7 = 1/numpy.sqrt(_t4 + p_w**2)
     _t8 = 1/_t2
-    out[..., 0] = _t3*(-_t0*delta_x - _t1*delta_x - _t5*delta_x + delta_x + 2*delta_y*p_w*p_z)
-    out[..., 1] = _t3*(-_t0*delta_y - _t1*delta_y - _t5*delta_y - _t6*delta_x + delta_y)
-    out[..., 2] = delta_z
-    out[..., 3] = _t7*(delta_p_w*p_w + delta_p_z*p_z)
-    out[..., 4] = _t7*(delta_p_x*p_w + delta_p_y*p_z)
-    out[..., 5] = _t7*(-delta_p_x*p_z + delta_p_y*p_w)
-    out[..., 6] = _t7*(-delta_p_w*p_z + delta_p_z*p_w)
-    out[..., 7] = _t8*(_t0*delta_v_x + _t1*delta_v_x + _t5*delta_v_x - _t6*delta_v_y - delta_v_x)
-    out[..., 8] = _t8*(_t0*delta_v_y + _t1*delta_v_y + _t5*delta_v_y + _t6*delta_v_x - delta_v_y)
-    out[..., 9] = delta_v_z
-    out[..., 10] = delta_omega_x
-    out[..., 11] = delta_omega_y
-    out[..., 12] = delta_omega_z
-    _undefined(((p_w == 0) & (p_z == 0)) | (p_w**2 + p_z**2 == 0) | (p_x**2 + p_y**2 - 1 == 0), out)
+    out[..., 0:1] = _t3*(-_t0*delta_x - _t1*delta_x - _t5*delta_x + delta_x + 2*delta_y*p_w*p_z)
+    out[..., 1:2] = _t3*(-_t0*delta_y - _t1*delta_y - _t5*delta_y - _t6*delta_x + delta_y)
+    out[..., 2:3] = delta_z
+    out[..., 3:4] = _t7*(delta_p_w*p_w + delta_p_z*p_z)
+    out[..., 4:5] = _t7*(delta_p_x*p_w + delta_p_y*p_z)
+    out[..., 5:6] = _t7*(-delta_p_x*p_z + delta_p_y*p_w)
+    out[..., 6:7] = _t7*(-delta_p_w*p_z + delta_p_z*p_w)
+    out[..., 7:8] = _t8*(_t0*delta_v_x + _t1*delta_v_x + _t5*delta_v_x - _t6*delta_v_y - delta_v_x)
+    out[..., 8:9] = _t8*(_t0*delta_v_y + _t1*delta_v_y + _t5*delta_v_y + _t6*delta_v_x - delta_v_y)
+    out[..., 9:10] = delta_v_z
+    out[..., 10:11] = delta_omega_x
+    out[..., 11:12] = delta_omega_y
+    out[..., 12:13] = delta_omega_z
+    if (p_w == 0).any() or (p_w**2 + p_z**2 == 0).any() or (p_x**2 + p_y**2 - 1 == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined(((p_w == 0) & (p_z == 0)) | (p_w**2 + p_z**2 == 0) | (p_x**2 + p_y**2 - 1 == 0), out)
