@@ -7,7 +7,8 @@ These are what a careful engineer would write by hand for the paper's systems, w
   the rotation back by the heading: each (y, z), (v_y, v_z), (h_y, h_z) pair of delta_bar is
   multiplied by R(heading) = [[h_y, -h_z], [h_z, h_y]].
 * parking (Section IV-A): two cars, each as Example 1 in its own frame; the goals are dropped
-  from rho (each goal has its own translation group), and their delta passes through.
+  from rho (each goal has its own SE(2) and a velocity translation, specs/goal.yaml), and each
+  goal's delta is rotated back by its own heading, like a car's: four blocks of three pairs.
 * reacher (Section IV-B): the paper's rho
   (x2, x4, x7, x8, x1 (x9 + x5) + x3 (x10 + x6), -x3 (x9 + x5) + x1 (x10 + x6)),
   and Delta F = rotation back by the first joint angle, R = [[x1, -x3], [x3, x1]], of the
@@ -76,14 +77,13 @@ def parking_canonicalize_np(state, control):
 def parking_reconstruct_np(state, delta_bar):
     batch = delta_bar.shape[:-1]
     out = np.empty(batch + (24,), dtype=np.result_type(state, delta_bar))
-    cars = state[..., :12].reshape(batch + (2, 6))
-    c = cars[..., 4, None]  # (..., 2, 1): per car, broadcast over its 3 pairs
-    s = cars[..., 5, None]
-    d = delta_bar[..., :12].reshape(batch + (2, 3, 2))
-    o = out[..., :12].reshape(batch + (2, 3, 2))
+    blocks = state.reshape(batch + (4, 6))  # car1, car2, goal1, goal2
+    c = blocks[..., 4, None]  # (..., 4, 1): per block, broadcast over its 3 pairs
+    s = blocks[..., 5, None]
+    d = delta_bar.reshape(batch + (4, 3, 2))
+    o = out.reshape(batch + (4, 3, 2))
     assert np.shares_memory(o, out)
     _np_rotate_pairs(c, s, d[..., 0], d[..., 1], o[..., 0], o[..., 1])
-    out[..., 12:] = delta_bar[..., 12:]  # goals: translation only, delta passes through
     return out
 
 
@@ -142,11 +142,10 @@ def parking_canonicalize_np_einsum(state, control):
 
 def parking_reconstruct_np_einsum(state, delta_bar):
     batch = delta_bar.shape[:-1]
-    cars = state[..., :12].reshape(batch + (2, 6))
-    R = _np_rot(cars[..., 4], cars[..., 5])
-    d = delta_bar[..., :12].reshape(batch + (2, 3, 2))
-    top = np.einsum("...kij,...kpj->...kpi", R, d).reshape(batch + (12,))
-    return np.concatenate([top, delta_bar[..., 12:]], -1)
+    blocks = state.reshape(batch + (4, 6))
+    R = _np_rot(blocks[..., 4], blocks[..., 5])
+    d = delta_bar.reshape(batch + (4, 3, 2))
+    return np.einsum("...kij,...kpj->...kpi", R, d).reshape(batch + (24,))
 
 
 def reacher_canonicalize_np_einsum(state, control):
@@ -195,11 +194,10 @@ def parking_canonicalize_t(state, control):
 
 
 def parking_reconstruct_t(state, delta_bar):
-    cars = state[..., :12].unflatten(-1, (2, 6))
-    c, s = cars[..., 4:5], cars[..., 5:6]  # (..., 2, 1)
-    d = delta_bar[..., :12].unflatten(-1, (2, 3, 2))
-    top = _t_rot(c, s, d[..., 0], d[..., 1]).flatten(-3)
-    return torch.cat((top, delta_bar[..., 12:]), -1)
+    blocks = state.unflatten(-1, (4, 6))  # car1, car2, goal1, goal2
+    c, s = blocks[..., 4:5], blocks[..., 5:6]  # (..., 4, 1)
+    d = delta_bar.unflatten(-1, (4, 3, 2))
+    return _t_rot(c, s, d[..., 0], d[..., 1]).flatten(-3)
 
 
 def reacher_canonicalize_t(state, control):
@@ -245,11 +243,10 @@ def parking_canonicalize_t_einsum(state, control):
 
 
 def parking_reconstruct_t_einsum(state, delta_bar):
-    cars = state[..., :12].unflatten(-1, (2, 6))
-    R = _t_R(cars[..., 4], cars[..., 5])
-    d = delta_bar[..., :12].unflatten(-1, (2, 3, 2))
-    top = torch.einsum("...kij,...kpj->...kpi", R, d).flatten(-3)
-    return torch.cat((top, delta_bar[..., 12:]), -1)
+    blocks = state.unflatten(-1, (4, 6))
+    R = _t_R(blocks[..., 4], blocks[..., 5])
+    d = delta_bar.unflatten(-1, (4, 3, 2))
+    return torch.einsum("...kij,...kpj->...kpi", R, d).flatten(-3)
 
 
 def reacher_canonicalize_t_einsum(state, control):
