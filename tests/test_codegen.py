@@ -424,12 +424,15 @@ def test_runs_group_isomorphic_entries_in_arithmetic_progressions():
 
 
 def test_repeated_blocks_take_one_statement_per_run():
-    """parking's reconstruct: the two cars' three rotated pairs in two statements (first and
-    second members of the pairs), the goals' 12 components in one."""
+    """parking's reconstruct: four blocks of six columns (two cars, two goals), each block's
+    three (y, z)-like pairs rotated back by that block's own heading; the same column of the
+    four blocks is one run (stride 6), so six statements for 24 outputs."""
     source = (ROOT / "generated" / "parking_torch.py").read_text()
     kernel = source.split("def _reconstruct(", 1)[1].split("\n\n\n", 1)[0]
     assigns = [line for line in kernel.splitlines() if "] = " in line and not line.lstrip().startswith("#")]
-    assert len(assigns) == 3, kernel
+    assert len(assigns) == 6, kernel
+    targets = sorted(a.split(" = ")[0].strip() for a in assigns)
+    assert targets == [f"out[..., {k}:{k + 19}:6]" for k in range(6)], kernel
 
 
 @pytest.mark.parametrize("stem", ["parking", "reacher", "two_points", "pose"])
