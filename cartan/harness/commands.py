@@ -14,7 +14,8 @@ import sys
 from pathlib import Path
 
 from cartan.errors import CartanError
-from cartan.harness.config import ENV_DEFAULTS, GYM_PREFIX, ExperimentConfig, TrainConfig
+from cartan.harness.config import (ARMS, DEFAULT_ARMS, ENV_DEFAULTS, GYM_PREFIX,
+                                   ExperimentConfig, TrainConfig)
 
 __all__ = ["add_parsers", "cmd_collect", "cmd_experiment", "cmd_check_symmetry",
            "experiment_config"]
@@ -86,6 +87,36 @@ def _fraction_list(text: str) -> tuple[float, ...]:
     return values
 
 
+def _name_list(text: str) -> tuple[str, ...]:
+    import argparse
+
+    values = tuple(v.strip() for v in text.split(",") if v.strip())
+    if not values:
+        raise argparse.ArgumentTypeError(f"expected comma-separated names, got {text!r}")
+    return values
+
+
+def _seed_list(text: str) -> tuple[int, ...]:
+    import argparse
+
+    try:
+        values = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if not values or min(values) < 0:
+        raise argparse.ArgumentTypeError(f"expected non-negative integers, got {text!r}")
+    return values
+
+
+def _fraction_open(text: str) -> float:
+    import argparse
+
+    value = _nonnegative_float(text)
+    if value >= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1), got {text!r}")
+    return value
+
+
 def _scale_list(text: str) -> dict:
     import argparse
 
@@ -153,13 +184,16 @@ def add_parsers(subparsers) -> None:
     p.set_defaults(func=cmd_collect)
 
     e = subparsers.add_parser(
-        "experiment", help="the paper's baseline-vs-symmetric experiment grid",
-        description="Collect (or reuse a cached) dataset, split it by episode, train the "
-                    "baseline and symmetric models (and the joint-frame model for parking) at "
-                    "1-3 hidden layers over several seeds, and write CSVs, plots, Markdown "
-                    "tables, summary.json and the weights of every run (models/<run>.pt) under "
-                    "docs/results/<env>/ (quick runs and gym:<ID>: runs/<env>[-quick]/; or "
-                    "--out).")
+        "experiment", help="the paper's experiment grid, with and without symmetry",
+        description="Collect (or reuse cached) datasets, one per data source and dataset "
+                    "seed, split each by episode into train/validation/test, train every arm "
+                    "(baseline, symmetric, augmented, ensemble, ensemble_symmetric; joint for "
+                    "parking) at 1-3 hidden layers over several seeds with early stopping on "
+                    "validation, measure the selected checkpoints on test (one-step, rollout, "
+                    "per-component, NLL, equivariance in range and wide), and write CSVs, "
+                    "plots, Markdown tables, summary.json and the selected weights of every run "
+                    "(models/<run>.pt) under docs/results/<env>/ (quick runs and gym:<ID>: "
+                    "runs/<env>[-quick]/; or --out).")
     _env_arguments(e)
     e.add_argument("--quick", action="store_true",
                    help="a tiny version of the grid (seconds; for smoke tests)")
@@ -169,7 +203,9 @@ def add_parsers(subparsers) -> None:
     e.add_argument("--seeds", type=_positive_int, default=None, metavar="K",
                    help=f"seeds per configuration (default: {E.seeds})")
     e.add_argument("--updates", type=_positive_int, default=None, metavar="N",
-                   help=f"parameter updates per run (default: {T.updates})")
+                   help="cap on parameter updates per run; early stopping usually ends a run "
+                        "before (default: per environment, e.g. "
+                        f"{ENV_DEFAULTS['reacher'].updates})")
     e.add_argument("--transitions", type=_positive_int, default=None, metavar="N",
                    help="dataset size (default: per environment)")
     e.add_argument("--workers", type=_positive_int, default=None, metavar="W",
@@ -180,10 +216,11 @@ def add_parsers(subparsers) -> None:
     e.add_argument("--width", type=_positive_int, default=None, metavar="W",
                    help="hidden units per layer (default: per environment)")
     e.add_argument("--eval-every", type=_positive_int, default=None, metavar="K",
-                   help=f"evaluate the test error every K updates (default: {T.eval_every}, or "
-                        "updates/20 when that is smaller)")
+                   help=f"evaluate the validation error every K updates (default: "
+                        f"{T.eval_every}, or updates/20 when that is smaller)")
     e.add_argument("--batch-size", type=_positive_int, default=None, metavar="B",
-                   help=f"minibatch size (default: {T.batch_size})")
+                   help=f"minibatch size of the deterministic arms (default: {T.batch_size}; "
+                        f"the ensembles use {E.ensemble_batch_size} per member)")
     e.add_argument("--lr", type=_positive_float, default=None, metavar="LR",
                    help=f"Adam learning rate (default: {T.lr:g})")
     e.add_argument("--weight-decay", type=_nonnegative_float, default=None, metavar="WD",
@@ -193,16 +230,36 @@ def add_parsers(subparsers) -> None:
                         f"{_csv(E.fractions)}; 'none' to skip)")
     e.add_argument("--efficiency-depths", type=_int_list, default=None, metavar="LIST",
                    help=f"depths of the data-efficiency sweep (default: {_csv(E.efficiency_depths)})")
+    e.add_argument("--arms", type=_name_list, default=None, metavar="LIST",
+                   help=f"arms, comma-separated, of {', '.join(ARMS)} (default: "
+                        f"{', '.join(DEFAULT_ARMS)}, and joint for parking)")
+    e.add_argument("--sources", type=_name_list, default=None, metavar="LIST",
+                   help="data sources (behaviour policies), comma-separated; the first is the "
+                        "main dataset's (default: per environment, e.g. goal,random)")
+    e.add_argument("--data-seeds", type=_seed_list, default=None, metavar="LIST",
+                   help=f"dataset (collection) seeds, comma-separated; the first is the main "
+                        f"dataset's (default: {_csv(E.data_seeds)})")
+    e.add_argument("--patience", type=_positive_int, default=None, metavar="P",
+                   help=f"early stopping: evaluations without a relative improvement above "
+                        f"--min-improvement (default: {T.patience})")
+    e.add_argument("--min-improvement", type=_fraction_open, default=None, metavar="F",
+                   help=f"early stopping: relative improvement on the best validation error "
+                        f"that counts (default: {T.min_improvement:g})")
+    e.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="run the grid in local processes (default) or as Ray tasks (needs the "
+                        "optional extra cartan[ray])")
+    e.add_argument("--address", default=None, metavar="ADDR",
+                   help="with --executor ray: the address of an existing Ray cluster (default: "
+                        "ray.init() on this machine)")
     e.add_argument("--data-dir", default="data", metavar="DIR",
                    help="where datasets are cached (default: data/)")
     e.add_argument("--dataset", default=None, metavar="FILE",
                    help="use this .npz dataset (e.g. from `cartan collect`) instead of "
                         "collecting one")
     e.add_argument("--data-seed", type=int, default=None, metavar="S",
-                   help=f"collection seed of the dataset (default: {E.data_seed})")
+                   help="one dataset seed only: the same as --data-seeds S")
     e.add_argument("--policy", default=None, metavar="P",
-                   help="behaviour policy of a collected dataset (default: goal; random for "
-                        "ant and gym:<ID>)")
+                   help="one data source only: the same as --sources P")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     e.set_defaults(func=cmd_experiment)
 
@@ -327,7 +384,7 @@ def _command_line(args) -> str:
 # ExperimentConfig settings the command line sets (argparse dest = field name; None = default)
 CONFIG_ARGUMENTS = ("seeds", "depths", "width", "updates", "eval_every", "batch_size", "lr",
                     "weight_decay", "fractions", "efficiency_depths", "transitions",
-                    "data_seed", "policy")
+                    "data_seeds", "sources", "arms", "patience", "min_improvement")
 
 
 def experiment_config(args):
@@ -338,16 +395,37 @@ def experiment_config(args):
 
     _check_env(args.env)
     _env_options(args)
+    given = {name: getattr(args, name) for name in CONFIG_ARGUMENTS}
+    if args.policy is not None:
+        if args.sources is not None:
+            raise CartanError("cartan: --policy P is --sources P; give one of them")
+        given["sources"] = (args.policy,)
+    if args.data_seed is not None:
+        if args.data_seeds is not None:
+            raise CartanError("cartan: --data-seed S is --data-seeds S; give one of them")
+        given["data_seeds"] = (args.data_seed,)
+    if given["sources"] is not None:
+        from cartan.harness.policies import policy_names
+
+        unknown = [s for s in given["sources"] if s not in policy_names()]
+        if unknown:
+            raise CartanError(f"cartan: unknown data source {unknown[0]!r}; valid: "
+                              f"{', '.join(policy_names())}")
+    dataset = getattr(args, "dataset_meta", None)
+    if dataset is not None:  # --dataset: that dataset alone
+        given.update(sources=(dataset["policy"],), data_seeds=(dataset["seed"],))
     try:
         config = ExperimentConfig.for_env(
-            args.env, quick=args.quick, spec=args.spec, env_kwargs=args.env_kwargs,
-            **{name: getattr(args, name) for name in CONFIG_ARGUMENTS})
+            args.env, quick=args.quick, spec=args.spec, env_kwargs=args.env_kwargs, **given)
     except ValueError as exc:
         raise CartanError(f"cartan: {exc}") from None
     workers = args.workers or (1 if args.quick else min(2, os.cpu_count() or 1))
+    if args.address is not None and args.executor != "ray":
+        raise CartanError("cartan: --address is for --executor ray")
     options = RunOptions(
         out_dir=args.out or default_out_dir(args.env, args.quick),
         data_dir=args.data_dir, dataset=args.dataset, workers=workers,
+        executor=args.executor, address=args.address,
         progress=not args.quiet, command=_command_line(args))
     return config, options
 
@@ -363,7 +441,7 @@ def cmd_experiment(args) -> int:
 def _experiment(args) -> int:
     from cartan.harness import data, experiment
 
-    config, options = experiment_config(args)
+    _check_env(args.env)
     if args.dataset is not None:
         try:
             ds = data.load(args.dataset)
@@ -374,6 +452,11 @@ def _experiment(args) -> int:
         if ds.meta.get("env") != args.env:
             raise CartanError(f"cartan: dataset {args.dataset} holds {ds.meta.get('env')!r} "
                               f"data, not {args.env!r}")
+        if args.sources or args.data_seeds or args.policy or args.data_seed is not None:
+            raise CartanError("cartan: --dataset FILE is the only dataset; it takes no "
+                              "--sources, --policy, --data-seeds or --data-seed")
+        args.dataset_meta = ds.meta
+    config, options = experiment_config(args)
     try:
         summary = experiment.run_experiment(config, options)
     except data.DataError as exc:
@@ -382,7 +465,8 @@ def _experiment(args) -> int:
         raise CartanError(f"cartan: {exc}") from None
     out = Path(summary["out_dir"])
     if not args.quiet:
-        print((out / "results.md").read_text().split("## Equivariance")[0].rstrip())
-    print(f"wrote {out}/results.md, runs.csv, learning_curves.png, data_efficiency.csv/.png/.md, "
-          "summary.json, models/", file=sys.stdout)
+        print((out / "results.md").read_text().split("## Open-loop")[0].rstrip())
+    print(f"wrote {out}/results.md, CSVs (runs, convergence, rollout, per_component, "
+          "equivariance, datasets, sources, data_efficiency), plots, summary.json, models/",
+          file=sys.stdout)
     return 0

@@ -1,37 +1,43 @@
-"""The paper's experiment grid (Section 4, Figures 4-5): baseline vs symmetric dynamics models.
+"""The experiment grid a reviewer accepts: the paper's baseline vs symmetric dynamics models
+(Section 4, Figures 4-5), with augmentation, probabilistic ensembles, several data sources,
+validation-based selection and early stopping, rollouts and equivariance in range.
 
 The runner is built in layers, each knowing only the ones before it:
 
 * **configuration** (:mod:`cartan.harness.config`): :class:`ExperimentConfig` holds every
-  hyper-parameter of an experiment (the grid, the widths and depths, the seeds, the training
-  settings of ``TrainConfig``, the data-efficiency fractions, the dataset's size, policy and
-  seed, the split, the equivariance probe), each defined once;
+  hyper-parameter of an experiment (the arms, widths, depths, seeds, the training settings of
+  ``TrainConfig`` with its early-stopping criterion, the data sources and dataset seeds, the
+  data-efficiency fractions, the three-way split, the metrics' settings), each defined once;
   ``ExperimentConfig.for_env(env, quick, **overrides)`` builds one and ``config.as_dict()`` is
   recorded in ``summary.json``.
-* **model and trainer**: :func:`run_one` trains and measures one run (:class:`RunSpec`) with
-  :mod:`cartan.harness.models` and :mod:`cartan.harness.train`, and saves its weights.
-* **executor**: :mod:`cartan.harness.executor` runs the :class:`RunTask` list here or in worker
-  processes; every task carries all its arguments and seeds its own random streams (model
-  init, minibatch order, data subset), so the results are the same for any worker count.
-* **reporting**: :mod:`cartan.harness.reporting` writes ``runs.csv``, ``learning_curves.png``,
-  ``results.md``, ``data_efficiency.{csv,md,png}`` and ``summary.json``.
+* **model and trainer**: :func:`run_one` trains one run (:class:`RunSpec`) with
+  :mod:`cartan.nn` and :mod:`cartan.harness.train` (selection and early stopping on the
+  validation split), saves its selected checkpoint and measures it once on the test split
+  with :mod:`cartan.harness.metrics`.
+* **executor**: :func:`cartan.harness.executor.run_tasks` runs the :class:`RunTask` list here,
+  in worker processes or as Ray tasks; every task carries all its arguments and seeds its own
+  random streams (model init, minibatch order, augmentation, data subset), so the results are
+  the same for any worker count and either executor.
+* **reporting**: :mod:`cartan.harness.reporting` writes the CSVs, plots, ``results.md`` and
+  ``summary.json``.
 
-``run_experiment(config, options)`` collects (or reuses a cached) dataset, splits it by episode
-(the same split for every model), trains every arm at every depth for every seed, plus the
-data-efficiency sweep, and writes the reports and ``models/<run>.pt`` (the weights of every
-run) under ``options.out_dir``, all or nothing (:class:`cartan.files.Staged`): an error,
-SIGINT or SIGTERM leaves no partial output.
+``run_experiment(config, options)`` collects (or reuses cached) datasets, one per (source,
+dataset seed), splits each by episode into train / validation / test (the same split for every
+model), runs the grid and writes the reports and ``models/<run>.pt`` (the selected checkpoint
+of every run) under ``options.out_dir``, all or nothing (:class:`cartan.files.Staged`): an
+error, SIGINT or SIGTERM leaves no partial output.
 
-Arms: ``baseline`` (MLP on (x, u)), ``symmetric`` (the paper's Delta F on the spec's frame) and,
-for parking, ``joint`` (Delta F on ``generated.parking_joint_torch``, one SE(2) for the whole
-scene). Widths are the paper's (128 parking, 64 reacher).
+Arms (:data:`cartan.harness.config.ARMS`), each built from the spec's frame alone:
+``baseline`` (MLP on (x, u)), ``symmetric`` (the paper's Delta F), ``augmented`` (the baseline
+trained on minibatches moved by random group elements drawn within the data's range,
+``cartan.nn.group_scale``), ``ensemble`` and ``ensemble_symmetric`` (probabilistic ensembles of
+3 Gaussian members in both forms, batch 100, Gaussian NLL, ReLU) and, for parking, ``joint``
+(Delta F on one SE(2) for the whole scene).
 
-Defaults and budget (2-core machine, no GPU): parking 50k goal-policy transitions (collected
-in 2 processes, about 4 minutes) and reacher 100k (about 30 s); 20k Adam updates per run, batch
-256, lr 3e-4, weight decay 1e-4, evaluation every 500 updates on the whole test split (20% of
-the episodes). Grid: 4 seeds x depths 1-3 x arms, plus the data-efficiency sweep at depth 1
-(1% and 10% of the training split; 100% is the main grid's run): 60 runs for parking, 40 for
-reacher. One run costs about 0.7 ms (depth 1) to 1.5 ms (depth 3) of one core per update.
+Metrics per run, on the test split, of the selected checkpoint: the paper's one-step
+observation error, the per-component error, the open-loop rollout error at horizons 5, 10, 25,
+the Gaussian NLL (ensembles), and the equivariance error under every group of the experiment,
+with group elements drawn within the data's range and wide (translations N(0, 1)).
 """
 
 from __future__ import annotations
@@ -58,7 +64,7 @@ from cartan.harness.config import GYM_PREFIX, ExperimentConfig, RunOptions, RunS
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
-__all__ = ["RunTask", "run_one", "run_experiment"]
+__all__ = ["RunTask", "run_one", "run_experiment", "split3"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -68,8 +74,8 @@ __all__ = ["RunTask", "run_one", "run_experiment"]
 
 @dataclass(frozen=True)
 class RunTask:
-    """One run with all its arguments: the run, the dataset file, the configuration (split,
-    equivariance probe) and where to save the trained weights."""
+    """One run with all its arguments: the run, its dataset file, the configuration (split,
+    metrics) and where to save the selected checkpoint."""
 
     run: RunSpec
     data: str
@@ -77,14 +83,28 @@ class RunTask:
     model_path: str
 
 
-@functools.lru_cache(maxsize=2)
-def _split_dataset(path: str, test_fraction: float, split_seed: int):
-    """(x, u, x_next, episode, train_idx, test_idx) of a dataset file, read once per process."""
+def split3(episode: np.ndarray, val_fraction: float, test_fraction: float,
+           seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(train, validation, test) transition indices, split by whole episodes: the test
+    episodes as ``data.split_by_episode(episode, test_fraction, seed)``, then the validation
+    episodes drawn from the rest (``val_fraction`` of all episodes, seed ``seed + 1``)."""
+    from cartan.harness import data as data_mod
+
+    rest, test = data_mod.split_by_episode(episode, test_fraction, seed)
+    inner = val_fraction / (1.0 - test_fraction)
+    train_pos, val_pos = data_mod.split_by_episode(episode[rest], inner, seed + 1)
+    return rest[train_pos], rest[val_pos], test
+
+
+@functools.lru_cache(maxsize=8)
+def _split_dataset(path: str, val_fraction: float, test_fraction: float, split_seed: int):
+    """(x, u, x_next, episode, train_idx, val_idx, test_idx) of a dataset file, read once per
+    process."""
     from cartan.harness import data as data_mod
 
     ds = data_mod.load(path)
-    train_idx, test_idx = data_mod.split_by_episode(ds, test_fraction, split_seed)
-    return ds.x, ds.u, ds.x_next, ds.episode, train_idx, test_idx
+    train_idx, val_idx, test_idx = split3(ds.episode, val_fraction, test_fraction, split_seed)
+    return ds.x, ds.u, ds.x_next, ds.episode, train_idx, val_idx, test_idx
 
 
 def _subset(train_idx: np.ndarray, episodes: np.ndarray, fraction: float, seed: int) -> np.ndarray:
@@ -120,49 +140,98 @@ def _frame(ref: str):
 def _build_model(spec: RunSpec, n: int, m: int):
     import torch
 
-    from cartan.nn import EquivariantDynamics, PlainDynamics
+    from cartan import nn as cnn
 
     gen = torch.Generator().manual_seed(spec.subseed("init"))
-    if spec.frame is None:
-        return PlainDynamics(n, m, spec.depth, spec.width, spec.activation, generator=gen)
-    return EquivariantDynamics(_frame(spec.frame), spec.depth, spec.width, spec.activation,
-                               generator=gen)
+    if spec.model == "plain":
+        return cnn.PlainDynamics(n, m, spec.depth, spec.width, spec.activation, generator=gen)
+    if spec.model == "equivariant":
+        return cnn.EquivariantDynamics(_frame(spec.frame), spec.depth, spec.width,
+                                       spec.activation, generator=gen)
+    if spec.model == "ensemble":
+        return cnn.ProbabilisticEnsemble(n, m, spec.depth, spec.width, members=spec.members,
+                                         activation=spec.activation, generator=gen)
+    if spec.model == "equivariant_ensemble":
+        return cnn.EquivariantEnsemble(_frame(spec.frame), spec.depth, spec.width,
+                                       members=spec.members, activation=spec.activation,
+                                       generator=gen)
+    raise ValueError(f"unknown model kind {spec.model!r}")
 
 
-def run_one(task: RunTask) -> dict:
-    """Train one run, save its weights to ``task.model_path``, and measure it: the evaluation
-    history, and for full-data runs the equivariance error under every group of the
-    experiment (float64, on test states spread over the test episodes)."""
+def _rollout_starts(episode: np.ndarray, horizon: int) -> int:
+    """How many (episode, t) starts have at least ``horizon`` recorded steps ahead."""
+    _, counts = np.unique(episode, return_counts=True)
+    return int(np.maximum(counts - horizon + 1, 0).sum())
+
+
+def _measure(model, spec: RunSpec, cfg: ExperimentConfig, x, u, xn, episode, train_idx,
+             test_idx) -> dict:
+    """The test metrics of the selected checkpoint (float64)."""
     import torch
 
-    from cartan.harness.train import train
-    from cartan.nn import count_parameters, equivariance_error
+    from cartan import nn as cnn
+    from cartan.harness import metrics
 
-    spec, cfg = task.run, task.config
-    x, u, xn, episode, train_all, test_idx = _split_dataset(task.data, cfg.test_fraction,
-                                                            cfg.split_seed)
-    train_idx = _subset(train_all, episode, spec.fraction,
-                        seed=zlib.crc32(f"subset|{spec.fraction}|{spec.seed}".encode()))
-    model = _build_model(spec, x.shape[1], u.shape[1])
-    start = time.perf_counter()
-    hist = train(model, (x[train_idx], u[train_idx], xn[train_idx]),
-                 (x[test_idx], u[test_idx], xn[test_idx]), spec.train,
-                 generator=torch.Generator().manual_seed(spec.subseed("batches")))
-    train_s = time.perf_counter() - start
-    model.save(task.model_path)
+    model = model.double()
+    tx, tu, txn, tep = x[test_idx], u[test_idx], xn[test_idx], episode[test_idx]
+    out = {"test_error": float(metrics.one_step_error(model, tx, tu, txn)),
+           "per_component": [float(v) for v in metrics.per_component_error(model, tx, tu, txn)]}
+    horizons = tuple(cfg.rollout_horizons)
+    roll = metrics.rollout_error(model, tx, tu, tep, horizons=horizons)
+    out["rollout"] = {str(h): (float(roll[h]) if _rollout_starts(tep, h) else None)
+                      for h in horizons}
+    out["nll"] = (float(metrics.gaussian_nll(model, tx, tu, txn)) if spec.members > 1 else None)
 
     equiv = {}
     if spec.fraction >= 1.0:
-        model = model.double()
         sel = test_idx[np.linspace(0, len(test_idx) - 1, min(cfg.equiv_states, len(test_idx)))
                        .round().astype(int)]
-        for arm, frame in cfg.frames.items():
-            gen = torch.Generator().manual_seed(cfg.equiv_seed)
-            equiv[arm] = equivariance_error(model, _frame(frame), x[sel], u[sel], gen,
-                                            n_group=cfg.equiv_groups)
+        for group, ref in cfg.frames.items():
+            frame = _frame(ref)
+            in_range = [float(s) for s in cnn.group_scale(frame, x[train_idx])]
+            equiv[group] = {}
+            for which, scale in (("in_range", in_range), ("wide", 1.0)):
+                gen = torch.Generator().manual_seed(cfg.equiv_seed)
+                equiv[group][which] = metrics.equivariance_error(
+                    model, frame, x[sel], u[sel], gen, n_group=cfg.equiv_groups, scale=scale)
+            equiv[group]["scale"] = in_range
+    out["equivariance"] = equiv
+    return out
+
+
+def run_one(task: RunTask) -> dict:
+    """Train one run (selection and early stopping on validation), save its selected
+    checkpoint to ``task.model_path`` and measure it on the test split."""
+    import torch
+
+    from cartan import nn as cnn
+    from cartan.harness import metrics  # noqa: F401
+    from cartan.harness.train import train
+
+    spec, cfg = task.run, task.config
+    x, u, xn, episode, train_all, val_idx, test_idx = _split_dataset(
+        task.data, cfg.val_fraction, cfg.test_fraction, cfg.split_seed)
+    train_idx = _subset(train_all, episode, spec.fraction,
+                        seed=zlib.crc32(f"subset|{spec.fraction}|{spec.seed}".encode()))
+    model = _build_model(spec, x.shape[1], u.shape[1])
+    augment = None
+    if spec.augment:
+        frame = _frame(spec.frame)
+        augment = (frame, [float(s) for s in cnn.group_scale(frame, x[train_idx])])
+    start = time.perf_counter()
+    hist = train(model, (x[train_idx], u[train_idx], xn[train_idx]),
+                 (x[val_idx], u[val_idx], xn[val_idx]), spec.train,
+                 generator=torch.Generator().manual_seed(spec.subseed("batches")),
+                 augment=augment)
+    train_s = time.perf_counter() - start
+    model.save(task.model_path)
+    measured = _measure(model, spec, cfg, x, u, xn, episode, train_idx, test_idx)
     return {"spec": dataclasses.asdict(spec), "label": spec.label, "n_train": int(len(train_idx)),
-            "parameters": count_parameters(model), "history": hist.as_dict(),
-            "final": hist.final, "best": hist.best, "train_s": train_s, "equivariance": equiv,
+            "n_val": int(len(val_idx)), "n_test": int(len(test_idx)),
+            "parameters": cnn.count_parameters(model), "history": hist.as_dict(),
+            "best_val": hist.best, "best_update": hist.best_update,
+            "stopped_update": hist.stopped_update, "stop_reason": hist.stop_reason,
+            "budget_bound": hist.budget_bound, "train_s": train_s, **measured,
             "model": f"models/{Path(task.model_path).name}"}
 
 
@@ -184,22 +253,33 @@ def _torch_threads(n: int):
         torch.set_num_threads(previous)
 
 
-def _train_all(tasks: list[RunTask], workers: int, progress: bool) -> list[dict]:
-    """Run the tasks (longest first, for load balance), with a progress bar; task order back."""
+def _cost(task: RunTask) -> float:
+    """A rough relative cost of a task, to start the longest first (load balance)."""
+    s = task.run
+    return s.depth * s.width * (1.5 if s.members > 1 else 1.0) * (2.0 if s.augment else 1.0) \
+        * s.train.updates * (0.3 + s.fraction)
+
+
+def _train_all(tasks: list[RunTask], options: RunOptions) -> list[dict]:
+    """Run the tasks (longest first), with a progress bar; results in task order."""
     from tqdm.auto import tqdm
 
-    order = sorted(range(len(tasks)), key=lambda i: (-tasks[i].run.depth, i))
-    bar = tqdm(total=len(tasks), desc="runs", unit="run", disable=not progress,
+    order = sorted(range(len(tasks)), key=lambda i: (-_cost(tasks[i]), i))
+    bar = tqdm(total=len(tasks), desc="runs", unit="run", disable=not options.progress,
                dynamic_ncols=True, file=sys.stderr)
 
     def done(_index: int, result: dict) -> None:
-        bar.set_postfix_str(f"{result['label']}: {result['final']:.2e}", refresh=False)
+        bar.set_postfix_str(f"{result['label']}: test {result['test_error']:.2e}, best at "
+                            f"{result['best_update']}", refresh=False)
         bar.update(1)
 
+    kwargs = {}
+    if options.executor != "local" or options.address is not None:
+        kwargs = {"executor": options.executor, "address": options.address}
     try:
         with _torch_threads(1):  # one thread per run, here as in the workers: same numbers
-            ran = executor.run_tasks(run_one, [tasks[i] for i in order], workers, done,
-                                     setup=_one_torch_thread)
+            ran = executor.run_tasks(run_one, [tasks[i] for i in order], options.workers, done,
+                                     setup=_one_torch_thread, **kwargs)
     finally:
         bar.close()
     results: list[dict] = [None] * len(tasks)  # type: ignore[list-item]
@@ -223,7 +303,8 @@ def _portable(path) -> str:
         return str(path)
 
 
-def _cache_ok(path: Path, cfg: ExperimentConfig, env_config: dict, log) -> bool:
+def _cache_ok(path: Path, cfg: ExperimentConfig, source: str, seed: int, env_config: dict,
+              log) -> bool:
     from cartan.harness import data as data_mod
 
     if not path.exists():
@@ -234,30 +315,27 @@ def _cache_ok(path: Path, cfg: ExperimentConfig, env_config: dict, log) -> bool:
         log(f"cached {path} unreadable ({exc}); collecting again")
         return False
     return (m["env"], m["transitions"], m["policy"], m["seed"], m["env_config"]) == (
-        cfg.env, cfg.transitions, cfg.policy, cfg.data_seed, env_config)
+        cfg.env, cfg.transitions, source, seed, env_config)
 
 
-def _dataset(cfg: ExperimentConfig, options: RunOptions, log) -> tuple[str, float, bool]:
-    """Path of the dataset (given, cached or collected now), seconds spent collecting, reused?"""
+def _dataset(cfg: ExperimentConfig, options: RunOptions, source: str, seed: int,
+             env_config: dict, log) -> tuple[str, float, bool]:
+    """Path of one dataset (given, cached or collected now), seconds spent collecting, reused?"""
     from cartan.harness import data as data_mod
-    from cartan.harness.envs import make_env
 
-    if options.dataset is not None:
+    if options.dataset is not None and (source, seed) == cfg.datasets[0]:
         return str(options.dataset), 0.0, True
-    adapter = make_env(cfg.env, **cfg.env_options)
-    env_config = json.loads(json.dumps(adapter.config))
-    adapter.close()
-    name = f"{cfg.env.replace(':', '_')}_{cfg.policy}_{cfg.transitions}_seed{cfg.data_seed}.npz"
+    name = f"{cfg.env.replace(':', '_')}_{source}_{cfg.transitions}_seed{seed}.npz"
     path = Path(options.data_dir) / name
-    if _cache_ok(path, cfg, env_config, log):
+    if _cache_ok(path, cfg, source, seed, env_config, log):
         log(f"reusing {path} ({cfg.transitions} transitions)")
         return str(path), 0.0, True
-    log(f"collecting {cfg.transitions} {cfg.env} transitions (policy {cfg.policy}, seed "
-        f"{cfg.data_seed}) -> {path}")
+    log(f"collecting {cfg.transitions} {cfg.env} transitions (source {source}, seed "
+        f"{seed}) -> {path}")
     workers = max(1, min(env_defaults(cfg.env).collect_workers, options.workers)) \
         if cfg.transitions > 5000 else 1
     start = time.perf_counter()
-    data_mod.collect(cfg.env, cfg.transitions, cfg.policy, cfg.data_seed, str(path),
+    data_mod.collect(cfg.env, cfg.transitions, source, seed, str(path),
                      progress=options.progress, workers=workers, env_options=cfg.env_options)
     return str(path), time.perf_counter() - start, False
 
@@ -266,18 +344,29 @@ def _check_frames(cfg: ExperimentConfig, ds, data_path: str) -> dict:
     """Every frame fits the dataset's state and control sizes; returns their identities."""
     out = {}
     n, m = ds.x.shape[1], ds.u.shape[1]
-    for arm, ref in cfg.frames.items():
+    for group, ref in cfg.frames.items():
         frame = _frame(ref)
         fn, fm = len(frame.STATE_NAMES), len(frame.CONTROL_NAMES)
         if (fn, fm) != (n, m):
             raise ValueError(f"dataset {data_path} has {n} states and {m} controls, but frame "
-                             f"{ref} ({arm}) has {fn} and {fm}")
+                             f"{ref} ({group}) has {fn} and {fm}")
         if cfg.env.startswith(GYM_PREFIX) and (ds.state_names, ds.control_names) != (
                 tuple(frame.STATE_NAMES), tuple(frame.CONTROL_NAMES)):
             raise ValueError(f"dataset {data_path} was collected with other state/control names "
                              f"than {ref} declares (another spec?): {', '.join(ds.state_names)}")
-        out[arm] = {"frame": str(ref), "spec": frame.SPEC, "spec_sha256": frame.SPEC_SHA256}
+        out[group] = {"frame": str(ref), "spec": frame.SPEC, "spec_sha256": frame.SPEC_SHA256}
     return out
+
+
+def _describe(ds, path: str, reused: bool, collect_s: float, cfg: ExperimentConfig) -> dict:
+    train_idx, val_idx, test_idx = split3(ds.episode, cfg.val_fraction, cfg.test_fraction,
+                                          cfg.split_seed)
+    _, lengths = np.unique(ds.episode, return_counts=True)
+    return {"path": _portable(path), "source": ds.meta["policy"], "seed": ds.meta["seed"],
+            "transitions": len(ds), "episodes": ds.n_episodes,
+            "median_episode_length": float(np.median(lengths)),
+            "train": int(len(train_idx)), "val": int(len(val_idx)), "test": int(len(test_idx)),
+            "reused": reused, "collect_s": collect_s}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -295,6 +384,7 @@ def run_experiment(config: ExperimentConfig, options: RunOptions) -> dict:
 
 def _run(cfg: ExperimentConfig, options: RunOptions, staged: files.Staged) -> dict:
     from cartan.harness import data as data_mod
+    from cartan.harness.envs import make_env
 
     def log(msg: str) -> None:
         if options.progress:
@@ -303,38 +393,53 @@ def _run(cfg: ExperimentConfig, options: RunOptions, staged: files.Staged) -> di
     out = Path(options.out_dir)
     files.check_target(out / "summary.json")  # a bad output folder fails now, not after training
     t0 = time.perf_counter()
-    data_path, collect_s, reused = _dataset(cfg, options, log)
-    ds = data_mod.load(data_path)
-    if ds.meta["env"] != cfg.env:
-        raise ValueError(f"dataset {data_path} holds {ds.meta['env']!r} data, not {cfg.env!r}")
-    frames = _check_frames(cfg, ds, data_path)
-    train_idx, test_idx = data_mod.split_by_episode(ds, cfg.test_fraction, cfg.split_seed)
-    log(f"{len(ds)} transitions, {ds.n_episodes} episodes: {len(train_idx)} train / "
-        f"{len(test_idx)} test (split by episode, seed {cfg.split_seed})")
+    adapter = make_env(cfg.env, **cfg.env_options)
+    env_config = json.loads(json.dumps(adapter.config))
+    adapter.close()
+    paths, datasets, frames = {}, [], None
+    for source, seed in cfg.datasets:
+        path, collect_s, reused = _dataset(cfg, options, source, seed, env_config, log)
+        ds = data_mod.load(path)
+        if ds.meta["env"] != cfg.env:
+            raise ValueError(f"dataset {path} holds {ds.meta['env']!r} data, not {cfg.env!r}")
+        if frames is None:
+            frames = _check_frames(cfg, ds, path)
+        info = _describe(ds, path, reused, collect_s, cfg)
+        log(f"{source}/{seed}: {len(ds)} transitions, {ds.n_episodes} episodes: {info['train']} "
+            f"train / {info['val']} validation / {info['test']} test (split by episode)")
+        paths[(source, seed)] = path
+        datasets.append(info)
+    collect_total = sum(d["collect_s"] for d in datasets)
 
     specs = cfg.runs()
     log(f"{len(specs)} runs ({len(cfg.arms)} arms x depths {list(cfg.depths)} x {cfg.seeds} "
-        f"seeds" + (f" + data-efficiency at depth {list(cfg.efficiency_depths)}, fractions "
-                    f"{list(cfg.fractions)}" if cfg.efficiency_depths else "")
-        + f"), {cfg.train.updates} updates each, {options.workers} worker(s)")
+        f"seeds on {cfg.datasets[0][0]}/{cfg.datasets[0][1]}"
+        + (f" + {len(cfg.sweep_arms)} arms at depth {list(cfg.sweep_depths)} on "
+           f"{len(cfg.datasets) - 1} more datasets" if len(cfg.datasets) > 1 else "")
+        + (f" + data-efficiency at depth {list(cfg.efficiency_depths)}, fractions "
+           f"{list(cfg.fractions)}" if cfg.efficiency_depths else "")
+        + f"), at most {cfg.train.updates} updates each (early stopping: patience "
+          f"{cfg.train.patience} x {cfg.train.eval_every}), {options.workers} worker(s), "
+          f"executor {options.executor}")
     staging = Path(tempfile.mkdtemp(prefix="cartan-experiment-"))  # the runs write here first
     try:
-        tasks = [RunTask(s, data_path, cfg, str(staging / "models" / f"{s.file_stem}.pt"))
-                 for s in specs]
+        tasks = [RunTask(s, paths[(s.source, s.data_seed)], cfg,
+                         str(staging / "models" / f"{s.file_stem}.pt")) for s in specs]
         t1 = time.perf_counter()
-        results = _train_all(tasks, options.workers, options.progress)
+        results = _train_all(tasks, options)
+        main = datasets[0]
         summary = {
             "command": options.command or f"cartan experiment {cfg.env}"
                                           + (" --quick" if cfg.quick else ""),
             "config": cfg.as_dict(),
             "frames": frames,
-            "dataset": {"path": _portable(data_path), "transitions": len(ds),
-                        "episodes": ds.n_episodes, "train": int(len(train_idx)),
-                        "test": int(len(test_idx)), "reused": reused,
-                        "policy": ds.meta["policy"], "seed": ds.meta["seed"]},
-            "timing": {"collect_s": collect_s, "train_wall_s": time.perf_counter() - t1,
+            "dataset": main,
+            "datasets": datasets,
+            "state_names": list(data_mod.load(paths[cfg.datasets[0]]).state_names),
+            "timing": {"collect_s": collect_total, "train_wall_s": time.perf_counter() - t1,
                        "total_s": time.perf_counter() - t0, "workers": options.workers,
-                       "cpu_count": os.cpu_count(), "machine": platform.platform()},
+                       "executor": options.executor, "cpu_count": os.cpu_count(),
+                       "machine": platform.platform()},
         }
         names = reporting.write_reports(staging, cfg, summary, results)
         names += [r["model"] for r in results]
