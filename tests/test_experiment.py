@@ -1,6 +1,8 @@
-"""End to end: ``cartan experiment`` through the CLI into temporary folders: the quick grid, the
-configuration, determinism over worker counts, saved weights, the committed results reproduced
-bit for bit, and SIGTERM with workers."""
+"""End to end: ``cartan experiment`` through the CLI into temporary folders: the quick grid (every
+arm, two data sources), the configuration, the three-way split, checkpoint selection and early
+stopping against the recorded validation curves, augmentation, determinism over worker counts
+and executors, saved weights, a committed run reproduced bit for bit, and SIGTERM with
+workers."""
 
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import cartan
@@ -22,6 +25,9 @@ import cartan.nn
 import cli
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+QUICK_ARMS = ("baseline", "symmetric", "augmented", "ensemble", "ensemble_symmetric")
 
 
 @pytest.fixture(scope="module")
@@ -33,55 +39,76 @@ def quick_run(tmp_path_factory):
     return code, out, tmp
 
 
+def _csv(path, key=lambda r: True):
+    with open(path) as fh:
+        return [r for r in csv.DictReader(fh) if key(r)]
+
+
+def _rows(path, key=lambda r: True):
+    return [{k: v for k, v in r.items() if k not in ("wall_s", "train_s")}
+            for r in _csv(path, key)]
+
+
 def test_quick_experiment_writes_results(quick_run):
     code, out, tmp = quick_run
     assert code == 0
-    for name in ("runs.csv", "learning_curves.png", "results.md", "data_efficiency.csv",
-                 "data_efficiency.png", "data_efficiency.md", "summary.json"):
+    for name in ("runs.csv", "convergence.csv", "rollout.csv", "per_component.csv",
+                 "equivariance.csv", "datasets.csv", "sources.csv", "data_efficiency.csv",
+                 "data_efficiency.md", "results.md", "summary.json", "learning_curves.png",
+                 "rollout.png", "sources.png", "data_efficiency.png"):
         assert (out / name).is_file(), name
-    for png in ("learning_curves.png", "data_efficiency.png"):
-        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert list((tmp / "data").glob("reacher_*.npz")), "dataset not cached under --data-dir"
+    for png in out.glob("*.png"):
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert {p.name for p in (tmp / "data").glob("reacher_*.npz")} == {
+        "reacher_goal_1000_seed0.npz", "reacher_random_1000_seed0.npz"}
 
-    with open(out / "runs.csv") as fh:
-        rows = list(csv.DictReader(fh))
-    arms = {r["arm"] for r in rows}
-    assert arms == {"baseline", "symmetric"}
-    for arm in arms:
-        errs = [float(r["test_error"]) for r in rows if r["arm"] == arm]
-        assert errs and all(math.isfinite(e) and e > 0 for e in errs)
-    # every run has its update-0 evaluation and its final one
-    updates = {int(r["update"]) for r in rows}
-    assert 0 in updates and max(updates) >= 100
+    rows = _csv(out / "runs.csv")
+    assert {r["arm"] for r in rows} == set(QUICK_ARMS)
+    assert {r["source"] for r in rows} == {"goal", "random"}
+    for r in rows:
+        assert math.isfinite(float(r["val_error"])) and float(r["val_error"]) > 0
 
     md = (out / "results.md").read_text()
-    table = md.split("## Final test error")[1].split("##")[0]
+    table = md.split("## Test observation error")[1].split("##")[0]
     body = [ln for ln in table.splitlines() if re.match(r"\| \d+ \|", ln)]
-    assert body, table
+    assert len(body) == 2, table
     for line in body:
         cells = [c.strip() for c in line.strip("|").split("|")]
-        base, sym, ratio = cells[1], cells[2], cells[3]
-        for cell in (base, sym):
+        for cell in cells[1:1 + len(QUICK_ARMS)]:
             mean, std = (float(v) for v in cell.split("±"))
             assert math.isfinite(mean) and mean > 0 and math.isfinite(std)
-        assert 0 < float(ratio) < 100
-    equiv = md.split("## Equivariance error")[1].split("##")[0]
-    sym_line = next(ln for ln in equiv.splitlines() if ln.startswith("| symmetric"))
-    sym_mean = float(sym_line.split("|")[2].split(",")[0])
-    assert sym_mean < 1e-9  # exact equivariance, float64
+        assert all(0 < float(c) < 100 for c in cells[1 + len(QUICK_ARMS):])
+    for section in ("## Convergence", "## Open-loop rollout error", "## Data sources",
+                    "## Equivariance error", "## Per-component test error", "## Data efficiency"):
+        assert section in md, section
 
-    with open(out / "data_efficiency.csv") as fh:
-        eff = list(csv.DictReader(fh))
-    assert {r["arm"] for r in eff} == {"baseline", "symmetric"}
-    assert all(math.isfinite(float(r["final_error"])) for r in eff)
-    assert len({r["fraction"] for r in eff}) >= 2
+    # the symmetric arms are exactly equivariant under their group, in range and wide
+    equiv = _csv(out / "equivariance.csv")
+    assert {r["range"] for r in equiv} == {"in_range", "wide"}
+    for r in equiv:
+        value = float(r["mean"])
+        if r["arm"] in ("symmetric", "ensemble_symmetric"):
+            assert value < 1e-9, r
+        else:
+            assert value > 1e-6, r
+    # every run has its rollouts, per-component errors; the ensembles their NLL
+    conv = _csv(out / "convergence.csv")
+    assert len(conv) == len(json.loads((out / "summary.json").read_text())["runs"])
+    for r in conv:
+        assert (r["nll"] != "") == r["arm"].startswith("ensemble"), r
+    roll = _csv(out / "rollout.csv")
+    assert {int(r["horizon"]) for r in roll} == {5, 10}
+    assert all(float(r["rollout_error"]) > 0 for r in roll)
+    comps = _csv(out / "per_component.csv")
+    assert len(comps) == 11 * len(conv)
 
 
 def test_quick_experiment_reuses_cached_data(quick_run, tmp_path):
     code, out, tmp = quick_run
     out2 = tmp_path / "again"
     assert cli.main(["experiment", "reacher", "--quick", "--out", str(out2), "--data-dir",
-                     str(tmp / "data"), "--depths", "1", "--fractions", "none", "-q"]) == 0
+                     str(tmp / "data"), "--depths", "1", "--arms", "baseline", "--fractions",
+                     "none", "--sources", "goal", "-q"]) == 0
     assert "(reused)" in (out2 / "results.md").read_text()
 
 
@@ -112,10 +139,24 @@ def test_config_defines_each_setting_once_and_overrides_apply():
 
     assert set(ENV_DEFAULTS) == set(ENVS)  # every adapter has its experiment defaults
     full = ExperimentConfig.for_env("parking")
-    assert full.train == TrainConfig() and (full.train.lr, full.train.weight_decay) == (3e-4, 1e-4)
-    assert (full.width, full.transitions, full.seeds, full.depths) == (128, 50_000, 4, (1, 2, 3))
-    assert full.arms == ("baseline", "symmetric", "joint") and full.policy == "goal"
-    assert len(full.runs()) == 60 and len(ExperimentConfig.for_env("reacher").runs()) == 40
+    assert (full.train.lr, full.train.weight_decay) == (3e-4, 1e-4)
+    assert (full.width, full.depths) == (128, (1, 2, 3))
+    assert full.arms == QUICK_ARMS + ("joint",) and full.sources[0] == "goal"
+    assert len(full.sources) >= 2 and len(full.data_seeds) >= 2
+    runs = full.runs()
+    ens = [r for r in runs if r.arm.startswith("ensemble")]
+    assert ens and all((r.train.batch_size, r.members, r.activation) == (100, 3, "relu")
+                       for r in ens)
+    det = [r for r in runs if not r.arm.startswith("ensemble")]
+    assert all((r.train.batch_size, r.members, r.activation) == (256, 1, "silu") for r in det)
+    assert len({r.file_stem for r in runs}) == len(runs)  # every run its own weights file
+    assert "baseline_d2_s1" in {r.file_stem for r in runs}  # main grid: the planner's names
+    assert "baseline_d1_s0_f0.01" in {r.file_stem for r in runs}
+    assert "baseline_d1_s0_random_data1" in {r.file_stem for r in runs}
+    main = [r for r in runs if r.main_data and r.fraction == 1.0]
+    assert len(main) == len(full.arms) * 3 * full.seeds
+    aug = next(r for r in runs if r.arm == "augmented")
+    assert aug.augment and aug.frame == full.frames["symmetric"] and aug.model == "plain"
     quick = ExperimentConfig.for_env("reacher", quick=True, lr=1e-3, width=16, seeds=None)
     assert (quick.train.updates, quick.train.eval_every, quick.seeds) == (
         QUICK["updates"], QUICK["eval_every"], QUICK["seeds"])
@@ -128,13 +169,132 @@ def test_config_defines_each_setting_once_and_overrides_apply():
         ExperimentConfig.for_env("gym:HalfCheetah-v5")
     with pytest.raises(ValueError, match="positive integer"):
         ExperimentConfig.for_env("reacher", updates=0)
+    with pytest.raises(ValueError, match="need a frame"):
+        ExperimentConfig.for_env("reacher", arms=("joint",))
+    with pytest.raises(ValueError, match="unknown arms"):
+        ExperimentConfig.for_env("reacher", arms=("nope",))
+    gym = ExperimentConfig.for_env("gym:HalfCheetah-v5", spec="specs/half_cheetah.yaml")
+    assert gym.arms == QUICK_ARMS and gym.frames == {"symmetric": "specs/half_cheetah.yaml"}
     with pytest.raises(dataclasses.FrozenInstanceError):
         full.seeds = 1  # type: ignore[misc]
 
 
-def _rows(path, key=lambda r: True):
-    with open(path) as fh:
-        return [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(fh) if key(r)]
+def test_split_is_by_episode_into_three_disjoint_parts():
+    from cartan.harness.experiment import split3
+
+    rng = np.random.default_rng(0)
+    episode = np.repeat(np.arange(100), rng.integers(1, 30, size=100))
+    train, val, test = split3(episode, 0.1, 0.2, seed=0)
+    assert len(train) + len(val) + len(test) == len(episode)
+    parts = [set(episode[i]) for i in (train, val, test)]
+    assert [len(p) for p in parts] == [70, 10, 20]
+    assert not (parts[0] & parts[1] or parts[0] & parts[2] or parts[1] & parts[2])
+    again = split3(episode, 0.1, 0.2, seed=0)
+    assert all(np.array_equal(a, b) for a, b in zip((train, val, test), again))
+
+
+def _expected_stop(val: list[float], patience: int, min_improvement: float):
+    """The stopping rule, restated: (index of the evaluation where the run stops, reason)."""
+    reference, stale = math.inf, 0
+    for k, v in enumerate(val):
+        if v < reference * (1 - min_improvement):
+            reference, stale = v, 0
+        else:
+            stale += 1
+        if stale >= patience:
+            return k, "patience"
+    return len(val) - 1, "cap"
+
+
+def test_selection_and_stopping_follow_the_validation_curve(quick_run):
+    """From the recorded validation curve of every run: the selected checkpoint is its
+    minimum, the run stopped where the stated criterion says, and 'budget-bound' means it
+    reached the cap."""
+    code, out, tmp = quick_run
+    cfg = json.loads((out / "summary.json").read_text())["config"]["train"]
+    curves: dict = {}
+    for r in _csv(out / "runs.csv"):
+        key = tuple(r[k] for k in ("arm", "depth", "seed", "fraction", "source", "data_seed"))
+        curves.setdefault(key, []).append((int(r["update"]), float(r["val_error"])))
+    conv = _csv(out / "convergence.csv")
+    assert len(conv) == len(curves)
+    reasons = set()
+    for r in conv:
+        key = tuple(r[k] for k in ("arm", "depth", "seed", "fraction", "source", "data_seed"))
+        updates, val = zip(*curves[key])
+        assert int(r["best_update"]) == updates[int(np.argmin(val))], key
+        assert float(r["best_val_error"]) == min(val)
+        k, reason = _expected_stop(list(val), cfg["patience"], cfg["min_improvement"])
+        assert (int(r["stopped_update"]), r["stop_reason"]) == (updates[k], reason), key
+        assert k == len(val) - 1  # nothing evaluated after the stop
+        assert (r["budget_bound"] == "True") == (reason == "cap")
+        if reason == "cap":
+            assert int(r["stopped_update"]) == cfg["updates"]
+        reasons.add(reason)
+    assert "cap" in reasons
+
+
+def test_early_stopping_stops_a_run_that_no_longer_improves():
+    import torch
+
+    from cartan.harness.train import train
+    from cartan.nn import PlainDynamics
+
+    rng = np.random.default_rng(0)
+    x, u = rng.normal(size=(300, 3)), rng.normal(size=(300, 2))
+    xn = x + 0.1 * np.tanh(x @ rng.normal(size=(3, 3)) + u @ rng.normal(size=(2, 3)))
+    data = (x[:200], u[:200], xn[:200])
+    val = (x[200:], u[200:], xn[200:])
+
+    def run(lr, updates=4000):
+        model = PlainDynamics(3, 2, 1, 16, generator=torch.Generator().manual_seed(0))
+        hist = train(model, data, val, updates=updates, eval_every=10, patience=4, lr=lr,
+                     min_improvement=0.01, generator=torch.Generator().manual_seed(1))
+        return model, hist
+
+    model, hist = run(lr=1e-12)  # nothing changes: stopped after 4 stale evaluations
+    assert (hist.stopped_update, hist.stop_reason, hist.budget_bound) == (40, "patience", False)
+    assert hist.updates == [0, 10, 20, 30, 40]
+    model, hist = run(lr=3e-3, updates=50)  # still improving at the cap
+    assert (hist.stopped_update, hist.stop_reason, hist.budget_bound) == (50, "cap", True)
+    assert hist.best_update == 50 and hist.best == min(hist.val_error)
+    model, hist = run(lr=3e-2)  # converges, then stops on its own before the cap
+    assert hist.stop_reason == "patience" and hist.stopped_update < 4000
+    # the model holds the selected checkpoint: its validation error is the recorded minimum
+    from cartan.harness.train import observation_error
+    assert observation_error(model, *val) == hist.best == min(hist.val_error)
+
+
+def test_augmentation_moves_batches_by_group_elements_within_the_data_range(parking_data):
+    """The augmented batch (phi_g x, psi_g u, phi_g x') is the same transition in another
+    place: an exactly equivariant model's prepared inputs and targets do not change; and the
+    real parameters are drawn with the per-parameter spread given."""
+    import torch
+
+    from cartan import load_frame
+    from cartan.harness.train import _Augmenter
+    from cartan.nn import EquivariantDynamics
+
+    from cartan.harness.data import load as load_data
+
+    frame = load_frame(str(ROOT / "generated/parking_torch.py"), "torch")
+    ds = load_data(parking_data)
+    x, u, xn = (torch.as_tensor(a) for a in (ds.x, ds.u, ds.x_next))
+    model = EquivariantDynamics(frame, 1, 8).double()
+    model.fit_normalization(x, u, xn)
+    scale = [0.05 * (j + 1) if k == "real" else 1.0 for j, k in enumerate(frame.PARAM_KINDS)]
+    aug = _Augmenter(frame, scale, torch.Generator().manual_seed(0))
+    ax, au, axn = aug(x, u, xn)
+    assert not torch.allclose(ax, x)
+    z0, t0 = model.prepare(x, u, xn)
+    z1, t1 = model.prepare(ax, au, axn)
+    torch.testing.assert_close(z1, z0, rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(t1, t0, rtol=1e-9, atol=1e-9)
+    g = frame.sample_group(20000, generator=torch.Generator().manual_seed(1), scale=scale,
+                           dtype=torch.float64)
+    for j, kind in enumerate(frame.PARAM_KINDS):
+        if kind == "real":
+            assert abs(float(g[:, j].std()) / scale[j] - 1) < 0.05, frame.PARAM_NAMES[j]
 
 
 def test_results_do_not_depend_on_the_worker_count(quick_run, tmp_path):
@@ -144,59 +304,92 @@ def test_results_do_not_depend_on_the_worker_count(quick_run, tmp_path):
     assert cli.main(["experiment", "reacher", "--quick", "--out", str(two), "--data-dir",
                      str(tmp / "data"), "--depths", "1", "--fractions", "none",
                      "--workers", "2", "-q"]) == 0
-    mine = _rows(two / "runs.csv")
-    assert mine and mine == _rows(out / "runs.csv", lambda r: r["depth"] == "1"
-                                  and r["fraction"] == "1.0")
+    for name in ("runs.csv", "convergence.csv", "rollout.csv", "equivariance.csv"):
+        mine = _rows(two / name)
+        assert mine and mine == _rows(out / name, lambda r: r["depth"] == "1"
+                                      and r["fraction"] == "1.0"), name
 
 
-def test_summary_records_the_configuration_and_saved_models_are_the_trained_ones(quick_run):
+def test_ray_executor_gives_the_local_results(quick_run, tmp_path):
+    """The quick grid's depth-1 runs as Ray tasks equal the local ones exactly."""
+    pytest.importorskip("ray", reason="ray is not installed (optional extra cartan[ray])")
+    code, out, tmp = quick_run
+    ray_out = tmp_path / "ray"
+    assert cli.main(["experiment", "reacher", "--quick", "--out", str(ray_out), "--data-dir",
+                     str(tmp / "data"), "--depths", "1", "--fractions", "none",
+                     "--executor", "ray", "--workers", "2", "-q"]) == 0
+    for name in ("runs.csv", "convergence.csv", "rollout.csv", "equivariance.csv"):
+        mine = _rows(ray_out / name)
+        assert mine and mine == _rows(out / name, lambda r: r["depth"] == "1"
+                                      and r["fraction"] == "1.0"), name
+    assert json.loads((ray_out / "summary.json").read_text())["timing"]["executor"] == "ray"
+
+
+def test_summary_records_the_configuration_and_saved_models_are_the_selected_ones(quick_run):
     import torch
 
-    from cartan.harness.data import load, split_by_episode
+    from cartan.harness import metrics
+    from cartan.harness.data import load
+    from cartan.harness.experiment import split3
     from cartan.harness.train import observation_error
 
     code, out, tmp = quick_run
     summary = json.loads((out / "summary.json").read_text())
     cfg = summary["config"]
-    assert cfg["train"] == {"updates": 200, "batch_size": 256, "lr": 3e-4,
-                            "weight_decay": 1e-4, "eval_every": 50}
+    assert cfg["train"]["updates"] == 200 and cfg["train"]["eval_every"] == 50
     assert (cfg["env"], cfg["width"], cfg["seeds"], cfg["depths"]) == ("reacher", 64, 2, [1, 2])
-    assert (cfg["test_fraction"], cfg["split_seed"], cfg["transitions"]) == (0.2, 0, 2000)
+    assert (cfg["val_fraction"], cfg["test_fraction"], cfg["transitions"]) == (0.1, 0.2, 1000)
     assert summary["frames"]["symmetric"]["spec"] == "specs/reacher.yaml"
+    assert [(d["source"], d["seed"]) for d in summary["datasets"]] == [("goal", 0), ("random", 0)]
 
-    data = load(tmp / "data" / "reacher_goal_2000_seed0.npz")
-    _, test = split_by_episode(data, cfg["test_fraction"], cfg["split_seed"])
-    assert len(summary["runs"]) == 12
+    val_curves = {}
+    for r in _csv(out / "runs.csv"):
+        val_curves[(r["arm"], r["depth"], r["seed"], r["fraction"], r["source"],
+                    r["update"])] = float(r["val_error"])
     for run in summary["runs"]:
-        arm = run["spec"]["arm"]
-        frame = cfg["frames"].get(arm)
-        model = cartan.nn.load(out / run["model"], frame=str(ROOT / frame) if frame else None)
-        assert run["model"].startswith("models/") and run["spec"]["train"] == cfg["train"]
-        with torch.no_grad():
-            err = observation_error(model, data.x[test], data.u[test], data.x_next[test])
-        assert err == run["final"], run["label"]
+        s = run["spec"]
+        data = load(tmp / "data" / f"reacher_{s['source']}_1000_seed{s['data_seed']}.npz")
+        _, val, test = split3(data.episode, cfg["val_fraction"], cfg["test_fraction"],
+                              cfg["split_seed"])
+        model = cartan.nn.load(out / run["model"],
+                               frame=str(ROOT / s["frame"]) if s["model"].startswith(
+                                   "equivariant") else None)
+        assert run["model"].startswith("models/")
+        with torch.no_grad():  # the saved weights are the best-on-validation checkpoint
+            err = observation_error(model, data.x[val], data.u[val], data.x_next[val])
+        key = (s["arm"], str(s["depth"]), str(s["seed"]), str(s["fraction"]), s["source"],
+               str(run["best_update"]))
+        assert err == val_curves[key] == run["best_val"], run["label"]
+        model = model.double()  # and the test error was measured once, on it
+        assert metrics.one_step_error(model, data.x[test], data.u[test],
+                                      data.x_next[test]) == pytest.approx(run["test_error"],
+                                                                          rel=1e-12)
 
 
 def test_committed_results_are_reproduced_bit_for_bit(tmp_path):
-    """Re-collect the committed Reacher dataset and retrain the first 500 updates of two of the
-    committed runs: their test errors at update 500 equal docs/results/reacher/runs.csv."""
+    """Re-collect the committed Reacher main dataset and retrain the first 500 updates of two
+    of the committed runs: their validation errors at update 500 equal
+    docs/results/reacher/runs.csv (the training up to an update does not depend on the cap)."""
     committed = json.loads((ROOT / "docs/results/reacher/summary.json").read_text())
     ds = committed["dataset"]
     data = tmp_path / "reacher.npz"
-    assert cli.main(["collect", "reacher", "-n", str(ds["transitions"]), "--policy", ds["policy"],
+    assert cli.main(["collect", "reacher", "-n", str(ds["transitions"]), "--policy", ds["source"],
                      "--seed", str(ds["seed"]), "-o", str(data), "-q"]) == 0
     out = tmp_path / "out"
     assert cli.main(["experiment", "reacher", "--dataset", str(data), "--seeds", "1",
-                     "--depths", "1", "--updates", "500", "--eval-every", "500",
+                     "--depths", "1", "--arms", "baseline,symmetric", "--updates", "500",
+                     "--eval-every", str(committed["config"]["train"]["eval_every"]),
                      "--fractions", "none", "--out", str(out), "-q"]) == 0
     mine = _rows(out / "runs.csv", lambda r: r["update"] == "500")
     theirs = _rows(ROOT / "docs/results/reacher/runs.csv",
-                   lambda r: (r["update"], r["depth"], r["seed"], r["fraction"]) == ("500", "1", "0", "1.0"))
+                   lambda r: (r["update"], r["depth"], r["seed"], r["fraction"], r["source"],
+                              r["data_seed"]) == ("500", "1", "0", "1.0", ds["source"],
+                                                  str(ds["seed"])))
     assert {r["arm"] for r in mine} == {"baseline", "symmetric"}
     for r in mine:
         t = next(t for t in theirs if t["arm"] == r["arm"])
-        assert (r["test_error"], r["n_train"], r["parameters"]) == (
-            t["test_error"], t["n_train"], t["parameters"]), r["arm"]
+        assert (r["val_error"], r["n_train"], r["parameters"]) == (
+            t["val_error"], t["n_train"], t["parameters"]), r["arm"]
 
 
 def test_committed_summaries_hold_no_absolute_paths():

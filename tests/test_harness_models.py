@@ -110,7 +110,7 @@ def test_tiny_overfit(kind):
     model = make(kind, "reacher", depth=2, width=64)
     hist = train(model, data, data, updates=400, batch_size=64, lr=3e-3, weight_decay=0.0,
                  eval_every=400, generator=torch.Generator().manual_seed(0))
-    assert hist.test_error[-1] < 0.1 * hist.test_error[0], hist.test_error
+    assert hist.val_error[-1] < 0.1 * hist.val_error[0], hist.val_error
     assert hist.train_loss[-1] < 0.2
 
 
@@ -200,14 +200,14 @@ def test_training_is_deterministic(kind):
 
     m1, h1 = run(0, 0)
     m2, h2 = run(0, 0)
-    assert h1.test_error == h2.test_error
+    assert h1.val_error == h2.val_error
     assert math.isnan(h1.train_loss[0]) and h1.train_loss[1:] == h2.train_loss[1:]
     for (k, a), b in zip(m1.state_dict().items(), m2.state_dict().values()):
         assert torch.equal(a, b), k
     m3, h3 = run(1, 0)  # other init
     m4, h4 = run(0, 1)  # other minibatch order
     for other, hist in ((m3, h3), (m4, h4)):
-        assert hist.test_error != h1.test_error
+        assert hist.val_error != h1.val_error
         assert not torch.equal(other.net.layers[0].weight, m1.net.layers[0].weight)
     assert h1.updates == [0, 20, 40, 60]
 

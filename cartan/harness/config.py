@@ -111,6 +111,11 @@ class EnvDefaults:
     updates: int = TrainConfig.updates  # the cap on updates per run
     sweep_arms: tuple[str, ...] = ("baseline", "symmetric", "augmented")
 
+    @property
+    def policy(self) -> str:
+        """The main data source (``cartan collect``'s default policy)."""
+        return self.sources[0]
+
 
 ENV_DEFAULTS: dict[str, EnvDefaults] = {
     "parking": EnvDefaults({"symmetric": "generated/parking_torch.py",

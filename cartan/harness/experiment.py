@@ -158,15 +158,11 @@ def _build_model(spec: RunSpec, n: int, m: int):
     raise ValueError(f"unknown model kind {spec.model!r}")
 
 
-def _rollout_starts(episode: np.ndarray, horizon: int) -> int:
-    """How many (episode, t) starts have at least ``horizon`` recorded steps ahead."""
-    _, counts = np.unique(episode, return_counts=True)
-    return int(np.maximum(counts - horizon + 1, 0).sum())
-
-
 def _measure(model, spec: RunSpec, cfg: ExperimentConfig, x, u, xn, episode, train_idx,
              test_idx) -> dict:
     """The test metrics of the selected checkpoint (float64)."""
+    import math
+
     import torch
 
     from cartan import nn as cnn
@@ -176,11 +172,10 @@ def _measure(model, spec: RunSpec, cfg: ExperimentConfig, x, u, xn, episode, tra
     tx, tu, txn, tep = x[test_idx], u[test_idx], xn[test_idx], episode[test_idx]
     out = {"test_error": float(metrics.one_step_error(model, tx, tu, txn)),
            "per_component": [float(v) for v in metrics.per_component_error(model, tx, tu, txn)]}
-    horizons = tuple(cfg.rollout_horizons)
-    roll = metrics.rollout_error(model, tx, tu, tep, horizons=horizons)
-    out["rollout"] = {str(h): (float(roll[h]) if _rollout_starts(tep, h) else None)
-                      for h in horizons}
-    out["nll"] = (float(metrics.gaussian_nll(model, tx, tu, txn)) if spec.members > 1 else None)
+    roll = metrics.rollout_error(model, tx, tu, txn, tep, horizons=tuple(cfg.rollout_horizons))
+    out["rollout"] = {str(h): (None if math.isnan(roll[h]) else float(roll[h]))
+                      for h in cfg.rollout_horizons}  # None: no test episode is that long
+    out["nll"] = float(metrics.gaussian_nll(model, tx, tu, txn)) if spec.members > 1 else None
 
     equiv = {}
     if spec.fraction >= 1.0:
@@ -188,13 +183,12 @@ def _measure(model, spec: RunSpec, cfg: ExperimentConfig, x, u, xn, episode, tra
                        .round().astype(int)]
         for group, ref in cfg.frames.items():
             frame = _frame(ref)
-            in_range = [float(s) for s in cnn.group_scale(frame, x[train_idx])]
-            equiv[group] = {}
-            for which, scale in (("in_range", in_range), ("wide", 1.0)):
-                gen = torch.Generator().manual_seed(cfg.equiv_seed)
-                equiv[group][which] = metrics.equivariance_error(
-                    model, frame, x[sel], u[sel], gen, n_group=cfg.equiv_groups, scale=scale)
-            equiv[group]["scale"] = in_range
+            scale = cnn.group_scale(frame, x[train_idx])  # the spread of gamma over the data
+            gen = torch.Generator().manual_seed(cfg.equiv_seed)
+            e = metrics.equivariance_errors(model, frame, x[sel], u[sel], gen,
+                                            n_group=cfg.equiv_groups, scale=scale)
+            equiv[group] = {**e["wide"], "in_range": e["in_range"], "wide": e["wide"],
+                            "scale": [float(v) for v in scale]}  # flat keys: the wide one
     out["equivariance"] = equiv
     return out
 
@@ -217,7 +211,7 @@ def run_one(task: RunTask) -> dict:
     augment = None
     if spec.augment:
         frame = _frame(spec.frame)
-        augment = (frame, [float(s) for s in cnn.group_scale(frame, x[train_idx])])
+        augment = (frame, [float(v) for v in cnn.group_scale(frame, x[train_idx])])
     start = time.perf_counter()
     hist = train(model, (x[train_idx], u[train_idx], xn[train_idx]),
                  (x[val_idx], u[val_idx], xn[val_idx]), spec.train,
@@ -232,6 +226,7 @@ def run_one(task: RunTask) -> dict:
             "best_val": hist.best, "best_update": hist.best_update,
             "stopped_update": hist.stopped_update, "stop_reason": hist.stop_reason,
             "budget_bound": hist.budget_bound, "train_s": train_s, **measured,
+            "final": measured["test_error"],  # older readers' name: the selected checkpoint's
             "model": f"models/{Path(task.model_path).name}"}
 
 
@@ -358,6 +353,22 @@ def _check_frames(cfg: ExperimentConfig, ds, data_path: str) -> dict:
     return out
 
 
+def _arm_table(cfg: ExperimentConfig) -> dict:
+    """{arm: {"model", "frame", "augment_frame", "members"}}: ``frame`` is what
+    ``cartan.nn.load`` needs for the arm's saved models (None for the models without one),
+    ``augment_frame`` the frame whose group moved its minibatches (augmented arm)."""
+    from cartan.harness.config import ARMS
+
+    out = {}
+    for arm in cfg.arms:
+        a = ARMS[arm]
+        ref = cfg.frames.get(a.frame) if a.frame else None
+        out[arm] = {"model": a.model, "frame": ref if a.model.startswith("equivariant") else None,
+                    "augment_frame": ref if a.augment else None,
+                    "members": cfg.members if a.ensemble else 1}
+    return out
+
+
 def _describe(ds, path: str, reused: bool, collect_s: float, cfg: ExperimentConfig) -> dict:
     train_idx, val_idx, test_idx = split3(ds.episode, cfg.val_fraction, cfg.test_fraction,
                                           cfg.split_seed)
@@ -433,6 +444,7 @@ def _run(cfg: ExperimentConfig, options: RunOptions, staged: files.Staged) -> di
                                           + (" --quick" if cfg.quick else ""),
             "config": cfg.as_dict(),
             "frames": frames,
+            "arms": _arm_table(cfg),
             "dataset": main,
             "datasets": datasets,
             "state_names": list(data_mod.load(paths[cfg.datasets[0]]).state_names),

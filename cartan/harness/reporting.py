@@ -540,6 +540,6 @@ def _summary_json(summary: dict, results: list[dict]) -> dict:
     s = dict(summary)
     keys = ("label", "spec", "n_train", "n_val", "n_test", "parameters", "test_error",
             "best_val", "best_update", "stopped_update", "stop_reason", "budget_bound", "nll",
-            "rollout", "per_component", "train_s", "equivariance", "model")
+            "rollout", "per_component", "train_s", "equivariance", "model", "final")
     s["runs"] = [{k: r[k] for k in keys} for r in results]
     return s
