@@ -54,12 +54,12 @@ class TrainConfig:
     A run that reaches the cap without stopping is *budget-bound*. The checkpoint kept is the
     one with the lowest validation error."""
 
-    updates: int = 30_000  # cap on Adam parameter updates
+    updates: int = 20_000  # cap on Adam parameter updates (per environment: ENV_DEFAULTS)
     batch_size: int = 256  # minibatch size (per member for ensembles; capped at the train size)
     lr: float = 3e-4  # Adam learning rate
     weight_decay: float = 1e-4  # Adam's L2 weight decay
     eval_every: int = 500  # updates between evaluations of the validation error
-    patience: int = 6  # evaluations without a relative improvement > min_improvement
+    patience: int = 5  # evaluations without a relative improvement > min_improvement
     min_improvement: float = 0.01  # relative improvement over the best that resets patience
 
     def __post_init__(self) -> None:
@@ -117,16 +117,21 @@ class EnvDefaults:
         return self.sources[0]
 
 
+# Sized from measured costs (one core, these widths, incl. validation): about 0.9 ms per update
+# for a deterministic model at width 64 (reacher), 1.1-2.5 ms at width 128 (parking, ant),
+# 2x that for the augmented arm and 1.5-2x for the ensembles; the caps keep each default run
+# near 10-15 minutes on two free cores (docs/results.md gives the full protocol's command).
 ENV_DEFAULTS: dict[str, EnvDefaults] = {
     "parking": EnvDefaults({"symmetric": "generated/parking_torch.py",
                             "joint": "generated/parking_joint_torch.py"},
-                           width=128, transitions=40_000, collect_workers=2, updates=20_000),
+                           width=128, transitions=40_000, collect_workers=2, updates=12_000,
+                           sweep_arms=("baseline", "symmetric")),
     "reacher": EnvDefaults({"symmetric": "generated/reacher_torch.py"}, width=64,
-                           transitions=50_000, updates=30_000),
+                           transitions=50_000, updates=20_000),
     "reacher_v5": EnvDefaults({"symmetric": "generated/reacher_v5_torch.py"}, width=64,
-                              transitions=50_000),
+                              transitions=50_000, updates=20_000),
     "ant": EnvDefaults({"symmetric": "generated/ant_torch.py"}, width=128,
-                       sources=("random",), transitions=50_000, updates=20_000),
+                       sources=("random",), transitions=50_000, updates=12_000),
 }
 
 # gym:<ID> with a spec: the symmetric arm's frame is the spec (filled in by for_env).

@@ -25,7 +25,7 @@ training set.
 Every training hyper-parameter is a field of :class:`~cartan.harness.config.TrainConfig`,
 defined there once: Adam with lr 3e-4 and weight decay 1e-4 (the paper's authors' d3rlpy
 settings), batch 256 for the deterministic arms (100 per member for the ensembles, set by the
-experiment), evaluation every 500 updates, patience 6 evaluations at 1%. Normalization is
+experiment), evaluation every 500 updates, patience 5 evaluations at 1%. Normalization is
 fitted on the training set before the first update. Nothing here touches the global RNG: pass
 the generator; the caller sets torch's thread count.
 """
