@@ -110,6 +110,7 @@ class EnvDefaults:
     collect_workers: int = 1  # processes for data collection (parking's simulator is slow)
     updates: int = TrainConfig.updates  # the cap on updates per run
     sweep_arms: tuple[str, ...] = ("baseline", "symmetric", "augmented")
+    source_transitions: dict = field(default_factory=dict)  # source -> its datasets' size
 
     @property
     def policy(self) -> str:
@@ -126,8 +127,11 @@ ENV_DEFAULTS: dict[str, EnvDefaults] = {
                             "joint": "generated/parking_joint_torch.py"},
                            width=128, transitions=40_000, collect_workers=2, updates=12_000,
                            sweep_arms=("baseline", "symmetric")),
+    # sac: a Soft Actor-Critic agent's replay buffer, trained from scratch for as many steps
+    # as the data set has transitions (about 20 ms of CPU per step: 10k steps, not 50k)
     "reacher": EnvDefaults({"symmetric": "generated/reacher_torch.py"}, width=64,
-                           transitions=50_000, updates=20_000),
+                           sources=("goal", "random", "sac"), transitions=50_000,
+                           updates=20_000, source_transitions={"sac": 10_000}),
     "reacher_v5": EnvDefaults({"symmetric": "generated/reacher_v5_torch.py"}, width=64,
                               transitions=50_000, updates=20_000),
     "ant": EnvDefaults({"symmetric": "generated/ant_torch.py"}, width=128,
@@ -224,7 +228,8 @@ class ExperimentConfig:
     fractions: tuple[float, ...] = (0.01, 0.1, 1.0)  # data-efficiency sweep; () skips it
     efficiency_depths: tuple[int, ...] = (1,)  # depths of the sweep (a subset of depths)
     efficiency_arms: tuple[str, ...] = ("baseline", "symmetric")
-    transitions: int = 60_000  # size of each dataset
+    transitions: int = 60_000  # size of each dataset (but those in source_transitions)
+    source_transitions: dict = field(default_factory=dict)  # source -> its datasets' size
     env_options: dict = field(default_factory=dict)  # adapter options (spec, env_kwargs)
     val_fraction: float = 0.1  # episodes held out for validation (selection, early stopping)
     test_fraction: float = 0.2  # episodes held out for the test split (measured once)
@@ -302,10 +307,17 @@ class ExperimentConfig:
         for key in ("sources", "data_seeds", "rollout_horizons"):
             if key in own:
                 own[key] = tuple(own[key])
-        own.setdefault("sources", d.sources)
+        own.setdefault("sources", d.sources[:2] if quick else d.sources)  # quick: no sac
+        if "source_transitions" not in own:  # quick runs and an explicit size: one size
+            own["source_transitions"] = ({} if quick or "transitions" in given
+                                         else dict(d.source_transitions))
         return cls(env=env, quick=quick, train=TrainConfig(**train),
                    **{"width": d.width, "transitions": d.transitions,
                       "env_options": env_options, **own})
+
+    def transitions_of(self, source: str) -> int:
+        """The size of the datasets of ``source``."""
+        return int(self.source_transitions.get(source, self.transitions))
 
     @property
     def main_source(self) -> str:

@@ -310,7 +310,7 @@ def _cache_ok(path: Path, cfg: ExperimentConfig, source: str, seed: int, env_con
         log(f"cached {path} unreadable ({exc}); collecting again")
         return False
     return (m["env"], m["transitions"], m["policy"], m["seed"], m["env_config"]) == (
-        cfg.env, cfg.transitions, source, seed, env_config)
+        cfg.env, cfg.transitions_of(source), source, seed, env_config)
 
 
 def _dataset(cfg: ExperimentConfig, options: RunOptions, source: str, seed: int,
@@ -320,17 +320,17 @@ def _dataset(cfg: ExperimentConfig, options: RunOptions, source: str, seed: int,
 
     if options.dataset is not None and (source, seed) == cfg.datasets[0]:
         return str(options.dataset), 0.0, True
-    name = f"{cfg.env.replace(':', '_')}_{source}_{cfg.transitions}_seed{seed}.npz"
+    size = cfg.transitions_of(source)
+    name = f"{cfg.env.replace(':', '_')}_{source}_{size}_seed{seed}.npz"
     path = Path(options.data_dir) / name
     if _cache_ok(path, cfg, source, seed, env_config, log):
-        log(f"reusing {path} ({cfg.transitions} transitions)")
+        log(f"reusing {path} ({size} transitions)")
         return str(path), 0.0, True
-    log(f"collecting {cfg.transitions} {cfg.env} transitions (source {source}, seed "
-        f"{seed}) -> {path}")
+    log(f"collecting {size} {cfg.env} transitions (source {source}, seed {seed}) -> {path}")
     workers = max(1, min(env_defaults(cfg.env).collect_workers, options.workers)) \
-        if cfg.transitions > 5000 else 1
+        if size > 5000 else 1
     start = time.perf_counter()
-    data_mod.collect(cfg.env, cfg.transitions, source, seed, str(path),
+    data_mod.collect(cfg.env, size, source, seed, str(path),
                      progress=options.progress, workers=workers, env_options=cfg.env_options)
     return str(path), time.perf_counter() - start, False
 

@@ -134,10 +134,11 @@ class _Augmenter:
                                                         (len(frame.PARAM_NAMES),))]
 
     def __call__(self, x: torch.Tensor, u: torch.Tensor, x_next: torch.Tensor):
-        f = self.frame
-        g = f.sample_group(x.shape[0], generator=self.generator, scale=self.scale,
-                           dtype=x.dtype)
-        return f.phi(g, x), f.psi(g, u), f.phi(g, x_next)
+        from cartan.nn import transform_batch
+
+        g = self.frame.sample_group(x.shape[0], generator=self.generator, scale=self.scale,
+                                    dtype=x.dtype)  # the generated module's own sampler
+        return transform_batch(self.frame, g, x, u, x_next)
 
 
 def train(model: DynamicsModel, train_data, val_data, config: TrainConfig | None = None,
