@@ -102,11 +102,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -144,9 +149,10 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    x = state[..., 0]
-    out[..., 0] = numpy.log(1/x)
-    _undefined((x == 0), out)
+    x = state[..., 0:1]
+    out[..., 0:1] = numpy.log(1/x)
+    if (x == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x == 0), out)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -159,9 +165,10 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    x = state[..., 0]
-    out[..., 0] = numpy.log(x)
-    _undefined((x == 0), out)
+    x = state[..., 0:1]
+    out[..., 0:1] = numpy.log(x)
+    if (x == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x == 0), out)
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -174,10 +181,11 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    x = state[..., 0]
-    v = state[..., 1]
-    out[..., 0] = v/x
-    _undefined((x == 0), out)
+    x = state[..., 0:1]
+    v = state[..., 1:2]
+    out[..., 0:1] = v/x
+    if (x == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x == 0), out)
 
 
 def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -191,12 +199,12 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    s = group[..., 0]
-    x = state[..., 0]
-    v = state[..., 1]
+    s = group[..., 0:1]
+    x = state[..., 0:1]
+    v = state[..., 1:2]
     _t0 = numpy.exp(s)
-    out[..., 0] = _t0*x
-    out[..., 1] = _t0*v
+    out[..., 0:1] = _t0*x
+    out[..., 1:2] = _t0*v
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -210,12 +218,12 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    s = group[..., 0]
-    x = state[..., 0]
-    v = state[..., 1]
+    s = group[..., 0:1]
+    x = state[..., 0:1]
+    v = state[..., 1:2]
     _t0 = numpy.exp(-s)
-    out[..., 0] = _t0*x
-    out[..., 1] = _t0*v
+    out[..., 0:1] = _t0*x
+    out[..., 1:2] = _t0*v
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -229,9 +237,9 @@ def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
 
 
 def _psi(group, control, out):
-    s = group[..., 0]
-    u = control[..., 0]
-    out[..., 0] = u*numpy.exp(s)
+    s = group[..., 0:1]
+    u = control[..., 0:1]
+    out[..., 0:1] = u*numpy.exp(s)
 
 
 def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
@@ -245,9 +253,9 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    s_1 = group1[..., 0]
-    s_2 = group2[..., 0]
-    out[..., 0] = s_1 + s_2
+    s_1 = group1[..., 0:1]
+    s_2 = group2[..., 0:1]
+    out[..., 0:1] = s_1 + s_2
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -260,8 +268,8 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    s = group[..., 0]
-    out[..., 0] = -s
+    s = group[..., 0:1]
+    out[..., 0:1] = -s
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -276,13 +284,14 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out0, out1):
-    x = state[..., 0]
-    v = state[..., 1]
-    u = control[..., 0]
+    x = state[..., 0:1]
+    v = state[..., 1:2]
+    u = control[..., 0:1]
     _t0 = 1/x
-    out0[..., 0] = _t0*v
-    out1[..., 0] = _t0*u
-    _undefined((x == 0), out0, out1)
+    out0[..., 0:1] = _t0*v
+    out1[..., 0:1] = _t0*u
+    if (x == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x == 0), out0, out1)
 
 
 def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
@@ -296,12 +305,13 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    x = state[..., 0]
-    delta_x = delta_bar[..., 0]
-    delta_v = delta_bar[..., 1]
-    out[..., 0] = delta_x*x
-    out[..., 1] = delta_v*x
-    _undefined((x == 0), out)
+    x = state[..., 0:1]
+    delta_x = delta_bar[..., 0:1]
+    delta_v = delta_bar[..., 1:2]
+    out[..., 0:1] = delta_x*x
+    out[..., 1:2] = delta_v*x
+    if (x == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x == 0), out)
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -315,10 +325,11 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    x = state[..., 0]
-    delta_x = delta[..., 0]
-    delta_v = delta[..., 1]
+    x = state[..., 0:1]
+    delta_x = delta[..., 0:1]
+    delta_v = delta[..., 1:2]
     _t0 = 1/x
-    out[..., 0] = _t0*delta_x
-    out[..., 1] = _t0*delta_v
-    _undefined((x == 0), out)
+    out[..., 0:1] = _t0*delta_x
+    out[..., 1:2] = _t0*delta_v
+    if (x == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((x == 0), out)

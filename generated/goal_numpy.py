@@ -107,11 +107,16 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else numpy.broadcast_to(value, shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.reshape(a.shape[:-1] + (n, -1), copy=False)
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set)."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set)."""
     if where.any():  # rarely: a masked copy costs about as much as the kernel
         for out in outs:
-            numpy.copyto(out, numpy.nan, where=where[..., None])
+            numpy.copyto(out, numpy.nan, where=where)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -153,18 +158,19 @@ def gamma(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma(state, out):
-    y = state[..., 0]
-    z = state[..., 1]
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    out[..., 0] = -h_y*y - h_z*z
-    out[..., 1] = -h_y*z + h_z*y
-    out[..., 2] = numpy.arctan2(-h_z, h_y)
-    out[..., 3] = -h_y*v_y - h_z*v_z
-    out[..., 4] = -h_y*v_z + h_z*v_y
-    _undefined((h_y == 0) & (h_z == 0), out)
+    y = state[..., 0:1]
+    z = state[..., 1:2]
+    v_y = state[..., 2:3]
+    v_z = state[..., 3:4]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    out[..., 0:1] = -h_y*y - h_z*z
+    out[..., 1:2] = -h_y*z + h_z*y
+    out[..., 2:3] = numpy.arctan2(-h_z, h_y)
+    out[..., 3:4] = -h_y*v_y - h_z*v_z
+    out[..., 4:5] = -h_y*v_z + h_z*v_y
+    if (h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((h_y == 0) & (h_z == 0), out)
 
 
 def gamma_inv(state: ArrayLike) -> numpy.ndarray:
@@ -177,18 +183,19 @@ def gamma_inv(state: ArrayLike) -> numpy.ndarray:
 
 
 def _gamma_inv(state, out):
-    y = state[..., 0]
-    z = state[..., 1]
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    out[..., 0] = y
-    out[..., 1] = z
-    out[..., 2] = numpy.arctan2(h_z, h_y)
-    out[..., 3] = v_y
-    out[..., 4] = v_z
-    _undefined((h_y == 0) & (h_z == 0), out)
+    y = state[..., 0:1]
+    z = state[..., 1:2]
+    v_y = state[..., 2:3]
+    v_z = state[..., 3:4]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    out[..., 0:1] = y
+    out[..., 1:2] = z
+    out[..., 2:3] = numpy.arctan2(h_z, h_y)
+    out[..., 3:4] = v_y
+    out[..., 4:5] = v_z
+    if (h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((h_y == 0) & (h_z == 0), out)
 
 
 def rho(state: ArrayLike) -> numpy.ndarray:
@@ -201,9 +208,10 @@ def rho(state: ArrayLike) -> numpy.ndarray:
 
 
 def _rho(state, out):
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    _undefined((h_y == 0) & (h_z == 0), out)
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    if (h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((h_y == 0) & (h_z == 0), out)
     pass  # zero-width output
 
 
@@ -218,25 +226,25 @@ def phi(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi(group, state, out):
-    ty = group[..., 0]
-    tz = group[..., 1]
-    theta = group[..., 2]
-    dy = group[..., 3]
-    dz = group[..., 4]
-    y = state[..., 0]
-    z = state[..., 1]
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
+    ty = group[..., 0:1]
+    tz = group[..., 1:2]
+    theta = group[..., 2:3]
+    dy = group[..., 3:4]
+    dz = group[..., 4:5]
+    y = state[..., 0:1]
+    z = state[..., 1:2]
+    v_y = state[..., 2:3]
+    v_z = state[..., 3:4]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    out[..., 0] = _t0*y - _t1*z + ty
-    out[..., 1] = _t0*z + _t1*y + tz
-    out[..., 2] = _t0*v_y - _t1*v_z + dy
-    out[..., 3] = _t0*v_z + _t1*v_y + dz
-    out[..., 4] = _t0*h_y - _t1*h_z
-    out[..., 5] = _t0*h_z + _t1*h_y
+    out[..., 0:1] = _t0*y - _t1*z + ty
+    out[..., 1:2] = _t0*z + _t1*y + tz
+    out[..., 2:3] = _t0*v_y - _t1*v_z + dy
+    out[..., 3:4] = _t0*v_z + _t1*v_y + dz
+    out[..., 4:5] = _t0*h_y - _t1*h_z
+    out[..., 5:6] = _t0*h_z + _t1*h_y
 
 
 def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
@@ -250,25 +258,25 @@ def phi_inv(group: ArrayLike, state: ArrayLike) -> numpy.ndarray:
 
 
 def _phi_inv(group, state, out):
-    ty = group[..., 0]
-    tz = group[..., 1]
-    theta = group[..., 2]
-    dy = group[..., 3]
-    dz = group[..., 4]
-    y = state[..., 0]
-    z = state[..., 1]
-    v_y = state[..., 2]
-    v_z = state[..., 3]
-    h_y = state[..., 4]
-    h_z = state[..., 5]
+    ty = group[..., 0:1]
+    tz = group[..., 1:2]
+    theta = group[..., 2:3]
+    dy = group[..., 3:4]
+    dz = group[..., 4:5]
+    y = state[..., 0:1]
+    z = state[..., 1:2]
+    v_y = state[..., 2:3]
+    v_z = state[..., 3:4]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    out[..., 0] = -_t0*ty + _t0*y - _t1*tz + _t1*z
-    out[..., 1] = -_t0*tz + _t0*z + _t1*ty - _t1*y
-    out[..., 2] = -_t0*dy + _t0*v_y - _t1*dz + _t1*v_z
-    out[..., 3] = -_t0*dz + _t0*v_z + _t1*dy - _t1*v_y
-    out[..., 4] = _t0*h_y + _t1*h_z
-    out[..., 5] = _t0*h_z - _t1*h_y
+    out[..., 0:1] = -_t0*ty + _t0*y - _t1*tz + _t1*z
+    out[..., 1:2] = -_t0*tz + _t0*z + _t1*ty - _t1*y
+    out[..., 2:3] = -_t0*dy + _t0*v_y - _t1*dz + _t1*v_z
+    out[..., 3:4] = -_t0*dz + _t0*v_z + _t1*dy - _t1*v_y
+    out[..., 4:5] = _t0*h_y + _t1*h_z
+    out[..., 5:6] = _t0*h_z - _t1*h_y
 
 
 def psi(group: ArrayLike, control: ArrayLike) -> numpy.ndarray:
@@ -292,23 +300,23 @@ def compose(group1: ArrayLike, group2: ArrayLike) -> numpy.ndarray:
 
 
 def _compose(group1, group2, out):
-    ty_1 = group1[..., 0]
-    tz_1 = group1[..., 1]
-    theta_1 = group1[..., 2]
-    dy_1 = group1[..., 3]
-    dz_1 = group1[..., 4]
-    ty_2 = group2[..., 0]
-    tz_2 = group2[..., 1]
-    theta_2 = group2[..., 2]
-    dy_2 = group2[..., 3]
-    dz_2 = group2[..., 4]
+    ty_1 = group1[..., 0:1]
+    tz_1 = group1[..., 1:2]
+    theta_1 = group1[..., 2:3]
+    dy_1 = group1[..., 3:4]
+    dz_1 = group1[..., 4:5]
+    ty_2 = group2[..., 0:1]
+    tz_2 = group2[..., 1:2]
+    theta_2 = group2[..., 2:3]
+    dy_2 = group2[..., 3:4]
+    dz_2 = group2[..., 4:5]
     _t0 = numpy.cos(theta_1)
     _t1 = numpy.sin(theta_1)
-    out[..., 0] = _t0*ty_2 - _t1*tz_2 + ty_1
-    out[..., 1] = _t0*tz_2 + _t1*ty_2 + tz_1
-    out[..., 2] = theta_1 + theta_2
-    out[..., 3] = _t0*dy_2 - _t1*dz_2 + dy_1
-    out[..., 4] = _t0*dz_2 + _t1*dy_2 + dz_1
+    out[..., 0:1] = _t0*ty_2 - _t1*tz_2 + ty_1
+    out[..., 1:2] = _t0*tz_2 + _t1*ty_2 + tz_1
+    out[..., 2:3] = theta_1 + theta_2
+    out[..., 3:4] = _t0*dy_2 - _t1*dz_2 + dy_1
+    out[..., 4:5] = _t0*dz_2 + _t1*dy_2 + dz_1
 
 
 def inverse(group: ArrayLike) -> numpy.ndarray:
@@ -321,18 +329,18 @@ def inverse(group: ArrayLike) -> numpy.ndarray:
 
 
 def _inverse(group, out):
-    ty = group[..., 0]
-    tz = group[..., 1]
-    theta = group[..., 2]
-    dy = group[..., 3]
-    dz = group[..., 4]
+    ty = group[..., 0:1]
+    tz = group[..., 1:2]
+    theta = group[..., 2:3]
+    dy = group[..., 3:4]
+    dz = group[..., 4:5]
     _t0 = numpy.cos(theta)
     _t1 = numpy.sin(theta)
-    out[..., 0] = -_t0*ty - _t1*tz
-    out[..., 1] = -_t0*tz + _t1*ty
-    out[..., 2] = -theta
-    out[..., 3] = -_t0*dy - _t1*dz
-    out[..., 4] = -_t0*dz + _t1*dy
+    out[..., 0:1] = -_t0*ty - _t1*tz
+    out[..., 1:2] = -_t0*tz + _t1*ty
+    out[..., 2:3] = -theta
+    out[..., 3:4] = -_t0*dy - _t1*dz
+    out[..., 4:5] = -_t0*dz + _t1*dy
 
 
 def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, numpy.ndarray]:
@@ -347,9 +355,10 @@ def canonicalize(state: ArrayLike, control: ArrayLike) -> tuple[numpy.ndarray, n
 
 
 def _canonicalize(state, control, out):
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    _undefined((h_y == 0) & (h_z == 0), out)
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    if (h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((h_y == 0) & (h_z == 0), out)
     pass  # zero-width output
 
 
@@ -364,21 +373,22 @@ def reconstruct(state: ArrayLike, delta_bar: ArrayLike) -> numpy.ndarray:
 
 
 def _reconstruct(state, delta_bar, out):
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    delta_y = delta_bar[..., 0]
-    delta_z = delta_bar[..., 1]
-    delta_v_y = delta_bar[..., 2]
-    delta_v_z = delta_bar[..., 3]
-    delta_h_y = delta_bar[..., 4]
-    delta_h_z = delta_bar[..., 5]
-    out[..., 0] = delta_y*h_y - delta_z*h_z
-    out[..., 1] = delta_y*h_z + delta_z*h_y
-    out[..., 2] = delta_v_y*h_y - delta_v_z*h_z
-    out[..., 3] = delta_v_y*h_z + delta_v_z*h_y
-    out[..., 4] = delta_h_y*h_y - delta_h_z*h_z
-    out[..., 5] = delta_h_y*h_z + delta_h_z*h_y
-    _undefined((h_y == 0) & (h_z == 0), out)
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    delta_y = delta_bar[..., 0:1]
+    delta_z = delta_bar[..., 1:2]
+    delta_v_y = delta_bar[..., 2:3]
+    delta_v_z = delta_bar[..., 3:4]
+    delta_h_y = delta_bar[..., 4:5]
+    delta_h_z = delta_bar[..., 5:6]
+    out[..., 0:1] = delta_y*h_y - delta_z*h_z
+    out[..., 1:2] = delta_y*h_z + delta_z*h_y
+    out[..., 2:3] = delta_v_y*h_y - delta_v_z*h_z
+    out[..., 3:4] = delta_v_y*h_z + delta_v_z*h_y
+    out[..., 4:5] = delta_h_y*h_y - delta_h_z*h_z
+    out[..., 5:6] = delta_h_y*h_z + delta_h_z*h_y
+    if (h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((h_y == 0) & (h_z == 0), out)
 
 
 def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
@@ -392,18 +402,19 @@ def reduce_delta(state: ArrayLike, delta: ArrayLike) -> numpy.ndarray:
 
 
 def _reduce_delta(state, delta, out):
-    h_y = state[..., 4]
-    h_z = state[..., 5]
-    delta_y = delta[..., 0]
-    delta_z = delta[..., 1]
-    delta_v_y = delta[..., 2]
-    delta_v_z = delta[..., 3]
-    delta_h_y = delta[..., 4]
-    delta_h_z = delta[..., 5]
-    out[..., 0] = delta_y*h_y + delta_z*h_z
-    out[..., 1] = -delta_y*h_z + delta_z*h_y
-    out[..., 2] = delta_v_y*h_y + delta_v_z*h_z
-    out[..., 3] = -delta_v_y*h_z + delta_v_z*h_y
-    out[..., 4] = delta_h_y*h_y + delta_h_z*h_z
-    out[..., 5] = -delta_h_y*h_z + delta_h_z*h_y
-    _undefined((h_y == 0) & (h_z == 0), out)
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    delta_y = delta[..., 0:1]
+    delta_z = delta[..., 1:2]
+    delta_v_y = delta[..., 2:3]
+    delta_v_z = delta[..., 3:4]
+    delta_h_y = delta[..., 4:5]
+    delta_h_z = delta[..., 5:6]
+    out[..., 0:1] = delta_y*h_y + delta_z*h_z
+    out[..., 1:2] = -delta_y*h_z + delta_z*h_y
+    out[..., 2:3] = delta_v_y*h_y + delta_v_z*h_z
+    out[..., 3:4] = -delta_v_y*h_z + delta_v_z*h_y
+    out[..., 4:5] = delta_h_y*h_y + delta_h_z*h_z
+    out[..., 5:6] = -delta_h_y*h_z + delta_h_z*h_y
+    if (h_y == 0).any():  # rows on the singular set must have this: only then the full test
+        _undefined((h_y == 0) & (h_z == 0), out)

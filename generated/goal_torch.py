@@ -112,10 +112,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -157,12 +162,13 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    y, z, v_y, v_z, h_y, h_z = state.unbind(-1)
-    out[..., 0] = -h_y*y - h_z*z
-    out[..., 1] = -h_y*z + h_z*y
-    out[..., 2] = torch.atan2(-h_z, h_y)
-    out[..., 3] = -h_y*v_y - h_z*v_z
-    out[..., 4] = -h_y*v_z + h_z*v_y
+    y__v_y = state[..., 0:3:2]
+    z__v_z = state[..., 1:4:2]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    out[..., 0:4:3] = -h_y*y__v_y - h_z*z__v_z
+    out[..., 1:5:3] = -h_y*z__v_z + h_z*y__v_y
+    out[..., 2:3] = torch.atan2(-h_z, h_y)
     _undefined((h_y == 0) & (h_z == 0), out)
 
 
@@ -176,12 +182,13 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    y, z, v_y, v_z, h_y, h_z = state.unbind(-1)
-    out[..., 0] = y
-    out[..., 1] = z
-    out[..., 2] = torch.atan2(h_z, h_y)
-    out[..., 3] = v_y
-    out[..., 4] = v_z
+    y__z = state[..., 0:2]
+    v_y__v_z = state[..., 2:4]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    out[..., 0:2] = y__z
+    out[..., 2:3] = torch.atan2(h_z, h_y)
+    out[..., 3:5] = v_y__v_z
     _undefined((h_y == 0) & (h_z == 0), out)
 
 
@@ -195,7 +202,8 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    _, _, _, _, h_y, h_z = state.unbind(-1)
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
     _undefined((h_y == 0) & (h_z == 0), out)
     pass  # zero-width output
 
@@ -211,16 +219,19 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    ty, tz, theta, dy, dz = group.unbind(-1)
-    y, z, v_y, v_z, h_y, h_z = state.unbind(-1)
+    ty__dy = group[..., 0:4:3]
+    tz__dz = group[..., 1:5:3]
+    theta = group[..., 2:3]
+    y__v_y = state[..., 0:3:2]
+    z__v_z = state[..., 1:4:2]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    out[..., 0] = _t0*y - _t1*z + ty
-    out[..., 1] = _t0*z + _t1*y + tz
-    out[..., 2] = _t0*v_y - _t1*v_z + dy
-    out[..., 3] = _t0*v_z + _t1*v_y + dz
-    out[..., 4] = _t0*h_y - _t1*h_z
-    out[..., 5] = _t0*h_z + _t1*h_y
+    out[..., 0:3:2] = _t0*y__v_y - _t1*z__v_z + ty__dy
+    out[..., 1:4:2] = _t0*z__v_z + _t1*y__v_y + tz__dz
+    out[..., 4:5] = _t0*h_y - _t1*h_z
+    out[..., 5:6] = _t0*h_z + _t1*h_y
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -234,16 +245,19 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    ty, tz, theta, dy, dz = group.unbind(-1)
-    y, z, v_y, v_z, h_y, h_z = state.unbind(-1)
+    ty__dy = group[..., 0:4:3]
+    tz__dz = group[..., 1:5:3]
+    theta = group[..., 2:3]
+    y__v_y = state[..., 0:3:2]
+    z__v_z = state[..., 1:4:2]
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    out[..., 0] = -_t0*ty + _t0*y - _t1*tz + _t1*z
-    out[..., 1] = -_t0*tz + _t0*z + _t1*ty - _t1*y
-    out[..., 2] = -_t0*dy + _t0*v_y - _t1*dz + _t1*v_z
-    out[..., 3] = -_t0*dz + _t0*v_z + _t1*dy - _t1*v_y
-    out[..., 4] = _t0*h_y + _t1*h_z
-    out[..., 5] = _t0*h_z - _t1*h_y
+    out[..., 0:3:2] = -_t0*ty__dy + _t0*y__v_y - _t1*tz__dz + _t1*z__v_z
+    out[..., 1:4:2] = -_t0*tz__dz + _t0*z__v_z + _t1*ty__dy - _t1*y__v_y
+    out[..., 4:5] = _t0*h_y + _t1*h_z
+    out[..., 5:6] = _t0*h_z - _t1*h_y
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -267,15 +281,17 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    ty_1, tz_1, theta_1, dy_1, dz_1 = group1.unbind(-1)
-    ty_2, tz_2, theta_2, dy_2, dz_2 = group2.unbind(-1)
+    ty_1__dy_1 = group1[..., 0:4:3]
+    tz_1__dz_1 = group1[..., 1:5:3]
+    theta_1 = group1[..., 2:3]
+    ty_2__dy_2 = group2[..., 0:4:3]
+    tz_2__dz_2 = group2[..., 1:5:3]
+    theta_2 = group2[..., 2:3]
     _t0 = torch.cos(theta_1)
     _t1 = torch.sin(theta_1)
-    out[..., 0] = _t0*ty_2 - _t1*tz_2 + ty_1
-    out[..., 1] = _t0*tz_2 + _t1*ty_2 + tz_1
-    out[..., 2] = theta_1 + theta_2
-    out[..., 3] = _t0*dy_2 - _t1*dz_2 + dy_1
-    out[..., 4] = _t0*dz_2 + _t1*dy_2 + dz_1
+    out[..., 0:4:3] = _t0*ty_2__dy_2 - _t1*tz_2__dz_2 + ty_1__dy_1
+    out[..., 1:5:3] = _t0*tz_2__dz_2 + _t1*ty_2__dy_2 + tz_1__dz_1
+    out[..., 2:3] = theta_1 + theta_2
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -288,14 +304,14 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    ty, tz, theta, dy, dz = group.unbind(-1)
+    ty__dy = group[..., 0:4:3]
+    tz__dz = group[..., 1:5:3]
+    theta = group[..., 2:3]
     _t0 = torch.cos(theta)
     _t1 = torch.sin(theta)
-    out[..., 0] = -_t0*ty - _t1*tz
-    out[..., 1] = -_t0*tz + _t1*ty
-    out[..., 2] = -theta
-    out[..., 3] = -_t0*dy - _t1*dz
-    out[..., 4] = -_t0*dz + _t1*dy
+    out[..., 0:4:3] = -_t0*ty__dy - _t1*tz__dz
+    out[..., 1:5:3] = -_t0*tz__dz + _t1*ty__dy
+    out[..., 2:3] = -theta
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -310,7 +326,8 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out):
-    _, _, _, _, h_y, h_z = state.unbind(-1)
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
     _undefined((h_y == 0) & (h_z == 0), out)
     pass  # zero-width output
 
@@ -326,14 +343,12 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    _, _, _, _, h_y, h_z = state.unbind(-1)
-    delta_y, delta_z, delta_v_y, delta_v_z, delta_h_y, delta_h_z = delta_bar.unbind(-1)
-    out[..., 0] = delta_y*h_y - delta_z*h_z
-    out[..., 1] = delta_y*h_z + delta_z*h_y
-    out[..., 2] = delta_v_y*h_y - delta_v_z*h_z
-    out[..., 3] = delta_v_y*h_z + delta_v_z*h_y
-    out[..., 4] = delta_h_y*h_y - delta_h_z*h_z
-    out[..., 5] = delta_h_y*h_z + delta_h_z*h_y
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    delta_y__delta_h_y = delta_bar[..., 0:5:2]
+    delta_z__delta_h_z = delta_bar[..., 1:6:2]
+    out[..., 0:5:2] = delta_y__delta_h_y*h_y - delta_z__delta_h_z*h_z
+    out[..., 1:6:2] = delta_y__delta_h_y*h_z + delta_z__delta_h_z*h_y
     _undefined((h_y == 0) & (h_z == 0), out)
 
 
@@ -348,12 +363,10 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    _, _, _, _, h_y, h_z = state.unbind(-1)
-    delta_y, delta_z, delta_v_y, delta_v_z, delta_h_y, delta_h_z = delta.unbind(-1)
-    out[..., 0] = delta_y*h_y + delta_z*h_z
-    out[..., 1] = -delta_y*h_z + delta_z*h_y
-    out[..., 2] = delta_v_y*h_y + delta_v_z*h_z
-    out[..., 3] = -delta_v_y*h_z + delta_v_z*h_y
-    out[..., 4] = delta_h_y*h_y + delta_h_z*h_z
-    out[..., 5] = -delta_h_y*h_z + delta_h_z*h_y
+    h_y = state[..., 4:5]
+    h_z = state[..., 5:6]
+    delta_y__delta_h_y = delta[..., 0:5:2]
+    delta_z__delta_h_z = delta[..., 1:6:2]
+    out[..., 0:5:2] = delta_y__delta_h_y*h_y + delta_z__delta_h_z*h_z
+    out[..., 1:6:2] = -delta_y__delta_h_y*h_z + delta_z__delta_h_z*h_y
     _undefined((h_y == 0) & (h_z == 0), out)

@@ -115,10 +115,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -171,24 +176,29 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    car1_y, car1_z, _, _, car1_h_y, car1_h_z, car2_y, car2_z, _, _, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
-    out[..., 0] = -car1_h_y*car1_y - car1_h_z*car1_z
-    out[..., 1] = -car1_h_y*car1_z + car1_h_z*car1_y
-    out[..., 2] = torch.atan2(-car1_h_z, car1_h_y)
-    out[..., 3] = -car2_h_y*car2_y - car2_h_z*car2_z
-    out[..., 4] = -car2_h_y*car2_z + car2_h_z*car2_y
-    out[..., 5] = torch.atan2(-car2_h_z, car2_h_y)
-    out[..., 6] = -goal1_h_y*goal1_y - goal1_h_z*goal1_z
-    out[..., 7] = -goal1_h_y*goal1_z + goal1_h_z*goal1_y
-    out[..., 8] = torch.atan2(-goal1_h_z, goal1_h_y)
-    out[..., 9] = -goal1_h_y*goal1_v_y - goal1_h_z*goal1_v_z
-    out[..., 10] = -goal1_h_y*goal1_v_z + goal1_h_z*goal1_v_y
-    out[..., 11] = -goal2_h_y*goal2_y - goal2_h_z*goal2_z
-    out[..., 12] = -goal2_h_y*goal2_z + goal2_h_z*goal2_y
-    out[..., 13] = torch.atan2(-goal2_h_z, goal2_h_y)
-    out[..., 14] = -goal2_h_y*goal2_v_y - goal2_h_z*goal2_v_z
-    out[..., 15] = -goal2_h_y*goal2_v_z + goal2_h_z*goal2_v_y
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)) | ((goal1_h_y == 0) & (goal1_h_z == 0)) | ((goal2_h_y == 0) & (goal2_h_z == 0)), out)
+    car1_y__goal1_y = state[..., 0:13:6]
+    car1_z__goal1_z = state[..., 1:14:6]
+    car1_h_y__goal1_h_y = state[..., 4:17:6]
+    car1_h_y__goal2_h_y = state[..., 4:23:6]
+    car1_h_z__goal1_h_z = state[..., 5:18:6]
+    car1_h_z__goal2_h_z = state[..., 5:24:6]
+    goal1_v_y__goal2_y = state[..., 14:19:4]
+    goal1_v_z__goal2_z = state[..., 15:20:4]
+    goal1_h_y__goal2_h_y = state[..., 16:23:6]
+    goal1_h_z__goal2_h_z = state[..., 17:24:6]
+    goal2_v_y = state[..., 20:21]
+    goal2_v_z = state[..., 21:22]
+    goal2_h_y = state[..., 22:23]
+    goal2_h_z = state[..., 23:24]
+    out[..., 0:7:3] = -car1_h_y__goal1_h_y*car1_y__goal1_y - car1_h_z__goal1_h_z*car1_z__goal1_z
+    out[..., 1:8:3] = -car1_h_y__goal1_h_y*car1_z__goal1_z + car1_h_z__goal1_h_z*car1_y__goal1_y
+    out[..., 2:9:3] = torch.atan2(-car1_h_z__goal1_h_z, car1_h_y__goal1_h_y)
+    out[..., 9:12:2] = -goal1_h_y__goal2_h_y*goal1_v_y__goal2_y - goal1_h_z__goal2_h_z*goal1_v_z__goal2_z
+    out[..., 10:13:2] = -goal1_h_y__goal2_h_y*goal1_v_z__goal2_z + goal1_h_z__goal2_h_z*goal1_v_y__goal2_y
+    out[..., 13:14] = torch.atan2(-goal2_h_z, goal2_h_y)
+    out[..., 14:15] = -goal2_h_y*goal2_v_y - goal2_h_z*goal2_v_z
+    out[..., 15:16] = -goal2_h_y*goal2_v_z + goal2_h_z*goal2_v_y
+    _undefined(((car1_h_y__goal2_h_y == 0) & (car1_h_z__goal2_h_z == 0)).any(-1, keepdim=True), out)
 
 
 def gamma_inv(state: torch.Tensor) -> torch.Tensor:
@@ -201,24 +211,25 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    car1_y, car1_z, _, _, car1_h_y, car1_h_z, car2_y, car2_z, _, _, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
-    out[..., 0] = car1_y
-    out[..., 1] = car1_z
-    out[..., 2] = torch.atan2(car1_h_z, car1_h_y)
-    out[..., 3] = car2_y
-    out[..., 4] = car2_z
-    out[..., 5] = torch.atan2(car2_h_z, car2_h_y)
-    out[..., 6] = goal1_y
-    out[..., 7] = goal1_z
-    out[..., 8] = torch.atan2(goal1_h_z, goal1_h_y)
-    out[..., 9] = goal1_v_y
-    out[..., 10] = goal1_v_z
-    out[..., 11] = goal2_y
-    out[..., 12] = goal2_z
-    out[..., 13] = torch.atan2(goal2_h_z, goal2_h_y)
-    out[..., 14] = goal2_v_y
-    out[..., 15] = goal2_v_z
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)) | ((goal1_h_y == 0) & (goal1_h_z == 0)) | ((goal2_h_y == 0) & (goal2_h_z == 0)), out)
+    car1_y__goal1_y = state[..., 0:13:6]
+    car1_z__goal1_z = state[..., 1:14:6]
+    car1_h_y__goal1_h_y = state[..., 4:17:6]
+    car1_h_y__goal2_h_y = state[..., 4:23:6]
+    car1_h_z__goal1_h_z = state[..., 5:18:6]
+    car1_h_z__goal2_h_z = state[..., 5:24:6]
+    goal1_v_y__goal1_v_z = state[..., 14:16]
+    goal2_y__goal2_z = state[..., 18:20]
+    goal2_v_y__goal2_v_z = state[..., 20:22]
+    goal2_h_y = state[..., 22:23]
+    goal2_h_z = state[..., 23:24]
+    out[..., 0:7:3] = car1_y__goal1_y
+    out[..., 1:8:3] = car1_z__goal1_z
+    out[..., 2:9:3] = torch.atan2(car1_h_z__goal1_h_z, car1_h_y__goal1_h_y)
+    out[..., 9:11] = goal1_v_y__goal1_v_z
+    out[..., 11:13] = goal2_y__goal2_z
+    out[..., 13:14] = torch.atan2(goal2_h_z, goal2_h_y)
+    out[..., 14:16] = goal2_v_y__goal2_v_z
+    _undefined(((car1_h_y__goal2_h_y == 0) & (car1_h_z__goal2_h_z == 0)).any(-1, keepdim=True), out)
 
 
 def rho(state: torch.Tensor) -> torch.Tensor:
@@ -231,12 +242,15 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    _, _, car1_v_y, car1_v_z, car1_h_y, car1_h_z, _, _, car2_v_y, car2_v_z, car2_h_y, car2_h_z, _, _, _, _, goal1_h_y, goal1_h_z, _, _, _, _, goal2_h_y, goal2_h_z = state.unbind(-1)
-    out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
-    out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
-    out[..., 2] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
-    out[..., 3] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)) | ((goal1_h_y == 0) & (goal1_h_z == 0)) | ((goal2_h_y == 0) & (goal2_h_z == 0)), out)
+    car1_v_y__car2_v_y = state[..., 2:9:6]
+    car1_v_z__car2_v_z = state[..., 3:10:6]
+    car1_h_y__car2_h_y = state[..., 4:11:6]
+    car1_h_y__goal2_h_y = state[..., 4:23:6]
+    car1_h_z__car2_h_z = state[..., 5:12:6]
+    car1_h_z__goal2_h_z = state[..., 5:24:6]
+    out[..., 0:3:2] = car1_h_y__car2_h_y*car1_v_y__car2_v_y + car1_h_z__car2_h_z*car1_v_z__car2_v_z
+    out[..., 1:4:2] = car1_h_y__car2_h_y*car1_v_z__car2_v_z - car1_h_z__car2_h_z*car1_v_y__car2_v_y
+    _undefined(((car1_h_y__goal2_h_y == 0) & (car1_h_z__goal2_h_z == 0)).any(-1, keepdim=True), out)
 
 
 def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -250,40 +264,51 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    car1_ty, car1_tz, car1_theta, car2_ty, car2_tz, car2_theta, goal1_ty, goal1_tz, goal1_theta, goal1_dy, goal1_dz, goal2_ty, goal2_tz, goal2_theta, goal2_dy, goal2_dz = group.unbind(-1)
-    car1_y, car1_z, car1_v_y, car1_v_z, car1_h_y, car1_h_z, car2_y, car2_z, car2_v_y, car2_v_z, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
-    _t0 = torch.cos(car1_theta)
-    _t1 = torch.sin(car1_theta)
-    _t2 = torch.cos(car2_theta)
-    _t3 = torch.sin(car2_theta)
-    _t4 = torch.cos(goal1_theta)
-    _t5 = torch.sin(goal1_theta)
-    _t6 = torch.cos(goal2_theta)
-    _t7 = torch.sin(goal2_theta)
-    out[..., 0] = _t0*car1_y - _t1*car1_z + car1_ty
-    out[..., 1] = _t0*car1_z + _t1*car1_y + car1_tz
-    out[..., 2] = _t0*car1_v_y - _t1*car1_v_z
-    out[..., 3] = _t0*car1_v_z + _t1*car1_v_y
-    out[..., 4] = _t0*car1_h_y - _t1*car1_h_z
-    out[..., 5] = _t0*car1_h_z + _t1*car1_h_y
-    out[..., 6] = _t2*car2_y - _t3*car2_z + car2_ty
-    out[..., 7] = _t2*car2_z + _t3*car2_y + car2_tz
-    out[..., 8] = _t2*car2_v_y - _t3*car2_v_z
-    out[..., 9] = _t2*car2_v_z + _t3*car2_v_y
-    out[..., 10] = _t2*car2_h_y - _t3*car2_h_z
-    out[..., 11] = _t2*car2_h_z + _t3*car2_h_y
-    out[..., 12] = _t4*goal1_y - _t5*goal1_z + goal1_ty
-    out[..., 13] = _t4*goal1_z + _t5*goal1_y + goal1_tz
-    out[..., 14] = _t4*goal1_v_y - _t5*goal1_v_z + goal1_dy
-    out[..., 15] = _t4*goal1_v_z + _t5*goal1_v_y + goal1_dz
-    out[..., 16] = _t4*goal1_h_y - _t5*goal1_h_z
-    out[..., 17] = _t4*goal1_h_z + _t5*goal1_h_y
-    out[..., 18] = _t6*goal2_y - _t7*goal2_z + goal2_ty
-    out[..., 19] = _t6*goal2_z + _t7*goal2_y + goal2_tz
-    out[..., 20] = _t6*goal2_v_y - _t7*goal2_v_z + goal2_dy
-    out[..., 21] = _t6*goal2_v_z + _t7*goal2_v_y + goal2_dz
-    out[..., 22] = _t6*goal2_h_y - _t7*goal2_h_z
-    out[..., 23] = _t6*goal2_h_z + _t7*goal2_h_y
+    car1_ty__goal1_ty = group[..., 0:7:3]
+    car1_tz__goal1_tz = group[..., 1:8:3]
+    car1_theta = group[..., 2:3]
+    car1_theta__goal1_theta = group[..., 2:9:3]
+    car2_theta = group[..., 5:6]
+    goal1_theta__goal2_theta = group[..., 8:14:5]
+    goal1_dy__goal2_ty = group[..., 9:12:2]
+    goal1_dz__goal2_tz = group[..., 10:13:2]
+    goal2_theta = group[..., 13:14]
+    goal2_dy = group[..., 14:15]
+    goal2_dz = group[..., 15:16]
+    car1_y__goal1_y = state[..., 0:13:6]
+    car1_z__goal1_z = state[..., 1:14:6]
+    car1_v_y__car1_h_y = state[..., 2:5:2]
+    car1_v_z__car1_h_z = state[..., 3:6:2]
+    car2_v_y__car2_h_y = state[..., 8:11:2]
+    car2_v_z__car2_h_z = state[..., 9:12:2]
+    goal1_v_y__goal2_y = state[..., 14:19:4]
+    goal1_v_z__goal2_z = state[..., 15:20:4]
+    goal1_h_y__goal2_h_y = state[..., 16:23:6]
+    goal1_h_z__goal2_h_z = state[..., 17:24:6]
+    goal2_v_y = state[..., 20:21]
+    goal2_v_z = state[..., 21:22]
+    _t0 = torch.cos(car1_theta__goal1_theta)
+    _t1 = torch.sin(car1_theta__goal1_theta)
+    _t2 = torch.cos(car1_theta)
+    _t3 = torch.sin(car1_theta)
+    _t4 = torch.cos(car2_theta)
+    _t5 = torch.sin(car2_theta)
+    _t6 = torch.cos(goal1_theta__goal2_theta)
+    _t7 = torch.sin(goal1_theta__goal2_theta)
+    _t8 = torch.cos(goal2_theta)
+    _t9 = torch.sin(goal2_theta)
+    out[..., 0:13:6] = _t0*car1_y__goal1_y - _t1*car1_z__goal1_z + car1_ty__goal1_ty
+    out[..., 1:14:6] = _t0*car1_z__goal1_z + _t1*car1_y__goal1_y + car1_tz__goal1_tz
+    out[..., 2:5:2] = _t2*car1_v_y__car1_h_y - _t3*car1_v_z__car1_h_z
+    out[..., 3:6:2] = _t2*car1_v_z__car1_h_z + _t3*car1_v_y__car1_h_y
+    out[..., 8:11:2] = _t4*car2_v_y__car2_h_y - _t5*car2_v_z__car2_h_z
+    out[..., 9:12:2] = _t4*car2_v_z__car2_h_z + _t5*car2_v_y__car2_h_y
+    out[..., 14:19:4] = _t6*goal1_v_y__goal2_y - _t7*goal1_v_z__goal2_z + goal1_dy__goal2_ty
+    out[..., 15:20:4] = _t6*goal1_v_z__goal2_z + _t7*goal1_v_y__goal2_y + goal1_dz__goal2_tz
+    out[..., 16:23:6] = _t6*goal1_h_y__goal2_h_y - _t7*goal1_h_z__goal2_h_z
+    out[..., 17:24:6] = _t6*goal1_h_z__goal2_h_z + _t7*goal1_h_y__goal2_h_y
+    out[..., 20:21] = _t8*goal2_v_y - _t9*goal2_v_z + goal2_dy
+    out[..., 21:22] = _t8*goal2_v_z + _t9*goal2_v_y + goal2_dz
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -297,40 +322,51 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    car1_ty, car1_tz, car1_theta, car2_ty, car2_tz, car2_theta, goal1_ty, goal1_tz, goal1_theta, goal1_dy, goal1_dz, goal2_ty, goal2_tz, goal2_theta, goal2_dy, goal2_dz = group.unbind(-1)
-    car1_y, car1_z, car1_v_y, car1_v_z, car1_h_y, car1_h_z, car2_y, car2_z, car2_v_y, car2_v_z, car2_h_y, car2_h_z, goal1_y, goal1_z, goal1_v_y, goal1_v_z, goal1_h_y, goal1_h_z, goal2_y, goal2_z, goal2_v_y, goal2_v_z, goal2_h_y, goal2_h_z = state.unbind(-1)
-    _t0 = torch.cos(car1_theta)
-    _t1 = torch.sin(car1_theta)
-    _t2 = torch.cos(car2_theta)
-    _t3 = torch.sin(car2_theta)
-    _t4 = torch.cos(goal1_theta)
-    _t5 = torch.sin(goal1_theta)
-    _t6 = torch.cos(goal2_theta)
-    _t7 = torch.sin(goal2_theta)
-    out[..., 0] = -_t0*car1_ty + _t0*car1_y - _t1*car1_tz + _t1*car1_z
-    out[..., 1] = -_t0*car1_tz + _t0*car1_z + _t1*car1_ty - _t1*car1_y
-    out[..., 2] = _t0*car1_v_y + _t1*car1_v_z
-    out[..., 3] = _t0*car1_v_z - _t1*car1_v_y
-    out[..., 4] = _t0*car1_h_y + _t1*car1_h_z
-    out[..., 5] = _t0*car1_h_z - _t1*car1_h_y
-    out[..., 6] = -_t2*car2_ty + _t2*car2_y - _t3*car2_tz + _t3*car2_z
-    out[..., 7] = -_t2*car2_tz + _t2*car2_z + _t3*car2_ty - _t3*car2_y
-    out[..., 8] = _t2*car2_v_y + _t3*car2_v_z
-    out[..., 9] = _t2*car2_v_z - _t3*car2_v_y
-    out[..., 10] = _t2*car2_h_y + _t3*car2_h_z
-    out[..., 11] = _t2*car2_h_z - _t3*car2_h_y
-    out[..., 12] = -_t4*goal1_ty + _t4*goal1_y - _t5*goal1_tz + _t5*goal1_z
-    out[..., 13] = -_t4*goal1_tz + _t4*goal1_z + _t5*goal1_ty - _t5*goal1_y
-    out[..., 14] = -_t4*goal1_dy + _t4*goal1_v_y - _t5*goal1_dz + _t5*goal1_v_z
-    out[..., 15] = -_t4*goal1_dz + _t4*goal1_v_z + _t5*goal1_dy - _t5*goal1_v_y
-    out[..., 16] = _t4*goal1_h_y + _t5*goal1_h_z
-    out[..., 17] = _t4*goal1_h_z - _t5*goal1_h_y
-    out[..., 18] = -_t6*goal2_ty + _t6*goal2_y - _t7*goal2_tz + _t7*goal2_z
-    out[..., 19] = -_t6*goal2_tz + _t6*goal2_z + _t7*goal2_ty - _t7*goal2_y
-    out[..., 20] = -_t6*goal2_dy + _t6*goal2_v_y - _t7*goal2_dz + _t7*goal2_v_z
-    out[..., 21] = -_t6*goal2_dz + _t6*goal2_v_z + _t7*goal2_dy - _t7*goal2_v_y
-    out[..., 22] = _t6*goal2_h_y + _t7*goal2_h_z
-    out[..., 23] = _t6*goal2_h_z - _t7*goal2_h_y
+    car1_ty__goal1_ty = group[..., 0:7:3]
+    car1_tz__goal1_tz = group[..., 1:8:3]
+    car1_theta = group[..., 2:3]
+    car1_theta__goal1_theta = group[..., 2:9:3]
+    car2_theta = group[..., 5:6]
+    goal1_theta__goal2_theta = group[..., 8:14:5]
+    goal1_dy__goal2_ty = group[..., 9:12:2]
+    goal1_dz__goal2_tz = group[..., 10:13:2]
+    goal2_theta = group[..., 13:14]
+    goal2_dy = group[..., 14:15]
+    goal2_dz = group[..., 15:16]
+    car1_y__goal1_y = state[..., 0:13:6]
+    car1_z__goal1_z = state[..., 1:14:6]
+    car1_v_y__car1_h_y = state[..., 2:5:2]
+    car1_v_z__car1_h_z = state[..., 3:6:2]
+    car2_v_y__car2_h_y = state[..., 8:11:2]
+    car2_v_z__car2_h_z = state[..., 9:12:2]
+    goal1_v_y__goal2_y = state[..., 14:19:4]
+    goal1_v_z__goal2_z = state[..., 15:20:4]
+    goal1_h_y__goal2_h_y = state[..., 16:23:6]
+    goal1_h_z__goal2_h_z = state[..., 17:24:6]
+    goal2_v_y = state[..., 20:21]
+    goal2_v_z = state[..., 21:22]
+    _t0 = torch.cos(car1_theta__goal1_theta)
+    _t1 = torch.sin(car1_theta__goal1_theta)
+    _t2 = torch.cos(car1_theta)
+    _t3 = torch.sin(car1_theta)
+    _t4 = torch.cos(car2_theta)
+    _t5 = torch.sin(car2_theta)
+    _t6 = torch.cos(goal1_theta__goal2_theta)
+    _t7 = torch.sin(goal1_theta__goal2_theta)
+    _t8 = torch.cos(goal2_theta)
+    _t9 = torch.sin(goal2_theta)
+    out[..., 0:13:6] = -_t0*car1_ty__goal1_ty + _t0*car1_y__goal1_y - _t1*car1_tz__goal1_tz + _t1*car1_z__goal1_z
+    out[..., 1:14:6] = -_t0*car1_tz__goal1_tz + _t0*car1_z__goal1_z + _t1*car1_ty__goal1_ty - _t1*car1_y__goal1_y
+    out[..., 2:5:2] = _t2*car1_v_y__car1_h_y + _t3*car1_v_z__car1_h_z
+    out[..., 3:6:2] = _t2*car1_v_z__car1_h_z - _t3*car1_v_y__car1_h_y
+    out[..., 8:11:2] = _t4*car2_v_y__car2_h_y + _t5*car2_v_z__car2_h_z
+    out[..., 9:12:2] = _t4*car2_v_z__car2_h_z - _t5*car2_v_y__car2_h_y
+    out[..., 14:19:4] = -_t6*goal1_dy__goal2_ty + _t6*goal1_v_y__goal2_y - _t7*goal1_dz__goal2_tz + _t7*goal1_v_z__goal2_z
+    out[..., 15:20:4] = -_t6*goal1_dz__goal2_tz + _t6*goal1_v_z__goal2_z + _t7*goal1_dy__goal2_ty - _t7*goal1_v_y__goal2_y
+    out[..., 16:23:6] = _t6*goal1_h_y__goal2_h_y + _t7*goal1_h_z__goal2_h_z
+    out[..., 17:24:6] = _t6*goal1_h_z__goal2_h_z - _t7*goal1_h_y__goal2_h_y
+    out[..., 20:21] = -_t8*goal2_dy + _t8*goal2_v_y - _t9*goal2_dz + _t9*goal2_v_z
+    out[..., 21:22] = -_t8*goal2_dz + _t8*goal2_v_z + _t9*goal2_dy - _t9*goal2_v_y
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -354,32 +390,37 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    car1_ty_1, car1_tz_1, car1_theta_1, car2_ty_1, car2_tz_1, car2_theta_1, goal1_ty_1, goal1_tz_1, goal1_theta_1, goal1_dy_1, goal1_dz_1, goal2_ty_1, goal2_tz_1, goal2_theta_1, goal2_dy_1, goal2_dz_1 = group1.unbind(-1)
-    car1_ty_2, car1_tz_2, car1_theta_2, car2_ty_2, car2_tz_2, car2_theta_2, goal1_ty_2, goal1_tz_2, goal1_theta_2, goal1_dy_2, goal1_dz_2, goal2_ty_2, goal2_tz_2, goal2_theta_2, goal2_dy_2, goal2_dz_2 = group2.unbind(-1)
-    _t0 = torch.cos(car1_theta_1)
-    _t1 = torch.sin(car1_theta_1)
-    _t2 = torch.cos(car2_theta_1)
-    _t3 = torch.sin(car2_theta_1)
-    _t4 = torch.cos(goal1_theta_1)
-    _t5 = torch.sin(goal1_theta_1)
-    _t6 = torch.cos(goal2_theta_1)
-    _t7 = torch.sin(goal2_theta_1)
-    out[..., 0] = _t0*car1_ty_2 - _t1*car1_tz_2 + car1_ty_1
-    out[..., 1] = _t0*car1_tz_2 + _t1*car1_ty_2 + car1_tz_1
-    out[..., 2] = car1_theta_1 + car1_theta_2
-    out[..., 3] = _t2*car2_ty_2 - _t3*car2_tz_2 + car2_ty_1
-    out[..., 4] = _t2*car2_tz_2 + _t3*car2_ty_2 + car2_tz_1
-    out[..., 5] = car2_theta_1 + car2_theta_2
-    out[..., 6] = _t4*goal1_ty_2 - _t5*goal1_tz_2 + goal1_ty_1
-    out[..., 7] = _t4*goal1_tz_2 + _t5*goal1_ty_2 + goal1_tz_1
-    out[..., 8] = goal1_theta_1 + goal1_theta_2
-    out[..., 9] = _t4*goal1_dy_2 - _t5*goal1_dz_2 + goal1_dy_1
-    out[..., 10] = _t4*goal1_dz_2 + _t5*goal1_dy_2 + goal1_dz_1
-    out[..., 11] = _t6*goal2_ty_2 - _t7*goal2_tz_2 + goal2_ty_1
-    out[..., 12] = _t6*goal2_tz_2 + _t7*goal2_ty_2 + goal2_tz_1
-    out[..., 13] = goal2_theta_1 + goal2_theta_2
-    out[..., 14] = _t6*goal2_dy_2 - _t7*goal2_dz_2 + goal2_dy_1
-    out[..., 15] = _t6*goal2_dz_2 + _t7*goal2_dy_2 + goal2_dz_1
+    car1_ty_1__goal1_ty_1 = group1[..., 0:7:3]
+    car1_tz_1__goal1_tz_1 = group1[..., 1:8:3]
+    car1_theta_1__goal1_theta_1 = group1[..., 2:9:3]
+    goal1_theta_1__goal2_theta_1 = group1[..., 8:14:5]
+    goal1_dy_1__goal2_ty_1 = group1[..., 9:12:2]
+    goal1_dz_1__goal2_tz_1 = group1[..., 10:13:2]
+    goal2_theta_1 = group1[..., 13:14]
+    goal2_dy_1 = group1[..., 14:15]
+    goal2_dz_1 = group1[..., 15:16]
+    car1_ty_2__goal1_ty_2 = group2[..., 0:7:3]
+    car1_tz_2__goal1_tz_2 = group2[..., 1:8:3]
+    car1_theta_2__goal1_theta_2 = group2[..., 2:9:3]
+    goal1_dy_2__goal2_ty_2 = group2[..., 9:12:2]
+    goal1_dz_2__goal2_tz_2 = group2[..., 10:13:2]
+    goal2_theta_2 = group2[..., 13:14]
+    goal2_dy_2 = group2[..., 14:15]
+    goal2_dz_2 = group2[..., 15:16]
+    _t0 = torch.cos(car1_theta_1__goal1_theta_1)
+    _t1 = torch.sin(car1_theta_1__goal1_theta_1)
+    _t2 = torch.cos(goal1_theta_1__goal2_theta_1)
+    _t3 = torch.sin(goal1_theta_1__goal2_theta_1)
+    _t4 = torch.cos(goal2_theta_1)
+    _t5 = torch.sin(goal2_theta_1)
+    out[..., 0:7:3] = _t0*car1_ty_2__goal1_ty_2 - _t1*car1_tz_2__goal1_tz_2 + car1_ty_1__goal1_ty_1
+    out[..., 1:8:3] = _t0*car1_tz_2__goal1_tz_2 + _t1*car1_ty_2__goal1_ty_2 + car1_tz_1__goal1_tz_1
+    out[..., 2:9:3] = car1_theta_1__goal1_theta_1 + car1_theta_2__goal1_theta_2
+    out[..., 9:12:2] = _t2*goal1_dy_2__goal2_ty_2 - _t3*goal1_dz_2__goal2_tz_2 + goal1_dy_1__goal2_ty_1
+    out[..., 10:13:2] = _t2*goal1_dz_2__goal2_tz_2 + _t3*goal1_dy_2__goal2_ty_2 + goal1_dz_1__goal2_tz_1
+    out[..., 13:14] = goal2_theta_1 + goal2_theta_2
+    out[..., 14:15] = _t4*goal2_dy_2 - _t5*goal2_dz_2 + goal2_dy_1
+    out[..., 15:16] = _t4*goal2_dz_2 + _t5*goal2_dy_2 + goal2_dz_1
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -392,31 +433,29 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    car1_ty, car1_tz, car1_theta, car2_ty, car2_tz, car2_theta, goal1_ty, goal1_tz, goal1_theta, goal1_dy, goal1_dz, goal2_ty, goal2_tz, goal2_theta, goal2_dy, goal2_dz = group.unbind(-1)
-    _t0 = torch.cos(car1_theta)
-    _t1 = torch.sin(car1_theta)
-    _t2 = torch.cos(car2_theta)
-    _t3 = torch.sin(car2_theta)
-    _t4 = torch.cos(goal1_theta)
-    _t5 = torch.sin(goal1_theta)
-    _t6 = torch.cos(goal2_theta)
-    _t7 = torch.sin(goal2_theta)
-    out[..., 0] = -_t0*car1_ty - _t1*car1_tz
-    out[..., 1] = -_t0*car1_tz + _t1*car1_ty
-    out[..., 2] = -car1_theta
-    out[..., 3] = -_t2*car2_ty - _t3*car2_tz
-    out[..., 4] = -_t2*car2_tz + _t3*car2_ty
-    out[..., 5] = -car2_theta
-    out[..., 6] = -_t4*goal1_ty - _t5*goal1_tz
-    out[..., 7] = -_t4*goal1_tz + _t5*goal1_ty
-    out[..., 8] = -goal1_theta
-    out[..., 9] = -_t4*goal1_dy - _t5*goal1_dz
-    out[..., 10] = -_t4*goal1_dz + _t5*goal1_dy
-    out[..., 11] = -_t6*goal2_ty - _t7*goal2_tz
-    out[..., 12] = -_t6*goal2_tz + _t7*goal2_ty
-    out[..., 13] = -goal2_theta
-    out[..., 14] = -_t6*goal2_dy - _t7*goal2_dz
-    out[..., 15] = -_t6*goal2_dz + _t7*goal2_dy
+    car1_ty__goal1_ty = group[..., 0:7:3]
+    car1_tz__goal1_tz = group[..., 1:8:3]
+    car1_theta__goal1_theta = group[..., 2:9:3]
+    goal1_theta__goal2_theta = group[..., 8:14:5]
+    goal1_dy__goal2_ty = group[..., 9:12:2]
+    goal1_dz__goal2_tz = group[..., 10:13:2]
+    goal2_theta = group[..., 13:14]
+    goal2_dy = group[..., 14:15]
+    goal2_dz = group[..., 15:16]
+    _t0 = torch.cos(car1_theta__goal1_theta)
+    _t1 = torch.sin(car1_theta__goal1_theta)
+    _t2 = torch.cos(goal1_theta__goal2_theta)
+    _t3 = torch.sin(goal1_theta__goal2_theta)
+    _t4 = torch.cos(goal2_theta)
+    _t5 = torch.sin(goal2_theta)
+    out[..., 0:7:3] = -_t0*car1_ty__goal1_ty - _t1*car1_tz__goal1_tz
+    out[..., 1:8:3] = -_t0*car1_tz__goal1_tz + _t1*car1_ty__goal1_ty
+    out[..., 2:9:3] = -car1_theta__goal1_theta
+    out[..., 9:12:2] = -_t2*goal1_dy__goal2_ty - _t3*goal1_dz__goal2_tz
+    out[..., 10:13:2] = -_t2*goal1_dz__goal2_tz + _t3*goal1_dy__goal2_ty
+    out[..., 13:14] = -goal2_theta
+    out[..., 14:15] = -_t4*goal2_dy - _t5*goal2_dz
+    out[..., 15:16] = -_t4*goal2_dz + _t5*goal2_dy
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -431,12 +470,15 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out):
-    _, _, car1_v_y, car1_v_z, car1_h_y, car1_h_z, _, _, car2_v_y, car2_v_z, car2_h_y, car2_h_z, _, _, _, _, goal1_h_y, goal1_h_z, _, _, _, _, goal2_h_y, goal2_h_z = state.unbind(-1)
-    out[..., 0] = car1_h_y*car1_v_y + car1_h_z*car1_v_z
-    out[..., 1] = car1_h_y*car1_v_z - car1_h_z*car1_v_y
-    out[..., 2] = car2_h_y*car2_v_y + car2_h_z*car2_v_z
-    out[..., 3] = car2_h_y*car2_v_z - car2_h_z*car2_v_y
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)) | ((goal1_h_y == 0) & (goal1_h_z == 0)) | ((goal2_h_y == 0) & (goal2_h_z == 0)), out)
+    car1_v_y__car2_v_y = state[..., 2:9:6]
+    car1_v_z__car2_v_z = state[..., 3:10:6]
+    car1_h_y__car2_h_y = state[..., 4:11:6]
+    car1_h_y__goal2_h_y = state[..., 4:23:6]
+    car1_h_z__car2_h_z = state[..., 5:12:6]
+    car1_h_z__goal2_h_z = state[..., 5:24:6]
+    out[..., 0:3:2] = car1_h_y__car2_h_y*car1_v_y__car2_v_y + car1_h_z__car2_h_z*car1_v_z__car2_v_z
+    out[..., 1:4:2] = car1_h_y__car2_h_y*car1_v_z__car2_v_z - car1_h_z__car2_h_z*car1_v_y__car2_v_y
+    _undefined(((car1_h_y__goal2_h_y == 0) & (car1_h_z__goal2_h_z == 0)).any(-1, keepdim=True), out)
 
 
 def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
@@ -450,33 +492,21 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    _, _, _, _, car1_h_y, car1_h_z, _, _, _, _, car2_h_y, car2_h_z, _, _, _, _, goal1_h_y, goal1_h_z, _, _, _, _, goal2_h_y, goal2_h_z = state.unbind(-1)
-    delta_car1_y, delta_car1_z, delta_car1_v_y, delta_car1_v_z, delta_car1_h_y, delta_car1_h_z, delta_car2_y, delta_car2_z, delta_car2_v_y, delta_car2_v_z, delta_car2_h_y, delta_car2_h_z, delta_goal1_y, delta_goal1_z, delta_goal1_v_y, delta_goal1_v_z, delta_goal1_h_y, delta_goal1_h_z, delta_goal2_y, delta_goal2_z, delta_goal2_v_y, delta_goal2_v_z, delta_goal2_h_y, delta_goal2_h_z = delta_bar.unbind(-1)
-    out[..., 0] = car1_h_y*delta_car1_y - car1_h_z*delta_car1_z
-    out[..., 1] = car1_h_y*delta_car1_z + car1_h_z*delta_car1_y
-    out[..., 2] = car1_h_y*delta_car1_v_y - car1_h_z*delta_car1_v_z
-    out[..., 3] = car1_h_y*delta_car1_v_z + car1_h_z*delta_car1_v_y
-    out[..., 4] = car1_h_y*delta_car1_h_y - car1_h_z*delta_car1_h_z
-    out[..., 5] = car1_h_y*delta_car1_h_z + car1_h_z*delta_car1_h_y
-    out[..., 6] = car2_h_y*delta_car2_y - car2_h_z*delta_car2_z
-    out[..., 7] = car2_h_y*delta_car2_z + car2_h_z*delta_car2_y
-    out[..., 8] = car2_h_y*delta_car2_v_y - car2_h_z*delta_car2_v_z
-    out[..., 9] = car2_h_y*delta_car2_v_z + car2_h_z*delta_car2_v_y
-    out[..., 10] = car2_h_y*delta_car2_h_y - car2_h_z*delta_car2_h_z
-    out[..., 11] = car2_h_y*delta_car2_h_z + car2_h_z*delta_car2_h_y
-    out[..., 12] = delta_goal1_y*goal1_h_y - delta_goal1_z*goal1_h_z
-    out[..., 13] = delta_goal1_y*goal1_h_z + delta_goal1_z*goal1_h_y
-    out[..., 14] = delta_goal1_v_y*goal1_h_y - delta_goal1_v_z*goal1_h_z
-    out[..., 15] = delta_goal1_v_y*goal1_h_z + delta_goal1_v_z*goal1_h_y
-    out[..., 16] = delta_goal1_h_y*goal1_h_y - delta_goal1_h_z*goal1_h_z
-    out[..., 17] = delta_goal1_h_y*goal1_h_z + delta_goal1_h_z*goal1_h_y
-    out[..., 18] = delta_goal2_y*goal2_h_y - delta_goal2_z*goal2_h_z
-    out[..., 19] = delta_goal2_y*goal2_h_z + delta_goal2_z*goal2_h_y
-    out[..., 20] = delta_goal2_v_y*goal2_h_y - delta_goal2_v_z*goal2_h_z
-    out[..., 21] = delta_goal2_v_y*goal2_h_z + delta_goal2_v_z*goal2_h_y
-    out[..., 22] = delta_goal2_h_y*goal2_h_y - delta_goal2_h_z*goal2_h_z
-    out[..., 23] = delta_goal2_h_y*goal2_h_z + delta_goal2_h_z*goal2_h_y
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)) | ((goal1_h_y == 0) & (goal1_h_z == 0)) | ((goal2_h_y == 0) & (goal2_h_z == 0)), out)
+    car1_h_y__goal2_h_y = state[..., 4:23:6]
+    car1_h_z__goal2_h_z = state[..., 5:24:6]
+    delta_car1_y__delta_goal2_y = delta_bar[..., 0:19:6]
+    delta_car1_z__delta_goal2_z = delta_bar[..., 1:20:6]
+    delta_car1_v_y__delta_goal2_v_y = delta_bar[..., 2:21:6]
+    delta_car1_v_z__delta_goal2_v_z = delta_bar[..., 3:22:6]
+    delta_car1_h_y__delta_goal2_h_y = delta_bar[..., 4:23:6]
+    delta_car1_h_z__delta_goal2_h_z = delta_bar[..., 5:24:6]
+    out[..., 0:19:6] = car1_h_y__goal2_h_y*delta_car1_y__delta_goal2_y - car1_h_z__goal2_h_z*delta_car1_z__delta_goal2_z
+    out[..., 1:20:6] = car1_h_y__goal2_h_y*delta_car1_z__delta_goal2_z + car1_h_z__goal2_h_z*delta_car1_y__delta_goal2_y
+    out[..., 2:21:6] = car1_h_y__goal2_h_y*delta_car1_v_y__delta_goal2_v_y - car1_h_z__goal2_h_z*delta_car1_v_z__delta_goal2_v_z
+    out[..., 3:22:6] = car1_h_y__goal2_h_y*delta_car1_v_z__delta_goal2_v_z + car1_h_z__goal2_h_z*delta_car1_v_y__delta_goal2_v_y
+    out[..., 4:23:6] = car1_h_y__goal2_h_y*delta_car1_h_y__delta_goal2_h_y - car1_h_z__goal2_h_z*delta_car1_h_z__delta_goal2_h_z
+    out[..., 5:24:6] = car1_h_y__goal2_h_y*delta_car1_h_z__delta_goal2_h_z + car1_h_z__goal2_h_z*delta_car1_h_y__delta_goal2_h_y
+    _undefined(((car1_h_y__goal2_h_y == 0) & (car1_h_z__goal2_h_z == 0)).any(-1, keepdim=True), out)
 
 
 def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
@@ -490,30 +520,18 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    _, _, _, _, car1_h_y, car1_h_z, _, _, _, _, car2_h_y, car2_h_z, _, _, _, _, goal1_h_y, goal1_h_z, _, _, _, _, goal2_h_y, goal2_h_z = state.unbind(-1)
-    delta_car1_y, delta_car1_z, delta_car1_v_y, delta_car1_v_z, delta_car1_h_y, delta_car1_h_z, delta_car2_y, delta_car2_z, delta_car2_v_y, delta_car2_v_z, delta_car2_h_y, delta_car2_h_z, delta_goal1_y, delta_goal1_z, delta_goal1_v_y, delta_goal1_v_z, delta_goal1_h_y, delta_goal1_h_z, delta_goal2_y, delta_goal2_z, delta_goal2_v_y, delta_goal2_v_z, delta_goal2_h_y, delta_goal2_h_z = delta.unbind(-1)
-    out[..., 0] = car1_h_y*delta_car1_y + car1_h_z*delta_car1_z
-    out[..., 1] = car1_h_y*delta_car1_z - car1_h_z*delta_car1_y
-    out[..., 2] = car1_h_y*delta_car1_v_y + car1_h_z*delta_car1_v_z
-    out[..., 3] = car1_h_y*delta_car1_v_z - car1_h_z*delta_car1_v_y
-    out[..., 4] = car1_h_y*delta_car1_h_y + car1_h_z*delta_car1_h_z
-    out[..., 5] = car1_h_y*delta_car1_h_z - car1_h_z*delta_car1_h_y
-    out[..., 6] = car2_h_y*delta_car2_y + car2_h_z*delta_car2_z
-    out[..., 7] = car2_h_y*delta_car2_z - car2_h_z*delta_car2_y
-    out[..., 8] = car2_h_y*delta_car2_v_y + car2_h_z*delta_car2_v_z
-    out[..., 9] = car2_h_y*delta_car2_v_z - car2_h_z*delta_car2_v_y
-    out[..., 10] = car2_h_y*delta_car2_h_y + car2_h_z*delta_car2_h_z
-    out[..., 11] = car2_h_y*delta_car2_h_z - car2_h_z*delta_car2_h_y
-    out[..., 12] = delta_goal1_y*goal1_h_y + delta_goal1_z*goal1_h_z
-    out[..., 13] = -delta_goal1_y*goal1_h_z + delta_goal1_z*goal1_h_y
-    out[..., 14] = delta_goal1_v_y*goal1_h_y + delta_goal1_v_z*goal1_h_z
-    out[..., 15] = -delta_goal1_v_y*goal1_h_z + delta_goal1_v_z*goal1_h_y
-    out[..., 16] = delta_goal1_h_y*goal1_h_y + delta_goal1_h_z*goal1_h_z
-    out[..., 17] = -delta_goal1_h_y*goal1_h_z + delta_goal1_h_z*goal1_h_y
-    out[..., 18] = delta_goal2_y*goal2_h_y + delta_goal2_z*goal2_h_z
-    out[..., 19] = -delta_goal2_y*goal2_h_z + delta_goal2_z*goal2_h_y
-    out[..., 20] = delta_goal2_v_y*goal2_h_y + delta_goal2_v_z*goal2_h_z
-    out[..., 21] = -delta_goal2_v_y*goal2_h_z + delta_goal2_v_z*goal2_h_y
-    out[..., 22] = delta_goal2_h_y*goal2_h_y + delta_goal2_h_z*goal2_h_z
-    out[..., 23] = -delta_goal2_h_y*goal2_h_z + delta_goal2_h_z*goal2_h_y
-    _undefined(((car1_h_y == 0) & (car1_h_z == 0)) | ((car2_h_y == 0) & (car2_h_z == 0)) | ((goal1_h_y == 0) & (goal1_h_z == 0)) | ((goal2_h_y == 0) & (goal2_h_z == 0)), out)
+    car1_h_y__goal2_h_y = state[..., 4:23:6]
+    car1_h_z__goal2_h_z = state[..., 5:24:6]
+    delta_car1_y__delta_goal2_y = delta[..., 0:19:6]
+    delta_car1_z__delta_goal2_z = delta[..., 1:20:6]
+    delta_car1_v_y__delta_goal2_v_y = delta[..., 2:21:6]
+    delta_car1_v_z__delta_goal2_v_z = delta[..., 3:22:6]
+    delta_car1_h_y__delta_goal2_h_y = delta[..., 4:23:6]
+    delta_car1_h_z__delta_goal2_h_z = delta[..., 5:24:6]
+    out[..., 0:19:6] = car1_h_y__goal2_h_y*delta_car1_y__delta_goal2_y + car1_h_z__goal2_h_z*delta_car1_z__delta_goal2_z
+    out[..., 1:20:6] = car1_h_y__goal2_h_y*delta_car1_z__delta_goal2_z - car1_h_z__goal2_h_z*delta_car1_y__delta_goal2_y
+    out[..., 2:21:6] = car1_h_y__goal2_h_y*delta_car1_v_y__delta_goal2_v_y + car1_h_z__goal2_h_z*delta_car1_v_z__delta_goal2_v_z
+    out[..., 3:22:6] = car1_h_y__goal2_h_y*delta_car1_v_z__delta_goal2_v_z - car1_h_z__goal2_h_z*delta_car1_v_y__delta_goal2_v_y
+    out[..., 4:23:6] = car1_h_y__goal2_h_y*delta_car1_h_y__delta_goal2_h_y + car1_h_z__goal2_h_z*delta_car1_h_z__delta_goal2_h_z
+    out[..., 5:24:6] = car1_h_y__goal2_h_y*delta_car1_h_z__delta_goal2_h_z - car1_h_z__goal2_h_z*delta_car1_h_y__delta_goal2_h_y
+    _undefined(((car1_h_y__goal2_h_y == 0) & (car1_h_z__goal2_h_z == 0)).any(-1, keepdim=True), out)

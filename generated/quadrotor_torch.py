@@ -120,10 +120,15 @@ def _broadcast(value, *args):
     return value if shape == value.shape[:-1] else value.expand(shape + value.shape[-1:])
 
 
+def _split(a, n):
+    """``a`` (..., n * k) as a view (..., n, k): kernels read and write runs of runs through it."""
+    return a.unflatten(-1, (n, -1))
+
+
 def _undefined(where, *outs):
-    """NaN in the rows of ``outs`` where ``where`` holds (the singular set); gradients elsewhere are kept."""
+    """NaN in the rows of ``outs`` where ``where`` (..., 1) holds (the singular set); gradients elsewhere are kept."""
     for out in outs:
-        out.masked_fill_(where.unsqueeze(-1), torch.nan)
+        out.masked_fill_(where, torch.nan)
 
 
 def _scales(scale) -> tuple[float, ...]:
@@ -164,15 +169,21 @@ def gamma(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma(state, out):
-    x, y, z, p_w, p_x, p_y, p_z, _, _, _, _, _, _ = state.unbind(-1)
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    z = state[..., 2:3]
+    p_w = state[..., 3:4]
+    p_x = state[..., 4:5]
+    p_y = state[..., 5:6]
+    p_z = state[..., 6:7]
     _t0 = p_w**2
     _t1 = p_z**2
     _t2 = 1/(_t0 + _t1)
     _t3 = 2*p_w*p_z
-    out[..., 0] = torch.atan2(-p_z, p_w)
-    out[..., 1] = _t2*(-_t0*x + _t1*x - _t3*y)
-    out[..., 2] = _t2*(-_t0*y + _t1*y + _t3*x)
-    out[..., 3] = -z
+    out[..., 0:1] = torch.atan2(-p_z, p_w)
+    out[..., 1:2] = _t2*(-_t0*x + _t1*x - _t3*y)
+    out[..., 2:3] = _t2*(-_t0*y + _t1*y + _t3*x)
+    out[..., 3:4] = -z
     _undefined(((p_w == 0) & (p_z == 0)) | (p_w**2 + p_z**2 == 0) | (p_x**2 + p_y**2 - 1 == 0), out)
 
 
@@ -186,11 +197,13 @@ def gamma_inv(state: torch.Tensor) -> torch.Tensor:
 
 
 def _gamma_inv(state, out):
-    x, y, z, p_w, p_x, p_y, p_z, _, _, _, _, _, _ = state.unbind(-1)
-    out[..., 0] = torch.atan2(p_z, p_w)
-    out[..., 1] = x
-    out[..., 2] = y
-    out[..., 3] = z
+    x__z = state[..., 0:3]
+    p_w = state[..., 3:4]
+    p_x = state[..., 4:5]
+    p_y = state[..., 5:6]
+    p_z = state[..., 6:7]
+    out[..., 0:1] = torch.atan2(p_z, p_w)
+    out[..., 1:4] = x__z
     _undefined(((p_w == 0) & (p_z == 0)) | (p_w**2 + p_z**2 == 0) | (p_x**2 + p_y**2 - 1 == 0), out)
 
 
@@ -204,7 +217,13 @@ def rho(state: torch.Tensor) -> torch.Tensor:
 
 
 def _rho(state, out):
-    _, _, _, p_w, p_x, p_y, p_z, v_x, v_y, v_z, omega_x, omega_y, omega_z = state.unbind(-1)
+    p_w = state[..., 3:4]
+    p_x = state[..., 4:5]
+    p_y = state[..., 5:6]
+    p_z = state[..., 6:7]
+    v_x = state[..., 7:8]
+    v_y = state[..., 8:9]
+    v_z__omega_z = state[..., 9:13]
     _t0 = p_z**2
     _t1 = torch.sqrt(_t0 + p_w**2)
     _t2 = 1/_t1
@@ -212,15 +231,12 @@ def _rho(state, out):
     _t4 = p_y**2
     _t5 = 1/(-_t3 - _t4 + 1)
     _t6 = 2*_t0
-    out[..., 0] = _t1
-    out[..., 1] = _t2*(p_w*p_x + p_y*p_z)
-    out[..., 2] = _t2*(p_w*p_y - p_x*p_z)
-    out[..., 3] = _t5*(-_t3*v_x - _t4*v_x - _t6*v_x + 2*p_w*p_z*v_y + v_x)
-    out[..., 4] = _t5*(-_t3*v_y - _t4*v_y - _t6*v_y - 2*p_w*p_z*v_x + v_y)
-    out[..., 5] = v_z
-    out[..., 6] = omega_x
-    out[..., 7] = omega_y
-    out[..., 8] = omega_z
+    out[..., 0:1] = _t1
+    out[..., 1:2] = _t2*(p_w*p_x + p_y*p_z)
+    out[..., 2:3] = _t2*(p_w*p_y - p_x*p_z)
+    out[..., 3:4] = _t5*(-_t3*v_x - _t4*v_x - _t6*v_x + 2*p_w*p_z*v_y + v_x)
+    out[..., 4:5] = _t5*(-_t3*v_y - _t4*v_y - _t6*v_y - 2*p_w*p_z*v_x + v_y)
+    out[..., 5:9] = v_z__omega_z
     _undefined(((p_w == 0) & (p_z == 0)) | (p_w**2 + p_z**2 == 0) | (p_x**2 + p_y**2 - 1 == 0), out)
 
 
@@ -235,26 +251,35 @@ def phi(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi(group, state, out):
-    beta, t_x, t_y, t_z = group.unbind(-1)
-    x, y, z, p_w, p_x, p_y, p_z, v_x, v_y, v_z, omega_x, omega_y, omega_z = state.unbind(-1)
+    beta = group[..., 0:1]
+    t_x = group[..., 1:2]
+    t_y = group[..., 2:3]
+    t_z = group[..., 3:4]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    z = state[..., 2:3]
+    p_w = state[..., 3:4]
+    p_x = state[..., 4:5]
+    p_y = state[..., 5:6]
+    p_z = state[..., 6:7]
+    v_x = state[..., 7:8]
+    v_y = state[..., 8:9]
+    v_z__omega_z = state[..., 9:13]
     _t0 = torch.cos(beta)
     _t1 = _t0**2
     _t2 = torch.sin(beta)
     _t3 = _t2**2
     _t4 = 2*_t0*_t2
-    out[..., 0] = _t1*x - _t3*x - _t4*y + t_x
-    out[..., 1] = _t1*y - _t3*y + _t4*x + t_y
-    out[..., 2] = t_z + z
-    out[..., 3] = _t0*p_w - _t2*p_z
-    out[..., 4] = _t0*p_x - _t2*p_y
-    out[..., 5] = _t0*p_y + _t2*p_x
-    out[..., 6] = _t0*p_z + _t2*p_w
-    out[..., 7] = _t1*v_x - _t3*v_x - _t4*v_y
-    out[..., 8] = _t1*v_y - _t3*v_y + _t4*v_x
-    out[..., 9] = v_z
-    out[..., 10] = omega_x
-    out[..., 11] = omega_y
-    out[..., 12] = omega_z
+    out[..., 0:1] = _t1*x - _t3*x - _t4*y + t_x
+    out[..., 1:2] = _t1*y - _t3*y + _t4*x + t_y
+    out[..., 2:3] = t_z + z
+    out[..., 3:4] = _t0*p_w - _t2*p_z
+    out[..., 4:5] = _t0*p_x - _t2*p_y
+    out[..., 5:6] = _t0*p_y + _t2*p_x
+    out[..., 6:7] = _t0*p_z + _t2*p_w
+    out[..., 7:8] = _t1*v_x - _t3*v_x - _t4*v_y
+    out[..., 8:9] = _t1*v_y - _t3*v_y + _t4*v_x
+    out[..., 9:13] = v_z__omega_z
 
 
 def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -268,27 +293,36 @@ def phi_inv(group: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
 
 
 def _phi_inv(group, state, out):
-    beta, t_x, t_y, t_z = group.unbind(-1)
-    x, y, z, p_w, p_x, p_y, p_z, v_x, v_y, v_z, omega_x, omega_y, omega_z = state.unbind(-1)
+    beta = group[..., 0:1]
+    t_x = group[..., 1:2]
+    t_y = group[..., 2:3]
+    t_z = group[..., 3:4]
+    x = state[..., 0:1]
+    y = state[..., 1:2]
+    z = state[..., 2:3]
+    p_w = state[..., 3:4]
+    p_x = state[..., 4:5]
+    p_y = state[..., 5:6]
+    p_z = state[..., 6:7]
+    v_x = state[..., 7:8]
+    v_y = state[..., 8:9]
+    v_z__omega_z = state[..., 9:13]
     _t0 = torch.cos(beta)
     _t1 = _t0**2
     _t2 = torch.sin(beta)
     _t3 = _t2**2
     _t4 = 2*_t3
     _t5 = 2*_t0*_t2
-    out[..., 0] = _t1*x - _t3*x + _t4*t_x - _t5*t_y + _t5*y - t_x
-    out[..., 1] = _t1*y - _t3*y + _t4*t_y + _t5*t_x - _t5*x - t_y
-    out[..., 2] = -t_z + z
-    out[..., 3] = _t0*p_w + _t2*p_z
-    out[..., 4] = _t0*p_x + _t2*p_y
-    out[..., 5] = _t0*p_y - _t2*p_x
-    out[..., 6] = _t0*p_z - _t2*p_w
-    out[..., 7] = _t1*v_x - _t3*v_x + _t5*v_y
-    out[..., 8] = _t1*v_y - _t3*v_y - _t5*v_x
-    out[..., 9] = v_z
-    out[..., 10] = omega_x
-    out[..., 11] = omega_y
-    out[..., 12] = omega_z
+    out[..., 0:1] = _t1*x - _t3*x + _t4*t_x - _t5*t_y + _t5*y - t_x
+    out[..., 1:2] = _t1*y - _t3*y + _t4*t_y + _t5*t_x - _t5*x - t_y
+    out[..., 2:3] = -t_z + z
+    out[..., 3:4] = _t0*p_w + _t2*p_z
+    out[..., 4:5] = _t0*p_x + _t2*p_y
+    out[..., 5:6] = _t0*p_y - _t2*p_x
+    out[..., 6:7] = _t0*p_z - _t2*p_w
+    out[..., 7:8] = _t1*v_x - _t3*v_x + _t5*v_y
+    out[..., 8:9] = _t1*v_y - _t3*v_y - _t5*v_x
+    out[..., 9:13] = v_z__omega_z
 
 
 def psi(group: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
@@ -312,15 +346,19 @@ def compose(group1: torch.Tensor, group2: torch.Tensor) -> torch.Tensor:
 
 
 def _compose(group1, group2, out):
-    beta_1, t_x_1, t_y_1, t_z_1 = group1.unbind(-1)
-    beta_2, t_x_2, t_y_2, t_z_2 = group2.unbind(-1)
+    beta_1 = group1[..., 0:1]
+    beta_1__t_z_1 = group1[..., 0:4:3]
+    t_x_1 = group1[..., 1:2]
+    t_y_1 = group1[..., 2:3]
+    beta_2__t_z_2 = group2[..., 0:4:3]
+    t_x_2 = group2[..., 1:2]
+    t_y_2 = group2[..., 2:3]
     _t0 = torch.sin(beta_1)
     _t1 = 2*_t0**2
     _t2 = 2*_t0*torch.cos(beta_1)
-    out[..., 0] = beta_1 + beta_2
-    out[..., 1] = -_t1*t_x_2 - _t2*t_y_2 + t_x_1 + t_x_2
-    out[..., 2] = -_t1*t_y_2 + _t2*t_x_2 + t_y_1 + t_y_2
-    out[..., 3] = t_z_1 + t_z_2
+    out[..., 0:4:3] = beta_1__t_z_1 + beta_2__t_z_2
+    out[..., 1:2] = -_t1*t_x_2 - _t2*t_y_2 + t_x_1 + t_x_2
+    out[..., 2:3] = -_t1*t_y_2 + _t2*t_x_2 + t_y_1 + t_y_2
 
 
 def inverse(group: torch.Tensor) -> torch.Tensor:
@@ -333,14 +371,16 @@ def inverse(group: torch.Tensor) -> torch.Tensor:
 
 
 def _inverse(group, out):
-    beta, t_x, t_y, t_z = group.unbind(-1)
+    beta = group[..., 0:1]
+    beta__t_z = group[..., 0:4:3]
+    t_x = group[..., 1:2]
+    t_y = group[..., 2:3]
     _t0 = torch.sin(beta)
     _t1 = _t0**2
     _t2 = 2*_t0*torch.cos(beta)
-    out[..., 0] = -beta
-    out[..., 1] = 2*_t1*t_x - _t2*t_y - t_x
-    out[..., 2] = 2*_t1*t_y + _t2*t_x - t_y
-    out[..., 3] = -t_z
+    out[..., 0:4:3] = -beta__t_z
+    out[..., 1:2] = 2*_t1*t_x - _t2*t_y - t_x
+    out[..., 2:3] = 2*_t1*t_y + _t2*t_x - t_y
 
 
 def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -355,7 +395,13 @@ def canonicalize(state: torch.Tensor, control: torch.Tensor) -> tuple[torch.Tens
 
 
 def _canonicalize(state, control, out):
-    _, _, _, p_w, p_x, p_y, p_z, v_x, v_y, v_z, omega_x, omega_y, omega_z = state.unbind(-1)
+    p_w = state[..., 3:4]
+    p_x = state[..., 4:5]
+    p_y = state[..., 5:6]
+    p_z = state[..., 6:7]
+    v_x = state[..., 7:8]
+    v_y = state[..., 8:9]
+    v_z__omega_z = state[..., 9:13]
     _t0 = p_z**2
     _t1 = torch.sqrt(_t0 + p_w**2)
     _t2 = 1/_t1
@@ -363,15 +409,12 @@ def _canonicalize(state, control, out):
     _t4 = p_y**2
     _t5 = 1/(-_t3 - _t4 + 1)
     _t6 = 2*_t0
-    out[..., 0] = _t1
-    out[..., 1] = _t2*(p_w*p_x + p_y*p_z)
-    out[..., 2] = _t2*(p_w*p_y - p_x*p_z)
-    out[..., 3] = _t5*(-_t3*v_x - _t4*v_x - _t6*v_x + 2*p_w*p_z*v_y + v_x)
-    out[..., 4] = _t5*(-_t3*v_y - _t4*v_y - _t6*v_y - 2*p_w*p_z*v_x + v_y)
-    out[..., 5] = v_z
-    out[..., 6] = omega_x
-    out[..., 7] = omega_y
-    out[..., 8] = omega_z
+    out[..., 0:1] = _t1
+    out[..., 1:2] = _t2*(p_w*p_x + p_y*p_z)
+    out[..., 2:3] = _t2*(p_w*p_y - p_x*p_z)
+    out[..., 3:4] = _t5*(-_t3*v_x - _t4*v_x - _t6*v_x + 2*p_w*p_z*v_y + v_x)
+    out[..., 4:5] = _t5*(-_t3*v_y - _t4*v_y - _t6*v_y - 2*p_w*p_z*v_x + v_y)
+    out[..., 5:9] = v_z__omega_z
     _undefined(((p_w == 0) & (p_z == 0)) | (p_w**2 + p_z**2 == 0) | (p_x**2 + p_y**2 - 1 == 0), out)
 
 
@@ -386,8 +429,20 @@ def reconstruct(state: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
 
 
 def _reconstruct(state, delta_bar, out):
-    _, _, _, p_w, p_x, p_y, p_z, _, _, _, _, _, _ = state.unbind(-1)
-    delta_x, delta_y, delta_z, delta_p_w, delta_p_x, delta_p_y, delta_p_z, delta_v_x, delta_v_y, delta_v_z, delta_omega_x, delta_omega_y, delta_omega_z = delta_bar.unbind(-1)
+    p_w = state[..., 3:4]
+    p_x = state[..., 4:5]
+    p_y = state[..., 5:6]
+    p_z = state[..., 6:7]
+    delta_x = delta_bar[..., 0:1]
+    delta_y = delta_bar[..., 1:2]
+    delta_z__delta_v_z = delta_bar[..., 2:10:7]
+    delta_p_w = delta_bar[..., 3:4]
+    delta_p_x = delta_bar[..., 4:5]
+    delta_p_y = delta_bar[..., 5:6]
+    delta_p_z = delta_bar[..., 6:7]
+    delta_v_x = delta_bar[..., 7:8]
+    delta_v_y = delta_bar[..., 8:9]
+    delta_omega_x__delta_omega_z = delta_bar[..., 10:13]
     _t0 = p_x**2
     _t1 = p_y**2
     _t2 = _t0 + _t1 - 1
@@ -397,19 +452,16 @@ def _reconstruct(state, delta_bar, out):
     _t6 = 2*_t5
     _t7 = 1/torch.sqrt(_t5 + p_w**2)
     _t8 = 1/_t2
-    out[..., 0] = _t3*(-_t0*delta_x - _t1*delta_x - _t4*delta_y - _t6*delta_x + delta_x)
-    out[..., 1] = _t3*(-_t0*delta_y - _t1*delta_y - _t6*delta_y + 2*delta_x*p_w*p_z + delta_y)
-    out[..., 2] = delta_z
-    out[..., 3] = _t7*(delta_p_w*p_w - delta_p_z*p_z)
-    out[..., 4] = _t7*(delta_p_x*p_w - delta_p_y*p_z)
-    out[..., 5] = _t7*(delta_p_x*p_z + delta_p_y*p_w)
-    out[..., 6] = _t7*(delta_p_w*p_z + delta_p_z*p_w)
-    out[..., 7] = _t8*(_t0*delta_v_x + _t1*delta_v_x + _t4*delta_v_y + _t6*delta_v_x - delta_v_x)
-    out[..., 8] = _t8*(_t0*delta_v_y + _t1*delta_v_y - _t4*delta_v_x + _t6*delta_v_y - delta_v_y)
-    out[..., 9] = delta_v_z
-    out[..., 10] = delta_omega_x
-    out[..., 11] = delta_omega_y
-    out[..., 12] = delta_omega_z
+    out[..., 0:1] = _t3*(-_t0*delta_x - _t1*delta_x - _t4*delta_y - _t6*delta_x + delta_x)
+    out[..., 1:2] = _t3*(-_t0*delta_y - _t1*delta_y - _t6*delta_y + 2*delta_x*p_w*p_z + delta_y)
+    out[..., 2:10:7] = delta_z__delta_v_z
+    out[..., 3:4] = _t7*(delta_p_w*p_w - delta_p_z*p_z)
+    out[..., 4:5] = _t7*(delta_p_x*p_w - delta_p_y*p_z)
+    out[..., 5:6] = _t7*(delta_p_x*p_z + delta_p_y*p_w)
+    out[..., 6:7] = _t7*(delta_p_w*p_z + delta_p_z*p_w)
+    out[..., 7:8] = _t8*(_t0*delta_v_x + _t1*delta_v_x + _t4*delta_v_y + _t6*delta_v_x - delta_v_x)
+    out[..., 8:9] = _t8*(_t0*delta_v_y + _t1*delta_v_y - _t4*delta_v_x + _t6*delta_v_y - delta_v_y)
+    out[..., 10:13] = delta_omega_x__delta_omega_z
     _undefined(((p_w == 0) & (p_z == 0)) | (p_w**2 + p_z**2 == 0) | (p_x**2 + p_y**2 - 1 == 0), out)
 
 
@@ -424,8 +476,20 @@ def reduce_delta(state: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
 
 
 def _reduce_delta(state, delta, out):
-    _, _, _, p_w, p_x, p_y, p_z, _, _, _, _, _, _ = state.unbind(-1)
-    delta_x, delta_y, delta_z, delta_p_w, delta_p_x, delta_p_y, delta_p_z, delta_v_x, delta_v_y, delta_v_z, delta_omega_x, delta_omega_y, delta_omega_z = delta.unbind(-1)
+    p_w = state[..., 3:4]
+    p_x = state[..., 4:5]
+    p_y = state[..., 5:6]
+    p_z = state[..., 6:7]
+    delta_x = delta[..., 0:1]
+    delta_y = delta[..., 1:2]
+    delta_z__delta_v_z = delta[..., 2:10:7]
+    delta_p_w = delta[..., 3:4]
+    delta_p_x = delta[..., 4:5]
+    delta_p_y = delta[..., 5:6]
+    delta_p_z = delta[..., 6:7]
+    delta_v_x = delta[..., 7:8]
+    delta_v_y = delta[..., 8:9]
+    delta_omega_x__delta_omega_z = delta[..., 10:13]
     _t0 = p_x**2
     _t1 = p_y**2
     _t2 = _t0 + _t1 - 1
@@ -435,17 +499,14 @@ def _reduce_delta(state, delta, out):
     _t6 = 2*p_w*p_z
     _t7 = 1/torch.sqrt(_t4 + p_w**2)
     _t8 = 1/_t2
-    out[..., 0] = _t3*(-_t0*delta_x - _t1*delta_x - _t5*delta_x + delta_x + 2*delta_y*p_w*p_z)
-    out[..., 1] = _t3*(-_t0*delta_y - _t1*delta_y - _t5*delta_y - _t6*delta_x + delta_y)
-    out[..., 2] = delta_z
-    out[..., 3] = _t7*(delta_p_w*p_w + delta_p_z*p_z)
-    out[..., 4] = _t7*(delta_p_x*p_w + delta_p_y*p_z)
-    out[..., 5] = _t7*(-delta_p_x*p_z + delta_p_y*p_w)
-    out[..., 6] = _t7*(-delta_p_w*p_z + delta_p_z*p_w)
-    out[..., 7] = _t8*(_t0*delta_v_x + _t1*delta_v_x + _t5*delta_v_x - _t6*delta_v_y - delta_v_x)
-    out[..., 8] = _t8*(_t0*delta_v_y + _t1*delta_v_y + _t5*delta_v_y + _t6*delta_v_x - delta_v_y)
-    out[..., 9] = delta_v_z
-    out[..., 10] = delta_omega_x
-    out[..., 11] = delta_omega_y
-    out[..., 12] = delta_omega_z
+    out[..., 0:1] = _t3*(-_t0*delta_x - _t1*delta_x - _t5*delta_x + delta_x + 2*delta_y*p_w*p_z)
+    out[..., 1:2] = _t3*(-_t0*delta_y - _t1*delta_y - _t5*delta_y - _t6*delta_x + delta_y)
+    out[..., 2:10:7] = delta_z__delta_v_z
+    out[..., 3:4] = _t7*(delta_p_w*p_w + delta_p_z*p_z)
+    out[..., 4:5] = _t7*(delta_p_x*p_w + delta_p_y*p_z)
+    out[..., 5:6] = _t7*(-delta_p_x*p_z + delta_p_y*p_w)
+    out[..., 6:7] = _t7*(-delta_p_w*p_z + delta_p_z*p_w)
+    out[..., 7:8] = _t8*(_t0*delta_v_x + _t1*delta_v_x + _t5*delta_v_x - _t6*delta_v_y - delta_v_x)
+    out[..., 8:9] = _t8*(_t0*delta_v_y + _t1*delta_v_y + _t5*delta_v_y + _t6*delta_v_x - delta_v_y)
+    out[..., 10:13] = delta_omega_x__delta_omega_z
     _undefined(((p_w == 0) & (p_z == 0)) | (p_w**2 + p_z**2 == 0) | (p_x**2 + p_y**2 - 1 == 0), out)

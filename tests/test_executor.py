@@ -4,7 +4,6 @@ on_done runs in the parent; errors and signals leave no worker behind."""
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -44,10 +43,18 @@ def _task(task: tuple[int, int]) -> dict:
             "setup_calls": _SETUP_CALLS["n"]}
 
 
-def _fails_on_three(task: int) -> int:
-    if task == 3:
-        raise ValueError("task three is bad")
-    time.sleep(0.2 if task < 3 else 30.0)  # the tasks after it would run for long
+def _long_or_failing(task: tuple[str, str]) -> int:
+    """"long": note the pid, then run for two minutes; "fail": once a long task runs (or
+    after 60 s), raise; "quick": return at once."""
+    kind, folder = task
+    if kind == "long":
+        Path(folder, f"{os.getpid()}.pid").write_text("")
+        time.sleep(120.0)
+    elif kind == "fail":
+        deadline = time.time() + 60
+        while not list(Path(folder).glob("*.pid")) and time.time() < deadline:
+            time.sleep(0.1)
+        raise ValueError("this task is bad")
     return os.getpid()
 
 
@@ -113,6 +120,20 @@ ray = pytest.importorskip("ray")
 needs_proc = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
 
 
+def test_unreachable_ray_address_is_one_line():
+    import socket
+
+    with socket.socket() as sock:  # a port nothing listens on
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    start = time.perf_counter()
+    with pytest.raises(CartanError, match=rf"^cartan: cannot reach the Ray cluster at "
+                                          rf"127.0.0.1:{port}: "):
+        run_tasks(_task, TASKS, executor="ray", address=f"127.0.0.1:{port}")
+    assert time.perf_counter() - start < 30
+    assert not ray.is_initialized()
+
+
 @needs_proc
 def test_ray_gives_the_local_results_and_leaves_no_process():
     """A private local instance: the numbers of the local executor, in task order; setup once
@@ -151,53 +172,65 @@ def ray_instance():
     assert not ray.is_initialized()
 
 
-def test_ray_task_error_is_raised_and_cancels_the_rest(ray_instance):
+def test_ray_task_error_is_raised_and_cancels_the_rest(ray_instance, tmp_path):
+    tasks = [(kind, str(tmp_path)) for kind in ("long", "fail", "long", "long")]
     start = time.perf_counter()
-    with pytest.raises(ValueError, match="task three is bad"):
-        run_tasks(_fails_on_three, range(6), workers=2, executor="ray")
-    assert time.perf_counter() - start < 25  # did not wait for the 30 s tasks
+    with pytest.raises(ValueError, match="this task is bad"):
+        run_tasks(_long_or_failing, tasks, workers=2, executor="ray")
+    assert time.perf_counter() - start < 100  # it did not wait for the 120 s tasks
+    running = [int(p.stem) for p in tmp_path.glob("*.pid")]
+    assert running  # a long task was running when the error came
+    deadline = time.time() + 10
+    while [p for p in running if _alive(p)] and time.time() < deadline:
+        time.sleep(0.2)
+    assert not [p for p in running if _alive(p)], "a cancelled task's worker still runs"
     assert ray.is_initialized()  # a session the caller opened stays open
-    assert run_tasks(_fails_on_three, [0, 1], executor="ray")  # and still works
+    assert len(run_tasks(_long_or_failing, [("quick", ""), ("quick", "")], executor="ray")) == 2
 
 
-def test_ray_reacher_quick_runs_equal_local(ray_instance, tmp_path):
-    """The real experiment tasks of `cartan experiment reacher --quick` (every run of its
-    grid): the same histories, metrics and weights under both executors."""
+def test_ray_reacher_quick_experiment_equals_local(ray_instance, tmp_path, monkeypatch):
+    """`cartan experiment reacher --quick` with its runs on Ray: the same runs.csv (every
+    evaluation of every run; wall-clock times aside) and the same weights as the local
+    executor. (The experiment's executor.run_tasks calls are sent to Ray here; the command
+    line's --executor flag does the same.)"""
+    import csv
+
     import torch
 
     from cartan.harness import data, experiment
-    from cartan.harness.config import ExperimentConfig
+    from cartan.harness.config import ExperimentConfig, RunOptions
 
     cfg = ExperimentConfig.for_env("reacher", quick=True)
     path = data.collect("reacher", cfg.transitions, cfg.policy, cfg.data_seed,
                         tmp_path / "reacher.npz", progress=False)
 
-    def tasks(folder: str) -> list:
-        (tmp_path / folder).mkdir()
-        return [experiment.RunTask(s, str(path), cfg, str(tmp_path / folder / f"{s.file_stem}.pt"))
-                for s in cfg.runs()]
+    def run(name: str) -> Path:
+        out = tmp_path / name
+        experiment.run_experiment(cfg, RunOptions(out_dir=out, dataset=str(path), workers=2,
+                                                  progress=False))
+        return out
 
-    with experiment._torch_threads(1):  # as experiment._train_all does
-        local = run_tasks(experiment.run_one, tasks("local"), 1)
-    remote = run_tasks(experiment.run_one, tasks("ray"), 2, setup=experiment._one_torch_thread,
-                       executor="ray")
-    assert len(remote) == len(local) == len(cfg.runs()) > 4
-    for a, b in zip(local, remote):
-        a, b = _without_timing(a), _without_timing(b)  # (json: NaN equals NaN, floats exact)
-        assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True), a["label"]
-    for name in sorted(p.name for p in (tmp_path / "local").iterdir()):
-        wa = torch.load(tmp_path / "local" / name, weights_only=False)
-        wb = torch.load(tmp_path / "ray" / name, weights_only=False)
-        sa = wa["state_dict"] if isinstance(wa, dict) and "state_dict" in wa else wa
-        sb = wb["state_dict"] if isinstance(wb, dict) and "state_dict" in wb else wb
-        assert _same(sa, sb), name
+    local = run("local")
+    calls = []
 
+    def on_ray(*args, **kwargs):
+        calls.append(kwargs.get("executor"))
+        return run_tasks(*args, **{**kwargs, "executor": "ray"})
 
-def _without_timing(result: dict) -> dict:
-    """A run's result without its wall-clock times (train_s, the history's wall_s)."""
-    out = {k: v for k, v in result.items() if k != "train_s"}
-    out["history"] = {k: v for k, v in result["history"].items() if k != "wall_s"}
-    return out
+    monkeypatch.setattr(experiment.executor, "run_tasks", on_ray)
+    remote = run("ray")
+    assert calls  # the runs went through the Ray executor
+
+    def rows(out: Path) -> list[dict]:
+        with open(out / "runs.csv", newline="") as fh:
+            return [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(fh)]
+
+    assert rows(local) == rows(remote) and len(rows(local)) > 20
+    models = sorted(p.name for p in (local / "models").iterdir())
+    assert models and models == sorted(p.name for p in (remote / "models").iterdir())
+    for name in models:
+        assert _same(torch.load(local / "models" / name, weights_only=False),
+                     torch.load(remote / "models" / name, weights_only=False)), name
 
 
 def _same(a, b) -> bool:

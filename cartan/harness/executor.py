@@ -30,8 +30,13 @@ an exception (an error, ``KeyboardInterrupt``, or the exception the command line
 SIGTERM), the pool is terminated and its workers are joined: no worker outlives the call.
 The Ray executor gives the same guarantee: on any exception in the parent the outstanding
 tasks are cancelled (``force=True``, which kills the workers running them) and a Ray instance
-that the call started is shut down, with all its processes; ``ray.init`` replaces the
-parent's SIGTERM handler, so the call puts the previous one back.
+that the call started is shut down, with all its processes. ``ray.init`` replaces the
+parent's SIGTERM handler, so the call puts the previous one back; and while Ray waits for
+results, SIGINT and SIGTERM are held and then passed to the parent's handlers in Python (an
+exception raised inside Ray's own wait would reach the caller as ``SystemExit(1)``), so the
+command line's exit statuses (130, 143) come through. Each Ray task runs once
+(``max_retries=0``): a task that fails or whose worker dies is an error, not a silent rerun.
+Ray's own log lines are kept to errors and the workers' output is not forwarded.
 """
 
 from __future__ import annotations
@@ -152,6 +157,22 @@ def _import_ray():
     return ray
 
 
+def _check_reachable(address: str, timeout: float = 5.0) -> None:
+    """A ``host:port`` (or ``ray://host:port``) address must accept a TCP connection: Ray
+    itself retries an unreachable one for minutes."""
+    import socket
+
+    target = address.split("://", 1)[-1]
+    host, sep, port = target.rpartition(":")
+    if not sep or not port.isdigit():
+        return  # "auto", or something for Ray to judge
+    try:
+        socket.create_connection((host.strip("[]") or "127.0.0.1", int(port)), timeout).close()
+    except OSError as exc:
+        raise CartanError(f"cartan: cannot reach the Ray cluster at {address}: "
+                          f"{exc.strerror or exc}") from None
+
+
 def _search_path() -> str:
     """The caller's import folders that are not the interpreter's own (a checkout, a test
     folder, ``PYTHONPATH``), for the workers of a local instance: they import what the caller
@@ -184,6 +205,7 @@ def ray_session(workers: int, address: str | None = None) -> Iterator:
             options["runtime_env"] = {"env_vars": {"PYTHONPATH": _search_path()}}
             ray.init(address="local", num_cpus=workers, **options)
         else:
+            _check_reachable(address)
             ray.init(address=address, **options)
     except BaseException as exc:
         with contextlib.suppress(Exception):
