@@ -113,6 +113,18 @@ def fmt_r(r, nd=2):
     return "-" if r is None else f"{r:.{nd}f}"
 
 
+OTHER_SCRIPTS = """Other benchmark scripts, each with its results file: `benchmarks/derive_times.py`
+(`cartan derive` wall and CPU time for every shipped spec, planar < 10 s and 3D < 20 s:
+[`benchmarks/results/derive_times.md`](../benchmarks/results/derive_times.md)),
+`benchmarks/plan_step.py` (the planner's cost per control step, split into model, frame and
+planner: [`benchmarks/results/plan_step.md`](../benchmarks/results/plan_step.md)),
+`benchmarks/ensemble_step.py` (an ensemble's training step against a deterministic model's:
+[`benchmarks/results/ensemble_step.md`](../benchmarks/results/ensemble_step.md)) and
+`benchmarks/before_after.py` (the generator before and after its per-run statements:
+[`benchmarks/results/before_after.md`](../benchmarks/results/before_after.md)).
+"""
+
+
 def md_table(header, rows):
     out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     out += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
@@ -737,6 +749,7 @@ def write_doc(path, info, derive, code, train, tgts, args, elapsed):
              "floor at the largest batch; the symmetric training step with the frame inside the step <= 1.3x "
              "the baseline's).\n")
     L.append(md_table(["target", "status", "numbers"], tgts) + (f"\n{kept_row.replace('| every spec', '| (earlier run, section 1) every spec', 1)}" if kept_row else ""))
+    L.append("\n" + OTHER_SCRIPTS)
     if kept:
         L.append("\n## 1. Derivation\n")
         L.append("Not rerun in this run (`--only` without `derive`): the section below is the earlier run's, "

@@ -172,10 +172,12 @@ def cmd_plan(args) -> int:
 
 
 def _quick_models(args, folder: str) -> None:
-    from cartan.harness.config import ExperimentConfig, RunOptions
+    from cartan.harness.config import ExperimentConfig, RunOptions, env_defaults
     from cartan.harness.experiment import run_experiment
 
-    cfg = ExperimentConfig.for_env(args.env, quick=True, depths=(1,), seeds=1)
+    cfg = ExperimentConfig.for_env(args.env, quick=True, depths=(1,), seeds=1,
+                                   arms=("baseline", "symmetric"),
+                                   sources=(env_defaults(args.env).sources[0],))
     run_experiment(cfg, RunOptions(out_dir=folder, progress=not args.quiet,
                                    command=f"cartan experiment {args.env} --quick (for cartan "
                                            f"plan --quick)"))
@@ -197,7 +199,10 @@ def _read_models_folder(env: str, folder: str) -> dict:
     if config.get("env") != env:
         raise CartanError(f"cartan: plan: {folder} holds models of {config.get('env')!r}, not "
                           f"{env!r}")
-    return config
+    # each arm's model kind and the frame it needs to load (``summary.json``'s arm table;
+    # older summaries only list the symmetric arms' frames)
+    arm_frames = {arm: entry.get("frame") for arm, entry in data.get("arms", {}).items()}
+    return {**config, "arm_frames": {**config.get("frames", {}), **arm_frames}}
 
 
 def _plan_experiment(args, folder: str) -> PlanExperiment:
@@ -261,7 +266,7 @@ def _load_model(exp: PlanExperiment, config: dict, arm: str, fraction: float, se
     from cartan import nn as cnn
     from cartan.harness.experiment import _frame
 
-    ref = config["frames"].get(arm)
+    ref = config["arm_frames"].get(arm)
     return cnn.load(_model_path(exp, arm, fraction, seed), frame=_frame(ref) if ref else None)
 
 
