@@ -172,8 +172,9 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--transitions", "-n", type=_positive_int, default=100_000, metavar="N",
                    help="number of transitions (default: 100000)")
     p.add_argument("--policy", default=None, metavar="P",
-                   help="behaviour policy: goal (parking, reacher) or random (default: goal; "
-                        "random for ant and gym:<ID>)")
+                   help="behaviour policy: goal (parking, reacher), random, or sac (the replay "
+                        "buffer of a Soft Actor-Critic agent trained from scratch: reacher, "
+                        "reacher_v5, ant, gym:<ID>) (default: goal; random for ant and gym:<ID>)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="collection seed (default: 0)")
     p.add_argument("--workers", type=_positive_int, default=1, metavar="W",
                    help="processes running episodes (same data for any W; default: 1)")
@@ -289,7 +290,7 @@ def add_parsers(subparsers) -> None:
     c.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default: 0)")
     c.add_argument("--scale", type=_scale_list, default=None, metavar="NAME=S,...",
                    help="sample_group scales of some group parameters instead of the data's "
-                        "spread (0 keeps a real parameter at the identity), e.g. goal1_d6=0")
+                        "spread (0 keeps a real parameter at the identity), e.g. goal1_ty=0")
     c.set_defaults(func=cmd_check_symmetry)
 
 
