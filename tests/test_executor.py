@@ -201,7 +201,8 @@ def test_ray_reacher_quick_experiment_equals_local(ray_instance, tmp_path, monke
     from cartan.harness.config import ExperimentConfig, RunOptions
 
     cfg = ExperimentConfig.for_env("reacher", quick=True)
-    path = data.collect("reacher", cfg.transitions, cfg.policy, cfg.data_seed,
+    source, seed = cfg.datasets[0]  # the main dataset; --dataset runs on it alone
+    path = data.collect("reacher", cfg.transitions_of(source), source, seed,
                         tmp_path / "reacher.npz", progress=False)
 
     def run(name: str) -> Path:
