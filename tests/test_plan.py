@@ -251,8 +251,11 @@ def test_quick_plan_command_end_to_end(tmp_path, monkeypatch):
                  "summary.json"):
         assert (out / name).is_file(), name
     rows = list(csv.DictReader(open(out / "planning.csv")))
+    from cartan.harness.config import QUICK
+
+    # every fraction the quick experiment trains (its data-efficiency runs and the full data)
     assert {(r["arm"], float(r["fraction"])) for r in rows} == {
-        (a, f) for a in ("baseline", "symmetric") for f in (0.1, 1.0)}
+        (a, float(f)) for a in ("baseline", "symmetric") for f in QUICK["fractions"]}
     for r in rows:
         assert 0.0 <= float(r["success_reached"]) <= 1.0
         assert float(r["return"]) < 0.0
