@@ -106,7 +106,8 @@ def test_documented_quick_walkthrough_runs(in_tmp, capsys):
     assert summary["dataset"]["path"] == "runs/half_cheetah_quick.npz"
     for run in summary["runs"]:
         assert math.isfinite(run["final"]) and run["final"] > 0
-        symmetric = run["spec"]["arm"] == "symmetric"
+        # the arms built on the frame (symmetric, ensemble_symmetric) need it to load
+        symmetric = summary["arms"][run["spec"]["arm"]]["frame"] is not None
         model = cartan.nn.load(out / run["model"], frame=ROOT / SPEC if symmetric else None)
         assert model.n == 18 and model.m == 6
         if symmetric and run["equivariance"]:
