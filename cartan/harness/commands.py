@@ -39,16 +39,21 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _int_list(text: str) -> tuple[int, ...]:
+def _integers(text: str, minimum: int, what: str) -> tuple[int, ...]:
+    """Comma-separated integers, each at least ``minimum`` (``what`` names them in the error)."""
     import argparse
 
     try:
         values = tuple(int(v) for v in text.split(",") if v.strip())
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
-    if not values or min(values) < 1:
-        raise argparse.ArgumentTypeError(f"expected positive integers, got {text!r}")
+    if not values or min(values) < minimum:
+        raise argparse.ArgumentTypeError(f"expected {what} integers, got {text!r}")
     return values
+
+
+def _int_list(text: str) -> tuple[int, ...]:
+    return _integers(text, 1, "positive")
 
 
 def _float(text: str, minimum: float, strict: bool) -> float:
@@ -97,15 +102,7 @@ def _name_list(text: str) -> tuple[str, ...]:
 
 
 def _seed_list(text: str) -> tuple[int, ...]:
-    import argparse
-
-    try:
-        values = tuple(int(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
-    if not values or min(values) < 0:
-        raise argparse.ArgumentTypeError(f"expected non-negative integers, got {text!r}")
-    return values
+    return _integers(text, 0, "non-negative")
 
 
 def _fraction_open(text: str) -> float:
