@@ -161,7 +161,10 @@ def evaluate(exprs, symbols, points: np.ndarray) -> np.ndarray:
         return np.zeros((len(points), 0))
     # dummify: arguments are bound by identity, never by name (a state named like a numpy name,
     # or two symbols sharing a name, cannot change a number).
-    fn = sp.lambdify(tuple(symbols), list(exprs), "numpy", dummify=True)
+    # Piecewise expressions (the quaternion of a rotation matrix) repeat large subexpressions
+    # in every branch: evaluated through common subexpressions, as the generated code does.
+    cse = any(isinstance(e, sp.Basic) and e.has(sp.Piecewise) for e in exprs)
+    fn = sp.lambdify(tuple(symbols), list(exprs), "numpy", dummify=True, cse=cse)
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore")
         out = fn(*points.T)

@@ -36,7 +36,7 @@ from sympy.printing.precedence import PRECEDENCE
 from . import __version__
 from .contract import FUNCTIONS, IDENTITY, NAMES
 from .files import module_stem
-from .solver import Frame, delta_symbol, singular_text
+from .solver import Frame, delta_symbol, gamma_parts, singular_text
 from .spec import law_symbols, quaternion_groups
 
 TEMPLATES = "templates"  # package data of cartan (cartan/templates links to the top-level folder)
@@ -161,8 +161,21 @@ class _CodePrinterMixin:
         return super()._print_Pow(expr, **kwargs)  # the torch printer takes no ``rational``
 
 
+    def _print_Min(self, expr):  # elementwise, nested pairwise: no functools.reduce
+        return self._pairwise(self._minimum, expr.args)
+
+    def _print_Max(self, expr):
+        return self._pairwise(self._maximum, expr.args)
+
+    def _pairwise(self, fn, args):
+        out = self._print(args[0])
+        for a in args[1:]:
+            out = f"{fn}({out}, {self._print(a)})"
+        return out
+
+
 class NumpyCodePrinter(_CodePrinterMixin, NumPyPrinter):
-    _sqrt = "numpy.sqrt"
+    _sqrt, _minimum, _maximum = "numpy.sqrt", "numpy.minimum", "numpy.maximum"
 
 
 def _torch_printer_class():
@@ -170,7 +183,7 @@ def _torch_printer_class():
     from sympy.printing.pytorch import TorchPrinter
 
     class TorchCodePrinter(_CodePrinterMixin, TorchPrinter):
-        _sqrt = "torch.sqrt"
+        _sqrt, _minimum, _maximum = "torch.sqrt", "torch.minimum", "torch.maximum"
 
     return TorchCodePrinter
 
@@ -518,6 +531,16 @@ def _described_params(params) -> list[tuple[str, str]]:
             for k, p in enumerate(params) if k in starts or p.kind != "quaternion"]
 
 
+def _matrix_text(m) -> str:
+    if isinstance(m, sp.MatrixBase):
+        return "[" + "; ".join(", ".join(sp.sstr(e) for e in m.row(i)) for i in range(m.rows)) + "]"
+    return sp.sstr(m)
+
+
+def _parts_text(parts) -> str:
+    return "(" + ", ".join(parts) + ("," if len(parts) == 1 else "") + ")"
+
+
 def _tuple_text(exprs):
     return "(" + ", ".join(sp.sstr(e) for e in exprs) + ("," if len(exprs) == 1 else "") + ")"
 
@@ -588,7 +611,8 @@ def module_context(frame: Frame, backends=BACKENDS) -> dict:
         "group_name": prose(s.group_name or "(unnamed)"),
         "cross_section": prose(", ".join(f"{v.name} = {sp.sstr(c)}" for v, c in s.normalize.items())),
         "where": [prose(sp.sstr(w) + " > 0") for w in s.where],
-        "formulas": [("gamma(x)", prose(_tuple_text(frame.gamma))), ("gamma(x)^-1", prose(_tuple_text(frame.gamma_inv))),
+        "formulas": [("gamma(x)", prose(_parts_text(gamma_parts(frame, fmt=_matrix_text)))),
+                     ("gamma(x)^-1", prose(_parts_text(gamma_parts(frame, inverse=True, fmt=_matrix_text)))),
                      ("rho(x)", prose(_tuple_text(frame.rho))),
                      ("g1 * g2", f"{prose(_tuple_text(frame.law))}  [{prose(frame.law_source)}]")],
         "singular": [prose(singular_text(c)) for c in frame.singular],

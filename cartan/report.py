@@ -35,6 +35,25 @@ def _column(exprs) -> str:
     return r"\begin{bmatrix} " + r" \\ ".join(_tex(e) for e in exprs) + r" \end{bmatrix}"
 
 
+def _gamma_lines(f) -> list[str]:
+    """gamma and its inverse; a quaternion solved from a rotation matrix R(x) is shown as R(x)."""
+    if not f.rotations:
+        return ["$$\\gamma(x) = " + _column(f.gamma) + ", \\qquad \\gamma(x)^{-1} = " + _column(f.gamma_inv) + "$$", ""]
+    lines = []
+    for k, m in f.rotations:
+        name = f.system.params[k].name[:-2]
+        rows = r" \\ ".join(" & ".join(_tex(e) for e in m[3 * i:3 * i + 3]) for i in range(3))
+        lines += [f"The rotation part of $\\gamma(x)$ is the rotation matrix", "",
+                  f"$$R(x) = \\begin{{bmatrix}} {rows} \\end{{bmatrix}}$$", "",
+                  f"and the quaternion ${name}$ of $\\gamma(x)$ is R's, with ${name}_w \\ge 0$ (Shepperd's method: the "
+                  f"column of $4 {name} {name}^T$ with the largest diagonal entry, normalized; continuous except at the "
+                  f"rotations by $\\pi$); that of $\\gamma(x)^{{-1}}$ is its conjugate.", ""]
+    rest = [e for k, e in enumerate(f.gamma) if not any(s <= k < s + 4 for s, _ in f.rotations)]
+    if rest:
+        lines += ["The other parameters of $\\gamma(x)$: $$" + _column(rest) + "$$", ""]
+    return lines
+
+
 def render_report(derivation) -> str:
     s, f = derivation.system, derivation.frame
     params = ", ".join(_tex(p.symbol) for p in s.params)
@@ -93,8 +112,7 @@ def render_report(derivation) -> str:
         "",
         "## Results",
         "",
-        "$$\\gamma(x) = " + _column(f.gamma) + ", \\qquad \\gamma(x)^{-1} = " + _column(f.gamma_inv) + "$$",
-        "",
+        *_gamma_lines(f),
         "$$\\rho(x) = \\phi^b_{\\gamma(x)}(x) = " + _column(f.rho) + "$$",
         "",
         f"Reduced coordinates: {', '.join(f.reduced_names) or 'none'} ($n - {len(s.normalize)} = {len(f.reduced)}$).",

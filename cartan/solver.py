@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import sympy as sp
 
-from . import angles, exponentials
+from . import angles, exponentials, rotations
 from .algebra import Ideal, NoSolution, Sampler, evaluate, real_values, solve_system
 from .budget import block, step
 from .errors import Collector
@@ -72,6 +72,9 @@ class Frame:
     law_source: str  # "spec" or "derived"
     branches: int  # solution branches found before the conditions picked one
     clusters: tuple = field(default_factory=tuple)  # names of independently solved parts
+    # (k, R): gamma's quaternion parameter starting at params[k] is the quaternion of the rotation
+    # matrix R(x) (9 entries, row-major), the Gram-Schmidt frame; printed as R, not as q's formula.
+    rotations: tuple = field(default_factory=tuple)
 
     @property
     def reduced_names(self):
@@ -105,6 +108,8 @@ def solve_frame(system: System, rng: np.random.Generator) -> Frame:
     norm = system.normalize
     _check_section_point(system, c)
     eqs = [group.phi[system.state.index(x)] - v for x, v in norm.items()]
+    if _rotation_only(system, group, eqs):
+        return _solve_rotation_frame(system, group, c, rng)
     _check_quaternion_linear(system, group, eqs, c)
     eqs += [sum(group.coords[k][0] ** 2 for k in q) - 1 for q in quaternion_groups(system.params)]  # |q| = 1
     unknowns = unknowns_of(system.params, group.coords)
@@ -161,6 +166,133 @@ def solve_frame(system: System, rng: np.random.Generator) -> Frame:
     return frame
 
 
+def _linear_quaternion_equations(group: GroupModel, q, eqs) -> list:
+    coords = [group.coords[k][0] for k in q]
+    others = set(group.flat) - set(coords)
+    return [e for e in eqs if e.has(*coords) and not e.has(*others)
+            and sp.Poly(sp.numer(sp.together(e)), *coords).total_degree() == 1]
+
+
+def _rotation_only(system: System, group: GroupModel, eqs) -> bool:
+    """SO(3) alone (one quaternion parameter) fixed by fewer than three equations linear in it:
+    the cross-section reaches q through R(q) only, the case of :func:`_solve_rotation_frame`."""
+    quats = quaternion_groups(system.params)
+    return (len(quats) == 1 and len(system.params) == 4
+            and len(_linear_quaternion_equations(group, quats[0], eqs)) < 3)
+
+
+def _solve_rotation_frame(system: System, group: GroupModel, c: Collector, rng) -> Frame:
+    """The frame of SO(3) acting on vectors by R(q): the Gram-Schmidt frame (cartan.rotations).
+
+    The cross-section equations and the action are rewritten linearly in R's entries; R's rows
+    are solved in closed form (four sign branches, chosen by the where-conditions); rho, the
+    canonical control and the deltas follow from R and R^T with their square roots cancelled
+    exactly; gamma's quaternion is R's by Shepperd's method (q_w >= 0).
+    """
+    where = ("cross_section", "normalize")
+    norm = system.normalize
+    q = tuple(group.coords[k][0] for k in quaternion_groups(system.params)[0])
+    name = system.params[0].name[:-2]
+    entries = sp.Matrix(3, 3, lambda i, j: sp.Dummy(f"R{i + 1}{j + 1}", real=True))
+    table = rotations.monomials_in_matrix(q, entries)
+    phi_r = [rotations.matrix_form(e, q, table) for e in group.phi]
+    psi_r = [rotations.matrix_form(e, q, table) for e in group.psi]
+    other = [x.name for x, e in zip(system.state + system.control, phi_r + psi_r) if e is None]
+    if other:
+        c.add(where, f"the cross-section fixes the quaternion {name} by fewer than 3 equations linear in it, and "
+              f"the action moves {', '.join(other)} other than through the rotation matrix R({name}) (degree 0 "
+              f"or 2 in {name}); expected either vectors moved by R({name}) (the Gram-Schmidt frame, see "
+              f"docs/spec.md) or a quaternion-valued state p moved by {name} * p and normalized to (1, 0, 0, 0)")
+        c.raise_if_any()
+    pts = group.state_sampler(group.rng, 200)
+    radicals = rotations.Radicals()
+    eq_text = "; ".join(f"{x.name}' = {sp.sstr(v)}" for x, v in norm.items())
+    with step("the rotation frame", where):
+        try:
+            branches, singular = rotations.gram_schmidt_rows(
+                [phi_r[system.state.index(x)] - v for x, v in norm.items()], entries, system.state, pts, radicals)
+        except rotations.NotGramSchmidt as exc:
+            c.add(where, f"the cross-section ({eq_text}) reaches the quaternion {name} only through its rotation "
+                  f"matrix, and cartan solves that in closed form for the Gram-Schmidt shape only: {exc}; "
+                  f"or add the body's attitude as a quaternion-valued state p (kind: quaternion, moved by "
+                  f"{name} * p) and normalize it to (1, 0, 0, 0)")
+            c.raise_if_any()
+
+    def rotate(exprs, matrix, values=None, minus=None):
+        """The matrix-form expressions at R = matrix (and the state at ``values``), less
+        ``minus``, simplified once."""
+        sub = dict(zip(entries, matrix))
+        sub.update(values or {})
+        minus = minus or [0] * len(exprs)
+        return [radicals.simplify(e.xreplace(sub) - d) for e, d in zip(exprs, minus)]
+
+    with step("choosing a solution branch", ("cross_section", "where")):
+        chosen, domain = _pick_rotation_branch(system, branches, phi_r, entries, radicals, pts, c, eq_text)
+    with step("the simplification of gamma, rho and the deltas", ("cross_section",)):
+        moved = rotate(phi_r, chosen)
+        idx_reduced = [i for i, x in enumerate(system.state) if x not in norm]
+        reduced = tuple(system.state[i] for i in idx_reduced)
+        rho_s = [moved[i] for i in idx_reduced]
+        canon = {x: norm[x] if x in norm else rho_s[idx_reduced.index(i)] for i, x in enumerate(system.state)}
+        deltas = {x: delta_symbol(x) for x in system.state}
+        expand = radicals.expand_roots
+        reconstruct = tuple(expand(e) for e in rotate(phi_r, chosen.T, {x: deltas[x] + canon[x] for x in system.state},
+                                                      system.state))
+        reduce_delta = tuple(expand(e) for e in rotate(phi_r, chosen, {x: x + deltas[x] for x in system.state},
+                                                       [canon[x] for x in system.state]))
+        rho = tuple(expand(e) for e in rho_s)
+        canon_u = tuple(expand(e) for e in rotate(psi_r, chosen))
+        quaternion = rotations.quaternion_of_matrix(chosen.applyfunc(expand))
+        gamma = tuple(quaternion)
+        gamma_inv = (quaternion[0],) + tuple(-e for e in quaternion[1:])
+    singular = [tuple(_tidy_sign(e) for e in s) for s in singular]
+    frame = Frame(
+        system=system, param_kinds=tuple(p.kind for p in system.params), coords=group.coords,
+        phi=group.phi, psi=group.psi, law=group.law.param_exprs(), inverse=group.inverse.param_exprs(),
+        inverse_coords=tuple(_inverse_coords(group)),
+        equations=tuple(sp.Eq(system.action_state[system.state.index(x)], v) for x, v in norm.items()),
+        gamma=gamma, gamma_coords=gamma, gamma_inv=gamma_inv, gamma_inv_coords=gamma_inv,
+        rho=rho, reduced=reduced, canonical_control=canon_u, reconstruct=reconstruct, reduce_delta=reduce_delta,
+        singular=tuple(singular), domain=tuple(expand(d) for d in domain),
+        invariance="", law_source=group.law_source, branches=len(branches), clusters=(system.name,),
+        rotations=((0, tuple(expand(e) for e in chosen)),),
+    )
+    with step("the invariance check", ("cross_section",)):
+        frame.invariance = _check_invariance(frame, group, rng, symbolic=False)
+    return frame
+
+
+def _pick_rotation_branch(system, branches, phi_r, entries, radicals, pts, c, eq_text):
+    """The one sign branch of the rotation's rows on which every where-condition holds."""
+    if not system.where:
+        c.add(("cross_section",), f"the cross-section equations ({eq_text}) fix the rotation up to the signs of "
+              f"two of its rows: {len(branches)} solutions; expected one. Add one condition per normalized "
+              f"vector under cross_section.where on a component it keeps (e.g. u_x > 0 and v_y > 0 for "
+              f"u_y = u_z = v_z = 0)")
+        c.raise_if_any()
+    conds, masks = [], []
+    for matrix in branches:
+        sub = dict(zip(entries, matrix))
+        moved = {x: e.xreplace(sub) for x, e in zip(system.state, phi_r)}
+        values = [radicals.simplify(w.xreplace(moved)) for w in system.where]
+        v = real_values(evaluate([radicals.expand_roots(e) for e in values], system.state, pts))
+        conds.append(values)
+        masks.append(np.all(v > 1e-12, axis=1))
+    masks = np.array(masks)
+    covered = masks.any(axis=0)
+    full = [k for k in range(len(branches)) if covered.any() and masks[k][covered].all()]
+    if len(full) != 1:
+        what = "no solution satisfies them at any sampled state" if not covered.any() else (
+            f"{len(full)} solutions satisfy them everywhere" if full else "they pick different solutions in "
+            "different regions")
+        c.add(("cross_section", "where"), f"the conditions under cross_section.where do not pick one solution of "
+              f"({eq_text}): {what}; expected one condition per normalized vector on a component it keeps "
+              f"(e.g. u_x > 0 and v_y > 0 for u_y = u_z = v_z = 0)")
+        c.raise_if_any()
+    k, = full
+    return branches[k], [p for p in (radicals.positive_part(e) for e in conds[k]) if p is not None]
+
+
 def _check_quaternion_linear(system: System, group: GroupModel, eqs, c: Collector):
     """Refuse, at once, a cross-section that does not fix each quaternion by linear equations.
 
@@ -171,12 +303,8 @@ def _check_quaternion_linear(system: System, group: GroupModel, eqs, c: Collecto
     not reach within any reasonable budget (the Gram-Schmidt frame of two vectors ran past
     60 s), so such a spec is refused with a hint rather than left to time out.
     """
-    flat = set(group.flat)
     for q in quaternion_groups(system.params):
-        coords = [group.coords[k][0] for k in q]
-        others = flat - set(coords)
-        linear = [e for e in eqs if e.has(*coords) and not e.has(*others)
-                  and sp.Poly(sp.numer(sp.together(e)), *coords).total_degree() == 1]
+        linear = _linear_quaternion_equations(group, q, eqs)
         if len(linear) < 3:
             name = system.params[q[0]].name[:-2]
             c.add(("cross_section", "normalize"), f"the cross-section fixes the quaternion {name} by "
@@ -312,19 +440,43 @@ def _tidy_sign(e):
     return -e if e.could_extract_minus_sign() else e
 
 
+def gamma_parts(frame: Frame, inverse: bool = False, fmt=sp.sstr) -> list[str]:
+    """gamma(x) (or its inverse) as printed parts, one per parameter, except that a quaternion
+    solved as the quaternion of a rotation matrix R(x) is one part showing R(x) (``fmt(R)``
+    gets the 3x3 sympy Matrix), not the four branches of Shepperd's formula."""
+    exprs = frame.gamma_inv if inverse else frame.gamma
+    rotations = dict(frame.rotations)
+    parts, k = [], 0
+    while k < len(exprs):
+        if k in rotations:
+            name = frame.system.params[k].name[:-2]
+            what = "conjugate of the quaternion" if inverse else "quaternion (w >= 0)"
+            parts.append(f"{name} = the {what} of R = {fmt(sp.Matrix(3, 3, list(rotations[k])))}")
+            k += 4
+        else:
+            parts.append(fmt(exprs[k]))
+            k += 1
+    return parts
+
+
 def singular_text(conds) -> str:
     return " and ".join(f"{sp.sstr(e)} = 0" for e in conds)
 
 
-def _check_invariance(frame: Frame, group: GroupModel, rng) -> str:
-    """rho(phi_g(x)) = rho(x): symbolically modulo the constraints, else numerically."""
+def _check_invariance(frame: Frame, group: GroupModel, rng, symbolic: bool = True) -> str:
+    """rho(phi_g(x)) = rho(x): symbolically modulo the constraints, else (or if not ``symbolic``:
+    rho with square roots of state polynomials, where the normal forms do not apply) numerically."""
     system = frame.system
     moved = dict(zip(system.state, group.phi))
-    ideal = Ideal(list(system.constraints) + list(group.circles), tuple(system.state) + group.flat)
     diffs = [r.xreplace(moved) - r for r in frame.rho]  # Ideal.is_zero expands after together
-    pending = [d for d in diffs if not ideal.is_zero(d)]
-    if not pending:
-        return "symbolic"
+    if symbolic:
+        ideal = Ideal(list(system.constraints) + list(group.circles), tuple(system.state) + group.flat)
+        pending = [d for d in diffs if not ideal.is_zero(d)]
+        if not pending:
+            return "symbolic"
+        why = "symbolic simplification was inconclusive"
+    else:
+        pending, why = diffs, "rho has square roots, which the symbolic check does not reduce"
     xs = sample_states(frame, rng, 300)
     params = group.sample_params(rng, len(xs))
     pts = np.concatenate([xs, group.coords_numeric(params)], axis=1)
@@ -337,7 +489,7 @@ def _check_invariance(frame: Frame, group: GroupModel, rng) -> str:
         c.add(("cross_section",), f"rho is not invariant: rho(phi_g(x)) differs from rho(x) by up to {err:.3g} "
               f"at sampled states (internal error or a non-unique frame)")
         c.raise_if_any()
-    return f"numerical ({len(xs)} random states and group elements, max |error| {err:.1e}); symbolic simplification was inconclusive"
+    return f"numerical ({len(xs)} random states and group elements, max |error| {err:.1e}); {why}"
 
 
 # --------------------------------------------------------------------------- sampling
@@ -438,7 +590,7 @@ def _rename(frame: Frame, rename: dict, prefix: str) -> Frame:
         gamma_inv=r(frame.gamma_inv), gamma_inv_coords=r(frame.gamma_inv_coords), rho=r(frame.rho),
         reduced=r(frame.reduced), canonical_control=r(frame.canonical_control), reconstruct=r(frame.reconstruct),
         reduce_delta=r(frame.reduce_delta), singular=tuple(r(t) for t in frame.singular),
-        domain=r(frame.domain), clusters=(prefix,),
+        domain=r(frame.domain), clusters=(prefix,), rotations=tuple((k, r(m)) for k, m in frame.rotations),
     )
 
 
@@ -483,6 +635,7 @@ def _assemble(system: System, parts) -> Frame:
         singular=tuple(t for f in parts for t in f.singular), domain=tuple(d for f in parts for d in f.domain),
         invariance=_combined_invariance(parts), law_source=_combined(parts, "law_source"),
         branches=max(f.branches for f in parts), clusters=tuple(n for f in parts for n in f.clusters),
+        rotations=tuple((params.index(f.system.params[k].symbol), m) for f in parts for k, m in f.rotations),
     )
 
 

@@ -147,12 +147,19 @@ def test_frame_lands_on_cross_section(stem, backend, seed):
 @given(seed=SEEDS)
 @PROP
 def test_frame_equivariant(stem, backend, seed):
-    """gamma(phi_g(x)) * g == gamma(x) (angles mod 2 pi)."""
+    """gamma(phi_g(x)) * g == gamma(x) (angles mod 2 pi; a quaternion up to its sign where the
+    action cannot tell q from -q, i.e. moves vectors by R(q) only: SO(3), not its double cover)."""
     B, info, rng, x, g, u = setup(stem, backend, seed)
     gx = B("phi", g, x)
     lhs = B("compose", B("gamma", gx), g)
     rhs = B("gamma", x)
     assert rhs.shape == (BATCH, len(info.params))
+    for q in _quaternion_blocks(info):
+        flipped = g.copy()
+        flipped[:, q] *= -1
+        if np.allclose(B("phi", flipped, x), gx, rtol=1e-12, atol=1e-12 * scale_of(x, gx)):
+            sign = np.where(np.sum(lhs[:, q] * rhs[:, q], axis=1, keepdims=True) < 0, -1.0, 1.0)
+            lhs[:, q] *= sign
     assert_close(lhs, rhs, scale=scale_of(x, gx, g), tol=TOL, angle_mask=info.angle_mask,
                  what="gamma(phi_g x) * g vs gamma(x)")
 
@@ -171,6 +178,12 @@ def test_gamma_inv(stem, backend, seed):
                  angle_mask=info.state_angle_mask, what="phi(gamma_inv, phi(gamma, x)) vs x")
     assert_close(B("compose", gin, gam), np.broadcast_to(info.identity, gam.shape), scale=sc,
                  tol=TOL, angle_mask=info.angle_mask, what="gamma_inv * gamma vs identity")
+
+
+def _quaternion_blocks(info):
+    """Column slices of each quaternion parameter (four consecutive "quaternion" kinds)."""
+    index = [k for k, kind in enumerate(info.param_kinds) if kind == "quaternion"]
+    return [slice(index[i], index[i] + 4) for i in range(0, len(index), 4)]
 
 
 # ----------------------------------------------------------------------------------------------
