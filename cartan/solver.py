@@ -309,10 +309,11 @@ def _check_quaternion_linear(system: System, group: GroupModel, eqs, c: Collecto
             name = system.params[q[0]].name[:-2]
             c.add(("cross_section", "normalize"), f"the cross-section fixes the quaternion {name} by "
                   f"{len(linear)} equation(s) linear in it, not 3 (the action moves vectors by its rotation "
-                  f"matrix R({name}): the equations are quadratic in {name}, which cartan does not solve in "
-                  f"closed form within the time budget); add the body's attitude as a quaternion-valued "
-                  f"state p (kind: quaternion, moved by {name} * p) and normalize it to (1, 0, 0, 0), so "
-                  f"that gamma is the inverse attitude")
+                  f"matrix R({name}): the equations are quadratic in {name}, and cartan solves those in closed "
+                  f"form, as the Gram-Schmidt frame of vectors, only when {name} is the group's only "
+                  f"parameter); add the body's attitude as a quaternion-valued state p (kind: quaternion, "
+                  f"moved by {name} * p) and normalize it to (1, 0, 0, 0), so that gamma is the inverse "
+                  f"attitude, or split the group so that the rotation is solved on its own")
     c.raise_if_any()
 
 

@@ -222,8 +222,21 @@ QUATERNION = [
      ["group.law.q_w", "quaternion product) is built in"]),
     ("quaternion-too-few-normalized", _edit(ATTITUDE, "{p_w: 1, p_x: 0, p_y: 0, p_z: 0}", "{p_x: 0, p_y: 0}"),
      ["cross_section.normalize", "dimension 3", "expected at least 3"]),
-    ("quaternion-quadratic-frame", TWO_VECTORS,
-     [f"bad.yaml:{_line(TWO_VECTORS, 'normalize:')}: cross_section.normalize", "quadratic in q",
+    # SO(3) alone on vectors is solved (the Gram-Schmidt frame, tests/test_rotations.py); these
+    # are the cross-sections it cannot solve, each refused with what it expects.
+    ("gram-schmidt-no-where", TWO_VECTORS.replace("  where: [ax > 0, by > 0]\n", ""),
+     ["cross_section", "4 solutions; expected one", "cross_section.where", "u_x > 0 and v_y > 0"]),
+    ("gram-schmidt-one-where", TWO_VECTORS.replace("[ax > 0, by > 0]", "[ax > 0]"),
+     ["cross_section.where", "do not pick one solution", "2 solutions satisfy them everywhere"]),
+    ("gram-schmidt-nonzero-value", TWO_VECTORS.replace("{ay: 0, az: 0, bz: 0}", "{ay: 0, az: 0, bz: 1}"),
+     [f"bad.yaml:{_line(TWO_VECTORS, 'normalize:')}: cross_section.normalize", "Gram-Schmidt shape only",
+      "a term free of the rotation", "normalized to 0"]),
+    ("gram-schmidt-three-rows", TWO_VECTORS.replace("{ay: 0, az: 0, bz: 0}", "{ax: 0, by: 0, az: 0}"),
+     ["cross_section.normalize", "expected three equations: two components of one rotated vector and one of another",
+      "1 on row x, 1 on row y, 1 on row z"]),
+    ("quaternion-quadratic-frame-with-translation", _edit(POSE, "normalize: {p_w: 1, p_x: 0, p_y: 0, p_z: 0, x: 0, y: 0, z: 0}",
+                                                          "normalize: {x: 0, y: 0, z: 0, v_x: 0, v_y: 0, v_z: 0}"),
+     ["cross_section.normalize", "quadratic in q", "only when q is the group's only parameter",
       "quaternion-valued state"]),
 ]
 ZYX = ["cos(a)*cos(b)*{x} + (sin(b)*sin(c)*cos(a) - sin(a)*cos(c))*{y} + (sin(a)*sin(c) + sin(b)*cos(a)*cos(c))*{z}",
