@@ -13,6 +13,7 @@ dynamics (with a J2 term, which only has the rotations about z, as the negative 
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +21,8 @@ import sympy as sp
 
 from cartan import rotations
 from conftest import BACKENDS, Backend, assert_close
+
+ROOT = Path(__file__).resolve().parents[1]
 
 MU, DT, STEPS = 1.0, 0.01, 30
 
@@ -224,3 +227,22 @@ def test_orbit_reduced_coordinates_are_rtn(backend):
     rtn = np.stack([np.sum(f * e, 1) for e in (radial, transverse, normal)], 1)
     reduced, control = B("canonicalize", x, f)
     assert_close(control, rtn, tol=1e-10, what="canonical thrust vs RTN components")
+
+
+def test_other_rows_carry_the_equations(tmp_path):
+    """The rows that carry the equations are free: u on the z axis and v in the yz plane
+    ({u_x: 0, u_y: 0, v_x: 0}, where u_z > 0 and v_y > 0) derives, and its frame lands there."""
+    import cartan
+
+    text = (ROOT / "specs" / "two_vectors.yaml").read_text()
+    text = text.replace("normalize: {u_y: 0, u_z: 0, v_z: 0}", "normalize: {v_x: 0, u_x: 0, u_y: 0}")
+    text = text.replace("where: [u_x > 0, v_y > 0]", "where: [u_z > 0, v_y > 0]")
+    (tmp_path / "yz.yaml").write_text(text)
+    written = cartan.write([cartan.derive(str(tmp_path / "yz.yaml"))], tmp_path / "gen", backends=("numpy",))
+    frame = cartan.load_frame(next(p for p in written if p.name == "yz_numpy.py"), "numpy")
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=(50, 6))
+    gx = frame.phi(frame.gamma(x), x)
+    assert np.abs(gx[:, [0, 1, 3]]).max() < 1e-12
+    assert np.all(gx[:, 2] > 0) and np.all(gx[:, 4] > 0)
+    assert_close(gx[:, 2], np.linalg.norm(x[:, :3], axis=1), what="u_z' vs |u|")
