@@ -141,7 +141,10 @@ class Sampler:
                 g = self._stack(self.residual(*x.T), n).T  # (n, k)
                 J = np.moveaxis(self._stack_jac(self.jacobian(*x.T), n), -1, 0)  # (n, k, d)
                 JJt = J @ np.swapaxes(J, 1, 2)
-                step = np.swapaxes(J, 1, 2) @ np.linalg.solve(JJt + 1e-300 * np.eye(self.n_cons), g[..., None])
+                try:
+                    step = np.swapaxes(J, 1, 2) @ np.linalg.solve(JJt + 1e-300 * np.eye(self.n_cons), g[..., None])
+                except np.linalg.LinAlgError:  # dependent constraints (det M = 1 besides M^T M = I)
+                    step = np.swapaxes(J, 1, 2) @ (np.linalg.pinv(JJt) @ g[..., None])
                 x = x - step[..., 0]
             g = self._stack(self.residual(*x.T), n).T
         ok = np.all(np.isfinite(x), axis=1) & np.all(np.abs(g) < 1e-11, axis=1)

@@ -94,13 +94,19 @@ class Radicals:
 
     roots: dict  # S -> radicand (a polynomial in the state, >= 0 where it is used)
 
-    def __init__(self):
+    def __init__(self, reduce=lambda p: p):
+        """``reduce`` maps a polynomial to its normal form modulo the state's constraints (the
+        formulas are simplified on the constraint set, as everywhere in cartan)."""
         self.roots = {}
+        self.reduce = reduce
 
     def sqrt(self, expr, symbols, points: np.ndarray):
         """sqrt(expr) for a polynomial expr >= 0: each factor f**e that is >= 0 at every sampled
         point gives f**(e // 2) and, for odd e, a root of its own; the other factors share one."""
-        coeff, factors = sp.factor_list(sp.expand(expr), *symbols)
+        expr = self.reduce(sp.expand(expr))
+        if expr.is_number:
+            return sp.sqrt(expr)
+        coeff, factors = sp.factor_list(expr, *symbols)
         out, rest = sp.Integer(1), coeff
         for f, e in factors:
             if _nonnegative(f, symbols, points):
@@ -128,7 +134,7 @@ class Radicals:
         roots = list(self.roots)
         num, den = (self._reduce(e) for e in sp.fraction(sp.together(sp.expand(expr))))
         if not roots:
-            return sp.cancel(num / den)
+            return sp.cancel(self.reduce(num) / self.reduce(den))
         den_terms = sp.Poly(den, *roots).terms()
         if len(den_terms) != 1:
             return sp.cancel(expr)
@@ -162,7 +168,7 @@ class Radicals:
                     e[s], factor = e[s] - 1, factor / s  # S / f = 1 / S
                 elif k:
                     factor *= s
-            c = c.as_expr() if gens else c
+            c = self.reduce(c.as_expr()) if gens else c
             out += c * factor / (rest * sp.prod([self.roots[s] ** e[s] for s in roots]))
         return out
 
@@ -246,8 +252,12 @@ def gram_schmidt_rows(equations, entries: sp.Matrix, symbols, points, radicals: 
     ra = n / radicals.sqrt(n.dot(n), symbols, points)
     rb = m / radicals.sqrt(m.dot(m), symbols, points)
     c = 3 - a - b
-    singular = [tuple(n)]  # where the rows are undefined: n = 0 (w1, w2 parallel) or m = 0
-    if sp.expand(n.dot(w3)) == 0:  # |m| = |n| |w3|: m = 0 where n = 0 or w3 = 0
+    # Where the rows are undefined: n = 0 (w1, w2 parallel) or m = 0; nowhere if the constraints
+    # fix |n| (rotation-matrix states: |m1 x m2| = 1).
+    singular = [tuple(n)] if not radicals.reduce(sp.expand(n.dot(n))).is_number else []
+    if radicals.reduce(sp.expand(m.dot(m))).is_number:
+        pass
+    elif sp.expand(n.dot(w3)) == 0:  # |m| = |n| |w3|: m = 0 where n = 0 or w3 = 0
         if not any(sp.expand(w3 - s * w) == sp.zeros(3, 1) for w in (w1, w2) for s in (1, -1)):
             singular.append(tuple(w3))  # (w3 = w1 or w2 vanishes only where n does)
     else:

@@ -205,7 +205,7 @@ def _solve_rotation_frame(system: System, group: GroupModel, c: Collector, rng) 
               f"docs/spec.md) or a quaternion-valued state p moved by {name} * p and normalized to (1, 0, 0, 0)")
         c.raise_if_any()
     pts = group.state_sampler(group.rng, 200)
-    radicals = rotations.Radicals()
+    radicals = rotations.Radicals(_coefficientwise(group.state_ideal, system.state))
     eq_text = "; ".join(f"{x.name}' = {sp.sstr(v)}" for x, v in norm.items())
     with step("the rotation frame", where):
         try:
@@ -258,8 +258,24 @@ def _solve_rotation_frame(system: System, group: GroupModel, c: Collector, rng) 
         rotations=((0, tuple(expand(e) for e in chosen)),),
     )
     with step("the invariance check", ("cross_section",)):
-        frame.invariance = _check_invariance(frame, group, rng, symbolic=False)
+        frame.invariance = _check_invariance(frame, group, rng, symbolic=not radicals.roots)
     return frame
+
+
+def _coefficientwise(ideal: Ideal, state):
+    """Reduction modulo state constraints of polynomials that also hold other symbols (deltas,
+    controls): coefficient by coefficient, with the state's own basis. (Ideal.reduce_poly would
+    compute a Groebner basis per set of other symbols, minutes for rotation-matrix states.)"""
+    state = set(state)
+
+    def reduce(p):
+        p = sp.expand(p)
+        extras = sorted(p.free_symbols - state, key=str)
+        if not extras:
+            return ideal.reduce_poly(p)
+        return sp.expand(sum(ideal.reduce_poly(c) * sp.prod([s**k for s, k in zip(extras, powers)])
+                             for powers, c in sp.Poly(p, *extras).terms()))
+    return reduce
 
 
 def _pick_rotation_branch(system, branches, phi_r, entries, radicals, pts, c, eq_text):

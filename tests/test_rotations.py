@@ -246,3 +246,47 @@ def test_other_rows_carry_the_equations(tmp_path):
     assert np.abs(gx[:, [0, 1, 3]]).max() < 1e-12
     assert np.all(gx[:, 2] > 0) and np.all(gx[:, 4] > 0)
     assert_close(gx[:, 2], np.linalg.norm(x[:, :3], axis=1), what="u_z' vs |u|")
+
+
+# ---------------------------------------------------------------------------------- a rotation-matrix state
+INERTIA = np.array([1.0, 2.0, 3.5])
+
+
+def rigid_body_step(m, w, tau, steps=20, dt=0.01):
+    """RK4 of M' = M [w]x, J w' = tau - w x J w (M body to world, w and tau in the body)."""
+    def hat(w):
+        out = np.zeros(w.shape[:-1] + (3, 3))
+        out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
+        return out - np.swapaxes(out, -1, -2)
+
+    def deriv(m, w):
+        return m @ hat(w), (tau - np.cross(w, INERTIA * w)) / INERTIA
+    for _ in range(steps):
+        k1 = deriv(m, w)
+        k2 = deriv(m + dt / 2 * k1[0], w + dt / 2 * k1[1])
+        k3 = deriv(m + dt / 2 * k2[0], w + dt / 2 * k2[1])
+        k4 = deriv(m + dt * k3[0], w + dt * k3[1])
+        m = m + dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+        w = w + dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+    return m, w
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_rotation_matrix_state(backend):
+    """specs/rigid_body_matrix.yaml: gamma is the inverse attitude M^T, rho the body rate, and the
+    rigid-body dynamics commute with R(q) M (an independent RK4 model)."""
+    B = Backend("rigid_body_matrix", backend)
+    rng = np.random.default_rng(21)
+    axis, angle = random_rotations(rng, 100)
+    m = rodrigues(axis, angle)
+    w, tau = rng.normal(size=(100, 3)), rng.normal(size=(100, 3))
+    x = np.concatenate([m.reshape(100, 9), w], 1)
+    q = B("gamma", x)
+    assert_close(matrix_of(q), np.swapaxes(m, 1, 2), tol=1e-12, what="R(gamma(x)) vs M^T")
+    assert_close(B("rho", x), np.concatenate([np.tile([1, 0, 0, 1, 0, 1], (100, 1)), w], 1), tol=1e-12,
+                 what="rho vs (1, 0, 0, 1, 0, 1, omega)")
+    g = rng.normal(size=(100, 4))
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    step = lambda s: np.concatenate([a.reshape(100, -1) for a in rigid_body_step(s[:, :9].reshape(100, 3, 3), s[:, 9:], tau)], 1)
+    assert_close(step(B("phi", g, x)), B("phi", g, step(x)), tol=1e-12, what="rigid-body step vs R M")
+    assert np.abs(matrix_of(g) @ m - B("phi", g, x)[:, :9].reshape(100, 3, 3)).max() < 1e-12
