@@ -24,8 +24,6 @@ exactly: rho of two vectors comes out as |u|, u.v/|u|, |u x v|/|u|.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import sympy as sp
 
@@ -88,11 +86,9 @@ def matrix_form(expr, q, table: dict):
 
 # --------------------------------------------------------------------------- radicals
 
-@dataclass
 class Radicals:
-    """Square roots of polynomials held as positive symbols S with S**2 = radicand."""
-
-    roots: dict  # S -> radicand (a polynomial in the state, >= 0 where it is used)
+    """Square roots of polynomials held as positive symbols S with S**2 = radicand (``roots``:
+    S -> radicand, a polynomial in the state, >= 0 where it is used)."""
 
     def __init__(self, reduce=lambda p: p):
         """``reduce`` maps a polynomial to its normal form modulo the state's constraints (the
