@@ -31,7 +31,7 @@ TOP_KEYS = {"name", "description", "reference", "state", "control", "constraints
 ATOMIC_REQUIRED = ("name", "description", "state", "group", "action", "cross_section")
 COMPOSITE_REQUIRED = ("name", "description", "blocks")
 GROUP_KEYS = {"name", "params", "law"}
-ACTION_KEYS = {"state", "control"}
+ACTION_KEYS = {"state", "control", "rotate"}
 SECTION_KEYS = {"normalize", "where"}
 BLOCK_KEYS = {"name", "spec", "group"}
 
@@ -371,6 +371,69 @@ def _mapping(c: Collector, value, path, what) -> dict:
     return value
 
 
+# R(q) (a, b, c) and q * p, written in the components q_w, q_x, q_y, q_z (as in docs/spec.md)
+_ROTATION_ROWS = ("(1 - 2*({q}_y**2 + {q}_z**2))*{a} + 2*({q}_x*{q}_y - {q}_w*{q}_z)*{b} + 2*({q}_x*{q}_z + {q}_w*{q}_y)*{c}",
+                  "2*({q}_x*{q}_y + {q}_w*{q}_z)*{a} + (1 - 2*({q}_x**2 + {q}_z**2))*{b} + 2*({q}_y*{q}_z - {q}_w*{q}_x)*{c}",
+                  "2*({q}_x*{q}_z - {q}_w*{q}_y)*{a} + 2*({q}_y*{q}_z + {q}_w*{q}_x)*{b} + (1 - 2*({q}_x**2 + {q}_y**2))*{c}")
+_PRODUCT_ROWS = ("{q}_w*{p}_w - {q}_x*{p}_x - {q}_y*{p}_y - {q}_z*{p}_z",
+                 "{q}_w*{p}_x + {q}_x*{p}_w + {q}_y*{p}_z - {q}_z*{p}_y",
+                 "{q}_w*{p}_y - {q}_x*{p}_z + {q}_y*{p}_w + {q}_z*{p}_x",
+                 "{q}_w*{p}_z + {q}_x*{p}_y - {q}_y*{p}_x + {q}_z*{p}_w")
+
+
+def _expand_rotations(c: Collector, entries, params, state_names, control_names, astate: dict, acontrol: dict):
+    """``action.rotate``: ``{by: q, vector: [a, b, c]}`` (state or control components moved by
+    the rotation matrix R(q)) and ``{by: q, quaternion: p}`` (a quaternion state moved by q * p),
+    written out into ``astate`` / ``acontrol`` as the expressions a spec would state."""
+    path = ("action", "rotate")
+    if not isinstance(entries, list):
+        c.add(path, "expected a list of {by: <quaternion parameter>, vector: [a, b, c]} or "
+                    "{by: <quaternion parameter>, quaternion: <quaternion state>} entries")
+        return
+    quaternions = {p.name[:-2] for p in params if p.kind == "quaternion" and p.name.endswith("_w")}
+    for i, entry in enumerate(entries):
+        p = path + (i,)
+        if not isinstance(entry, dict):
+            c.add(p, "expected a mapping {by: q, vector: [a, b, c]} or {by: q, quaternion: p}")
+            continue
+        _check_keys(c, entry, p, {"by", "vector", "quaternion"}, ("by",))
+        by = entry.get("by")
+        if by not in quaternions:
+            c.add(p + ("by",), f"{by!r} is not a quaternion group parameter; expected one of: "
+                               f"{', '.join(sorted(quaternions)) or '(none: declare {name: q, kind: quaternion})'}")
+            continue
+        if ("vector" in entry) == ("quaternion" in entry):
+            c.add(p, "expected exactly one of vector: [a, b, c] and quaternion: <name>")
+            continue
+        if "vector" in entry:
+            v = entry["vector"]
+            if not (isinstance(v, list) and len(v) == 3 and all(isinstance(n, str) for n in v)):
+                c.add(p + ("vector",), f"expected three component names [a, b, c], got {v!r}")
+                continue
+            if all(n in state_names for n in v):
+                target, what = astate, "state"
+            elif all(n in control_names for n in v):
+                target, what = acontrol, "control"
+            else:
+                c.add(p + ("vector",), f"{v} are not three state components or three control components")
+                continue
+            rows = [r.format(q=by, a=v[0], b=v[1], c=v[2]) for r in _ROTATION_ROWS]
+            names = v
+        else:
+            name = entry["quaternion"]
+            names = [f"{name}_{k}" for k in "wxyz"] if isinstance(name, str) else []
+            if not names or not all(n in state_names for n in names):
+                c.add(p + ("quaternion",), f"{name!r} is not a quaternion-valued state; expected the name of a "
+                                           f"state declared as {{name: ..., kind: quaternion}}")
+                continue
+            target, what = astate, "state"
+            rows = [r.format(q=by, p=name) for r in _PRODUCT_ROWS]
+        for n, text in zip(names, rows):
+            if n in target:
+                c.add(p, f"{n!r} is moved here and also under action.{what}; expected one of the two")
+            target[n] = text
+
+
 def _component_map(c: Collector, value: dict, path, names: list[str], what: str, complete: bool):
     """Check that a mapping's keys are exactly (or a subset of) the given component names."""
     for key in value:
@@ -494,13 +557,17 @@ def _load_atomic(path: Path, shown: str, data: dict, lines: dict, c: Collector) 
     psyms = {p.name: p.symbol for p in params}
 
     action = _mapping(c, data.get("action"), ("action",), "action keys")
-    _check_keys(c, action, ("action",), ACTION_KEYS, ("state",) if "action" in data else ())
+    _check_keys(c, action, ("action",), ACTION_KEYS, ("state",) if "action" in data and "rotate" not in action else ())
     astate = _mapping(c, action.get("state"), ("action", "state"), "state components to expressions")
-    _component_map(c, astate, ("action", "state"), state_names, "state", complete="state" in action)
+    acontrol = _mapping(c, action.get("control"), ("action", "control"), "control components to expressions")
+    if "rotate" in action:
+        astate, acontrol = dict(astate), dict(acontrol)
+        _expand_rotations(c, action["rotate"], params, state_names, control_names, astate, acontrol)
+    _component_map(c, astate, ("action", "state"), state_names, "state",
+                   complete="state" in action or "rotate" in action)
     syms = {**xsyms, **psyms}
     action_state = [_expr(c, astate.get(n), syms, ("action", "state", n)) if n in astate else None
                     for n in state_names]
-    acontrol = _mapping(c, action.get("control"), ("action", "control"), "control components to expressions")
     if acontrol:
         _component_map(c, acontrol, ("action", "control"), control_names, "control", complete=True)
     usyms_all = {**usyms, **psyms}

@@ -57,7 +57,7 @@ PARAM_NAMES = ("q_w", "q_x", "q_y", "q_z")
 PARAM_KINDS = ("quaternion", "quaternion", "quaternion", "quaternion")
 REDUCED_NAMES = ("x", "v_x", "v_y")
 SPEC = "specs/orbit.yaml"
-SPEC_SHA256 = "5c07a919b96e780ae6a08e05784850eb9d3c2eede11a36dcba3a9847f1a446c3"
+SPEC_SHA256 = "bc389e49e787b7b67ac7d2f703f7fce95be578f018ba5fb0ce75fdaf63984ec9"
 BACKEND = "numpy"
 
 

@@ -52,7 +52,7 @@ PARAM_NAMES = ("q_w", "q_x", "q_y", "q_z")
 PARAM_KINDS = ("quaternion", "quaternion", "quaternion", "quaternion")
 REDUCED_NAMES = ("M_11", "M_12", "M_13", "M_22", "M_23", "M_33", "omega_x", "omega_y", "omega_z")
 SPEC = "specs/rigid_body_matrix.yaml"
-SPEC_SHA256 = "d5e49f8249a494e34f548769c7c09ee60b61a7ab2e70448a69301d2b85234323"
+SPEC_SHA256 = "5ef067289070f5565a1bf9988842adacf660ae48bf75ce02c70486559ecb6f38"
 BACKEND = "torch"
 
 

@@ -53,7 +53,7 @@ PARAM_NAMES = ("q_w", "q_x", "q_y", "q_z")
 PARAM_KINDS = ("quaternion", "quaternion", "quaternion", "quaternion")
 REDUCED_NAMES = ("u_x", "v_x", "v_y")
 SPEC = "specs/two_vectors.yaml"
-SPEC_SHA256 = "18c8b132a09e38f9201454e90855b7f338046e80e8bf1b2d6f80d5a14eb02c12"
+SPEC_SHA256 = "1b81b4c66d19ac9a27e146b8609ab466d6097c060aedb1b9aa5abd7fe040c67e"
 BACKEND = "numpy"
 
 

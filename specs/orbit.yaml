@@ -18,17 +18,10 @@ group:
   params:
     - {name: q, kind: quaternion}
 action:
-  state:
-    x: (1 - 2*(q_y**2 + q_z**2))*x + 2*(q_x*q_y - q_w*q_z)*y + 2*(q_x*q_z + q_w*q_y)*z
-    y: 2*(q_x*q_y + q_w*q_z)*x + (1 - 2*(q_x**2 + q_z**2))*y + 2*(q_y*q_z - q_w*q_x)*z
-    z: 2*(q_x*q_z - q_w*q_y)*x + 2*(q_y*q_z + q_w*q_x)*y + (1 - 2*(q_x**2 + q_y**2))*z
-    v_x: (1 - 2*(q_y**2 + q_z**2))*v_x + 2*(q_x*q_y - q_w*q_z)*v_y + 2*(q_x*q_z + q_w*q_y)*v_z
-    v_y: 2*(q_x*q_y + q_w*q_z)*v_x + (1 - 2*(q_x**2 + q_z**2))*v_y + 2*(q_y*q_z - q_w*q_x)*v_z
-    v_z: 2*(q_x*q_z - q_w*q_y)*v_x + 2*(q_y*q_z + q_w*q_x)*v_y + (1 - 2*(q_x**2 + q_y**2))*v_z
-  control:
-    f_x: (1 - 2*(q_y**2 + q_z**2))*f_x + 2*(q_x*q_y - q_w*q_z)*f_y + 2*(q_x*q_z + q_w*q_y)*f_z
-    f_y: 2*(q_x*q_y + q_w*q_z)*f_x + (1 - 2*(q_x**2 + q_z**2))*f_y + 2*(q_y*q_z - q_w*q_x)*f_z
-    f_z: 2*(q_x*q_z - q_w*q_y)*f_x + 2*(q_y*q_z + q_w*q_x)*f_y + (1 - 2*(q_x**2 + q_y**2))*f_z
+  rotate:  # R(q) on each vector: position, velocity, thrust
+    - {by: q, vector: [x, y, z]}
+    - {by: q, vector: [v_x, v_y, v_z]}
+    - {by: q, vector: [f_x, f_y, f_z]}
 cross_section:
   normalize: {y: 0, z: 0, v_z: 0}
   where: [x > 0, v_y > 0]

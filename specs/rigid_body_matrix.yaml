@@ -26,16 +26,11 @@ group:
   params:
     - {name: q, kind: quaternion}
 action:
-  state:
-    M_11: (1 - 2*(q_y**2 + q_z**2))*M_11 + 2*(q_x*q_y - q_w*q_z)*M_21 + 2*(q_x*q_z + q_w*q_y)*M_31
-    M_21: 2*(q_x*q_y + q_w*q_z)*M_11 + (1 - 2*(q_x**2 + q_z**2))*M_21 + 2*(q_y*q_z - q_w*q_x)*M_31
-    M_31: 2*(q_x*q_z - q_w*q_y)*M_11 + 2*(q_y*q_z + q_w*q_x)*M_21 + (1 - 2*(q_x**2 + q_y**2))*M_31
-    M_12: (1 - 2*(q_y**2 + q_z**2))*M_12 + 2*(q_x*q_y - q_w*q_z)*M_22 + 2*(q_x*q_z + q_w*q_y)*M_32
-    M_22: 2*(q_x*q_y + q_w*q_z)*M_12 + (1 - 2*(q_x**2 + q_z**2))*M_22 + 2*(q_y*q_z - q_w*q_x)*M_32
-    M_32: 2*(q_x*q_z - q_w*q_y)*M_12 + 2*(q_y*q_z + q_w*q_x)*M_22 + (1 - 2*(q_x**2 + q_y**2))*M_32
-    M_13: (1 - 2*(q_y**2 + q_z**2))*M_13 + 2*(q_x*q_y - q_w*q_z)*M_23 + 2*(q_x*q_z + q_w*q_y)*M_33
-    M_23: 2*(q_x*q_y + q_w*q_z)*M_13 + (1 - 2*(q_x**2 + q_z**2))*M_23 + 2*(q_y*q_z - q_w*q_x)*M_33
-    M_33: 2*(q_x*q_z - q_w*q_y)*M_13 + 2*(q_y*q_z + q_w*q_x)*M_23 + (1 - 2*(q_x**2 + q_y**2))*M_33
+  rotate:  # R(q) M: each column of M is a vector in world coordinates
+    - {by: q, vector: [M_11, M_21, M_31]}
+    - {by: q, vector: [M_12, M_22, M_32]}
+    - {by: q, vector: [M_13, M_23, M_33]}
+  state:  # body-frame angular velocity: invariant
     omega_x: omega_x
     omega_y: omega_y
     omega_z: omega_z

@@ -13,13 +13,9 @@ group:
   params:
     - {name: q, kind: quaternion}
 action:
-  state:
-    u_x: (1 - 2*(q_y**2 + q_z**2))*u_x + 2*(q_x*q_y - q_w*q_z)*u_y + 2*(q_x*q_z + q_w*q_y)*u_z
-    u_y: 2*(q_x*q_y + q_w*q_z)*u_x + (1 - 2*(q_x**2 + q_z**2))*u_y + 2*(q_y*q_z - q_w*q_x)*u_z
-    u_z: 2*(q_x*q_z - q_w*q_y)*u_x + 2*(q_y*q_z + q_w*q_x)*u_y + (1 - 2*(q_x**2 + q_y**2))*u_z
-    v_x: (1 - 2*(q_y**2 + q_z**2))*v_x + 2*(q_x*q_y - q_w*q_z)*v_y + 2*(q_x*q_z + q_w*q_y)*v_z
-    v_y: 2*(q_x*q_y + q_w*q_z)*v_x + (1 - 2*(q_x**2 + q_z**2))*v_y + 2*(q_y*q_z - q_w*q_x)*v_z
-    v_z: 2*(q_x*q_z - q_w*q_y)*v_x + 2*(q_y*q_z + q_w*q_x)*v_y + (1 - 2*(q_x**2 + q_y**2))*v_z
+  rotate:  # R(q) on each vector
+    - {by: q, vector: [u_x, u_y, u_z]}
+    - {by: q, vector: [v_x, v_y, v_z]}
 cross_section:
   normalize: {u_y: 0, u_z: 0, v_z: 0}
   where: [u_x > 0, v_y > 0]

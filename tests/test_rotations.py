@@ -290,3 +290,29 @@ def test_rotation_matrix_state(backend):
     step = lambda s: np.concatenate([a.reshape(100, -1) for a in rigid_body_step(s[:, :9].reshape(100, 3, 3), s[:, 9:], tau)], 1)
     assert_close(step(B("phi", g, x)), B("phi", g, step(x)), tol=1e-12, what="rigid-body step vs R M")
     assert np.abs(matrix_of(g) @ m - B("phi", g, x)[:, :9].reshape(100, 3, 3)).max() < 1e-12
+
+
+# ---------------------------------------------------------------------------------- action.rotate
+def test_rotate_shorthand_equals_the_written_out_action(tmp_path):
+    """action.rotate ({by: q, vector: [a, b, c]} and {by: q, quaternion: p}) reads as the written
+    out R(q) (a, b, c) and q * p: the same action as specs/attitude.yaml and an explicit
+    two-vector spec, term for term."""
+    from cartan import spec
+
+    explicit = spec.load(ROOT / "specs" / "attitude.yaml")
+    text = (ROOT / "specs" / "attitude.yaml").read_text()
+    start, end = text.index("action:"), text.index("cross_section:")
+    (tmp_path / "short.yaml").write_text(text[:start] + "action:\n  rotate:\n    - {by: q, quaternion: p}\n"
+                                         + text[end:])
+    short = spec.load(tmp_path / "short.yaml")
+    assert [sp.expand(a - b) for a, b in zip(short.action_state, explicit.action_state)] == [0] * 4
+    rows = [
+        "(1 - 2*(q_y**2 + q_z**2))*{0} + 2*(q_x*q_y - q_w*q_z)*{1} + 2*(q_x*q_z + q_w*q_y)*{2}",
+        "2*(q_x*q_y + q_w*q_z)*{0} + (1 - 2*(q_x**2 + q_z**2))*{1} + 2*(q_y*q_z - q_w*q_x)*{2}",
+        "2*(q_x*q_z - q_w*q_y)*{0} + 2*(q_y*q_z + q_w*q_x)*{1} + (1 - 2*(q_x**2 + q_y**2))*{2}"]
+    written = "".join(f"    {v}_{k}: {r.format(f'{v}_x', f'{v}_y', f'{v}_z')}\n" for v in "uv" for k, r in zip("xyz", rows))
+    text = (ROOT / "specs" / "two_vectors.yaml").read_text()
+    start, end = text.index("action:"), text.index("cross_section:")
+    (tmp_path / "long.yaml").write_text(text[:start] + "action:\n  state:\n" + written + text[end:])
+    long, short = spec.load(tmp_path / "long.yaml"), spec.load(ROOT / "specs" / "two_vectors.yaml")
+    assert [sp.expand(a - b) for a, b in zip(short.action_state, long.action_state)] == [0] * 6
