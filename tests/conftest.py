@@ -255,11 +255,25 @@ def _read_flat(data) -> SpecInfo:
     pnames = [p for p, _ in params]
     names = state + control + pnames
     act = data["action"]
-    action_state = {str(k): parse_expr(v, names) for k, v in act["state"].items()}
+    action_state = {str(k): parse_expr(v, names) for k, v in (act.get("state") or {}).items()}
     if act.get("control"):
         action_control = {str(k): parse_expr(v, names) for k, v in act["control"].items()}
     else:
         action_control = {c: sympy.Symbol(c) for c in control}
+    for entry in act.get("rotate") or []:  # action.rotate, written out here independently of cartan
+        w, x, y, z = (sympy.Symbol(n) for n in _quaternion(entry["by"]))
+        if "vector" in entry:
+            r = sympy.Matrix([[1 - 2 * (y**2 + z**2), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                              [2 * (x * y + w * z), 1 - 2 * (x**2 + z**2), 2 * (y * z - w * x)],
+                              [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x**2 + y**2)]])
+            v = [str(n) for n in entry["vector"]]
+            target = action_state if v[0] in state else action_control
+            target.update(zip(v, r * sympy.Matrix([sympy.Symbol(n) for n in v])))
+        else:
+            pw, px, py, pz = (sympy.Symbol(n) for n in _quaternion(entry["quaternion"]))
+            action_state.update(zip(_quaternion(entry["quaternion"]),
+                                    (w * pw - x * px - y * py - z * pz, w * px + x * pw + y * pz - z * py,
+                                     w * py - x * pz + y * pw + z * px, w * pz + x * py - y * px + z * pw)))
     cs = data["cross_section"]
     normalize = {str(k): float(parse_expr(v, []).evalf()) for k, v in cs["normalize"].items()}
     where = [parse_expr(w, state) for w in (cs.get("where") or [])]
