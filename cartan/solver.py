@@ -290,7 +290,7 @@ def _pick_rotation_branch(system, branches, phi_r, entries, radicals, pts, c, eq
     for matrix in branches:
         sub = dict(zip(entries, matrix))
         moved = {x: e.xreplace(sub) for x, e in zip(system.state, phi_r)}
-        values = [radicals.simplify(w.xreplace(moved)) for w in system.where]
+        values = [w.xreplace(moved) for w in system.where]  # simplified for the chosen branch only
         v = real_values(evaluate([radicals.expand_roots(e) for e in values], system.state, pts))
         conds.append(values)
         masks.append(np.all(v > 1e-12, axis=1))
@@ -484,21 +484,25 @@ def _check_invariance(frame: Frame, group: GroupModel, rng, symbolic: bool = Tru
     """rho(phi_g(x)) = rho(x): symbolically modulo the constraints, else (or if not ``symbolic``:
     rho with square roots of state polynomials, where the normal forms do not apply) numerically."""
     system = frame.system
-    moved = dict(zip(system.state, group.phi))
-    diffs = [r.xreplace(moved) - r for r in frame.rho]  # Ideal.is_zero expands after together
     if symbolic:
+        moved = dict(zip(system.state, group.phi))
+        diffs = [r.xreplace(moved) - r for r in frame.rho]  # Ideal.is_zero expands after together
         ideal = Ideal(list(system.constraints) + list(group.circles), tuple(system.state) + group.flat)
         pending = [d for d in diffs if not ideal.is_zero(d)]
         if not pending:
             return "symbolic"
         why = "symbolic simplification was inconclusive"
     else:
-        pending, why = diffs, "rho has square roots, which the symbolic check does not reduce"
+        why = "rho has square roots, which the symbolic check does not reduce"
     xs = sample_states(frame, rng, 300)
     params = group.sample_params(rng, len(xs))
     pts = np.concatenate([xs, group.coords_numeric(params)], axis=1)
-    vals = real_values(evaluate(pending, tuple(system.state) + group.flat, pts))
     ref = real_values(evaluate(list(frame.rho), system.state, xs))
+    if symbolic:
+        vals = real_values(evaluate(pending, tuple(system.state) + group.flat, pts))
+    else:  # rho at the moved points: far cheaper than rho(phi_g(x)) substituted and evaluated
+        moved_xs = real_values(evaluate(list(group.phi), tuple(system.state) + group.flat, pts))
+        vals = real_values(evaluate(list(frame.rho), system.state, moved_xs)) - ref
     scale = 1 + np.nanmax(np.abs(ref)) if ref.size else 1
     err = float(np.nanmax(np.abs(vals))) if vals.size else 0.0
     if not np.isfinite(vals).all() or err > 1e-8 * scale:
