@@ -27,18 +27,12 @@ from __future__ import annotations
 import numpy as np
 import sympy as sp
 
+from .spec import rotation_matrix
+
 AXES = "xyz"
 
 
 # --------------------------------------------------------------------------- matrix form
-
-def rotation_matrix(q) -> sp.Matrix:
-    """R(q) of a unit quaternion q = (w, x, y, z) (Hamilton convention), as in docs/spec.md."""
-    w, x, y, z = q
-    return sp.Matrix([[1 - 2 * (y**2 + z**2), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                      [2 * (x * y + w * z), 1 - 2 * (x**2 + z**2), 2 * (y * z - w * x)],
-                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x**2 + y**2)]])
-
 
 def _monomials(q):
     return [q[a] * q[b] for a in range(4) for b in range(a, 4)]

@@ -67,6 +67,14 @@ def quaternion_product(a, b) -> tuple:
             aw * bz + ax * by - ay * bx + az * bw)
 
 
+def rotation_matrix(q) -> sp.Matrix:
+    """R(q) of a unit quaternion q = (w, x, y, z) (Hamilton convention), as in docs/spec.md."""
+    w, x, y, z = q
+    return sp.Matrix([[1 - 2 * (y**2 + z**2), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                      [2 * (x * y + w * z), 1 - 2 * (x**2 + z**2), 2 * (y * z - w * x)],
+                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x**2 + y**2)]])
+
+
 def param_symbol(name: str, kind: str) -> sp.Symbol:
     return sp.Symbol(name, positive=True) if kind == "positive" else sp.Symbol(name, real=True)
 
@@ -371,16 +379,6 @@ def _mapping(c: Collector, value, path, what) -> dict:
     return value
 
 
-# R(q) (a, b, c) and q * p, written in the components q_w, q_x, q_y, q_z (as in docs/spec.md)
-_ROTATION_ROWS = ("(1 - 2*({q}_y**2 + {q}_z**2))*{a} + 2*({q}_x*{q}_y - {q}_w*{q}_z)*{b} + 2*({q}_x*{q}_z + {q}_w*{q}_y)*{c}",
-                  "2*({q}_x*{q}_y + {q}_w*{q}_z)*{a} + (1 - 2*({q}_x**2 + {q}_z**2))*{b} + 2*({q}_y*{q}_z - {q}_w*{q}_x)*{c}",
-                  "2*({q}_x*{q}_z - {q}_w*{q}_y)*{a} + 2*({q}_y*{q}_z + {q}_w*{q}_x)*{b} + (1 - 2*({q}_x**2 + {q}_y**2))*{c}")
-_PRODUCT_ROWS = ("{q}_w*{p}_w - {q}_x*{p}_x - {q}_y*{p}_y - {q}_z*{p}_z",
-                 "{q}_w*{p}_x + {q}_x*{p}_w + {q}_y*{p}_z - {q}_z*{p}_y",
-                 "{q}_w*{p}_y - {q}_x*{p}_z + {q}_y*{p}_w + {q}_z*{p}_x",
-                 "{q}_w*{p}_z + {q}_x*{p}_y - {q}_y*{p}_x + {q}_z*{p}_w")
-
-
 def _expand_rotations(c: Collector, entries, params, state_names, control_names, astate: dict, acontrol: dict):
     """``action.rotate``: ``{by: q, vector: [a, b, c]}`` (state or control components moved by
     the rotation matrix R(q)) and ``{by: q, quaternion: p}`` (a quaternion state moved by q * p),
@@ -417,7 +415,8 @@ def _expand_rotations(c: Collector, entries, params, state_names, control_names,
             else:
                 c.add(p + ("vector",), f"{v} are not three state components or three control components")
                 continue
-            rows = [r.format(q=by, a=v[0], b=v[1], c=v[2]) for r in _ROTATION_ROWS]
+            q = [sp.Symbol(f"{by}_{k}") for k in "wxyz"]
+            rows = [sp.sstr(e) for e in rotation_matrix(q) * sp.Matrix([sp.Symbol(n) for n in v])]
             names = v
         else:
             name = entry["quaternion"]
@@ -427,7 +426,8 @@ def _expand_rotations(c: Collector, entries, params, state_names, control_names,
                                            f"state declared as {{name: ..., kind: quaternion}}")
                 continue
             target, what = astate, "state"
-            rows = [r.format(q=by, p=name) for r in _PRODUCT_ROWS]
+            rows = [sp.sstr(e) for e in quaternion_product([sp.Symbol(f"{by}_{k}") for k in "wxyz"],
+                                                          [sp.Symbol(n) for n in names])]
         for n, text in zip(names, rows):
             if n in target:
                 c.add(p, f"{n!r} is moved here and also under action.{what}; expected one of the two")
