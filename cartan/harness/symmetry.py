@@ -24,6 +24,13 @@ hold more than the simulator's state (MuJoCo Reacher computes the fingertip from
 positions of the last substep, before the final integration, so an observation after a step is
 not exactly the observation of its own qpos; the difference is up to 1e-3).
 
+Angle-valued components (a state declared ``{name: theta, kind: angle}`` in the spec: radians,
+theta and theta + 2 pi the same state) are compared modulo 2 pi: their differences are wrapped
+to (-pi, pi] before the absolute value, so a heading that one copy reports as pi - 1e-9 and the
+other as -pi + 1e-9 (the two sides of the seam) differs by 2e-9, not 2 pi. They are found from
+the frame module itself (:func:`angle_components`: the components its ``phi`` wraps), so a
+generated module works as well as a spec.
+
 A pair is skipped when either copy crashes (parking: ``info["crashed"]``). The check fails when
 the largest error or residual of any component exceeds ``tol``.
 """
@@ -36,7 +43,8 @@ import numpy as np
 
 from cartan.errors import CartanError
 
-__all__ = ["SymmetryReport", "check_symmetry", "parameter_scales", "sample_states"]
+__all__ = ["SymmetryReport", "angle_components", "check_symmetry", "parameter_scales",
+           "sample_states"]
 
 
 @dataclass(frozen=True)
@@ -54,6 +62,7 @@ class SymmetryReport:
     skipped: int  # states without an admissible group element, or where a copy crashed
     horizon: int
     tol: float
+    angles: tuple[str, ...] = ()  # components compared modulo 2 pi (wrapped to (-pi, pi])
 
     @property
     def broken(self) -> tuple[str, ...]:
@@ -70,6 +79,8 @@ class SymmetryReport:
         lines = [f"check-symmetry {self.env} {self.spec}: {self.pairs} pairs, {self.skipped} "
                  f"skipped, horizon {self.horizon}, tolerance {self.tol:g}",
                  "group parameter scales: " + ", ".join(f"{s:.3g}" for s in self.scales),
+                 *([f"angle components, compared modulo 2 pi: {', '.join(self.angles)}"]
+                   if self.angles else []),
                  f"{'component':<16} {'max error':>10} {'mean error':>10} {'set residual':>12}"]
         for name, mx, mean, res in zip(self.names, self.max_error, self.mean_error,
                                        self.max_residual):
@@ -124,6 +135,38 @@ def parameter_scales(frame, states: np.ndarray, rng: np.random.Generator) -> tup
     return tuple(scales)
 
 
+def _identity(kinds) -> np.ndarray:
+    """The identity element for PARAM_KINDS ``kinds``: 0 for real and angle parameters, 1 for
+    positive ones, (1, 0, 0, 0) for each unit quaternion (four consecutive entries)."""
+    out, run = np.zeros(len(kinds)), 0
+    for j, kind in enumerate(kinds):
+        run = run + 1 if kind == "quaternion" else 0
+        if kind == "positive" or (kind == "quaternion" and run % 4 == 1):
+            out[j] = 1.0
+    return out
+
+
+def angle_components(frame, states: np.ndarray) -> tuple[str, ...]:
+    """The names of ``frame``'s angle-valued state components (the spec's ``kind: angle``
+    states), read off the module: ``phi`` returns those wrapped to (-pi, pi] (the contract of a
+    generated module), so at the identity element it moves x + 2 pi or x - 2 pi (one of the two
+    lies outside (-pi, pi]) by a multiple of 2 pi, and leaves every other component exactly as
+    it is. ``states`` (n, len(STATE_NAMES)) are where the action is probed (points of its
+    domain, such as sampled states)."""
+    states = np.atleast_2d(np.asarray(states, dtype=np.float64))
+    e = np.broadcast_to(_identity(frame.PARAM_KINDS), (len(states), len(frame.PARAM_KINDS)))
+    wrapped = np.zeros(states.shape[-1], dtype=bool)
+    for shift in (2 * np.pi, -2 * np.pi):
+        probe = states + shift
+        wrapped |= np.any(np.abs(frame.phi(e, probe) - probe) > np.pi, axis=0)
+    return tuple(n for n, w in zip(frame.STATE_NAMES, wrapped) if w)
+
+
+def _wrap(d: np.ndarray) -> np.ndarray:
+    """d modulo 2 pi, in (-pi, pi] (atan2(sin d, cos d); exact near 0)."""
+    return np.arctan2(np.sin(d), np.cos(d))
+
+
 def _crashed(adapter) -> bool:
     return any(adapter.info.get("crashed", ()))
 
@@ -142,7 +185,7 @@ def _rollout(adapter, x: np.ndarray, controls: np.ndarray):
 
 def check_symmetry(adapter, frame, states: int = 100, rollout_steps: int = 20, horizon: int = 1,
                    seed: int = 0, tol: float = 1e-6, tries: int = 20, spec: str = "",
-                   scale: dict | None = None) -> SymmetryReport:
+                   scale: dict | None = None, angles=None) -> SymmetryReport:
     """Check ``frame``'s group action (a numpy frame module) against ``adapter``'s simulator.
 
     See the module docstring for the procedure. ``scale`` maps parameter names to the
@@ -159,8 +202,23 @@ def check_symmetry(adapter, frame, states: int = 100, rollout_steps: int = 20, h
     if unknown:
         raise CartanError(f"cartan: --scale names {', '.join(unknown)}, not parameters of "
                           f"{spec or frame.SPEC} ({', '.join(frame.PARAM_NAMES)})")
+    if angles is not None:
+        angles = tuple(angles)
+        unknown = sorted(set(angles) - set(names))
+        if unknown:
+            raise CartanError(f"cartan: angles {', '.join(unknown)} are not state components of "
+                              f"{spec or frame.SPEC} ({', '.join(names)})")
     rng = np.random.default_rng(seed)
     xs = sample_states(adapter, states, rollout_steps, rng, seed)
+    if angles is None:
+        angles = angle_components(frame, xs)
+    is_angle = np.array([n in angles for n in names])
+
+    def difference(a, b):
+        d = np.asarray(a, dtype=np.float64) - b
+        d[..., is_angle] = _wrap(d[..., is_angle])
+        return np.abs(d)
+
     scales = tuple(float((scale or {}).get(name, s))
                    for name, s in zip(frame.PARAM_NAMES, parameter_scales(frame, xs, rng)))
     errors, residuals, skipped = [], [], 0
@@ -181,8 +239,8 @@ def check_symmetry(adapter, frame, states: int = 100, rollout_steps: int = 20, h
             skipped += 1
             continue
         expected = frame.phi(np.broadcast_to(g, (horizon, len(g))), base[1])
-        errors.append(np.abs(expected - other[1]))
-        residuals.append(np.abs(other[0] - x_moved))
+        errors.append(difference(expected, other[1]))
+        residuals.append(difference(other[0], x_moved))
     pairs = len(errors)
     err = np.concatenate(errors) if errors else np.zeros((0, len(names)))
     res = np.array(residuals) if residuals else np.zeros((0, len(names)))
@@ -193,4 +251,5 @@ def check_symmetry(adapter, frame, states: int = 100, rollout_steps: int = 20, h
     return SymmetryReport(env=adapter.name, spec=spec or frame.SPEC, names=names,
                           max_error=reduce(err, np.max), mean_error=reduce(err, np.mean),
                           max_residual=reduce(res, np.max), scales=scales, pairs=pairs,
-                          skipped=skipped, horizon=horizon, tol=tol)
+                          skipped=skipped, horizon=horizon, tol=tol,
+                          angles=tuple(n for n in names if n in angles))
