@@ -411,6 +411,7 @@ def _cluster_system(system: System, members) -> System:
         action_state=tuple(system.action_state[i] for i in si), action_control=tuple(system.action_control[i] for i in ui),
         law=law, normalize={s: v for s, v in system.normalize.items() if s in sset},
         where=tuple(w for w in system.where if w.free_symbols <= sset), blocks=(),
+        angles=tuple(a for a in system.angles if a in sset),
     )
 
 
@@ -430,7 +431,8 @@ def _rename(frame: Frame, rename: dict, prefix: str) -> Frame:
     def r(exprs, table=ren):
         return tuple(sp.sympify(e).xreplace(table) for e in exprs)
 
-    new_system = replace(sys_, state=r(sys_.state), control=r(sys_.control), params=new_params, blocks=())
+    new_system = replace(sys_, state=r(sys_.state), control=r(sys_.control), params=new_params, blocks=(),
+                         angles=r(sys_.angles))
     return replace(
         frame, system=new_system, coords=tuple(r(cs) for cs in frame.coords), phi=r(frame.phi), psi=r(frame.psi),
         law=r(frame.law, law_ren), inverse=r(frame.inverse), inverse_coords=r(frame.inverse_coords),

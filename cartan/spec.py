@@ -651,11 +651,6 @@ def _load_composite(path: Path, shown: str, data: dict, lines: dict, c: Collecto
             c.add(p + ("spec",), f"block {name!r} ({spec}) is not a valid spec:")
             c.problems.extend(exc.problems)
             continue
-        if sub.angles:
-            c.add(p + ("spec",), f"block {name!r} ({spec}) declares angle-valued state components "
-                                 f"({', '.join(a.name for a in sub.angles)}); blocks of angle states are not "
-                                 f"supported yet: write each angle there as a (cos, sin) pair with a constraint")
-            continue
         if leader is not None:
             lead = next(b for b in blocks if b.name == leader)
             if lead.leader is not None:
@@ -745,5 +740,5 @@ def _merge(path, shown, data, lines, c, blocks) -> System:
         state=tuple(state), control=tuple(control), params=tuple(params), constraints=tuple(constraints),
         action_state=tuple(a_state), action_control=tuple(a_control), law=None if law is None else tuple(law),
         normalize={s: normalize[s] for s in state if s in normalize}, where=tuple(where), lines=lines,
-        blocks=tuple(blocks),
+        blocks=tuple(blocks), angles=tuple(b.rename[a] for b in blocks for a in b.system.angles),
     )

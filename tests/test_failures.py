@@ -328,9 +328,6 @@ ANGLE_CASES = [
      ["action.state.x: the angle state(s) theta may appear in the action only inside cos() and sin()"]),
     ("angle-state-in-where", UNICYCLE_ANGLE + "  where:\n    - theta > 0\n",
      ["cross_section.where.0: the angle state(s) theta may appear in a condition only inside cos() and sin()"]),
-    ("angle-state-in-block", BLOCKS + "  - {name: a, spec: unicycle_angle.yaml}\n",
-     ["blocks.0.spec: block 'a' (unicycle_angle.yaml) declares angle-valued state components (theta)",
-      "not supported yet"]),
 ]
 
 
