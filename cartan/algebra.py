@@ -16,6 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import sympy as sp
+from sympy.polys.fields import FracField
+from sympy.polys.polyerrors import BasePolynomialError
+from sympy.polys.rings import sring
 
 
 class NoSolution(Exception):
@@ -31,6 +34,81 @@ def numerator(expr):
     numerator: ``together`` (slow on large sums: it factors out common terms) only runs where
     there are denominators."""
     return sp.expand(expr) if expr.is_polynomial() else sp.expand(sp.numer(sp.together(expr)))
+
+
+def together(expr):
+    """``expr`` as one fraction, sooner than ``sp.together`` on sums: the terms are added up per
+    denominator (``as_numer_denom`` of each) and the few distinct denominators multiplied
+    together, without ``together``'s search for common factors (an expanded rational frame has
+    every term over the same determinant, or over 1). The same rational function, not reduced:
+    for ``cancel``, which reduces it."""
+    expr = sp.sympify(expr)
+    if not expr.is_Add:
+        return sp.together(expr)
+    groups: dict = {}
+    for term in expr.args:
+        num, den = term.as_numer_denom()
+        groups.setdefault(den, []).append(num)
+    dens = list(groups)
+    num = sp.Add(*(sp.Add(*groups[d]) * sp.Mul(*dens[:k], *dens[k + 1:]) for k, d in enumerate(dens)))
+    return num / sp.Mul(*dens)
+
+
+def cancel(expr):
+    """``sp.cancel(expr)``, sooner on a rational function of symbols: :func:`together`, then the
+    numerator and the denominator reduced by their gcd in a polynomial ring, which is the heart
+    of ``sp.cancel``, without its ``factor_terms`` pass over the whole (large, expanded)
+    expression first. The same reduced fraction, written the same way (``P/Q`` with ``P``, ``Q``
+    as ``cancel`` writes them); anything else (not a sum, numbers, radicals, functions) goes to
+    ``sp.cancel(sp.together(expr))``."""
+    expr = sp.sympify(expr)
+    if expr.is_Add and expr.free_symbols:
+        num, den = sp.fraction(together(expr))
+        if num.is_polynomial() and den.is_polynomial() and not (num.has(sp.Float) or den.has(sp.Float)):
+            try:
+                _, (p, q) = sring((num, den))
+                p, q = p.cancel(q)
+                return p.as_expr() / q.as_expr()
+            except BasePolynomialError:
+                pass
+    return sp.cancel(sp.together(expr))
+
+
+def substitute(expr, values: dict):
+    """``sp.cancel(expr.xreplace(values))`` for a rational ``expr`` and rational ``values``,
+    computed in the field of rational functions of the values' symbols: the numerator and the
+    denominator of ``expr`` are evaluated there (each product reduced as it is formed), instead
+    of expanding the nested fractions that the substitution writes (the inverse of the affine
+    group, rational through det(A), at the affine frame: 1.4 s -> 0.3 s). The result is passed
+    through ``cancel`` once more (cheap on one reduced fraction), so it is written as ``cancel``
+    writes it. Falls back to ``cancel`` where something is not rational over the rationals."""
+    expr = sp.sympify(expr)
+    inner = sorted((s for s in expr.free_symbols if s in values), key=sp.default_sort_key)
+    if not inner:
+        return sp.cancel(expr)
+    images = [sp.sympify(values[s]) for s in inner]
+    outer = set().union(*(v.free_symbols for v in images)) | (expr.free_symbols - set(inner))
+    try:
+        if not outer or expr.has(sp.Float) or any(v.has(sp.Float) for v in images):
+            raise sp.PolynomialError("not a rational function over the rationals")  # QQ would round a float
+        field = FracField(sorted(outer, key=sp.default_sort_key), sp.QQ)
+        points = [field.from_expr(v) for v in images]
+
+        def at(poly_expr):
+            total = field.zero
+            for monom, coeff in sp.Poly(poly_expr, *inner).terms():
+                term = field.from_expr(coeff)
+                for point, k in zip(points, monom):
+                    if k:
+                        term *= point ** k
+                total += term
+            return total
+
+        num, den = sp.fraction(sp.cancel(expr))
+        value = at(num) / at(den)
+    except (BasePolynomialError, ValueError, ZeroDivisionError):
+        return sp.cancel(expr.xreplace(values))
+    return sp.cancel(value.as_expr())
 
 
 def poly_coeffs(expr, variables) -> list:
@@ -97,7 +175,7 @@ class Ideal:
         expr = sp.sympify(expr)
         if expr.is_number:
             return sp.nsimplify(expr) if expr.is_Float else expr
-        num, den = sp.fraction(sp.cancel(sp.together(expr)))
+        num, den = sp.fraction(cancel(expr))
         num_r, den_r = self.reduce_poly(num), self.reduce_poly(den)
         if den_r == 0:
             den_r = den

@@ -15,7 +15,7 @@ import numpy as np
 import sympy as sp
 
 from .algebra import (Ideal, NoSolution, Sampler, Unknown, angle_expression, evaluate, numerator, poly_coeffs,
-                      real_values, solve_system)
+                      real_values, solve_system, substitute)
 from .budget import step
 from .errors import Collector
 from .spec import System, identity_values, law_symbols, quaternion_groups, quaternion_product
@@ -567,7 +567,7 @@ class Inverse:
         # A rational inverse (an affine group's, through A^-1) of rational coordinates is
         # cancelled: expanding would multiply out nested fractions.
         of = [s for cs in self.of for s in cs]
-        return {k: sp.expand(v.xreplace(sub)) if v.is_polynomial(*of) else sp.cancel(v.xreplace(sub))
+        return {k: sp.expand(v.xreplace(sub)) if v.is_polynomial(*of) else substitute(v, sub)
                 for k, v in self.coords.items()}
 
     def param_exprs(self):
