@@ -3,6 +3,9 @@
 
     nice -n 10 .venv/bin/python benchmarks/derive_times.py       # writes benchmarks/results/derive_times.md
     .venv/bin/python benchmarks/derive_times.py specs/car.yaml --repeats 1 --no-write
+    git worktree add /tmp/base <commit>    # then: this checkout's cartan against that one's
+    nice -n 10 .venv/bin/python benchmarks/derive_times.py specs/affine_points.yaml \
+        --baseline /tmp/base --repeats 5 --out benchmarks/results/derive_times_affine_points.md
 
 What is timed: the command line as a user runs it, ``python -m cartan derive SPEC -o TMP -q``
 in a fresh interpreter (Python start, importing sympy, parsing, solving, the derive-time checks
@@ -17,6 +20,11 @@ a quaternion (four components ``<prefix>w``, ``<prefix>x``, ``<prefix>y``, ``<pr
 The table gives the load average (1, 5, 15 min) at the start and at the end, and beside each
 wall time the child's CPU time (user + system): on a shared machine a loaded run's wall time is
 longer, its CPU time hardly. Exit status 1 when a wall-time target is missed.
+
+``--baseline DIR`` times a second cartan checkout (another revision, e.g. a ``git worktree``)
+side by side: each run of a spec runs both, the same spec file, alternating which goes first,
+and the table adds the baseline's medians and the ratios (this checkout / baseline). The
+targets are judged on this checkout only.
 """
 
 from __future__ import annotations
@@ -63,13 +71,14 @@ def _child_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def time_derive(path: Path, out: Path, timeout: float) -> tuple[float, float, str]:
+def time_derive(path: Path, out: Path, timeout: float, root: Path = ROOT) -> tuple[float, float, str]:
     """(wall seconds, CPU seconds, "" or the error line) of one ``python -m cartan derive``
-    subprocess; the CPU time (user + system of the child) hardly depends on the machine's load."""
-    cmd = [sys.executable, "-m", "cartan", "derive", str(path), "-o", str(out), "-q"]
+    subprocess run in ``root`` (whose ``cartan`` it imports); the CPU time (user + system of the
+    child) hardly depends on the machine's load."""
+    cmd = [sys.executable, "-m", "cartan", "derive", str(path.resolve()), "-o", str(out), "-q"]
     cpu0, start = _child_cpu(), time.perf_counter()
     try:
-        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+        proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
         return time.perf_counter() - start, _child_cpu() - cpu0, f"killed after {timeout:g} s"
     wall, cpu = time.perf_counter() - start, _child_cpu() - cpu0
@@ -103,6 +112,16 @@ def loadavg() -> str:
         return "n/a"
 
 
+def _describe(root: Path) -> str:
+    """The checkout's commit (``git rev-parse --short HEAD``), "+ uncommitted changes" where its
+    cartan/ differs from it; no path (results files hold none)."""
+    def git(*cmd):
+        return subprocess.run(["git", *cmd], cwd=root, capture_output=True, text=True).stdout.strip()
+    commit = git("rev-parse", "--short", "HEAD") or "unknown commit"
+    dirty = git("status", "--porcelain", "--", "cartan")
+    return f"commit {commit}" + (" + uncommitted changes in cartan/" if dirty else "")
+
+
 def md_table(header, rows) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
@@ -117,10 +136,15 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3, help="runs per spec (default: 3; median)")
     ap.add_argument("--timeout", type=float, default=300.0,
                     help="seconds before a run is killed (default: 300)")
-    ap.add_argument("--no-write", action="store_true", help=f"print only, do not write {shown(RESULTS)}")
+    ap.add_argument("--no-write", action="store_true", help="print only, do not write the results file")
+    ap.add_argument("--out", type=Path, default=RESULTS, help=f"results file (default: {shown(RESULTS)})")
+    ap.add_argument("--baseline", type=Path, default=None, metavar="DIR",
+                    help="another cartan checkout, timed side by side (see the module docstring)")
     args = ap.parse_args(argv)
     if args.repeats < 1:
         ap.error("--repeats must be >= 1")
+    if args.baseline is not None and not (args.baseline / "cartan" / "__init__.py").is_file():
+        ap.error(f"--baseline {args.baseline}: expected a cartan checkout (no cartan/__init__.py there)")
     paths = args.specs or sorted((ROOT / "specs").glob("*.yaml"))
     try:
         kinds = {p: kind_of(p) for p in paths}
@@ -132,18 +156,27 @@ def main(argv=None) -> int:
     walls: dict[Path, list[float]] = {p: [] for p in paths}
     cpus: dict[Path, list[float]] = {p: [] for p in paths}
     errors: dict[Path, str] = {}
+    base_walls: dict[Path, list[float]] = {p: [] for p in paths}
+    base_cpus: dict[Path, list[float]] = {p: [] for p in paths}
+    base_errors: dict[Path, str] = {}
+    runs_per = 1 if args.baseline is None else 2
     with tempfile.TemporaryDirectory(prefix="cartan-derive-times-") as tmp:
-        bar = tqdm(total=len(paths) * args.repeats, desc="cartan derive", unit="run",
+        bar = tqdm(total=len(paths) * args.repeats * runs_per, desc="cartan derive", unit="run",
                    file=sys.stderr)
         for rep in range(args.repeats):
             for k, path in enumerate(paths):
                 bar.set_postfix_str(path.stem)
-                wall, cpu, error = time_derive(path, Path(tmp) / f"r{rep}_{k}", args.timeout)
-                walls[path].append(wall)
-                cpus[path].append(cpu)
-                if error:
-                    errors.setdefault(path, error)
-                bar.update()
+                order = [(ROOT, walls, cpus, errors)]
+                if args.baseline is not None:
+                    order.append((args.baseline.resolve(), base_walls, base_cpus, base_errors))
+                    order = order[::-1] if (rep + k) % 2 else order
+                for j, (root, w_of, c_of, e_of) in enumerate(order):
+                    wall, cpu, error = time_derive(path, Path(tmp) / f"r{rep}_{k}_{j}", args.timeout, root)
+                    w_of[path].append(wall)
+                    c_of[path].append(cpu)
+                    if error:
+                        e_of.setdefault(path, error)
+                    bar.update()
         bar.close()
     load_end = loadavg()
 
@@ -158,8 +191,18 @@ def main(argv=None) -> int:
         rows.append([path.stem, kind, f"< {target:g} s", " ".join(f"{w:.2f}" for w in walls[path]),
                      f"{med:.2f} s", "held" if held else "MISSED", f"{cpu:.2f} s",
                      "held" if cpu_held else "MISSED", errors.get(path, "").replace("|", "/")])
-    table = md_table(["spec", "kind", "target", "wall runs (s)", "wall median", "verdict (wall)",
-                      "CPU median", "verdict (CPU)", "error"], rows)
+        if args.baseline is not None:
+            b_med, b_cpu = statistics.median(base_walls[path]), statistics.median(base_cpus[path])
+            rows[-1][-1:-1] = [" ".join(f"{w:.2f}" for w in base_walls[path]), f"{b_med:.2f} s",
+                               f"{b_cpu:.2f} s", f"{med / b_med:.2f}", f"{cpu / b_cpu:.2f}"]
+            if path in base_errors:
+                rows[-1][-1] = "; ".join(filter(None, [rows[-1][-1], "baseline: " + base_errors[path]]))
+    header = ["spec", "kind", "target", "wall runs (s)", "wall median", "verdict (wall)",
+              "CPU median", "verdict (CPU)"]
+    if args.baseline is not None:
+        header += ["baseline wall runs (s)", "baseline wall median", "baseline CPU median",
+                   "wall ratio", "CPU ratio"]
+    table = md_table(header + ["error"], rows)
     summary = []
     for what, table_of in (("wall", verdicts), ("CPU", cpu_verdicts)):
         for kind in ("planar", "3D"):
@@ -175,10 +218,18 @@ def main(argv=None) -> int:
     head = (f"{cpu_model()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
             f"sympy {sympy.__version__}, cartan {cartan.__version__}; load average (1, 5, 15 min) "
             f"at start {load_start}, at end {load_end}")
+    command = " ".join(["python benchmarks/derive_times.py", *(shown(p) for p in args.specs),
+                        *([f"--repeats {args.repeats}"] if args.repeats != 3 else []),
+                        *(["--baseline BASE"] if args.baseline is not None else [])])
+    baseline = []
+    if args.baseline is not None:
+        baseline = ["", f"Baseline (BASE): {_describe(args.baseline)}; this checkout: {_describe(ROOT)}. Ratios "
+                        f"are this checkout's median over the baseline's (< 1: faster), from runs "
+                        f"alternating which of the two goes first."]
     text = "\n".join([
         "# Derive times: `cartan derive SPEC` per shipped spec",
         "",
-        f"Generated by `python benchmarks/derive_times.py` ({head}).",
+        f"Generated by `{command}` ({head}).",
         f"Wall clock of `python -m cartan derive SPEC -o TMP -q` in a fresh interpreter "
         f"(interpreter start, imports, parse, solve, checks, writing both modules), "
         f"{args.repeats} runs per spec interleaved round by round, median against the target "
@@ -187,6 +238,7 @@ def main(argv=None) -> int:
         f"shared: with a load average above its core count, the wall time mostly measures the "
         f"other processes, and the CPU time is what an idle machine's wall time would be, up to "
         f"the waits for the disk.",
+        *baseline,
         "",
         *summary,
         "",
@@ -196,8 +248,8 @@ def main(argv=None) -> int:
     print(text)
     if not args.no_write:
         from cartan.files import write_atomic
-        write_atomic(RESULTS, text)
-        print(f"wrote {shown(RESULTS)}", file=sys.stderr)
+        write_atomic(args.out, text)
+        print(f"wrote {shown(args.out)}", file=sys.stderr)
     return 0 if all(h for v in verdicts.values() for h, _, _ in v) else 1
 
 
