@@ -5,7 +5,7 @@
     .venv/bin/python benchmarks/derive_times.py specs/car.yaml --repeats 1 --no-write
     git worktree add /tmp/base <commit>    # then: this checkout's cartan against that one's
     nice -n 10 .venv/bin/python benchmarks/derive_times.py specs/affine_points.yaml \
-        --baseline /tmp/base --repeats 5 --out benchmarks/results/derive_times_affine_points.md
+        --baseline /tmp/base --out benchmarks/results/derive_times_side_by_side.md
 
 What is timed: the command line as a user runs it, ``python -m cartan derive SPEC -o TMP -q``
 in a fresh interpreter (Python start, importing sympy, parsing, solving, the derive-time checks
