@@ -7,6 +7,18 @@ constraints) is read straight from the YAML with pyyaml and sympy, following doc
 
 from __future__ import annotations
 
+import os
+
+# One OpenMP/BLAS thread per process (torch's intra-op pool, numpy's OpenBLAS), set before
+# either library is first imported (this file loads before any test module). The suite's arrays
+# and networks are small: on a busy 2-core machine the extra threads only contend (a 400-update
+# fit of a 64-wide MLP took 50 s with the default two threads and 4 s with one). Subprocesses,
+# pool workers and Ray workers inherit the setting. A value set by the caller is kept. No number
+# a test compares depends on it: the experiment sets one thread per run itself
+# (cartan.harness.experiment), and every other comparison is made within the same process.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -68,11 +80,23 @@ _DERIVED: dict[str, object] = {}
 
 
 def derive(stem: str):
-    """cartan.derive(specs/<stem>.yaml), cached per session (sympy solving is not free)."""
+    """cartan.derive(specs/<stem>.yaml), cached per session (sympy solving is not free).
+
+    Derived from the repository root, whatever the calling test's working folder: the spec is
+    then named ``specs/<stem>.yaml`` (relative to the root) in headers and messages, exactly as
+    ``cartan derive specs/<stem>.yaml`` run there names it, so the golden test
+    (tests/test_golden.py) can compare these derivations' modules with generated/. Callers must
+    not modify the derivation they get (it is shared)."""
     if stem not in _DERIVED:
         import cartan
 
-        _DERIVED[stem] = cartan.derive(str(spec_path(stem)))
+        path = spec_path(stem)
+        cwd = os.getcwd()
+        os.chdir(ROOT)
+        try:
+            _DERIVED[stem] = cartan.derive(path.relative_to(ROOT))
+        finally:
+            os.chdir(cwd)
     return _DERIVED[stem]
 
 
@@ -383,6 +407,34 @@ def samples(stem: str, rng: np.random.Generator, n: int):
     return x, g, u
 
 
+# --------------------------------------------------------------------------------------------
+# end-to-end runs shared by several test files (each is minutes of CPU; run once per session)
+# --------------------------------------------------------------------------------------------
+@pytest.fixture(scope="session")
+def quick_reacher(tmp_path_factory):
+    """``cartan experiment reacher --quick`` through the command line, local, one worker: every
+    arm, both data sources, collected into its own data folder. Returns (exit status, results
+    folder, folder holding results/ and data/). Shared by tests/test_experiment.py (what it
+    writes) and tests/test_executor.py (Ray gives the same): tests only read it (their own
+    runs go to their own tmp_path, reusing data/)."""
+    import cli
+
+    tmp = tmp_path_factory.mktemp("experiment")
+    out = tmp / "results"
+    code = cli.main(["experiment", "reacher", "--quick", "--out", str(out),
+                     "--data-dir", str(tmp / "data"), "-q"])
+    return code, out, tmp
+
+
+def result_rows(path, key=lambda r: True) -> list[dict]:
+    """The rows of an experiment's CSV table for which ``key`` holds, wall-clock times aside."""
+    import csv
+
+    with open(path, newline="") as fh:
+        return [{k: v for k, v in r.items() if k not in ("wall_s", "train_s")}
+                for r in csv.DictReader(fh) if key(r)]
+
+
 def pytest_report_header(config):
     return f"cartan specs under test: {', '.join(spec_stems())}"
 
@@ -397,4 +449,5 @@ __all__ = [
     "load_generated", "derive", "Backend", "wrap_angle", "assert_close", "scale_of",
     "SpecInfo", "read_spec", "spec_info", "eval_action", "eval_on_state", "samples",
     "parse_expr", "parse_equation", "lambdify_columns", "unit", "POOL", "state_pool",
+    "result_rows",
 ]

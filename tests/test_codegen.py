@@ -22,6 +22,7 @@ from hypothesis import strategies as st
 
 import cartan
 from cartan import codegen
+from conftest import derive
 
 ROOT = Path(__file__).resolve().parent.parent
 _counter = itertools.count()
@@ -193,7 +194,7 @@ def test_module_level_names_are_the_ones_codegen_reserves(backend):
 
 @pytest.fixture(scope="module")
 def car_frame():
-    return cartan.derive(ROOT / "specs" / "car.yaml").frame
+    return derive("car").frame
 
 
 def _render_with(frame, backend, **text):
@@ -318,7 +319,7 @@ def test_wrong_width_names_function_shape_and_components(stem, backend, name, ch
 @pytest.mark.parametrize("stem", STEMS_FOR_CHECKS)
 def test_numpy_accepts_array_likes_and_refuses_other_dtypes(stem):
     m = _module(stem, "numpy")
-    d = cartan.derive(ROOT / "specs" / f"{stem}.yaml")
+    d = derive(stem)
     x = d.sample_states(np.random.default_rng(2), 4)
     np.testing.assert_array_equal(m.gamma(x.tolist()), m.gamma(x))
     np.testing.assert_array_equal(m.rho(tuple(map(tuple, x))), m.rho(x))
@@ -351,7 +352,7 @@ SINGULAR_ROWS = {  # stem: rows on the singular set (the module docstring's cond
 def test_singular_set_gives_nan_and_leaves_other_rows_alone(stem, backend):
     m = _module(stem, backend)
     assert "return NaN" in m.__doc__
-    d = cartan.derive(ROOT / "specs" / f"{stem}.yaml")
+    d = derive(stem)
     rng = np.random.default_rng(3)
     good = d.sample_states(rng, 5)
     x = np.concatenate([good[:2], np.array(SINGULAR_ROWS[stem]), good[2:]])
@@ -442,7 +443,7 @@ def test_vectorized_kernels_match_sympy_column_by_column_with_broadcast_batches(
     than one block (row-blocked path) for both backends."""
     from cartan.solver import delta_symbol
 
-    d = cartan.derive(ROOT / "specs" / f"{stem}.yaml")
+    d = derive(stem)
     f, s = d.frame, d.system
     x, u = s.state, s.control
     rng = np.random.default_rng(5)
@@ -473,7 +474,7 @@ def test_vectorized_kernels_match_sympy_column_by_column_with_broadcast_batches(
 def test_torch_gradients_through_column_views_match_finite_differences(name):
     """autograd through the strided and split views of the parking kernels (torch.autograd.gradcheck)."""
     m = _module("parking", "torch")
-    d = cartan.derive(ROOT / "specs" / "parking.yaml")
+    d = derive("parking")
     rng = np.random.default_rng(2)
     x = torch.tensor(d.sample_states(rng, 3), requires_grad=True)
     other = {"canonicalize": rng.normal(size=(3, 4)), "reconstruct": rng.normal(size=(3, 24)),

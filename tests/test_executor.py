@@ -188,45 +188,47 @@ def test_ray_task_error_is_raised_and_cancels_the_rest(ray_instance, tmp_path):
     assert len(run_tasks(_long_or_failing, [("quick", ""), ("quick", "")], executor="ray")) == 2
 
 
-def test_ray_reacher_quick_experiment_equals_local(ray_instance, tmp_path, monkeypatch):
-    """`cartan experiment reacher --quick` with its runs on Ray: the same runs.csv (every
-    evaluation of every run; wall-clock times aside) and the same weights as the local
-    executor. (The experiment's executor.run_tasks calls are sent to Ray here; the command
-    line's --executor flag does the same.)"""
-    import csv
+def test_ray_quick_experiment_equals_local(ray_instance, quick_reacher, tmp_path, monkeypatch):
+    """`cartan experiment reacher --quick --executor ray --workers 2` (the whole quick grid: every
+    arm, both depths, the data-efficiency fraction, both data sources) equals the one-worker
+    local quick experiment (the session's ``quick_reacher``, on the same cached datasets):
+    runs.csv (every evaluation of every run), convergence.csv, rollout.csv and
+    equivariance.csv, wall-clock times aside, and every saved model's weights bit for bit.
+    The runs went through the Ray executor, on the instance the caller opened, which stays
+    open; summary.json records the executor.
+
+    (This test took over tests/test_experiment.py's test_ray_executor_gives_the_local_results,
+    which ran the depth-1 grid through the command line's --executor ray on a Ray instance of
+    its own; a private instance started and stopped by run_tasks is
+    test_ray_gives_the_local_results_and_leaves_no_process above.)"""
+    import json
 
     import torch
 
-    from cartan.harness import data, experiment
-    from cartan.harness.config import ExperimentConfig, RunOptions
+    import cli
+    from cartan.harness import experiment
+    from conftest import result_rows
 
-    cfg = ExperimentConfig.for_env("reacher", quick=True)
-    source, seed = cfg.datasets[0]  # the main dataset; --dataset runs on it alone
-    path = data.collect("reacher", cfg.transitions_of(source), source, seed,
-                        tmp_path / "reacher.npz", progress=False)
-
-    def run(name: str) -> Path:
-        out = tmp_path / name
-        experiment.run_experiment(cfg, RunOptions(out_dir=out, dataset=str(path), workers=2,
-                                                  progress=False))
-        return out
-
-    local = run("local")
+    code, local, tmp = quick_reacher
+    assert code == 0
     calls = []
+    run_tasks_ = experiment.executor.run_tasks
 
-    def on_ray(*args, **kwargs):
+    def spy(*args, **kwargs):
         calls.append(kwargs.get("executor"))
-        return run_tasks(*args, **{**kwargs, "executor": "ray"})
+        return run_tasks_(*args, **kwargs)
 
-    monkeypatch.setattr(experiment.executor, "run_tasks", on_ray)
-    remote = run("ray")
-    assert calls  # the runs went through the Ray executor
-
-    def rows(out: Path) -> list[dict]:
-        with open(out / "runs.csv", newline="") as fh:
-            return [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(fh)]
-
-    assert rows(local) == rows(remote) and len(rows(local)) > 20
+    monkeypatch.setattr(experiment.executor, "run_tasks", spy)
+    remote = tmp_path / "ray"
+    assert cli.main(["experiment", "reacher", "--quick", "--out", str(remote), "--data-dir",
+                     str(tmp / "data"), "--executor", "ray", "--workers", "2", "-q"]) == 0
+    assert calls and set(calls) == {"ray"}  # the runs went through the Ray executor
+    assert ray.is_initialized()  # on the caller's instance, left open
+    assert json.loads((remote / "summary.json").read_text())["timing"]["executor"] == "ray"
+    assert len(result_rows(local / "runs.csv")) > 20
+    for name in ("runs.csv", "convergence.csv", "rollout.csv", "equivariance.csv"):
+        mine = result_rows(remote / name)
+        assert mine and mine == result_rows(local / name), name
     models = sorted(p.name for p in (local / "models").iterdir())
     assert models and models == sorted(p.name for p in (remote / "models").iterdir())
     for name in models:

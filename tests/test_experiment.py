@@ -1,8 +1,9 @@
 """End to end: ``cartan experiment`` through the CLI into temporary folders: the quick grid (every
 arm, two data sources), the configuration, the three-way split, checkpoint selection and early
 stopping against the recorded validation curves, augmentation, determinism over worker counts
-and executors, saved weights, a committed run reproduced bit for bit, and SIGTERM with
-workers."""
+(over executors: tests/test_executor.py), saved weights, a committed run reproduced bit for bit,
+and SIGTERM with workers. The quick experiment itself runs once per session (tests/conftest.py,
+quick_reacher)."""
 
 from __future__ import annotations
 
@@ -30,13 +31,10 @@ ROOT = Path(__file__).resolve().parents[1]
 QUICK_ARMS = ("baseline", "symmetric", "augmented", "ensemble", "ensemble_symmetric")
 
 
-@pytest.fixture(scope="module")
-def quick_run(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("experiment")
-    out = tmp / "results"
-    code = cli.main(["experiment", "reacher", "--quick", "--out", str(out),
-                     "--data-dir", str(tmp / "data"), "-q"])
-    return code, out, tmp
+@pytest.fixture()
+def quick_run(quick_reacher):
+    """The session's quick Reacher experiment (tests/conftest.py: quick_reacher), run once."""
+    return quick_reacher
 
 
 def _csv(path, key=lambda r: True):
@@ -310,19 +308,9 @@ def test_results_do_not_depend_on_the_worker_count(quick_run, tmp_path):
                                       and r["fraction"] == "1.0"), name
 
 
-def test_ray_executor_gives_the_local_results(quick_run, tmp_path):
-    """The quick grid's depth-1 runs as Ray tasks equal the local ones exactly."""
-    pytest.importorskip("ray", reason="ray is not installed (optional extra cartan[ray])")
-    code, out, tmp = quick_run
-    ray_out = tmp_path / "ray"
-    assert cli.main(["experiment", "reacher", "--quick", "--out", str(ray_out), "--data-dir",
-                     str(tmp / "data"), "--depths", "1", "--fractions", "none",
-                     "--executor", "ray", "--workers", "2", "-q"]) == 0
-    for name in ("runs.csv", "convergence.csv", "rollout.csv", "equivariance.csv"):
-        mine = _rows(ray_out / name)
-        assert mine and mine == _rows(out / name, lambda r: r["depth"] == "1"
-                                      and r["fraction"] == "1.0"), name
-    assert json.loads((ray_out / "summary.json").read_text())["timing"]["executor"] == "ray"
+# The quick grid as Ray tasks (--executor ray) equal to the local runs: tests/test_executor.py,
+# test_ray_quick_experiment_equals_local (it took over this file's depth-1 check, reusing the
+# same quick experiment and one Ray instance).
 
 
 def test_summary_records_the_configuration_and_saved_models_are_the_selected_ones(quick_run):

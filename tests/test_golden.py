@@ -6,21 +6,18 @@ import pytest
 
 import cartan
 from cartan import report
+from conftest import derive
 
 ROOT = Path(__file__).resolve().parent.parent
 SPECS = sorted((ROOT / "specs").glob("*.yaml"))
 
 
 @pytest.fixture(scope="module")
-def derivations(monkeypatch_module=None):
-    import os
-
-    cwd = os.getcwd()
-    os.chdir(ROOT)  # headers name the spec relative to the repository root
-    try:
-        return [cartan.derive(Path("specs") / p.name) for p in SPECS]
-    finally:
-        os.chdir(cwd)
+def derivations():
+    """cartan.derive of every spec, run from the repository root (headers name the spec
+    relative to it): the session's cached derivations (conftest.derive), which the property
+    and contract tests derive anyway."""
+    return [derive(p.stem) for p in SPECS]
 
 
 def test_every_spec_has_committed_modules():

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import load_generated
+from conftest import derive, load_generated
 
 RNG = np.random.default_rng(1234)
 N = 64
@@ -108,9 +108,7 @@ def test_parking_joint_rho_is_the_scene_in_car_one_frame():
 
 @pytest.mark.parametrize("stem", ["unicycle", "two_points", "parking_joint", "linear_scaling"])
 def test_library_summaries_name_the_singular_set(stem):
-    import cartan
-
-    d = cartan.derive(f"specs/{stem}.yaml")
+    d = derive(stem)  # cartan.derive("specs/<stem>.yaml") from the repository root, cached
     text = d.summary()
     assert "singular set" in text
     if stem == "linear_scaling":
