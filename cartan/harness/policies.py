@@ -421,6 +421,9 @@ class SACLearner:
         with _isolated_global_rngs(1):
             self.model = SAC("MlpPolicy", recorder, seed=int(seed), buffer_size=max(transitions, 1),
                              device="cpu", verbose=0, policy_kwargs=policy_kwargs, **hyper)
+            # A logger with no outputs: SB3's default one makes a folder tmp/SB3-<time> per run.
+            from stable_baselines3.common.logger import Logger
+            self.model.set_logger(Logger(folder=None, output_formats=[]))
             self.model.learn(total_timesteps=transitions, progress_bar=False)
         rows = recorder.rows
         n, m = self.env.state_dim, self.env.control_dim
