@@ -83,8 +83,8 @@ class Derivation:
             f"{s.file}: {s.name}",
             f"  state n = {len(s.state)}, group r = {len(s.params)} ({s.group_name or 'unnamed'}), "
             f"reduced = {len(f.reduced)}, control m = {len(s.control)}",
-            f"  gamma(x)    = ({', '.join(solver.gamma_parts(f, fmt=_matrix))})",
-            f"  gamma(x)^-1 = ({', '.join(solver.gamma_parts(f, inverse=True, fmt=_matrix))})",
+            f"  gamma(x)    = ({', '.join(solver.gamma_parts(f, fmt=solver.matrix_text))})",
+            f"  gamma(x)^-1 = ({', '.join(solver.gamma_parts(f, inverse=True, fmt=solver.matrix_text))})",
             f"  rho(x)      = {_tup(f.rho)}",
             f"  g1 * g2     = {_tup(f.law)} ({f.law_source})",
             "  singular set: " + ("; ".join(solver.singular_text(c) for c in f.singular) or "none"),
@@ -94,12 +94,6 @@ class Derivation:
         lines.append(f"  rho invariance: {f.invariance}")
         lines.append(f"  solved in {self.seconds:.2f} s")
         return "\n".join(lines)
-
-
-def _matrix(m):
-    if isinstance(m, sp.MatrixBase):
-        return "[" + "; ".join(", ".join(sp.sstr(e) for e in m.row(i)) for i in range(m.rows)) + "]"
-    return sp.sstr(m)
 
 
 def _tup(exprs):

@@ -36,7 +36,7 @@ from sympy.printing.precedence import PRECEDENCE
 from . import __version__
 from .contract import FUNCTIONS, IDENTITY, NAMES
 from .files import module_stem
-from .solver import Frame, delta_symbol, gamma_parts, singular_text
+from .solver import Frame, delta_symbol, gamma_parts, matrix_text, singular_text
 from .spec import law_symbols, quaternion_groups
 
 TEMPLATES = "templates"  # package data of cartan (cartan/templates links to the top-level folder)
@@ -531,12 +531,6 @@ def _described_params(params) -> list[tuple[str, str]]:
             for k, p in enumerate(params) if k in starts or p.kind != "quaternion"]
 
 
-def _matrix_text(m) -> str:
-    if isinstance(m, sp.MatrixBase):
-        return "[" + "; ".join(", ".join(sp.sstr(e) for e in m.row(i)) for i in range(m.rows)) + "]"
-    return sp.sstr(m)
-
-
 def _parts_text(parts) -> str:
     return "(" + ", ".join(parts) + ("," if len(parts) == 1 else "") + ")"
 
@@ -611,8 +605,8 @@ def module_context(frame: Frame, backends=BACKENDS) -> dict:
         "group_name": prose(s.group_name or "(unnamed)"),
         "cross_section": prose(", ".join(f"{v.name} = {sp.sstr(c)}" for v, c in s.normalize.items())),
         "where": [prose(sp.sstr(w) + " > 0") for w in s.where],
-        "formulas": [("gamma(x)", prose(_parts_text(gamma_parts(frame, fmt=_matrix_text)))),
-                     ("gamma(x)^-1", prose(_parts_text(gamma_parts(frame, inverse=True, fmt=_matrix_text)))),
+        "formulas": [("gamma(x)", prose(_parts_text(gamma_parts(frame, fmt=matrix_text)))),
+                     ("gamma(x)^-1", prose(_parts_text(gamma_parts(frame, inverse=True, fmt=matrix_text)))),
                      ("rho(x)", prose(_tuple_text(frame.rho))),
                      ("g1 * g2", f"{prose(_tuple_text(frame.law))}  [{prose(frame.law_source)}]")],
         "singular": [prose(singular_text(c)) for c in frame.singular],

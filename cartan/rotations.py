@@ -242,16 +242,7 @@ def gram_schmidt_rows(equations, entries: sp.Matrix, symbols, points, radicals: 
     ra = n / radicals.sqrt(n.dot(n), symbols, points)
     rb = m / radicals.sqrt(m.dot(m), symbols, points)
     c = 3 - a - b
-    # Where the rows are undefined: n = 0 (w1, w2 parallel) or m = 0; nowhere if the constraints
-    # fix |n| (rotation-matrix states: |m1 x m2| = 1).
-    singular = [tuple(n)] if not radicals.reduce(sp.expand(n.dot(n))).is_number else []
-    if radicals.reduce(sp.expand(m.dot(m))).is_number:
-        pass
-    elif sp.expand(n.dot(w3)) == 0:  # |m| = |n| |w3|: m = 0 where n = 0 or w3 = 0
-        if not any(sp.expand(w3 - s * w) == sp.zeros(3, 1) for w in (w1, w2) for s in (1, -1)):
-            singular.append(tuple(w3))  # (w3 = w1 or w2 vanishes only where n does)
-    else:
-        singular.append(tuple(m))
+    singular = _undefined_where(n, m, (w1, w2, w3), radicals)
     rows = {a: ra, b: rb}
     rows[c] = rows[(c + 1) % 3].cross(rows[(c + 2) % 3])  # r_x = r_y x r_z and cyclically
     rows = {i: [radicals.simplify(e) for e in rows[i]] for i in rows}
@@ -260,7 +251,23 @@ def gram_schmidt_rows(equations, entries: sp.Matrix, symbols, points, radicals: 
         for sb in (1, -1):
             sign = {a: sa, b: sb, c: sa * sb}
             branches.append(sp.Matrix([[sign[i] * rows[i][j] for j in range(3)] for i in range(3)]))
-    return branches, [tuple(e for e in s if e != 0) for s in singular]
+    return branches, singular
+
+
+def _undefined_where(n, m, vectors, radicals: Radicals) -> list[tuple]:
+    """Where the rows are undefined, as tuples of expressions vanishing together: n = 0 (w1, w2
+    parallel) and m = 0, written as w3 = 0 when |m| = |n| |w3| and left out when implied by
+    n = 0 (w3 is w1 or w2) or when the constraints fix the norm (|m1 x m2| = 1 on rotation
+    matrices)."""
+    w1, w2, w3 = vectors
+    fixed = lambda v: radicals.reduce(sp.expand(v.dot(v))).is_number
+    out = [] if fixed(n) else [tuple(n)]
+    if not fixed(m):
+        if sp.expand(n.dot(w3)) != 0:
+            out.append(tuple(m))
+        elif not any(sp.expand(w3 - s * w) == sp.zeros(3, 1) for w in (w1, w2) for s in (1, -1)):
+            out.append(tuple(w3))
+    return [tuple(e for e in s if e != 0) for s in out]
 
 
 def quaternion_of_matrix(r: sp.Matrix) -> tuple:

@@ -476,6 +476,13 @@ def gamma_parts(frame: Frame, inverse: bool = False, fmt=sp.sstr) -> list[str]:
     return parts
 
 
+def matrix_text(m) -> str:
+    """A sympy Matrix as [a, b; c, d] (rows separated by ;), anything else as sympy prints it."""
+    if isinstance(m, sp.MatrixBase):
+        return "[" + "; ".join(", ".join(sp.sstr(e) for e in m.row(i)) for i in range(m.rows)) + "]"
+    return sp.sstr(m)
+
+
 def singular_text(conds) -> str:
     return " and ".join(f"{sp.sstr(e)} = 0" for e in conds)
 
