@@ -453,6 +453,21 @@ def pytest_report_header(config):
     return f"cartan specs under test: {', '.join(spec_stems())}"
 
 
+# When the suite runs in parallel (pyproject.toml runs it under pytest-xdist, ``-n auto --dist
+# loadgroup``) every worker makes its own session fixtures. The users of the quick experiment
+# (a minute of CPU) go to one worker so that it is made once; every other test goes to
+# whichever worker is free (a worker running a Ray test opens its own local instance).
+SHARED_RUN_FIXTURES = frozenset({"quick_reacher"})
+
+
+def pytest_collection_modifyitems(config, items):
+    if not config.pluginmanager.hasplugin("xdist"):
+        return
+    for item in items:
+        if SHARED_RUN_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.xdist_group("quick_reacher"))
+
+
 # tiny shared utility for tests that want the car heading from an angle
 def unit(angle):
     return np.stack([np.cos(angle), np.sin(angle)], axis=-1)
