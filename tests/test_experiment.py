@@ -110,6 +110,52 @@ def test_quick_experiment_reuses_cached_data(quick_run, tmp_path):
     assert "(reused)" in (out2 / "results.md").read_text()
 
 
+def test_progress_shows_how_far_each_running_run_is(quick_run, tmp_path, capsys, monkeypatch):
+    """While a run trains, the progress bar names it and its last evaluated update (read from
+    the note the run writes next to its checkpoint); no note is left in the results."""
+    from cartan.harness import experiment
+
+    code, out, tmp = quick_run
+    note = experiment._note_progress
+    seen = []
+
+    def slow_note(path, update):  # hold each note long enough for the bar to read it
+        note(path, update)
+        seen.append(update)
+        time.sleep(0.3)
+
+    monkeypatch.setattr(experiment, "_note_progress", slow_note)
+    monkeypatch.setattr(experiment, "PROGRESS_EVERY_S", 0.05)
+    out2 = tmp_path / "progress"
+    assert cli.main(["experiment", "reacher", "--quick", "--out", str(out2), "--data-dir",
+                     str(tmp / "data"), "--depths", "1", "--arms", "baseline", "--fractions",
+                     "none", "--sources", "goal", "--seeds", "1"]) == 0
+    err = capsys.readouterr().err
+    evaluated = [int(r["update"]) for r in _csv(out2 / "runs.csv")]
+    assert seen == evaluated and len(seen) >= 2  # a note at every evaluation
+    assert "running: baseline d1 s0 at " in err and "/200" in err, err[-2000:]
+    assert not list(out2.rglob("*.progress"))
+
+
+def test_running_lists_unfinished_tasks_with_a_note(tmp_path):
+    from types import SimpleNamespace
+
+    from cartan.harness import experiment
+
+    def task(label, stem):
+        run = SimpleNamespace(label=label, train=SimpleNamespace(updates=20000))
+        return SimpleNamespace(run=run, model_path=str(tmp_path / "models" / f"{stem}.pt"))
+
+    tasks = [task("baseline d1 s0", "a"), task("symmetric d1 s0", "b"), task("joint d2 s1", "c")]
+    assert experiment._running(tasks, set()) == ""  # nothing has started
+    experiment._note_progress(Path(experiment.progress_path(tasks[0])), 1500)
+    experiment._note_progress(Path(experiment.progress_path(tasks[2])), 500)
+    assert experiment._running(tasks, set()) == "baseline d1 s0 at 1500/20000; joint d2 s1 at 500/20000"
+    assert experiment._running(tasks, {0}) == "joint d2 s1 at 500/20000"  # finished: left out
+    Path(experiment.progress_path(tasks[2])).write_text("garbage")
+    assert experiment._running(tasks, {0}) == ""  # an unreadable note is skipped
+
+
 def test_bad_input_exits_2(tmp_path, capsys):
     assert cli.main(["experiment", "cartpole", "--quick", "--out", str(tmp_path)]) == 2
     assert "unknown environment" in capsys.readouterr().err

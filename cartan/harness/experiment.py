@@ -51,6 +51,7 @@ import platform
 import shutil
 import sys
 import tempfile
+import threading
 import time
 import zlib
 from dataclasses import dataclass
@@ -213,11 +214,13 @@ def run_one(task: RunTask) -> dict:
         frame = _frame(spec.frame)
         augment = (frame, [float(v) for v in cnn.group_scale(frame, x[train_idx])])
     start = time.perf_counter()
+    progress = Path(progress_path(task))
     hist = train(model, (x[train_idx], u[train_idx], xn[train_idx]),
                  (x[val_idx], u[val_idx], xn[val_idx]), spec.train,
                  generator=torch.Generator().manual_seed(spec.subseed("batches")),
-                 augment=augment)
+                 augment=augment, callback=lambda update, _error: _note_progress(progress, update))
     train_s = time.perf_counter() - start
+    progress.unlink(missing_ok=True)
     model.save(task.model_path)
     measured = _measure(model, spec, cfg, x, u, xn, episode, train_idx, test_idx)
     return {"spec": dataclasses.asdict(spec), "label": spec.label, "n_train": int(len(train_idx)),
@@ -228,6 +231,37 @@ def run_one(task: RunTask) -> dict:
             "budget_bound": hist.budget_bound, "train_s": train_s, **measured,
             "final": measured["test_error"],  # older readers' name: the selected checkpoint's
             "model": f"models/{Path(task.model_path).name}"}
+
+
+PROGRESS_EVERY_S = 5.0  # how often the progress bar reads the running tasks' notes
+
+
+def progress_path(task: RunTask) -> str:
+    """Where a running task notes its last evaluated update (next to its checkpoint), for the
+    parent's progress bar; removed when the run ends."""
+    return str(Path(task.model_path).with_suffix(".progress"))
+
+
+def _note_progress(path: Path, update: int) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(str(int(update)))
+    except OSError:  # progress is a courtesy: a worker without the folder trains on
+        pass
+
+
+def _running(tasks: list[RunTask], finished: set[int]) -> str:
+    """'label at update/cap' for every unfinished task whose progress note exists."""
+    parts = []
+    for i, task in enumerate(tasks):
+        if i in finished:
+            continue
+        try:
+            update = int(Path(progress_path(task)).read_text() or 0)
+        except (OSError, ValueError):
+            continue
+        parts.append(f"{task.run.label} at {update}/{task.run.train.updates}")
+    return "; ".join(parts)
 
 
 def _one_torch_thread() -> None:
@@ -260,22 +294,45 @@ def _train_all(tasks: list[RunTask], options: RunOptions) -> list[dict]:
     from tqdm.auto import tqdm
 
     order = sorted(range(len(tasks)), key=lambda i: (-_cost(tasks[i]), i))
+    ordered = [tasks[i] for i in order]
     bar = tqdm(total=len(tasks), desc="runs", unit="run", disable=not options.progress,
                dynamic_ncols=True, file=sys.stderr)
+    finished: set[int] = set()
+    last = {"text": ""}
 
-    def done(_index: int, result: dict) -> None:
-        bar.set_postfix_str(f"{result['label']}: test {result['test_error']:.2e}, best at "
-                            f"{result['best_update']}", refresh=False)
+    def done(index: int, result: dict) -> None:
+        finished.add(index)
+        last["text"] = (f"{result['label']}: test {result['test_error']:.2e}, best at "
+                        f"{result['best_update']}")
+        bar.set_postfix_str(last["text"], refresh=False)
         bar.update(1)
+
+    # While runs train, the bar also shows how far each running one is (its progress note,
+    # refreshed every few seconds): a run with a long cap can take many minutes.
+    stop_watch = threading.Event()
+
+    def watch() -> None:
+        while not stop_watch.wait(PROGRESS_EVERY_S):
+            running = _running(ordered, finished)
+            if running:
+                bar.set_postfix_str(f"{last['text']}{' | ' if last['text'] else ''}"
+                                    f"running: {running}")
+
+    watcher = threading.Thread(target=watch, daemon=True)
+    if options.progress:
+        watcher.start()
 
     kwargs = {}
     if options.executor != "local" or options.address is not None:
         kwargs = {"executor": options.executor, "address": options.address}
     try:
         with _torch_threads(1):  # one thread per run, here as in the workers: same numbers
-            ran = executor.run_tasks(run_one, [tasks[i] for i in order], options.workers, done,
+            ran = executor.run_tasks(run_one, ordered, options.workers, done,
                                      setup=_one_torch_thread, **kwargs)
     finally:
+        stop_watch.set()
+        if watcher.is_alive():
+            watcher.join()
         bar.close()
     results: list[dict] = [None] * len(tasks)  # type: ignore[list-item]
     for i, r in zip(order, ran):
