@@ -1,0 +1,65 @@
+"""docs/results.md quotes the committed CSVs: its tables of the runs trained to convergence are
+exactly what docs/results/compare_caps.py computes from the convergence.csv files, and that
+script refuses two folders that disagree about the same run."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import pytest
+
+from conftest import ROOT
+
+DOC = ROOT / "docs" / "results.md"
+SCRIPT = ROOT / "docs" / "results" / "compare_caps.py"
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("compare_caps", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _envs_with_long_runs() -> list[str]:
+    return sorted({p.parent.parent.name for p in (ROOT / "docs" / "results").glob("*/long_cap*/convergence.csv")})
+
+
+def test_there_are_long_cap_runs():
+    assert {"parking", "reacher"} <= set(_envs_with_long_runs())
+
+
+@pytest.mark.parametrize("env", sorted(set(_envs_with_long_runs())))
+def test_results_md_tables_are_the_csvs(env):
+    compare = _script()
+    doc = DOC.read_text()
+    main = compare.table(env)
+    assert main.count("\n") >= 3
+    assert main in doc, f"docs/results.md lacks the {env} main-dataset table of compare_caps.py"
+    sources = compare.sources_table(env)
+    if sources:
+        assert sources in doc, f"docs/results.md lacks the {env} data-source table"
+
+
+def _row(**over):
+    row = {"arm": "baseline", "depth": "1", "width": "64", "seed": "0", "fraction": "1.0",
+           "source": "goal", "data_seed": "0", "test_error": "0.5", "best_update": "500",
+           "stopped_update": "1000", "budget_bound": "False"}
+    row.update(over)
+    return row
+
+
+def test_a_run_in_two_folders_is_counted_once_and_must_agree():
+    compare = _script()
+    assert len(compare._unique([_row(), _row(), _row(seed="1")])) == 2
+    with pytest.raises(SystemExit, match="differs between long-cap folders"):
+        compare._unique([_row(), _row(test_error="0.6")])
+
+
+def test_cells_are_mean_sample_std_and_counts():
+    compare = _script()
+    cell = compare._cell([_row(test_error="1.0", budget_bound="True"),
+                          _row(test_error="3.0", best_update="1500")])
+    assert cell["mean"] == 2.0
+    assert cell["std"] == pytest.approx(2 ** 0.5)  # sample std of (1, 3)
+    assert cell["best"] == 1000 and cell["bound"] == 1 and cell["n"] == 2
