@@ -468,6 +468,17 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.xdist_group("quick_reacher"))
 
 
+def default_sigint() -> None:
+    """``preexec_fn`` for a child process that a test interrupts with SIGINT. Under pytest-xdist
+    the worker running the test ignores SIGINT (the controller handles Ctrl-C), an ignored
+    signal stays ignored across exec, and Python then installs no KeyboardInterrupt handler:
+    the child would never see the signal. (A command started with SIGINT ignored, as under
+    nohup, is right to keep ignoring it.)"""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 # tiny shared utility for tests that want the car heading from an angle
 def unit(angle):
     return np.stack([np.cos(angle), np.sin(angle)], axis=-1)
@@ -478,5 +489,5 @@ __all__ = [
     "load_generated", "derive", "Backend", "wrap_angle", "assert_close", "scale_of",
     "SpecInfo", "read_spec", "spec_info", "eval_action", "eval_on_state", "samples",
     "parse_expr", "parse_equation", "lambdify_columns", "unit", "POOL", "state_pool",
-    "result_rows",
+    "result_rows", "default_sigint",
 ]

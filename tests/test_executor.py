@@ -18,6 +18,7 @@ import pytest
 from cartan.errors import CartanError
 from cartan.harness import executor
 from cartan.harness.executor import run_tasks
+from conftest import default_sigint
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -274,7 +275,8 @@ def test_signal_stops_ray_tasks_and_leaves_no_process(signum, status, tmp_path):
     script = tmp_path / "run.py"
     script.write_text(_SCRIPT.format(root=str(ROOT), folder=str(tmp_path)))
     proc = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=default_sigint)
     deadline = time.time() + 120
     while len(list(tmp_path.glob("*.pid"))) < 2 and time.time() < deadline \
             and proc.poll() is None:

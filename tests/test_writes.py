@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 import cli
 from cartan import CartanError, files
 from cartan.harness import data
+from conftest import default_sigint
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "specs" / "point_mass.yaml"  # quick to derive
@@ -337,7 +338,8 @@ def _child(tmp_path, pause_after, kill_in_rename=False):
     return subprocess.Popen(
         [sys.executable, "-c", CHILD, str(pause_after), "1" if kill_in_rename else "0", str(SPEC),
          str(tmp_path / "out" / "frames"), str(tmp_path / "rep")],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=default_sigint)
 
 
 @pytest.mark.parametrize("signum,status,message", [
