@@ -29,7 +29,7 @@ def test_there_are_long_cap_runs():
     assert {"parking", "reacher"} <= set(_envs_with_long_runs())
 
 
-@pytest.mark.parametrize("env", sorted(set(_envs_with_long_runs())))
+@pytest.mark.parametrize("env", _envs_with_long_runs())
 def test_results_md_tables_are_the_csvs(env):
     compare = _script()
     doc = DOC.read_text()

@@ -68,13 +68,21 @@ def _cell(runs: list[dict]) -> dict:
     }
 
 
-def table(env: str) -> str:
+def _runs(env: str) -> tuple[list[dict], list[dict]]:
+    """(the default run's convergence rows, the long-cap folders' rows, each run once);
+    ([], []) when the environment has no long-cap folder."""
     default_dir = HERE / env
     long_dirs = sorted(p for p in default_dir.glob("long_cap*") if (p / "convergence.csv").exists())
     if not long_dirs:
+        return [], []
+    return (_rows(default_dir / "convergence.csv"),
+            _unique([r for d in long_dirs for r in _rows(d / "convergence.csv")]))
+
+
+def table(env: str) -> str:
+    default, long_rows = _runs(env)
+    if not long_rows:
         return ""
-    default = _rows(default_dir / "convergence.csv")
-    long_rows = _unique([r for d in long_dirs for r in _rows(d / "convergence.csv")])
     main = (long_rows[0]["source"], long_rows[0]["data_seed"])
     d_grid, l_grid = _main_grid(default, *main), _main_grid(long_rows, *main)
     keys = sorted(l_grid, key=lambda k: (-k[2], k[1], ARM_ORDER.index(k[0])))
@@ -105,12 +113,9 @@ def sources_table(env: str) -> str:
     """Depth 1, all the data, every dataset: mean +- std over dataset seeds x initialisation
     seeds per source and arm, default against long cap, for the arms the long cap trained on
     more than the main dataset."""
-    default_dir = HERE / env
-    long_dirs = sorted(p for p in default_dir.glob("long_cap*") if (p / "convergence.csv").exists())
-    long_rows = _unique([r for d in long_dirs for r in _rows(d / "convergence.csv")])
+    default, long_rows = _runs(env)
     if len({(r["source"], r["data_seed"]) for r in long_rows}) < 2:
         return ""
-    default = _rows(default_dir / "convergence.csv")
 
     def grid(rows):
         out = defaultdict(list)
