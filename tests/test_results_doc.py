@@ -44,7 +44,7 @@ def test_results_md_tables_are_the_csvs(env):
 def _row(**over):
     row = {"arm": "baseline", "depth": "1", "width": "64", "seed": "0", "fraction": "1.0",
            "source": "goal", "data_seed": "0", "test_error": "0.5", "best_update": "500",
-           "stopped_update": "1000", "budget_bound": "False"}
+           "stopped_update": "1000", "stop_reason": "patience", "budget_bound": "False"}
     row.update(over)
     return row
 
@@ -54,6 +54,21 @@ def test_a_run_in_two_folders_is_counted_once_and_must_agree():
     assert len(compare._unique([_row(), _row(), _row(seed="1")])) == 2
     with pytest.raises(SystemExit, match="differs between long-cap folders"):
         compare._unique([_row(), _row(test_error="0.6")])
+
+
+def test_a_run_stopped_at_its_cap_is_replaced_by_its_continuation_under_a_higher_cap():
+    compare = _script()
+    at_cap = _row(test_error="0.5", stopped_update="1000", stop_reason="cap", budget_bound="True")
+    continued = _row(test_error="0.4", stopped_update="1500")
+    for order in ([at_cap, continued], [continued, at_cap]):
+        (kept,) = compare._unique(order)
+        assert kept is continued
+    # a run that stopped by patience has nothing to continue: two answers are an error
+    with pytest.raises(SystemExit, match="differs between long-cap folders"):
+        compare._unique([_row(test_error="0.5"), _row(test_error="0.4", stopped_update="1500")])
+    # nor does a shorter run replace one stopped at a higher cap
+    with pytest.raises(SystemExit, match="differs between long-cap folders"):
+        compare._unique([at_cap, _row(test_error="0.4", stopped_update="900")])
 
 
 def test_cells_are_mean_sample_std_and_counts():

@@ -8,7 +8,8 @@ For each environment, every (arm, depth, fraction) of the main dataset that a lo
 (means), and how many runs were budget-bound, in the default run and in the long one, and the
 long run's ratio to the long baseline; then, where a long-cap folder trained on more datasets,
 the same per data source at depth 1 (over dataset seeds x initialisation seeds). A run that two
-folders share is counted once (and must have the same numbers in both). Reads only committed
+folders share is counted once (and must have the same numbers in both, unless one folder
+stopped it at its cap and the other trained it on under a higher one: then the longer counts). Reads only committed
 CSVs; writes nothing. docs/results.md holds these tables (tests/test_results_doc.py checks).
 """
 
@@ -32,16 +33,28 @@ def _rows(path: Path) -> list[dict]:
 RUN_KEY = ("arm", "depth", "width", "seed", "fraction", "source", "data_seed")
 
 
+def _continues(longer: dict, shorter: dict) -> bool:
+    """Whether `longer` is `shorter` trained on under a higher cap: `shorter` stopped at its
+    cap, `longer` went past it (training is deterministic, so up to there they are one run)."""
+    return (shorter["stop_reason"] == "cap"
+            and int(longer["stopped_update"]) > int(shorter["stopped_update"]))
+
+
 def _unique(rows: list[dict]) -> list[dict]:
     """One row per run: a run trained in two folders (same configuration and seeds) must have
-    the same numbers in both (training is deterministic), and is counted once."""
+    the same numbers in both (training is deterministic), and is counted once; or one folder
+    trained it under a higher cap after the other stopped it at its cap, and the longer one
+    counts."""
     seen: dict = {}
     for r in rows:
         key = tuple(r[k] for k in RUN_KEY)
         if key in seen:
-            if seen[key]["test_error"] != r["test_error"]:
+            old = seen[key]
+            if _continues(r, old):
+                seen[key] = r
+            elif old["test_error"] != r["test_error"] and not _continues(old, r):
                 raise SystemExit(f"run {key} differs between long-cap folders: "
-                                 f"{seen[key]['test_error']} != {r['test_error']}")
+                                 f"{old['test_error']} != {r['test_error']}")
             continue
         seen[key] = r
     return list(seen.values())
