@@ -119,7 +119,10 @@ OTHER_SCRIPTS = """Other benchmark scripts, each with its results file: `benchma
 `benchmarks/plan_step.py` (the planner's cost per control step, split into model, frame and
 planner: [`benchmarks/results/plan_step.md`](../benchmarks/results/plan_step.md)),
 `benchmarks/ensemble_step.py` (an ensemble's training step against a deterministic model's:
-[`benchmarks/results/ensemble_step.md`](../benchmarks/results/ensemble_step.md)) and
+[`benchmarks/results/ensemble_step.md`](../benchmarks/results/ensemble_step.md)),
+`benchmarks/denormals.py` (a long run's training update with IEEE subnormals against
+subnormals flushed to zero, `--flush-denormals`:
+[`benchmarks/results/denormals.md`](../benchmarks/results/denormals.md)) and
 `benchmarks/before_after.py` (the generator before and after its per-run statements:
 [`benchmarks/results/before_after.md`](../benchmarks/results/before_after.md)).
 """

@@ -540,3 +540,16 @@ def test_bad_experiment_input_exits_2_with_one_message(argv, expected, parking_d
     else:
         assert len(err.splitlines()) == 1 and re.search(expected, err), err
     assert not (tmp_path / "o").exists() and afile.read_text() == "x"
+
+
+@pytest.mark.parametrize("argv, flush", [([], False), (["--flush-denormals"], True)])
+def test_flush_denormals_is_off_unless_asked(argv, flush):
+    import argparse
+
+    from cartan.harness import commands
+
+    parser = argparse.ArgumentParser()
+    commands.add_parsers(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["experiment", "reacher", "--quick", *argv])
+    config, _ = commands.experiment_config(args)
+    assert config.train.flush_denormals is flush

@@ -212,6 +212,81 @@ def test_training_is_deterministic(kind):
     assert h1.updates == [0, 20, 40, 60]
 
 
+def _subnormals(t: torch.Tensor) -> int:
+    return int(((t.abs() < torch.finfo(t.dtype).tiny) & (t != 0)).sum())
+
+
+@pytest.fixture
+def one_thread():
+    """The flush-to-zero mode is per thread: keep torch's work on this one."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+def _subnormal_probe() -> float:
+    return float(torch.tensor([1e-40]) * 1.0)  # a float32 subnormal, or 0 when flushed
+
+
+def test_train_flushes_subnormals_only_when_asked_and_only_while_it_trains(one_thread):
+    if not torch.set_flush_denormal(False):
+        pytest.skip("this CPU has no flush-to-zero mode (torch.set_flush_denormal)")
+    rng = np.random.default_rng(0)
+    data, val = synthetic("parking", rng, 100), synthetic("parking", rng, 40)
+
+    def probes(**config):
+        seen = []
+        train(make("baseline", "parking"), data, val, updates=40, eval_every=20,
+              callback=lambda step, err: seen.append(_subnormal_probe()), **config)
+        return seen
+
+    assert _subnormal_probe() != 0.0
+    assert probes(flush_denormals=True) == [0.0, 0.0, 0.0]  # updates 0, 20, 40
+    assert _subnormal_probe() != 0.0  # IEEE again on return
+    assert all(v != 0.0 for v in probes())  # the default: IEEE arithmetic throughout
+
+    def fail(step, err):
+        raise RuntimeError("stop here")
+
+    with pytest.raises(RuntimeError, match="stop here"):
+        train(make("baseline", "parking"), data, val, updates=40, eval_every=20, callback=fail,
+              flush_denormals=True)
+    assert _subnormal_probe() != 0.0  # and on an exception
+
+
+def test_flushed_subnormal_weights_that_read_a_constant_input_change_no_number(one_thread):
+    """Parking's case in small: an input constant in the data normalizes to exactly zero, and
+    the weights that read it are subnormal (a long run's weight decay leaves them there). With
+    IEEE arithmetic they stay subnormal, flushed they become zero; every validation error,
+    training loss and prediction is the same (benchmarks/denormals.py shows that a whole long
+    run need not be: there the twins drift apart in rounding after 24,008 updates)."""
+    if not torch.set_flush_denormal(False):
+        pytest.skip("this CPU has no flush-to-zero mode (torch.set_flush_denormal)")
+    rng = np.random.default_rng(0)
+    data, val = synthetic("parking", rng, 200), synthetic("parking", rng, 50)
+    for a in (data[0], data[2], val[0], val[2]):
+        a[:, 6:8] = 0.5  # state components 6 and 7 constant (x and x_next)
+
+    def run(flush: bool):
+        model = make("baseline", "parking", depth=1, width=16)
+        with torch.no_grad():
+            model.net.layers[0].weight[:, 6:8] = 1e-40
+        hist = train(model, data, val, updates=300, batch_size=32, eval_every=50,
+                     generator=torch.Generator().manual_seed(0), flush_denormals=flush)
+        return model, hist
+
+    ieee, h_ieee = run(False)
+    flushed, h_flushed = run(True)
+    assert _subnormals(ieee.net.layers[0].weight) == 2 * 16  # the premise: IEEE kept them
+    assert _subnormals(flushed.net.layers[0].weight) == 0
+    assert h_ieee.val_error == h_flushed.val_error
+    assert h_ieee.train_loss[1:] == h_flushed.train_loss[1:]
+    x, u = (torch.as_tensor(a[:20], dtype=torch.float32) for a in val[:2])
+    with torch.no_grad():
+        assert torch.equal(ieee.predict_next(x, u), flushed.predict_next(x, u))
+
+
 def test_observation_error_matches_hand_computation():
     rng = np.random.default_rng(0)
     n, m, N = 5, 2, 40

@@ -243,6 +243,10 @@ def add_parsers(subparsers) -> None:
     e.add_argument("--min-improvement", type=_fraction_open, default=None, metavar="F",
                    help=f"early stopping: relative improvement on the best validation error "
                         f"that counts (default: {T.min_improvement:g})")
+    e.add_argument("--flush-denormals", action="store_true", default=None,
+                   help="flush float32 subnormals to zero while training: about 2x faster "
+                        "updates late in long runs (benchmarks/denormals.py), not "
+                        "bit-identical to the default IEEE arithmetic")
     e.add_argument("--executor", choices=("local", "ray"), default="local",
                    help="run the grid in local processes (default) or as Ray tasks (needs the "
                         "optional extra cartan[ray])")
@@ -382,7 +386,8 @@ def _command_line(args) -> str:
 # ExperimentConfig settings the command line sets (argparse dest = field name; None = default)
 CONFIG_ARGUMENTS = ("seeds", "depths", "width", "updates", "eval_every", "batch_size", "lr",
                     "weight_decay", "fractions", "efficiency_depths", "transitions",
-                    "data_seeds", "sources", "arms", "patience", "min_improvement")
+                    "data_seeds", "sources", "arms", "patience", "min_improvement",
+                    "flush_denormals")
 
 
 def experiment_config(args):

@@ -61,6 +61,10 @@ class TrainConfig:
     eval_every: int = 500  # updates between evaluations of the validation error
     patience: int = 5  # evaluations without a relative improvement > min_improvement
     min_improvement: float = 0.01  # relative improvement over the best that resets patience
+    # float32 subnormals flushed to zero while training (CPU FTZ/DAZ): about 2x faster updates
+    # late in long runs whose inputs include constants (benchmarks/denormals.py); off by
+    # default, because it can change results in the last bits and the committed runs are IEEE
+    flush_denormals: bool = False
 
     def __post_init__(self) -> None:
         for name in ("updates", "batch_size", "eval_every", "patience"):

@@ -28,10 +28,22 @@ settings), batch 256 for the deterministic arms (100 per member for the ensemble
 experiment), evaluation every 500 updates, patience 5 evaluations at 1%. Normalization is
 fitted on the training set before the first update. Nothing here touches the global RNG: pass
 the generator; the caller sets torch's thread count.
+
+Subnormals: an input that is constant in the training data (parking's parked car, for one)
+normalizes to exactly zero, so weight decay alone acts on the weights that read it; over a long
+run they and their Adam moments sink into the float32 subnormal range, where the CPU computes
+slowly. With ``TrainConfig(flush_denormals=True)`` the CPU flushes subnormals to zero while
+``train`` runs (:func:`flush_denormals`; off again on return): ``benchmarks/denormals.py``
+measured 1.7-2.2x faster updates after 15,000 updates of parking's ensemble. It is off by
+default because it is not bit-identical to IEEE arithmetic: the twins there agree to update
+24,008 and then follow different trajectories, as a different summation order would make them
+(the committed results are IEEE; two long parking runs rerun flushed, 62,000 and 91,000
+updates, came out bit-identical).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from dataclasses import dataclass, field
@@ -42,7 +54,8 @@ import torch
 from cartan.harness.config import TrainConfig
 from cartan.harness.models import DynamicsModel
 
-__all__ = ["TrainConfig", "History", "train", "observation_error", "as_arrays"]
+__all__ = ["TrainConfig", "History", "train", "observation_error", "as_arrays",
+           "flush_denormals"]
 
 
 @dataclass
@@ -141,6 +154,21 @@ class _Augmenter:
         return transform_batch(self.frame, g, x, u, x_next)
 
 
+@contextlib.contextmanager
+def flush_denormals():
+    """Within the block, this thread's CPU treats float32 subnormals as zero and flushes
+    subnormal results to zero (``torch.set_flush_denormal``: x86 with SSE3, ARM; a no-op
+    elsewhere); on exit, back to IEEE subnormals (torch's default). Yields whether the CPU
+    supports it. The mode is per thread: work torch hands to its other intra-op threads keeps
+    IEEE arithmetic (the experiment trains on one thread per process)."""
+    supported = torch.set_flush_denormal(True)
+    try:
+        yield supported
+    finally:
+        if supported:
+            torch.set_flush_denormal(False)
+
+
 def train(model: DynamicsModel, train_data, val_data, config: TrainConfig | None = None,
           generator: torch.Generator | None = None, progress=False, fit_normalization=True,
           callback=None, augment=None, **overrides) -> History:
@@ -157,8 +185,18 @@ def train(model: DynamicsModel, train_data, val_data, config: TrainConfig | None
     torch frame module ``frame`` (``scale``: a number or one per group parameter).
     progress: True for a tqdm bar, or a string used as its description.
     callback(update, val_error): called at every evaluation point.
+
+    With ``config.flush_denormals`` the CPU flushes float32 subnormals to zero while it runs
+    (:func:`flush_denormals`: faster late in long runs, not bit-identical to IEEE).
     """
     config = dataclasses.replace(config or TrainConfig(), **overrides)
+    with flush_denormals() if config.flush_denormals else contextlib.nullcontext():
+        return _train(model, train_data, val_data, config, generator, progress,
+                      fit_normalization, callback, augment)
+
+
+def _train(model, train_data, val_data, config: TrainConfig, generator, progress,
+           fit_normalization, callback, augment) -> History:
     updates, eval_every = config.updates, config.eval_every
     if generator is None:
         generator = torch.Generator().manual_seed(0)
