@@ -78,3 +78,29 @@ def test_cells_are_mean_sample_std_and_counts():
     assert cell["mean"] == 2.0
     assert cell["std"] == pytest.approx(2 ** 0.5)  # sample std of (1, 3)
     assert cell["best"] == 1000 and cell["bound"] == 1 and cell["n"] == 2
+
+
+@pytest.mark.parametrize("env", _envs_with_long_runs())
+def test_long_runs_repeat_the_shorter_runs_curves_exactly(env):
+    """Training does not depend on the cap: wherever two folders hold the same run, their
+    validation errors and training losses agree at every update both recorded."""
+    equal, compared = _script().shared_evaluations(env)
+    assert compared > 100
+    assert equal == compared
+
+
+def test_shared_evaluations_counts_a_difference(tmp_path, monkeypatch):
+    compare = _script()
+    header = ",".join(compare.RUN_KEY + ("update", "val_error", "train_loss")) + "\n"
+
+    def write(folder, rows):
+        folder.mkdir(parents=True)
+        (folder / "runs.csv").write_text(header + "".join(
+            f"baseline,1,64,0,1.0,goal,0,{u},{v},{t}\n" for u, v, t in rows))
+
+    write(tmp_path / "toy", [(0, "0.5", "nan"), (500, "0.25", "0.3")])
+    write(tmp_path / "toy" / "long_cap", [(0, "0.5", "nan"), (500, "0.25", "0.3"), (1000, "0.2", "0.2")])
+    write(tmp_path / "toy" / "long_cap_other", [(0, "0.5", "nan"), (500, "0.26", "0.3")])
+    monkeypatch.setattr(compare, "HERE", tmp_path)
+    # default-long_cap: 2 shared, equal; default-other and long_cap-other: 2 shared, 1 equal each
+    assert compare.shared_evaluations("toy") == (4, 6)

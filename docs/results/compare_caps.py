@@ -92,6 +92,32 @@ def _runs(env: str) -> tuple[list[dict], list[dict]]:
             _unique([r for d in long_dirs for r in _rows(d / "convergence.csv")]))
 
 
+def _curves(folder: Path) -> dict:
+    """run key -> {update: (validation error, training loss)} from a folder's runs.csv."""
+    out: dict = defaultdict(dict)
+    for r in _rows(folder / "runs.csv"):
+        out[tuple(r[k] for k in RUN_KEY)][int(r["update"])] = (r["val_error"], r["train_loss"])
+    return out
+
+
+def shared_evaluations(env: str) -> tuple[int, int]:
+    """(equal, compared): every evaluation (validation error and training loss at an update)
+    that two folders of ``env`` (the default one and the long-cap ones) both recorded for the
+    same run. Training is deterministic and does not depend on the cap, so a longer run must
+    repeat a shorter one's curve exactly up to where the shorter one stopped."""
+    folders = [HERE / env] + sorted(p for p in (HERE / env).glob("long_cap*")
+                                    if (p / "runs.csv").exists())
+    curves = [_curves(f) for f in folders]
+    equal = compared = 0
+    for i, a in enumerate(curves):
+        for b in curves[i + 1:]:
+            for key in a.keys() & b.keys():
+                for update in a[key].keys() & b[key].keys():
+                    compared += 1
+                    equal += a[key][update] == b[key][update]
+    return equal, compared
+
+
 def table(env: str) -> str:
     default, long_rows = _runs(env)
     if not long_rows:
@@ -161,6 +187,9 @@ def sources_table(env: str) -> str:
 def main(argv: list[str]) -> int:
     envs = argv or sorted(p.name for p in HERE.iterdir() if p.is_dir())
     for env in envs:
+        equal, compared = shared_evaluations(env) if table(env) else (0, 0)
+        if compared:
+            print(f"{env}: {equal} of the {compared} evaluations that two folders share are equal")
         text = table(env)
         if text:
             print(f"## {env}: main dataset\n\n{text}\n")
