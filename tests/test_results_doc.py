@@ -39,6 +39,7 @@ def test_results_md_tables_are_the_csvs(env):
     sources = compare.sources_table(env)
     if sources:
         assert sources in doc, f"docs/results.md lacks the {env} data-source table"
+    assert compare.counts(env) in doc, f"docs/results.md lacks the {env} run counts"
 
 
 def _row(**over):

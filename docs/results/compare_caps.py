@@ -118,6 +118,18 @@ def shared_evaluations(env: str) -> tuple[int, int]:
     return equal, compared
 
 
+def counts(env: str) -> str:
+    """One line: how many long-cap runs ``env`` has (each once), how many are budget-bound, and
+    how many of the evaluations two folders share are equal."""
+    _, long_rows = _runs(env)
+    if not long_rows:
+        return ""
+    equal, compared = shared_evaluations(env)
+    bound = sum(r["budget_bound"] == "True" for r in long_rows)
+    return (f"{env}: {len(long_rows)} long-cap runs, {bound} budget-bound; {equal} of the "
+            f"{compared} evaluations that two folders share are equal")
+
+
 def table(env: str) -> str:
     default, long_rows = _runs(env)
     if not long_rows:
@@ -187,9 +199,9 @@ def sources_table(env: str) -> str:
 def main(argv: list[str]) -> int:
     envs = argv or sorted(p.name for p in HERE.iterdir() if p.is_dir())
     for env in envs:
-        equal, compared = shared_evaluations(env) if table(env) else (0, 0)
-        if compared:
-            print(f"{env}: {equal} of the {compared} evaluations that two folders share are equal")
+        line = counts(env)
+        if line:
+            print(line)
         text = table(env)
         if text:
             print(f"## {env}: main dataset\n\n{text}\n")
