@@ -43,9 +43,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from cartan import nn as cnn  # noqa: E402
-from cartan.files import write_atomic  # noqa: E402
 from cartan.harness import data as hdata  # noqa: E402
 from cartan.harness.train import _adam, flush_denormals  # noqa: E402
+
+from _publish import publish  # noqa: E402
 
 torch.set_num_threads(1)
 OUT = ROOT / "benchmarks" / "results" / "denormals.md"
@@ -140,11 +141,7 @@ After {updates} updates the IEEE twin holds {w_ieee} subnormal weights and {m_ie
 Adam moments, the flushed twin {w_fl} and {m_fl}. Training losses of the twins: {same}; largest
 weight difference at the end {max_w:.3g}.
 """
-    print(text)
-    if not args.quick:
-        write_atomic(OUT, text.encode())
-        print(f"wrote {OUT.relative_to(ROOT)}", file=sys.stderr)
-    return 0
+    return publish(text, OUT, args.quick)
 
 
 if __name__ == "__main__":

@@ -41,7 +41,8 @@ sys.path.insert(0, str(ROOT))
 
 from cartan import load_frame  # noqa: E402
 from cartan import nn as cnn  # noqa: E402
-from cartan.files import write_atomic  # noqa: E402
+
+from _publish import publish  # noqa: E402
 
 torch.set_num_threads(1)
 WIDTH, DEPTH, BATCH, MEMBERS = 128, 2, 100, 3
@@ -151,11 +152,7 @@ and {loop['symmetric']:.2f}x (symmetric) the batched ensemble's update. The upda
 cost does not depend on the form beyond the input width (8 vs 28): the frame's functions run
 once, in ``prepare``, before training.
 """
-    print(text)
-    if not args.quick:
-        write_atomic(OUT, text.encode())
-        print(f"wrote {OUT.relative_to(ROOT)}", file=sys.stderr)
-    return 0
+    return publish(text, OUT, args.quick)
 
 
 if __name__ == "__main__":
