@@ -5,6 +5,7 @@ script refuses two folders that disagree about the same run."""
 from __future__ import annotations
 
 import importlib.util
+import json
 
 import pytest
 
@@ -44,7 +45,7 @@ def test_results_md_tables_are_the_csvs(env):
 
 def _row(**over):
     row = {"arm": "baseline", "depth": "1", "width": "64", "seed": "0", "fraction": "1.0",
-           "source": "goal", "data_seed": "0", "test_error": "0.5", "best_update": "500",
+           "source": "goal", "data_seed": "0", "main": "1", "test_error": "0.5", "best_update": "500",
            "stopped_update": "1000", "stop_reason": "patience", "budget_bound": "False"}
     row.update(over)
     return row
@@ -92,10 +93,13 @@ def test_long_runs_repeat_the_shorter_runs_curves_exactly(env):
 
 def test_shared_evaluations_counts_a_difference(tmp_path, monkeypatch):
     compare = _script()
-    header = ",".join(compare.RUN_KEY + ("update", "val_error", "train_loss")) + "\n"
+    columns = tuple(k for k in compare.RUN_KEY if k != "main")  # main: from summary.json
+    header = ",".join(columns + ("update", "val_error", "train_loss")) + "\n"
 
-    def write(folder, rows):
+    def write(folder, rows, main_source="goal"):
         folder.mkdir(parents=True)
+        (folder / "summary.json").write_text(json.dumps({"dataset": {"source": main_source,
+                                                                     "seed": 0}}))
         (folder / "runs.csv").write_text(header + "".join(
             f"baseline,1,64,0,1.0,goal,0,{u},{v},{t}\n" for u, v, t in rows))
 
@@ -104,4 +108,7 @@ def test_shared_evaluations_counts_a_difference(tmp_path, monkeypatch):
     write(tmp_path / "toy" / "long_cap_other", [(0, "0.5", "nan"), (500, "0.26", "0.3")])
     monkeypatch.setattr(compare, "HERE", tmp_path)
     # default-long_cap: 2 shared, equal; default-other and long_cap-other: 2 shared, 1 equal each
+    assert compare.shared_evaluations("toy") == (4, 6)
+    # the same arm and seed on goal/0 in a folder whose main dataset is another: another run
+    write(tmp_path / "toy" / "long_cap_random_main", [(0, "0.7", "nan")], main_source="random")
     assert compare.shared_evaluations("toy") == (4, 6)

@@ -16,6 +16,7 @@ CSVs; writes nothing. docs/results.md holds these tables (tests/test_results_doc
 from __future__ import annotations
 
 import csv
+import json
 import statistics
 import sys
 from collections import defaultdict
@@ -26,11 +27,20 @@ ARM_ORDER = ("baseline", "symmetric", "augmented", "ensemble", "ensemble_symmetr
 
 
 def _rows(path: Path) -> list[dict]:
+    """The rows of a results folder's CSV, each with ``main``: "1" when its dataset is the
+    folder's main dataset (summary.json's ``dataset``), else "0". A run on the main dataset
+    draws its seeds without the dataset in the key (cartan.harness.config.RunSpec.subseed), so
+    the same arm, depth and seed on the same dataset is a different run when that dataset is
+    another folder's main one."""
+    main = json.loads((path.parent / "summary.json").read_text())["dataset"]
     with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
+        rows = list(csv.DictReader(fh))
+    for r in rows:
+        r["main"] = "1" if (r["source"], r["data_seed"]) == (main["source"], str(main["seed"])) else "0"
+    return rows
 
 
-RUN_KEY = ("arm", "depth", "width", "seed", "fraction", "source", "data_seed")
+RUN_KEY = ("arm", "depth", "width", "seed", "fraction", "source", "data_seed", "main")
 
 
 def _continues(longer: dict, shorter: dict) -> bool:
