@@ -9,8 +9,8 @@ For each environment, every (arm, depth, fraction) of the main dataset that a lo
 long run's ratio to the long baseline; then, where a long-cap folder trained on more datasets,
 the same per data source at depth 1 (over dataset seeds x initialisation seeds). A run that two
 folders share is counted once (and must have the same numbers in both, unless one folder
-stopped it at its cap and the other trained it on under a higher one: then the longer counts). Reads only committed
-CSVs; writes nothing. docs/results.md holds these tables (tests/test_results_doc.py checks).
+stopped it at its cap and the other trained it on under a higher one: then the longer
+counts). Reads only committed CSVs; writes nothing. docs/results.md holds these tables (tests/test_results_doc.py checks).
 """
 
 from __future__ import annotations
@@ -91,14 +91,18 @@ def _cell(runs: list[dict]) -> dict:
     }
 
 
+def _long_dirs(env: str, name: str) -> list[Path]:
+    """The long-cap folders of ``env`` that hold the CSV ``name``, in name order."""
+    return sorted(p for p in (HERE / env).glob("long_cap*") if (p / name).exists())
+
+
 def _runs(env: str) -> tuple[list[dict], list[dict]]:
     """(the default run's convergence rows, the long-cap folders' rows, each run once);
     ([], []) when the environment has no long-cap folder."""
-    default_dir = HERE / env
-    long_dirs = sorted(p for p in default_dir.glob("long_cap*") if (p / "convergence.csv").exists())
+    long_dirs = _long_dirs(env, "convergence.csv")
     if not long_dirs:
         return [], []
-    return (_rows(default_dir / "convergence.csv"),
+    return (_rows(HERE / env / "convergence.csv"),
             _unique([r for d in long_dirs for r in _rows(d / "convergence.csv")]))
 
 
@@ -115,8 +119,7 @@ def shared_evaluations(env: str) -> tuple[int, int]:
     that two folders of ``env`` (the default one and the long-cap ones) both recorded for the
     same run. Training is deterministic and does not depend on the cap, so a longer run must
     repeat a shorter one's curve exactly up to where the shorter one stopped."""
-    folders = [HERE / env] + sorted(p for p in (HERE / env).glob("long_cap*")
-                                    if (p / "runs.csv").exists())
+    folders = [HERE / env] + _long_dirs(env, "runs.csv")
     curves = [_curves(f) for f in folders]
     equal = compared = 0
     for i, a in enumerate(curves):
