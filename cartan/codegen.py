@@ -245,12 +245,26 @@ COLUMN_BACKENDS = ("numpy",)
 
 def _pattern(expr):
     """``expr`` with its symbols replaced by placeholders _p0, _p1, ... in the order a preorder
-    traversal meets them, and those symbols: equal patterns mean equal expression trees."""
+    traversal meets them, and those symbols: equal patterns mean equal expression trees.
+
+    The pattern is what makes two output columns alike (:func:`_alike`): it is the column's
+    whole computation, post-processing included. An angle's wrap to (-pi, pi] is the
+    ``atan2(sin(.), cos(.))`` around its expression, a quaternion's or unit vector's
+    normalisation is part of its expression, and the only step outside the expressions, NaN on
+    the singular set, applies to every column of a function alike. So a wrapped angle delta
+    (``atan2(sin(_p0), cos(_p0))``) and a rate's delta (``_p0``) are never one run."""
     order = []
     for node in sp.preorder_traversal(expr):
         if isinstance(node, sp.Symbol) and node not in order:
             order.append(node)
     return expr.xreplace({s: sp.Symbol(f"_p{k}") for k, s in enumerate(order)}), tuple(order)
+
+
+def _alike(patterns, j, k) -> bool:
+    """Entries (output columns) j and k compute the same expression tree up to their symbols,
+    so one strided statement can compute both. Every grouping decision goes through here, with
+    entry indices (never run indices)."""
+    return patterns[j] == patterns[k]
 
 
 def _steps(first, other, times=1):
@@ -288,7 +302,7 @@ def _runs(patterns, sources):
             members = [j, k]
             while True:
                 nxt = members[-1] + k - j
-                if (nxt >= n or not free[nxt] or patterns[nxt] != patterns[j]
+                if (nxt >= n or not free[nxt] or not _alike(patterns, j, nxt)
                         or _steps(sources[j], sources[nxt], len(members)) != steps):
                     break
                 members.append(nxt)
@@ -317,21 +331,25 @@ def _merged(runs, patterns, sources):
     by_start = {run[0]: i for i, run in enumerate(runs)}
     taken = [False] * len(runs)
     out = []
+
+    def continues(i, k) -> bool:  # run k (by run index) has run i's shape and its entries' pattern
+        return (k is not None and not taken[k] and runs[k][1:] == runs[i][1:]
+                and _alike(patterns, runs[i][0], runs[k][0]))
+
     for i, (start, step, count, steps) in enumerate(runs):
         if taken[i]:
             continue
         best, best_outer = [i], None
         nxt = start + step * count
         k = by_start.get(nxt) if count > 1 else None
-        if k is not None and not taken[k] and runs[k][1:] == (step, count, steps) and patterns[k] == patterns[start]:
+        if continues(i, k):
             outer = _steps(sources[start], sources[nxt])
             if outer is not None and all(o == 0 or s == 0 or o == count * s for s, o in zip(steps, outer)):
                 best, best_outer = [i, k], outer
                 while True:
                     nxt = start + step * count * len(best)
                     k = by_start.get(nxt)
-                    if (k is None or taken[k] or runs[k][1:] != (step, count, steps) or patterns[k] != patterns[start]
-                            or _steps(sources[start], sources[nxt], len(best)) != outer):
+                    if not continues(i, k) or _steps(sources[start], sources[nxt], len(best)) != outer:
                         break
                     best.append(k)
         for m in best:
