@@ -479,6 +479,27 @@ def default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+# Waiting in tests that start processes or send signals: never a fixed sleep that a loaded
+# machine can outlast. A test polls for what it waits for, up to a deadline far beyond what the
+# work needs (WAIT_S), so a load of 20 on two cores only makes it slower, never wrong; the
+# deadline is reached only when something is broken (a hang, a process that never exits).
+WAIT_S = 300.0
+
+
+def wait_until(predicate, timeout: float = WAIT_S, interval: float = 0.1) -> bool:
+    """Poll ``predicate()`` until it is true (returns True) or ``timeout`` seconds have passed
+    (returns its last value, False)."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while True:
+        if predicate():
+            return True
+        if time.monotonic() >= deadline:
+            return bool(predicate())
+        time.sleep(interval)
+
+
 # tiny shared utility for tests that want the car heading from an angle
 def unit(angle):
     return np.stack([np.cos(angle), np.sin(angle)], axis=-1)
@@ -489,5 +510,5 @@ __all__ = [
     "load_generated", "derive", "Backend", "wrap_angle", "assert_close", "scale_of",
     "SpecInfo", "read_spec", "spec_info", "eval_action", "eval_on_state", "samples",
     "parse_expr", "parse_equation", "lambdify_columns", "unit", "POOL", "state_pool",
-    "result_rows", "default_sigint",
+    "result_rows", "default_sigint", "WAIT_S", "wait_until",
 ]

@@ -18,7 +18,7 @@ import pytest
 from cartan.errors import CartanError
 from cartan.harness import executor
 from cartan.harness.executor import run_tasks
-from conftest import default_sigint
+from conftest import WAIT_S, default_sigint, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -45,14 +45,14 @@ def _task(task: tuple[int, int]) -> dict:
 
 
 def _long_or_failing(task: tuple[str, str]) -> int:
-    """"long": note the pid, then run for two minutes; "fail": once a long task runs (or
-    after 60 s), raise; "quick": return at once."""
+    """"long": note the pid, then run for ten minutes; "fail": once a long task runs (or
+    after WAIT_S), raise; "quick": return at once."""
     kind, folder = task
     if kind == "long":
         Path(folder, f"{os.getpid()}.pid").write_text("")
-        time.sleep(120.0)
+        time.sleep(600.0)
     elif kind == "fail":
-        deadline = time.time() + 60
+        deadline = time.time() + WAIT_S
         while not list(Path(folder).glob("*.pid")) and time.time() < deadline:
             time.sleep(0.1)
         raise ValueError("this task is bad")
@@ -131,7 +131,8 @@ def test_unreachable_ray_address_is_one_line():
     with pytest.raises(CartanError, match=rf"^cartan: cannot reach the Ray cluster at "
                                           rf"127.0.0.1:{port}: "):
         run_tasks(_task, TASKS, executor="ray", address=f"127.0.0.1:{port}")
-    assert time.perf_counter() - start < 30
+    # refused at once (a 5 s connect timeout at most) where Ray itself retries for minutes
+    assert time.perf_counter() - start < 120
     assert not ray.is_initialized()
 
 
@@ -159,10 +160,9 @@ def test_ray_gives_the_local_results_and_leaves_no_process():
     assert all(r["setup_calls"] == 1 for r in remote)
     assert len(instance["pids"]) >= 2  # gcs_server and raylet at least
     assert not ray.is_initialized()
-    time.sleep(0.5)
-    assert not [p for p in workers | set(instance["pids"]) if _alive(p)], \
+    assert wait_until(lambda: not [p for p in workers | set(instance["pids"]) if _alive(p)]), \
         "Ray processes outlived run_tasks"
-    assert _with_cmdline(instance["session"]) == []
+    assert wait_until(lambda: _with_cmdline(instance["session"]) == [])
 
 
 @pytest.fixture(scope="module")
@@ -178,13 +178,11 @@ def test_ray_task_error_is_raised_and_cancels_the_rest(ray_instance, tmp_path):
     start = time.perf_counter()
     with pytest.raises(ValueError, match="this task is bad"):
         run_tasks(_long_or_failing, tasks, workers=2, executor="ray")
-    assert time.perf_counter() - start < 100  # it did not wait for the 120 s tasks
+    assert time.perf_counter() - start < 300  # it did not wait for the 600 s tasks
     running = [int(p.stem) for p in tmp_path.glob("*.pid")]
     assert running  # a long task was running when the error came
-    deadline = time.time() + 10
-    while [p for p in running if _alive(p)] and time.time() < deadline:
-        time.sleep(0.2)
-    assert not [p for p in running if _alive(p)], "a cancelled task's worker still runs"
+    assert wait_until(lambda: not [p for p in running if _alive(p)]), \
+        "a cancelled task's worker still runs"
     assert ray.is_initialized()  # a session the caller opened stays open
     assert len(run_tasks(_long_or_failing, [("quick", ""), ("quick", "")], executor="ray")) == 2
 
@@ -258,7 +256,7 @@ _SCRIPT = textwrap.dedent("""
     def work(i):
         with open(os.path.join({folder!r}, f"{{os.getpid()}}.pid"), "w") as fh:
             fh.write(str(os.getppid()))
-        time.sleep(120)
+        time.sleep(600)
 
     with files.Staged():
         try:
@@ -277,16 +275,13 @@ def test_signal_stops_ray_tasks_and_leaves_no_process(signum, status, tmp_path):
     proc = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=default_sigint)
-    deadline = time.time() + 120
-    while len(list(tmp_path.glob("*.pid"))) < 2 and time.time() < deadline \
-            and proc.poll() is None:
-        time.sleep(0.2)
+    wait_until(lambda: len(list(tmp_path.glob("*.pid"))) >= 2 or proc.poll() is not None)
     pidfiles = list(tmp_path.glob("*.pid"))
     assert len(pidfiles) == 2 and proc.poll() is None, proc.stderr.read() if proc.poll() else ""
     workers = {int(p.stem) for p in pidfiles}
     raylets = {int(p.read_text()) for p in pidfiles}
     proc.send_signal(signum)
-    out, err = proc.communicate(timeout=60)
+    out, err = proc.communicate(timeout=WAIT_S)
     assert proc.returncode == status, err
-    time.sleep(0.5)
-    assert not [p for p in workers | raylets if _alive(p)], "Ray processes outlived the command"
+    assert wait_until(lambda: not [p for p in workers | raylets if _alive(p)]), \
+        "Ray processes outlived the command"

@@ -1,8 +1,9 @@
 """End to end: ``cartan experiment`` through the CLI into temporary folders: the quick grid (every
 arm, two data sources), the configuration, the three-way split, checkpoint selection and early
 stopping against the recorded validation curves, augmentation, determinism over worker counts
-(over executors: tests/test_executor.py), saved weights, a committed run reproduced bit for bit,
-and SIGTERM with workers. The quick experiment itself runs once per session (tests/conftest.py,
+(over executors: tests/test_executor.py), saved weights, a committed run reproduced (bit for
+bit on the same platform, within the measured cross-CPU tolerance elsewhere), the platform
+record, and SIGTERM with workers. The quick experiment itself runs once per session (tests/conftest.py,
 quick_reacher)."""
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import pytest
 import cartan
 import cartan.nn
 import cli
+from conftest import WAIT_S, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -115,16 +117,26 @@ def test_progress_shows_how_far_each_running_run_is(quick_run, tmp_path, capsys,
     the note the run writes next to its checkpoint); no note is left in the results."""
     from cartan.harness import experiment
 
-    code, out, tmp = quick_run
-    note = experiment._note_progress
-    seen = []
+    import threading
 
-    def slow_note(path, update):  # hold each note long enough for the bar to read it
-        note(path, update)
+    code, out, tmp = quick_run
+    note, running = experiment._note_progress, experiment._running
+    seen, read = [], threading.Event()
+
+    def reading(tasks, finished):  # the bar's reader: tells when it has seen a note
+        text = running(tasks, finished)
+        if text:
+            read.set()
+        return text
+
+    def slow_note(path, update):  # the first note waits until the bar has read it (no race
+        note(path, update)  # with the machine's load: a fixed sleep could be outlasted)
         seen.append(update)
-        time.sleep(0.3)
+        if len(seen) == 1:
+            assert read.wait(WAIT_S), "the progress bar never read a running run's note"
 
     monkeypatch.setattr(experiment, "_note_progress", slow_note)
+    monkeypatch.setattr(experiment, "_running", reading)
     monkeypatch.setattr(experiment, "PROGRESS_EVERY_S", 0.05)
     out2 = tmp_path / "progress"
     assert cli.main(["experiment", "reacher", "--quick", "--out", str(out2), "--data-dir",
@@ -400,10 +412,24 @@ def test_summary_records_the_configuration_and_saved_models_are_the_selected_one
                                                                           rel=1e-12)
 
 
-def test_committed_results_are_reproduced_bit_for_bit(tmp_path):
+# How far a rerun on another CPU may move the committed validation error at update 500,
+# relative. benchmarks/code_paths.py measured it (benchmarks/results/code_paths.md): on one
+# AMD EPYC the committed runs (an Intel AVX-512 CPU) are 7.8e-8 away, and every other code path
+# the libraries take there (MKL's CNR modes, ATen's capabilities, numpy's SIMD targets, and a
+# dataset collected under them) stays within 1.6e-7 of both. The tolerance is ten times that,
+# and far below what a change to the training makes (the committed seed-1 run, another
+# initialisation and minibatch order, is 1.1 away, relative).
+CROSS_CPU_RTOL = 2e-6
+
+
+def test_committed_results_are_reproduced(tmp_path):
     """Re-collect the committed Reacher main dataset and retrain the first 500 updates of two
-    of the committed runs: their validation errors at update 500 equal
-    docs/results/reacher/runs.csv (the training up to an update does not depend on the cap)."""
+    of the committed runs (the training up to an update does not depend on the cap): their
+    validation errors at update 500 equal docs/results/reacher/runs.csv bit for bit where
+    summary.json records the same platform as this one (cartan.harness.machine), and within
+    CROSS_CPU_RTOL on another CPU. Sizes and parameter counts are always equal."""
+    from cartan.harness import machine
+
     committed = json.loads((ROOT / "docs/results/reacher/summary.json").read_text())
     ds = committed["dataset"]
     data = tmp_path / "reacher.npz"
@@ -419,11 +445,54 @@ def test_committed_results_are_reproduced_bit_for_bit(tmp_path):
                    lambda r: (r["update"], r["depth"], r["seed"], r["fraction"], r["source"],
                               r["data_seed"]) == ("500", "1", "0", "1.0", ds["source"],
                                                   str(ds["seed"])))
+    here = json.loads((out / "summary.json").read_text())["platform"]
+    exact = machine.same_arithmetic(committed.get("platform"), here)
     assert {r["arm"] for r in mine} == {"baseline", "symmetric"}
     for r in mine:
         t = next(t for t in theirs if t["arm"] == r["arm"])
-        assert (r["val_error"], r["n_train"], r["parameters"]) == (
-            t["val_error"], t["n_train"], t["parameters"]), r["arm"]
+        assert (r["n_train"], r["parameters"]) == (t["n_train"], t["parameters"]), r["arm"]
+        if exact:
+            assert r["val_error"] == t["val_error"], r["arm"]
+        else:
+            assert float(r["val_error"]) == pytest.approx(float(t["val_error"]),
+                                                          rel=CROSS_CPU_RTOL, abs=0), r["arm"]
+
+
+def test_summary_records_the_platform_and_only_the_same_platform_counts_as_same(quick_run):
+    """summary.json's platform names the CPU, torch's capability, numpy's SIMD targets, the
+    versions and the threads; two records describe the same arithmetic only when all that
+    agrees (one other CPU model, capability, library version or steering variable, or a
+    record missing, and bit identity is not expected)."""
+    import copy
+
+    import numpy as np
+    import torch
+
+    from cartan.harness import machine
+
+    code, out, tmp = quick_run
+    p = json.loads((out / "summary.json").read_text())["platform"]
+    assert p["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert p["versions"]["torch"] == torch.__version__ and p["versions"]["numpy"] == np.__version__
+    assert {"mujoco", "gymnasium"} <= {k for k, v in p["versions"].items() if v}
+    assert p["cpu"]["model"] and p["threads"]["torch"] == 1 and p["cpu_count"] >= 1
+    assert "- platform: " in (out / "results.md").read_text()
+    assert machine.same_arithmetic(p, copy.deepcopy(p))
+    assert machine.same_arithmetic(p, machine.describe(threads_per_run=1))  # this process
+    for change in (lambda q: q["cpu"].update(model="Intel(R) Xeon(R) Platinum 8375C"),
+                   lambda q: q["cpu"].update(isa=q["cpu"]["isa"][:-1]),
+                   lambda q: q.update(torch_cpu_capability="AVX2"),
+                   lambda q: q.update(numpy_simd=["X86_V3"]),
+                   lambda q: q["versions"].update(torch="2.14.0+cpu"),
+                   lambda q: q["threads"].update(torch=2),
+                   lambda q: q["environment"].update(MKL_CBWR="COMPATIBLE")):
+        other = copy.deepcopy(p)
+        change(other)
+        assert not machine.same_arithmetic(p, other), other
+    other = copy.deepcopy(p)
+    other["environment"]["OMP_NUM_THREADS"] = "7"  # the runs set torch's threads themselves
+    assert machine.same_arithmetic(p, other)
+    assert not machine.same_arithmetic(None, p) and not machine.same_arithmetic({}, {})
 
 
 def test_committed_summaries_hold_no_absolute_paths():
@@ -484,18 +553,16 @@ def test_sigterm_with_workers_exits_cleanly(command, tmp_path):
                 "none", "--out", str(tmp_path / "out"), "-q"]
     proc = subprocess.Popen([sys.executable, str(ROOT / "cli.py")] + argv, cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 60
-    while len(_children(proc.pid)) < 2 and time.time() < deadline:  # the two workers
-        time.sleep(0.2)
-    time.sleep(1.0)  # let them start working
+    wait_until(lambda: len(_children(proc.pid)) >= 2 or proc.poll() is not None)  # the workers
+    time.sleep(1.0)  # let them start working (any moment after they exist will do)
     workers = _children(proc.pid)
     assert len(workers) >= 2 and proc.poll() is None
     proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=60)
+    out, err = proc.communicate(timeout=WAIT_S)
     assert proc.returncode == 143, err
     assert err.strip().splitlines() == ["cartan: terminated"], err
-    time.sleep(0.5)
-    assert not [w for w in workers if _alive(w)], "worker processes outlived the command"
+    assert wait_until(lambda: not [w for w in workers if _alive(w)]), \
+        "worker processes outlived the command"
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").rglob("*"))
     assert not list(tmp_path.glob("**/*.tmp"))
 

@@ -4,6 +4,7 @@ the spec loader, fed random text, only ever raise cartan's own errors and never 
 from __future__ import annotations
 
 import re
+import time
 from pathlib import Path
 
 import numpy as np
@@ -151,64 +152,86 @@ def test_sympy_giving_up_is_a_spec_error_naming_the_step(monkeypatch):
 SLOW = ROOT / "tests" / "slow_specs"
 
 
-@pytest.mark.parametrize("stem", ["projective_line", "rotation_chain6"])
-def test_slow_spec_runs_out_of_time_naming_the_step(stem, tmp_path, capsys):
-    import time
+# Each of these budgets must fire. They are tested against load without a wall-clock margin
+# that a busy machine can outlast: what is timed starts where the budget starts (imports, reading
+# files, Python's start-up are not the budget's business), and the margins are tens of seconds
+# while the work they stop runs for many minutes without a budget (tests/slow_specs/*.yaml:
+# projective_line and rotation_chain6 were still running after 15 minutes of CPU).
+FIRES_WITHIN_S = 30.0  # after the budget ran out; the unbudgeted work is many times longer
 
+
+@pytest.fixture()
+def budget_started(monkeypatch):
+    """The times (time.monotonic) at which cartan.budget.limit started a budget."""
+    from contextlib import contextmanager
+
+    from cartan import budget
+
+    starts, limit = [], budget.limit
+
+    @contextmanager
+    def noted(seconds):
+        starts.append(time.monotonic())
+        with limit(seconds):
+            yield
+
+    monkeypatch.setattr(budget, "limit", noted)
+    return starts
+
+
+@pytest.mark.parametrize("stem", ["projective_line", "rotation_chain6"])
+def test_slow_spec_runs_out_of_time_naming_the_step(stem, tmp_path, capsys, budget_started):
     import cli
 
-    try:  # what cli.main imports before it derives: not part of the time measured
-        import cartan.harness.commands  # noqa: F401
-    except ImportError:
-        pass
-    start = time.monotonic()
     code = cli.main(["derive", str(SLOW / f"{stem}.yaml"), "--timeout", "2", "-o", str(tmp_path / "out")])
-    elapsed = time.monotonic() - start
+    elapsed = time.monotonic() - budget_started[0]
     err = capsys.readouterr().err
     assert code == 2
-    assert elapsed < 2 + 3, f"took {elapsed:.1f} s with --timeout 2"
+    assert elapsed < 2 + FIRES_WITHIN_S, f"stopped {elapsed:.1f} s after a 2 s budget started"
     assert "ran out of its time budget (2 s) in the " in err and "--timeout" in err
     assert f"{stem}.yaml:" in err and "Traceback" not in err
     assert not (tmp_path / "out").exists()
 
 
 def test_alarm_is_not_swallowed_by_except_exception():
-    import time
-
     from cartan import budget
 
     start = time.monotonic()
     with pytest.raises(budget.OutOfTime):
         with budget.limit(0.3):
-            while True:
+            while time.monotonic() - start < 0.3 + FIRES_WITHIN_S:  # ends the test if swallowed
                 try:
                     sp.expand((sp.Symbol("a") + 1) ** 30)
                 except Exception:  # what sympy does internally: must not catch the alarm
                     pass
-    assert time.monotonic() - start < 2
 
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the dropped alarm, printed
 def test_alarm_dropped_in_a_finalizer_fires_again():
     """An alarm that lands in __del__ (the garbage collector runs them anywhere inside sympy) is
     printed and dropped by Python; the next one, a moment later, still stops the derivation."""
-    import time
-
     from cartan import budget
+
+    dropped = []
 
     class SlowToCollect:
         def __del__(self):
             end = time.monotonic() + 1.0
-            while time.monotonic() < end:  # the first alarm (at 0.3 s) lands here
-                pass
+            try:
+                while time.monotonic() < end:  # the first alarm (at 0.3 s) lands here
+                    pass
+            except budget.OutOfTime:
+                dropped.append(True)  # what Python does with it: printed, not propagated
+                raise
 
     start = time.monotonic()
     with pytest.raises(budget.OutOfTime):
         with budget.limit(0.3):
             SlowToCollect()  # collected at once: its __del__ runs here
-            while time.monotonic() - start < 5:
+            while time.monotonic() - start < 0.3 + FIRES_WITHIN_S:  # ends the test if not repeated
                 pass
-    assert time.monotonic() - start < 2
+    assert dropped == [True]  # (a loaded machine cannot make the first alarm miss __del__:
+    # the instance is collected at once, within its 1 s of wall-clock time from creation)
 
 
 def test_no_alarm_outside_the_main_thread():
@@ -284,14 +307,35 @@ def test_derive_of_perturbed_action_raises_only_spec_errors(tmp_path, a, op, b):
         pass
 
 
-def test_time_budget_in_a_composite_names_the_block(tmp_path):
+def test_time_budget_in_a_composite_names_the_block(tmp_path, monkeypatch):
+    """The budget runs out inside block 'arm' (the slow rotation chain): the error names the
+    block and points at its entry. The budget's clock is restarted as the block begins (an
+    injected start), so reading the spec and the other steps before it, however slow on a
+    loaded machine, cannot spend it."""
+    from contextlib import contextmanager
+    import signal
+
+    from cartan import budget, solver
+
     (tmp_path / "car.yaml").write_text(CAR)
     (tmp_path / "chain.yaml").write_text((SLOW / "rotation_chain6.yaml").read_text())
-    # The slow block first: however loaded the machine, the time runs out inside it.
     (tmp_path / "scene.yaml").write_text("name: scene\ndescription: d\nblocks:\n"
                                          "  - {name: arm, spec: chain.yaml}\n  - {name: car1, spec: car.yaml}\n")
+    block, started = solver.block, []
+
+    @contextmanager
+    def block_starting_the_clock(name, key):
+        with block(name, key):
+            if name == "arm":
+                started.append(name)
+                signal.setitimer(signal.ITIMER_REAL, 0.5, budget.REPEAT)  # 0.5 s left from here
+            yield
+
+    monkeypatch.setattr(solver, "block", block_starting_the_clock)
     with pytest.raises(cartan.SpecError) as info:
-        cartan.derive(tmp_path / "scene.yaml", timeout=2)
+        cartan.derive(tmp_path / "scene.yaml", timeout=3600)
+    assert started == ["arm"]
     (problem,) = info.value.problems
     assert problem.key == "blocks.0" and problem.line == 4
-    assert "ran out of its time budget (2 s) in the " in problem.message and "of block 'arm'" in problem.message
+    assert "ran out of its time budget (3600 s) in " in problem.message
+    assert "of block 'arm'" in problem.message

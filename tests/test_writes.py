@@ -23,7 +23,7 @@ from hypothesis import strategies as st
 import cli
 from cartan import CartanError, files
 from cartan.harness import data
-from conftest import default_sigint
+from conftest import WAIT_S, default_sigint
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "specs" / "point_mass.yaml"  # quick to derive
@@ -321,7 +321,7 @@ def slow_write_temp(*args):
     written.append(1)
     if len(written) == pause_after:
         print("staged", flush=True)
-        time.sleep(60)
+        time.sleep(600)
 
 def replace_then_term(src, dst):
     replace(src, dst)
@@ -350,7 +350,7 @@ def test_signal_while_writing_leaves_nothing(tmp_path, signum, status, message):
     assert child.stdout.readline() == "staged\n"
     assert list((tmp_path / "out" / "frames").glob(".*.tmp")), "the child should be mid-write"
     child.send_signal(signum)
-    out, err = child.communicate(timeout=60)
+    out, err = child.communicate(timeout=WAIT_S)
     assert child.returncode == status
     assert err.strip() == message  # one line, no traceback
     assert list(tmp_path.iterdir()) == []  # no modules, no reports, no temporaries, no folders
@@ -358,7 +358,7 @@ def test_signal_while_writing_leaves_nothing(tmp_path, signum, status, message):
 
 def test_sigterm_during_the_renames_waits_until_every_file_is_in_place(tmp_path):
     child = _child(tmp_path, pause_after=0, kill_in_rename=True)
-    out, err = child.communicate(timeout=60)
+    out, err = child.communicate(timeout=WAIT_S)
     assert child.returncode == 143 and err.strip() == "cartan: terminated"
     assert sorted(p.name for p in (tmp_path / "out" / "frames").iterdir()) == ["__init__.py", *MODULES]
     assert [p.name for p in (tmp_path / "rep").iterdir()] == ["point_mass.md"]

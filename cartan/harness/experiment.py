@@ -60,7 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from cartan import files
-from cartan.harness import executor, reporting
+from cartan.harness import executor, machine, reporting
 from cartan.harness.config import GYM_PREFIX, ExperimentConfig, RunOptions, RunSpec, env_defaults
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -509,6 +509,8 @@ def _run(cfg: ExperimentConfig, options: RunOptions, staged: files.Staged) -> di
                        "total_s": time.perf_counter() - t0, "workers": options.workers,
                        "executor": options.executor, "cpu_count": os.cpu_count(),
                        "machine": platform.platform()},
+            # what decides the bits (cartan.harness.machine): runs train on one torch thread
+            "platform": machine.describe(threads_per_run=1),
         }
         names = reporting.write_reports(staging, cfg, summary, results)
         names += [r["model"] for r in results]

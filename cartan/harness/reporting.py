@@ -20,7 +20,8 @@
   seeds, log-scale y (like the paper's Figs 4-5); ``rollout.png``: rollout error vs horizon;
   ``sources.png``: test error per data source;
 * ``results.md``: the tables above, with the budget-bound runs marked;
-* ``summary.json``: the command, the whole configuration, the datasets, the timings and every
+* ``summary.json``: the command, the whole configuration, the datasets, the timings, the
+  platform (CPU model and capability, library versions, threads: cartan.harness.machine) and every
   run's result (its spec, sizes, errors, convergence, equivariance and the file of its
   selected checkpoint, ``models/<run>.pt``).
 
@@ -529,11 +530,27 @@ def _results_md(cfg, summary: dict, results, main: dict, sweep, eff_md: str,
           f"- timing: collection {tm['collect_s']:.0f} s, training {tm['train_wall_s']:.0f} s "
           f"wall with {tm['workers']} worker(s) ({tm['executor']} executor) on "
           f"{tm['cpu_count']} CPU(s), total {tm['total_s']:.0f} s",
+          *_platform_line(summary.get("platform")),
           "", "Files: `runs.csv` (validation error at every evaluation of every run), "
           "`convergence.csv`, `rollout.csv`, `per_component.csv`, `equivariance.csv`, "
           "`datasets.csv`, `sources.csv`, `data_efficiency.csv`/`.md`/`.png`, "
           "`learning_curves.png`, `rollout.png`, `sources.png`, `summary.json`, `models/`.", ""]
     return "\n".join(L)
+
+
+def _platform_line(p: dict | None) -> list[str]:
+    """The platform (``summary["platform"]``, cartan.harness.machine) in one Setup line."""
+    if not p:
+        return []
+    v = p.get("versions") or {}
+    cpu = p.get("cpu") or {}
+    env = ", ".join(f"{k}={val}" for k, val in (p.get("environment") or {}).items())
+    return [f"- platform: {cpu.get('model')} ({cpu.get('vendor')}), torch CPU capability "
+            f"{p.get('torch_cpu_capability')}, numpy SIMD {' '.join(p.get('numpy_simd') or [])}"
+            f"; torch {v.get('torch')}, numpy {v.get('numpy')}, mujoco {v.get('mujoco')}, "
+            f"gymnasium {v.get('gymnasium')}; {(p.get('threads') or {}).get('torch')} torch "
+            f"thread(s) per run" + (f"; {env}" if env else "")
+            + " (results are bit-identical only on the same platform: docs/results.md)"]
 
 
 def _summary_json(summary: dict, results: list[dict]) -> dict:
