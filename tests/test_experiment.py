@@ -413,11 +413,11 @@ def test_summary_records_the_configuration_and_saved_models_are_the_selected_one
 
 
 # How far a rerun on another CPU may move the committed validation error at update 500,
-# relative. benchmarks/code_paths.py measured it (benchmarks/results/code_paths.md): on one
-# AMD EPYC the committed runs (an Intel AVX-512 CPU) are 7.8e-8 away, and every other code path
-# the libraries take there (MKL's CNR modes, ATen's capabilities, numpy's SIMD targets, and a
-# dataset collected under them) stays within 1.6e-7 of both. The tolerance is ten times that,
-# and far below what a change to the training makes (the committed seed-1 run, another
+# relative. benchmarks/code_paths.py measures it (benchmarks/results/code_paths.md): on one
+# AMD EPYC the committed runs (an Intel AVX-512 CPU) are 7.8e-8 away, and the other code paths
+# the libraries take there (MKL's CNR modes, ATen's capabilities, numpy's SIMD targets, with
+# a dataset collected under them) at most 8.0e-8 from its default. The tolerance is 25 times
+# that, and far below what a change to the training makes (the committed seed-1 run, another
 # initialisation and minibatch order, is 1.1 away, relative).
 CROSS_CPU_RTOL = 2e-6
 
