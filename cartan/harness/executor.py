@@ -187,6 +187,24 @@ def _search_path() -> str:
     return os.pathsep.join(folders)
 
 
+LOCAL_START_TRIES = 3  # Ray gives its raylet 30 s to register, which a loaded machine can exceed
+
+
+def _init_local(ray, workers: int, options: dict) -> None:
+    """``ray.init`` of a private local instance, started again (up to ``LOCAL_START_TRIES``
+    times) when Ray gives up waiting for its own processes to start ("timed out during
+    startup": a fixed 30 s inside Ray, too short on a busy machine)."""
+    for attempt in range(LOCAL_START_TRIES):
+        try:
+            ray.init(address="local", num_cpus=workers, **options)
+            return
+        except Exception as exc:  # Ray raises a bare Exception for it
+            if "timed out during startup" not in str(exc) or attempt + 1 == LOCAL_START_TRIES:
+                raise
+            with contextlib.suppress(Exception):
+                ray.shutdown()
+
+
 @contextlib.contextmanager
 def ray_session(workers: int, address: str | None = None) -> Iterator:
     """Ray, initialised for the block: a private local instance with ``workers`` CPUs
@@ -203,7 +221,7 @@ def ray_session(workers: int, address: str | None = None) -> Iterator:
     try:
         if address is None:
             options["runtime_env"] = {"env_vars": {"PYTHONPATH": _search_path()}}
-            ray.init(address="local", num_cpus=workers, **options)
+            _init_local(ray, workers, options)
         else:
             _check_reachable(address)
             ray.init(address=address, **options)
