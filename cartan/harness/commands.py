@@ -18,7 +18,7 @@ from cartan.harness.config import (ARMS, DEFAULT_ARMS, ENV_DEFAULTS, GYM_PREFIX,
                                    ExperimentConfig, TrainConfig)
 
 __all__ = ["add_parsers", "cmd_collect", "cmd_experiment", "cmd_check_symmetry",
-           "experiment_config"]
+           "cmd_discover", "experiment_config"]
 
 E, T = ExperimentConfig, TrainConfig  # --help shows the dataclasses' own defaults
 
@@ -294,6 +294,44 @@ def add_parsers(subparsers) -> None:
                         "spread (0 keeps a real parameter at the identity), e.g. goal1_ty=0")
     c.set_defaults(func=cmd_check_symmetry)
 
+    d = subparsers.add_parser(
+        "discover", help="find the symmetry of an environment and write it as a spec",
+        description="Search the simulator for the symmetry of its dynamics: sample states, "
+                    "test candidate actions on the observation (translations, 2 pi shifts, "
+                    "rotations of pairs, scalings, and the combinations that commute with the "
+                    "step to first order) with finite group elements on the simulator itself, "
+                    "keep those whose largest defect is within --tol and that form a group, and "
+                    "write a spec (derived and checked with check-symmetry before it is "
+                    "written) and a report of every candidate. Exit status 0 when a symmetry "
+                    "was found and its spec confirmed, 1 when none was found (or it failed its "
+                    "check; the report is written either way), 2 on bad input. "
+                    "docs/discover.md walks through it.")
+    d.add_argument("env", metavar="ENV",
+                   help=f"environment: {', '.join(ENV_DEFAULTS)}, or gym:<ID> (a gymnasium "
+                        "MuJoCo environment; its observation must be its qpos and qvel: the "
+                        "keyword arguments that make it so are added when it has them)")
+    d.add_argument("--env-kwargs", type=_json_object, default=None, metavar="JSON",
+                   help="for gym:<ID>: keyword arguments of gymnasium.make, a JSON object")
+    d.add_argument("-o", "--out", default=None, metavar="SPEC",
+                   help="the spec to write (default: discovered/<env>.yaml); the report goes "
+                        "next to it as <stem>.discover.md and <stem>.discover.json")
+    d.add_argument("--states", type=_positive_int, default=48, metavar="N",
+                   help="sampled states; every candidate is tested on them (default: 48)")
+    d.add_argument("--rollout-steps", type=_positive_int, default=20, metavar="K",
+                   help="random-policy steps (at most) from a reset to a sampled state "
+                        "(default: 20)")
+    d.add_argument("--horizon", type=_positive_int, default=2, metavar="H",
+                   help="steps compared from each pair of states (default: 2)")
+    d.add_argument("--tol", type=_positive_float, default=1e-6, metavar="TOL",
+                   help="largest defect a kept candidate may have (default: 1e-06)")
+    d.add_argument("--max-scale", type=_positive_float, default=1000.0, metavar="X",
+                   help="translations are tested up to X times the data's spread (default: 1000)")
+    d.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default: 0)")
+    d.add_argument("--no-check", action="store_true",
+                   help="write the spec without deriving it and checking it with check-symmetry")
+    d.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    d.set_defaults(func=cmd_discover)
+
 
 def _env_options(args) -> dict:
     if args.env.startswith(GYM_PREFIX):
@@ -473,3 +511,104 @@ def _experiment(args) -> int:
           "equivariance, datasets, sources, data_efficiency), plots, summary.json, models/",
           file=sys.stdout)
     return 0
+
+
+def cmd_discover(args) -> int:
+    """``cartan discover``: 0 with a confirmed spec written, 1 when no symmetry was found or its
+    spec failed its check (the report is written either way); SIGTERM as for ``collect``."""
+    from cartan import files
+
+    with files.Staged() as staged:
+        return _discover(args, staged)
+
+
+def _discover(args, staged) -> int:
+    import shlex
+    import tempfile
+
+    from cartan import files
+    from cartan.harness import discover_report
+    from cartan.harness.discover import Settings, discover, make_adapter, spec_text
+
+    _check_env(args.env)
+    stem = files.module_stem(args.env.removeprefix(GYM_PREFIX).replace("-", "_").lower())
+    spec_path = Path(args.out) if args.out else Path("discovered") / f"{stem}.yaml"
+    if spec_path.suffix not in (".yaml", ".yml"):
+        raise CartanError(f"cartan: -o {spec_path}: a spec's file name ends in .yaml")
+    base = spec_path.with_suffix("")
+    md_path, json_path = Path(f"{base}.discover.md"), Path(f"{base}.discover.json")
+    for target in (spec_path, md_path, json_path):
+        files.check_target(target)
+    argv = getattr(args, "argv", None)
+    command = "cartan " + shlex.join(argv) if argv else f"cartan discover {args.env}"
+    adapter = make_adapter(args.env, args.env_kwargs)
+    if getattr(adapter, "added_kwargs", None):
+        import json
+
+        print(f"note: {adapter.env_id} observes its qpos and qvel with "
+              f"{json.dumps(adapter.added_kwargs)}; using them (pass them as --env-kwargs to "
+              f"check-symmetry, collect and experiment too)")
+    settings = Settings(states=args.states, rollout_steps=args.rollout_steps,
+                        horizon=args.horizon, tol=args.tol, seed=args.seed,
+                        max_scale=args.max_scale)
+    log = (lambda text: None) if args.quiet else (lambda text: print(text, flush=True))
+    try:
+        found = discover(adapter, settings, progress=not args.quiet, log=log)
+        verification, text = None, None
+        if found.found:
+            text = spec_text(found, files.module_stem(spec_path.stem), command)
+            if not args.no_check:
+                with tempfile.TemporaryDirectory() as tmp:
+                    trial = Path(tmp) / spec_path.name
+                    trial.write_text(text)
+                    verification = _verify(adapter, trial, settings)
+    finally:
+        adapter.close()
+    ok = found.found and (verification is None or (verification.derived and verification.check_passed))
+    written_spec = str(spec_path) if ok else None
+    staged.add(md_path, discover_report.markdown(found, command, written_spec, verification))
+    staged.add(json_path, discover_report.as_json(found, command, written_spec, verification))
+    if ok:
+        staged.add(spec_path, text)
+    for line in discover_report.summary_lines(found, verification):
+        print(line)
+    if ok:
+        kwargs = ""
+        if found.env_kwargs:
+            import json
+
+            kwargs = " --env-kwargs " + shlex.quote(json.dumps(found.env_kwargs, sort_keys=True))
+        print(f"wrote {spec_path}, {md_path}, {json_path}")
+        print("next: cartan derive " + shlex.quote(str(spec_path)) + " --report")
+        print(f"      cartan check-symmetry {args.env} {shlex.quote(str(spec_path))}{kwargs}")
+        spec_option = f" --spec {shlex.quote(str(spec_path))}" if args.env.startswith(GYM_PREFIX) else ""
+        print(f"      cartan experiment {args.env}{spec_option}{kwargs} --quick")
+        return 0
+    print(f"wrote {md_path}, {json_path} (no spec: "
+          f"{'no symmetry found' if not found.found else 'the spec failed its check'})")
+    return 1
+
+
+def _verify(adapter, spec, settings):
+    """Derive ``spec`` and check it against ``adapter``'s simulator (check-symmetry's defaults)."""
+    import time
+
+    from cartan import load_frame
+    from cartan.errors import SpecError
+    from cartan.harness.discover_report import Verification
+    from cartan.harness.symmetry import check_symmetry
+
+    start = time.perf_counter()
+    try:
+        frame = load_frame(spec, "numpy")
+    except SpecError as exc:
+        return Verification(False, message=" ".join(exc.render().split())[:400])
+    seconds = time.perf_counter() - start
+    report = check_symmetry(adapter, frame, states=min(100, 2 * settings.states),
+                            horizon=settings.horizon, seed=settings.seed + 1, tol=settings.tol,
+                            spec=str(spec))
+    import numpy as np
+
+    worst = float(np.max(np.maximum(report.max_error, report.max_residual))) if report.pairs else float("nan")
+    return Verification(True, seconds, report.passed, worst, report.pairs,
+                        report.format().splitlines()[-1])

@@ -361,6 +361,7 @@ class Settings:
     max_scale: float = 1000.0
     tries: int = 20
     min_states: int = 3
+    elementary_states: int = 16  # the elementary candidates are tested on the first ones only
     lie_samples: int | None = None
     lie_threshold: float = 1e-6  # relative to the largest singular value
     delta: float = 1e-6  # central differences, relative to each component's spread
@@ -374,7 +375,7 @@ class Tester:
         self.sim, self.states, self.spread, self.names = sim, states, spread, tuple(names)
         self.settings, self.rng = settings, rng
         self.angles = np.zeros(states.shape[1], dtype=bool)  # compared modulo 2 pi
-        self.adapter = sim.adapter
+        self.adapter = sim.adapter if sim is not None else None
 
     # -- group elements --------------------------------------------------------------------
     def _scale(self, g: Generator) -> float:
@@ -558,6 +559,18 @@ class LieResult:
     seconds: float
 
 
+def _kinked(f1: np.ndarray, f: np.ndarray, f0: np.ndarray) -> bool:
+    """Whether the step is not smooth between x - h and x + h (a contact that starts or ends,
+    a limit reached, a stiff state): its second difference is not small against its first
+    (for a smooth step their ratio is of the order of h); such a state's derivatives are
+    dropped. Also True for values that are not finite."""
+    if not (np.all(np.isfinite(f1)) and np.all(np.isfinite(f0))):
+        return True
+    second = np.abs(f1 - 2 * f + f0)
+    first = np.abs(f1 - f0)
+    return bool(np.any(second > 1e-3 * first + 1e-10 * (1 + np.abs(f))))
+
+
 def lie_algebra(sim: Simulator, states: np.ndarray, settings: Settings, rng: np.random.Generator,
                 mean: np.ndarray, spread: np.ndarray, columns: np.ndarray, bar=None) -> LieResult:
     """The null space of the first-order conditions (module docstring, step 3)."""
@@ -574,7 +587,7 @@ def lie_algebra(sim: Simulator, states: np.ndarray, settings: Settings, rng: np.
     samples = settings.lie_samples or int(math.ceil(2.5 * unknowns / rows_per)) + 4
     pool = states
     if len(pool) < samples:  # reuse states with other controls
-        pool = states[rng.integers(0, len(states), samples)]
+        pool = states[np.arange(samples) % len(states)]
     rows = []
     used = 0
     eye = np.eye(n)
@@ -596,7 +609,7 @@ def lie_algebra(sim: Simulator, states: np.ndarray, settings: Settings, rng: np.
             e = np.zeros(n)
             e[i] = h
             f1, f0 = sim.step(x + e, u), sim.step(x - e, u)
-            if f1 is None or f0 is None:
+            if f1 is None or f0 is None or _kinked(f1, y, f0):
                 ok = False
                 break
             jx[:, i] = (f1 - f0) / (2 * h)
@@ -606,7 +619,7 @@ def lie_algebra(sim: Simulator, states: np.ndarray, settings: Settings, rng: np.
             e = np.zeros(m)
             e[j] = h
             f1, f0 = sim.step(x, u + e), sim.step(x, u - e)
-            if f1 is None or f0 is None:
+            if f1 is None or f0 is None or _kinked(f1, y, f0):
                 ok = False
                 break
             ju[:, j] = (f1 - f0) / (2 * h)
@@ -794,7 +807,7 @@ def describe(g: Generator, names, control_names=()) -> str:
                 if i < j and (a[i, j] or a[j, i]) and (i, j) not in done:
                     done.add((i, j))
                     planes.append(f"({names[i]}, {names[j]})")
-        shifts = [f"{names[i]} + {_num(b[i])}theta" for i in range(n) if b[i] and not np.any(a[i])]
+        shifts = [f"{names[i]} + {_coef(b[i])}theta" for i in range(n) if b[i] and not np.any(a[i])]
         text = f"rotate (frequencies {', '.join(map(str, g.freqs))}): " + ", ".join(planes + shifts)
         other = [names[i] for i in range(n) if b[i] and np.any(a[i])]
         if other:
@@ -1230,10 +1243,7 @@ def discover(adapter, settings: Settings | None = None, progress: bool = True,
                           f"but it names {n}")
     mean, spread = xs.mean(axis=0), xs.std(axis=0)
     constant = [i for i in range(n) if np.ptp(xs[:, i]) <= 1e-12 * (1 + np.abs(xs[:, i]).max())]
-    circles = circle_pairs(xs, np.array([True] * n))
-    circles = [(i, j, r2) for i, j, r2 in circles if not (i in constant and j in constant)]
-    say(f"{len(xs)} states; constant: {', '.join(names[i] for i in constant) or 'none'}; "
-        f"circle pairs: {', '.join(f'({names[i]}, {names[j]})' for i, j, _ in circles) or 'none'}")
+    say(f"{len(xs)} states; constant: {', '.join(names[i] for i in constant) or 'none'}")
     tester = Tester(sim, xs, spread, names, s, rng)
     free = [i for i in range(n) if i not in constant]
     candidates: list[Candidate] = []
@@ -1242,6 +1252,11 @@ def discover(adapter, settings: Settings | None = None, progress: bool = True,
         tester.verdict(tester.run(c, **kw))
         candidates.append(c)
         return c
+
+    few = xs[: max(2, min(len(xs), s.elementary_states))]
+
+    def test_few(c: Candidate) -> Candidate:
+        return test(c, states=few)
 
     # 2. elementary candidates; the 2 pi shifts first (they say which components are angles)
     pairs = list(itertools.combinations(free, 2))
@@ -1256,37 +1271,43 @@ def discover(adapter, settings: Settings | None = None, progress: bool = True,
                 bar.update(1)
                 continue
             tester.angles = np.eye(n, dtype=bool)[i]
-            c = test(Candidate("period", f"{names[i]} is an angle (its 2 pi shift)",
+            c = test_few(Candidate("period", f"shift {names[i]} by 2 pi (is it an angle?)",
                                [angle_shift(n, m, i)]))
             angle_ok[i] = c.kept
             bar.update(1)
         tester.angles = angle_ok
         for i in range(n):
             b, label, _ = completions[i]
-            test(Candidate("translation", label, [translation(n, m, b, label, i)]))
+            test_few(Candidate("translation", label, [translation(n, m, b, label, i)]))
             bar.update(1)
         for i, j in pairs:
-            test(Candidate("rotation", f"rotate ({names[i]}, {names[j]})",
+            test_few(Candidate("rotation", f"rotate ({names[i]}, {names[j]})",
                            [pair_rotation(n, m, i, j)]))
             bar.update(1)
         for i in free:
             w = np.eye(n)[i]
-            test(Candidate("scaling", f"scale {names[i]}", [scaling(n, m, w, np.zeros(m))]))
+            test_few(Candidate("scaling", f"scale {names[i]}", [scaling(n, m, w, np.zeros(m))]))
             bar.update(1)
-        test(Candidate("scaling", "scale every state and control component",
+        test_few(Candidate("scaling", "scale every state and control component",
                        [scaling(n, m, np.ones(n), np.ones(m))]))
         bar.update(1)
     say(f"angle-valued components: {', '.join(names[i] for i in range(n) if angle_ok[i]) or 'none'}")
 
     # 3. combinations: the first-order null space
-    lie_states = _perturbed(sim, xs, spread, rng)
+    # as many perturbed states as derivatives are taken (each its own perturbation, so that
+    # they span the state space even when few states were sampled)
+    count = s.lie_samples or int(math.ceil(2.5 * (n * n + n + m * m) / (2 * n))) + 4
+    lie_states = _perturbed(sim, xs[np.arange(count) % len(xs)], spread, rng)
     lmean, lspread = lie_states.mean(axis=0), lie_states.std(axis=0)
     lconst = np.ptp(lie_states, axis=0) <= 1e-12 * (1 + np.abs(lie_states).max(axis=0))
+    # circles from the perturbed states: they vary every component the simulator holds, so a
+    # pair that lies on a circle only because the data never moved it (parking's goal z and
+    # heading, each two-valued) does not pass; a cos/sin pair does (set_state projects on it)
+    circles = circle_pairs(lie_states, ~lconst)
+    say(f"circle pairs: {', '.join(f'({names[i]}, {names[j]})' for i, j, _ in circles) or 'none'}")
     z = (lie_states - lmean) / np.where(lspread > 0, lspread, 1.0)
     z[:, lconst] = 0.0
     columns = independent_columns(z) & ~lconst
-    p = int(columns.sum())
-    count = s.lie_samples or int(math.ceil(2.5 * (n * p + n + m * m) / (2 * n))) + 4
     with _bar(progress, count, "derivatives") as bar:
         lie = lie_algebra(sim, lie_states, s, rng, lmean, lspread, columns, bar)
     say(f"first-order null space: {lie.nullity} of {lie.unknowns} unknowns, from {lie.samples} "
@@ -1372,12 +1393,12 @@ def _completed_translation(sim: Simulator, probe: np.ndarray, i: int, spread: np
 
 def _perturbed(sim: Simulator, xs: np.ndarray, spread: np.ndarray, rng: np.random.Generator,
                tries: int = 5) -> np.ndarray:
-    """States for the first-order analysis: each sampled state moved by noise (0.3 of each
+    """States for the first-order analysis: each sampled state moved by noise (0.1 of each
     component's spread; 0.1 (1 + |x|) for a component constant in the data) and set, so that
     the states explore every direction the simulator can be moved in (parking's goals always
     point along +-z; a perturbation turns them); the state itself where no perturbed one is
     admissible."""
-    size = np.where(spread > 0, 0.3 * spread, 0.1 * (1 + np.abs(xs).max(axis=0)))
+    size = np.where(spread > 0, 0.1 * spread, 0.1 * (1 + np.abs(xs).max(axis=0)))
     out = []
     for x in xs:
         y = x
@@ -1581,3 +1602,9 @@ def _wrap_yaml(text: str, indent: str, width: int = 96) -> list[str]:
 
     return [indent + line for line in textwrap.wrap(text, width - len(indent),
                                                     break_on_hyphens=False)]
+
+
+def _coef(v: float) -> str:
+    """A coefficient before a parameter: '' for 1, '-' for -1, else the fraction and '*'."""
+    text = _num(v)
+    return {"1": "", "-1": "-"}.get(text, text + "*")
