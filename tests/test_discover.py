@@ -32,7 +32,7 @@ import pytest
 import cartan
 from cartan.cli import main
 from cartan.harness import discover as D
-from cartan.harness.envs import EnvAdapter, make_env, set_mujoco_state
+from cartan.harness.envs import EnvAdapter, make_env
 
 sys.path.insert(0, str(Path(__file__).parent))
 from discover_systems import Pendulum, PointMass, Unicycle  # noqa: E402
@@ -312,7 +312,10 @@ def test_ant_orbits_are_the_shipped_ones():
 def test_parking_orbits_are_the_shipped_ones():
     """Each car's SE(2) and each goal's (position and heading); the shipped goal group also
     translates the goal's velocity, which the simulator holds at 0: refused here."""
-    d = run(make_env("parking"), D.Settings(states=8, horizon=1, elementary_states=4, min_states=2))
+    # highway-env steps are slow (a few hundred a second): few states, the fewest derivatives
+    # (n + 2 = 26 states: 1,248 equations for 520 unknowns), and no elementary candidates (that
+    # stage is the same code as for the MuJoCo environments above)
+    d = run(make_env("parking"), D.Settings(states=6, horizon=1, lie_samples=1, elementary=False))
     assert sorted(labels(d)) == ["rotation"] * 4 + ["translation"] * 8
     off = tuple(f"goal{k}_{p}" for k in (1, 2) for p in ("dy", "dz"))
     assert_same_orbits(d, "parking", off)
@@ -328,10 +331,11 @@ def test_swimmer_is_planar_se2_with_its_heading_an_angle():
     assert labels(d) == ["translation", "translation", "rotation"]
     names = d.state_names
     assert [names[i] for i in d.section.angle_states] == ["free_body_rot"]
-    rot = d.group[2]
-    m = rot.matrix(0.5)
-    assert np.isclose(m[2, -1], 0.5)  # the heading shifts by the angle
-    assert np.allclose(np.abs(m[5:7, 5:7]), np.abs([[math.cos(0.5), math.sin(0.5)]] * 2))
+    m = d.group[2].matrix(0.5)
+    r = np.array([[math.cos(0.5), -math.sin(0.5)], [math.sin(0.5), math.cos(0.5)]])
+    assert np.isclose(m[2, -1], 0.5)  # the heading shifts by the angle ...
+    assert np.allclose(m[0:2, 0:2], r) and np.allclose(m[5:7, 5:7], r)  # position, velocity turn
+    assert not np.any(m[3:5, :-1] - np.eye(11)[3:5, :-1])  # the joint angles do not
 
 
 def test_hopper_translates_along_x_only():

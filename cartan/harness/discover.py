@@ -362,6 +362,7 @@ class Settings:
     tries: int = 20
     min_states: int = 3
     elementary_states: int = 16  # the elementary candidates are tested on the first ones only
+    elementary: bool = True  # False: only the combinations (the first-order null space)
     lie_samples: int | None = None
     lie_threshold: float = 1e-6  # relative to the largest singular value
     delta: float = 1e-6  # central differences, relative to each component's spread
@@ -559,6 +560,15 @@ class LieResult:
     seconds: float
 
 
+def lie_count(settings: Settings, n: int, m: int) -> int:
+    """How many states the first-order analysis differentiates at: ``lie_samples``, else 2.5
+    times as many equations (2 n per state) as unknowns (n**2 + n + m**2); at least n + 2, so
+    that the states span the state space (with fewer, a field that vanishes on them all would
+    pass for a symmetry)."""
+    default = int(math.ceil(2.5 * (n * n + n + m * m) / (2 * n))) + 4
+    return max(settings.lie_samples or default, n + 2)
+
+
 def _kinked(f1: np.ndarray, f: np.ndarray, f0: np.ndarray) -> bool:
     """Whether the step is not smooth between x - h and x + h (a contact that starts or ends,
     a limit reached, a stiff state): its second difference is not small against its first
@@ -583,15 +593,10 @@ def lie_algebra(sim: Simulator, states: np.ndarray, settings: Settings, rng: np.
     mid = (adapter.action_high + adapter.action_low) / 2.0
     p = int(columns.sum())
     unknowns = n * p + n + m * m
-    rows_per = 2 * n
-    samples = settings.lie_samples or int(math.ceil(2.5 * unknowns / rows_per)) + 4
-    pool = states
-    if len(pool) < samples:  # reuse states with other controls
-        pool = states[np.arange(samples) % len(states)]
     rows = []
     used = 0
     eye = np.eye(n)
-    for x in pool[:samples]:
+    for x in states:
         u = rng.uniform(adapter.action_low, adapter.action_high)
         # keep the perturbed controls inside the box
         u = mid + 0.98 * (u - mid)
@@ -1259,8 +1264,8 @@ def discover(adapter, settings: Settings | None = None, progress: bool = True,
         return test(c, states=few)
 
     # 2. elementary candidates; the 2 pi shifts first (they say which components are angles)
-    pairs = list(itertools.combinations(free, 2))
-    total = 2 * len(free) + len(constant) + len(pairs) + len(free) + 1
+    pairs = list(itertools.combinations(free, 2)) if s.elementary else []
+    total = (2 * len(free) + len(constant) + len(pairs) + len(free) + 1) if s.elementary else n
     with _bar(progress, total, "candidates") as bar:
         angle_ok = np.zeros(n, dtype=bool)
         probe = xs[: min(3, len(xs))]
@@ -1276,7 +1281,7 @@ def discover(adapter, settings: Settings | None = None, progress: bool = True,
             angle_ok[i] = c.kept
             bar.update(1)
         tester.angles = angle_ok
-        for i in range(n):
+        for i in range(n) if s.elementary else ():
             b, label, _ = completions[i]
             test_few(Candidate("translation", label, [translation(n, m, b, label, i)]))
             bar.update(1)
@@ -1284,19 +1289,20 @@ def discover(adapter, settings: Settings | None = None, progress: bool = True,
             test_few(Candidate("rotation", f"rotate ({names[i]}, {names[j]})",
                            [pair_rotation(n, m, i, j)]))
             bar.update(1)
-        for i in free:
+        for i in free if s.elementary else ():
             w = np.eye(n)[i]
             test_few(Candidate("scaling", f"scale {names[i]}", [scaling(n, m, w, np.zeros(m))]))
             bar.update(1)
-        test_few(Candidate("scaling", "scale every state and control component",
-                       [scaling(n, m, np.ones(n), np.ones(m))]))
-        bar.update(1)
+        if s.elementary:
+            test_few(Candidate("scaling", "scale every state and control component",
+                               [scaling(n, m, np.ones(n), np.ones(m))]))
+            bar.update(1)
     say(f"angle-valued components: {', '.join(names[i] for i in range(n) if angle_ok[i]) or 'none'}")
 
     # 3. combinations: the first-order null space
     # as many perturbed states as derivatives are taken (each its own perturbation, so that
     # they span the state space even when few states were sampled)
-    count = s.lie_samples or int(math.ceil(2.5 * (n * n + n + m * m) / (2 * n))) + 4
+    count = lie_count(s, n, m)
     lie_states = _perturbed(sim, xs[np.arange(count) % len(xs)], spread, rng)
     lmean, lspread = lie_states.mean(axis=0), lie_states.std(axis=0)
     lconst = np.ptp(lie_states, axis=0) <= 1e-12 * (1 + np.abs(lie_states).max(axis=0))
