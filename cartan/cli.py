@@ -20,6 +20,7 @@ modules that make learned dynamics models equivariant by construction.
   cartan collect parking -n 50000 --workers 2   write data/parking_goal_50000_seed0.npz
   cartan experiment parking --dataset data/parking_goal_50000_seed0.npz
   cartan experiment reacher [--quick]       the paper's Reacher experiment grid
+  cartan discover gym:Swimmer-v5            find a simulator's symmetry and write its spec
 """
 
 

@@ -581,8 +581,14 @@ def _discover(args, staged) -> int:
         print(f"wrote {spec_path}, {md_path}, {json_path}")
         print("next: cartan derive " + shlex.quote(str(spec_path)) + " --report")
         print(f"      cartan check-symmetry {args.env} {shlex.quote(str(spec_path))}{kwargs}")
-        spec_option = f" --spec {shlex.quote(str(spec_path))}" if args.env.startswith(GYM_PREFIX) else ""
-        print(f"      cartan experiment {args.env}{spec_option}{kwargs} --quick")
+        quick = ""
+        if args.env.startswith(GYM_PREFIX):  # short episodes, so that --quick's 1,000
+            import json  # transitions hold several (an episode split needs two at least)
+
+            quick = (f" --spec {shlex.quote(str(spec_path))} --env-kwargs "
+                     + shlex.quote(json.dumps({**found.env_kwargs, "max_episode_steps": 100},
+                                              sort_keys=True)))
+        print(f"      cartan experiment {args.env}{quick} --quick")
         return 0
     print(f"wrote {md_path}, {json_path} (no spec: "
           f"{'no symmetry found' if not found.found else 'the spec failed its check'})")

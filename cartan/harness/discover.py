@@ -647,16 +647,44 @@ def lie_algebra(sim: Simulator, states: np.ndarray, settings: Settings, rng: np.
     if not rows:
         raise CartanError(f"cartan: {adapter.name}: no state gave a usable derivative of the step")
     big = np.vstack(rows)
+    per = 2 * n  # rows per state
     # the null space from the Gram matrix (an SVD of the stacked rows costs 5-20 times more):
     # its eigenvalues are the squared singular values, exact to about 1e-16 of the largest, far
     # below the gap between the symmetries' (1e-9 relative, the differences' noise) and the
-    # rest (1e-4 relative and more, measured on MuJoCo and highway-env)
-    ev, vecs = np.linalg.eigh(big.T @ big)
+    # rest (1e-4 relative and more, measured on MuJoCo and highway-env). A direction whose
+    # residual sits on 3 states or fewer is a symmetry that those states spoil (a contact that
+    # switched inside a difference without showing as a kink, in Humanoid-v5): they are
+    # dropped, once, and the null space taken again.
+    gram = big.T @ big
+    ev, vecs = np.linalg.eigh(gram)
+    near = vecs[:, : min(len(ev), 12)]
+    states_in = len(big) // per
+    squares = np.array([np.sum((big[k * per:(k + 1) * per] @ near) ** 2, axis=0)
+                        for k in range(states_in)])  # (states, directions)
+    outliers = np.zeros(states_in, dtype=bool)
+    for d in range(near.shape[1]):  # a direction whose residual sits on 3 states or fewer
+        order = np.argsort(squares[:, d])[::-1]
+        total = float(squares[:, d].sum())
+        if total > 0 and float(squares[order[:3], d].sum()) > 0.9 * total:
+            few = order[:3][squares[order[:3], d] > 0.05 * total]
+            outliers[few] = True
+    if outliers.any() and (~outliers).sum() >= n + 2:
+        keep = np.repeat(~outliers, per)
+        big = big[keep]
+        used -= int(outliers.sum())
+        gram = big.T @ big
+        ev, vecs = np.linalg.eigh(gram)
     sv = np.sqrt(np.clip(ev[::-1], 0.0, None))
     vt = vecs[:, ::-1].T
     threshold = settings.lie_threshold * float(sv[0])
     null = int(np.sum(sv < threshold))
     basis = vt[len(vt) - null:] if null else np.zeros((0, vt.shape[1]))
+    # in the standardized coordinates (where the null vectors are accurate to about 1e-8):
+    # reduced row echelon form, translations first, entries below 1e-6 of the pivot are zero
+    if null:
+        zrows = rref(np.hstack([basis[:, n * p:n * p + n], basis[:, :n * p]]))
+        zrows[np.abs(zrows) < 1e-6] = 0.0
+        basis = np.hstack([zrows[:, n:], zrows[:, :n], np.zeros((len(zrows), m * m))])
     # back to x-coordinates: xi(x) = A x + b with A = D A_z D^-1 (columns) and b = D b_z - A mean
     gens = []
     for theta in basis:
@@ -1247,6 +1275,8 @@ def discover(adapter, settings: Settings | None = None, progress: bool = True,
         raise CartanError(f"cartan: {adapter.name}: its states have {xs.shape[1]} components "
                           f"but it names {n}")
     mean, spread = xs.mean(axis=0), xs.std(axis=0)
+    # round-off is no spread (a heading's cos at pi/2 is 6e-17, not 0)
+    spread[spread <= 1e-9 * (1 + np.abs(xs).max(axis=0))] = 0.0
     constant = [i for i in range(n) if np.ptp(xs[:, i]) <= 1e-12 * (1 + np.abs(xs[:, i]).max())]
     say(f"{len(xs)} states; constant: {', '.join(names[i] for i in constant) or 'none'}")
     tester = Tester(sim, xs, spread, names, s, rng)
