@@ -345,7 +345,7 @@ def _env_options(args) -> dict:
 def cmd_check_symmetry(args) -> int:
     """``cartan check-symmetry``: 0 when the symmetry holds within --tol, 1 when it breaks."""
     from cartan import load_frame
-    from cartan.harness.envs import make_env
+    from cartan.harness.environments import make_env
     from cartan.harness.symmetry import check_symmetry
 
     _check_env(args.env)

@@ -8,9 +8,9 @@
 * :class:`ExperimentConfig`: an experiment's grid (arms and their frames, width, depths,
   seeds), its ``TrainConfig``, the data sources and dataset seeds, the data-efficiency
   fractions, the dataset size and environment options, the three-way split, the metrics'
-  settings. ``ExperimentConfig.for_env`` builds one from ``ENV_DEFAULTS`` (or
-  ``GYM_DEFAULTS`` for ``gym:<ID>``), ``QUICK`` and explicit overrides; ``as_dict()`` is what
-  ``summary.json`` records;
+  settings. ``ExperimentConfig.for_env`` builds one from the environment's defaults (its
+  module in :mod:`cartan.harness.environments`; ``ENV_DEFAULTS`` and ``GYM_DEFAULTS`` here),
+  ``QUICK`` and explicit overrides; ``as_dict()`` is what ``summary.json`` records;
 * :class:`RunSpec`: one run of the grid, with its stable per-stream seeds;
 * :class:`RunOptions`: where and how an experiment runs (folders, workers, executor,
   progress), none of which changes a number.
@@ -25,8 +25,9 @@ The grid (``ExperimentConfig.runs``) has three parts, all on the same split of e
 3. the **data-efficiency sweep**: ``efficiency_arms`` x ``efficiency_depths`` x seeds on
    fractions below 1 of the main dataset's training split (100% is the main grid's run).
 
-Only the standard library is imported here, so the command line can show these defaults in
-its ``--help`` without loading torch or the simulators.
+Only the standard library and the environment registry (:mod:`cartan.harness.environments`,
+whose modules import numpy but no simulator or torch until used) are imported here, so the
+command line can show these defaults in its ``--help`` without loading torch or the simulators.
 """
 
 from __future__ import annotations
@@ -37,12 +38,12 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cartan.harness import environments
+from cartan.harness.environments import GYM_PREFIX, EnvDefaults
+
 __all__ = ["GYM_PREFIX", "TrainConfig", "ArmDef", "ARMS", "EnvDefaults", "ENV_DEFAULTS",
            "GYM_DEFAULTS", "QUICK", "env_names", "check_env_name", "env_defaults", "RunSpec",
            "ExperimentConfig", "RunOptions", "default_out_dir"]
-
-GYM_PREFIX = "gym:"  # gym:<ID>: any registered gymnasium environment, described by a spec
-
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -103,47 +104,17 @@ ARMS: dict[str, ArmDef] = {
 DEFAULT_ARMS = ("baseline", "symmetric", "augmented", "ensemble", "ensemble_symmetric")
 
 
-@dataclass(frozen=True)
-class EnvDefaults:
-    """Per-environment defaults (the paper's widths; data sizes and caps fitted to the budget)."""
-
-    frames: dict  # group name -> frame: anything cartan.load_frame takes (relative: see _frame)
-    width: int
-    sources: tuple[str, ...] = ("goal", "random")  # behaviour policies; the first is the main one
-    transitions: int = 60_000  # per dataset
-    collect_workers: int = 1  # processes for data collection (parking's simulator is slow)
-    updates: int = TrainConfig.updates  # the cap on updates per run
-    sweep_arms: tuple[str, ...] = ("baseline", "symmetric", "augmented")
-    source_transitions: dict = field(default_factory=dict)  # source -> its datasets' size
-
-    @property
-    def policy(self) -> str:
-        """The main data source (``cartan collect``'s default policy)."""
-        return self.sources[0]
-
-
-# Sized from measured costs (one core, these widths, incl. validation): about 0.9 ms per update
-# for a deterministic model at width 64 (reacher), 1.1-2.5 ms at width 128 (parking, ant),
-# 2x that for the augmented arm and 1.5-2x for the ensembles; the caps keep each default run
-# near 10-15 minutes on two free cores (docs/results.md gives the full protocol's command).
-ENV_DEFAULTS: dict[str, EnvDefaults] = {
-    "parking": EnvDefaults({"symmetric": "generated/parking_torch.py",
-                            "joint": "generated/parking_joint_torch.py"},
-                           width=128, transitions=40_000, collect_workers=2, updates=12_000,
-                           sweep_arms=("baseline", "symmetric")),
-    # sac: a Soft Actor-Critic agent's replay buffer, trained from scratch for as many steps
-    # as the data set has transitions (about 20 ms of CPU per step: 10k steps, not 50k)
-    "reacher": EnvDefaults({"symmetric": "generated/reacher_torch.py"}, width=64,
-                           sources=("goal", "random", "sac"), transitions=50_000,
-                           updates=20_000, source_transitions={"sac": 10_000}),
-    "reacher_v5": EnvDefaults({"symmetric": "generated/reacher_v5_torch.py"}, width=64,
-                              transitions=50_000, updates=20_000),
-    "ant": EnvDefaults({"symmetric": "generated/ant_torch.py"}, width=128,
-                       sources=("random",), transitions=50_000, updates=12_000),
-}
+# The environments' defaults live in their modules (cartan.harness.environments, one module per
+# environment); these names are the registry's. Sized from measured costs (one core, these
+# widths, incl. validation): about 0.9 ms per update for a deterministic model at width 64
+# (reacher), 1.1-2.5 ms at width 128 (parking, ant), 2x that for the augmented arm and 1.5-2x
+# for the ensembles; the caps keep each default run near 10-15 minutes on two free cores
+# (docs/results.md gives the full protocol's command).
+ENV_DEFAULTS: dict[str, EnvDefaults] = {name: environments.env_defaults(name)
+                                        for name in environments.names()}
 
 # gym:<ID> with a spec: the symmetric arm's frame is the spec (filled in by for_env).
-GYM_DEFAULTS = EnvDefaults({}, width=128, sources=("random",), transitions=100_000)
+GYM_DEFAULTS = environments.env_defaults(GYM_PREFIX + "<ID>")
 
 # --quick: a tiny version of the whole pipeline (for tests), well under a minute.
 QUICK = {"transitions": 1_000, "updates": 200, "eval_every": 50, "patience": 3, "seeds": 2,
@@ -157,16 +128,12 @@ def env_names() -> tuple[str, ...]:
 
 def check_env_name(name: str) -> None:
     """Raise ``ValueError`` unless ``name`` is a shipped environment or ``gym:<ID>``."""
-    if name not in ENV_DEFAULTS and not (name.startswith(GYM_PREFIX) and len(name) > len(GYM_PREFIX)):
-        raise ValueError(f"unknown environment {name!r}; valid environments: "
-                         f"{', '.join(ENV_DEFAULTS)}, or {GYM_PREFIX}<ID> with a spec for any "
-                         f"gymnasium environment")
+    environments.check_env_name(name)
 
 
 def env_defaults(env: str) -> EnvDefaults:
     """The defaults of ``env`` (``GYM_DEFAULTS`` for ``gym:<ID>``); ``ValueError`` if unknown."""
-    check_env_name(env)
-    return GYM_DEFAULTS if env.startswith(GYM_PREFIX) else ENV_DEFAULTS[env]
+    return environments.env_defaults(env)
 
 
 @dataclass(frozen=True)

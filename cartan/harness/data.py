@@ -1,7 +1,7 @@
 """Transition data sets: collection, storage, loading and splitting.
 
 A data set is a static table of transitions ``(x, u, x_next)`` gathered by running a behaviour
-policy (:mod:`cartan.harness.policies`) in an environment adapter (:mod:`cartan.harness.envs`).
+policy (:mod:`cartan.harness.policies`) in an environment adapter (:mod:`cartan.harness.environments`).
 It is stored as one ``.npz`` file (format ``cartan-transitions``, version 1) with the arrays
 
 * ``x`` (N, n) float64, ``u`` (N, m) float64, ``x_next`` (N, n) float64,
@@ -48,7 +48,7 @@ from tqdm import tqdm
 
 from cartan import files
 from cartan.harness.config import check_env_name
-from cartan.harness.envs import make_env
+from cartan.harness.environments import make_env
 from cartan.harness.executor import process_pool
 from cartan.harness.policies import LEARNERS, make_learner, make_policy, policy_names
 

@@ -452,7 +452,7 @@ def run_experiment(config: ExperimentConfig, options: RunOptions) -> dict:
 
 def _run(cfg: ExperimentConfig, options: RunOptions, staged: files.Staged) -> dict:
     from cartan.harness import data as data_mod
-    from cartan.harness.envs import make_env
+    from cartan.harness.environments import make_env
 
     def log(msg: str) -> None:
         if options.progress:

@@ -37,7 +37,14 @@ from cartan.errors import CartanError
 
 __all__ = ["add_parser", "cmd_plan", "PlanExperiment", "run_planning", "PLAN_ENVS"]
 
-PLAN_ENVS = ("parking", "reacher", "reacher_v5")
+
+def _plan_envs() -> tuple[str, ...]:
+    from cartan.harness.environments import planning_names
+
+    return planning_names()
+
+
+PLAN_ENVS = _plan_envs()  # the registry's environments with a planning task
 DEFAULT_FRACTIONS = (0.01, 0.1, 1.0)
 EPISODE_SEED = 10_000  # reset seed of episode i is EPISODE_SEED + i (away from the data seeds)
 
@@ -148,9 +155,9 @@ def cmd_plan(args) -> int:
     """``cartan plan``; SIGTERM at any point (cartan.files.Staged) writes nothing, exit 143."""
     from cartan import files
 
-    if args.env not in PLAN_ENVS:
+    if args.env not in _plan_envs():
         raise CartanError(f"cartan: plan: unknown environment {args.env!r}; planning supports "
-                          f"{', '.join(PLAN_ENVS)}")
+                          f"{', '.join(_plan_envs())}")
     if args.quick and args.models is not None:
         raise CartanError("cartan: plan: --quick trains its own models; leave out --models")
     out = Path(args.out) if args.out else (Path("runs") / f"{args.env}-plan-quick" if args.quick
@@ -207,7 +214,7 @@ def _read_models_folder(env: str, folder: str) -> dict:
 
 def _plan_experiment(args, folder: str) -> PlanExperiment:
     from cartan.harness.plan import PlannerConfig
-    from cartan.harness.rewards import make_task
+    from cartan.harness.environments import make_task
 
     config = _read_models_folder(args.env, folder)
     quick = QUICK_PLAN if args.quick else {}
@@ -281,9 +288,8 @@ def run_planning(exp: PlanExperiment, progress: bool = True) -> dict:
     import torch
     from tqdm.auto import tqdm
 
-    from cartan.harness.envs import make_env
+    from cartan.harness.environments import make_env, make_task
     from cartan.harness.plan import Planner, PlannerConfig, run_episode, timed_frame
-    from cartan.harness.rewards import make_task
 
     config = _read_models_folder(exp.env, exp.models)
     task = make_task(exp.env)
@@ -474,7 +480,7 @@ def _plot(exp: PlanExperiment, rows: list[dict], names):
 
 
 def _plan(args, folder: str, out: Path, staged) -> dict:
-    from cartan.harness.rewards import make_task
+    from cartan.harness.environments import make_task
 
     exp = _plan_experiment(args, folder)
     names = make_task(exp.env).success_names
