@@ -122,3 +122,33 @@ class Pendulum(Toy):
     def advance(self, x, u):
         omega = x[1] + self.dt * (-9.81 * np.sin(x[0]) - 0.1 * x[1] + u[0])
         return np.array([x[0] + self.dt * omega, omega])
+
+
+class Pucks(Toy):
+    """``k`` point masses (tests/discover_systems.PointMass without the wall) that do not
+    interact, pushed by their own world-frame forces, in a round arena the adapter admits
+    only the inside of (radius 3): each puck's SE(2) is a symmetry there, 3 k parameters."""
+
+    name = "pucks"
+
+    def __init__(self, k: int = 3) -> None:
+        self.k = k
+        self.state_names = tuple(f"{c}{i}" for i in range(k) for c in ("x", "y", "vx", "vy"))
+        self.control_names = tuple(f"{c}{i}" for i in range(k) for c in ("fx", "fy"))
+        super().__init__()
+
+    def initial(self, rng):
+        return np.concatenate([np.concatenate([rng.normal(0, 0.3, 2), rng.normal(0, 0.5, 2)])
+                               for _ in range(self.k)])
+
+    def advance(self, x, u):
+        out = []
+        for i in range(self.k):
+            p, v = x[4 * i:4 * i + 2], x[4 * i + 2:4 * i + 4]
+            v = v + self.dt * (u[2 * i:2 * i + 2] - 0.3 * np.linalg.norm(v) * v)
+            out.append(np.concatenate([p + self.dt * v, v]))
+        return np.concatenate(out)
+
+    def admissible(self, x):
+        p = np.asarray(x).reshape(self.k, 4)[:, :2]
+        return bool(np.all(np.hypot(p[:, 0], p[:, 1]) < 3.0))

@@ -35,7 +35,7 @@ from cartan.harness import discover as D
 from cartan.harness.envs import EnvAdapter, make_env
 
 sys.path.insert(0, str(Path(__file__).parent))
-from discover_systems import Pendulum, PointMass, Unicycle  # noqa: E402
+from discover_systems import Pendulum, PointMass, Pucks, Unicycle  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = D.Settings(states=12, horizon=1, elementary_states=8, min_states=2)
@@ -164,6 +164,16 @@ def test_a_wall_breaks_the_translation_only_where_it_is_reached():
     c = x_shift[0]
     assert c.median <= d.settings.tol < 0.1 < c.defect
     assert 0 < c.broken_fraction < 1 and "breaks only for" in c.reason
+
+
+def test_many_translations_in_a_bounded_region_still_find_admissible_elements():
+    """Three pucks, each with its SE(2), in an arena the adapter admits the inside of: random
+    elements of all nine parameters at once are rarely admissible at the largest sizes; the
+    redraws narrow the sizes, so the whole group is tested on every state (it used to be
+    skipped on all of them, and the group dropped generator by generator to nothing)."""
+    d = run(Pucks(3), D.Settings(states=12, horizon=1, elementary=False))
+    assert sorted(labels(d)) == ["rotation"] * 3 + ["translation"] * 6
+    assert d.group_test.kept and d.group_test.states >= 10
 
 
 def test_unicycle_heading_as_an_angle_state_derives_and_checks(tmp_path):

@@ -387,11 +387,16 @@ class Tester:
             return s if s > 0 else 1.0
         return 1.0
 
-    def draw(self, gens: list) -> np.ndarray:
+    def draw(self, gens: list, attempt: int = 0) -> np.ndarray:
         """One parameter per generator: angles uniform, translations and scalings of
-        log-uniform size from 0.1 to max_scale times their scale, random sign."""
+        log-uniform size from 0.1 to max_scale times their scale, random sign. Redraws of an
+        element the simulator cannot hold (``attempt`` > 0) narrow the sizes' upper end
+        towards 0.1 times the scale over the ``tries``, so that a group with many
+        translations (parking's eight) still finds admissible elements, the large ones
+        first."""
         out = []
         lo, hi = math.log10(0.1), math.log10(self.settings.max_scale)
+        hi = hi - (hi - lo) * min(1.0, attempt / max(1, self.settings.tries - 1))
         for g in gens:
             if g.kind == "rotation":
                 out.append(self.rng.uniform(-np.pi, np.pi))
@@ -430,8 +435,8 @@ class Tester:
         angle = self.angles
         for x in states:
             x_moved, params = None, None
-            for _ in range(s.tries):
-                p = self.draw(gens)
+            for attempt in range(s.tries):
+                p = self.draw(gens, attempt)
                 moved = self.act(gens, p, x)
                 if np.all(np.isfinite(moved)) and self.adapter.admissible(moved):
                     x_moved, params = moved, p
