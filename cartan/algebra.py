@@ -185,15 +185,31 @@ class Ideal:
         return min(candidates, key=lambda e: (ops(e), sp.default_sort_key(e)))
 
     def is_zero(self, expr) -> bool:
-        """True when ``expr`` is provably 0 on the constraint set (numerator reduces to 0).
+        """True when ``expr`` is provably 0 on the constraint set (numerator reduces to 0)."""
+        return self.remainder(expr) == 0
+
+    def remainder(self, expr):
+        """The normal form of ``expr``'s numerator modulo the constraints: 0 when ``expr`` is
+        provably 0 on the constraint set, a nonzero polynomial when it provably is not (the
+        numerator is a polynomial outside the ideal: a counterexample exists), None when
+        undecided (not a polynomial numerator, or the reduction failed) and ``simplify`` did
+        not make it 0.
 
         The fractions are brought together before anything is expanded: expanding first
         spreads a numerator over its denominator term by term, and bringing those terms back
         together was most of the invariance check of the affine group on four points."""
         num = sp.expand(sp.numer(sp.together(expr)))
+        if num == 0:
+            return sp.Integer(0)
         if not num.is_polynomial(*self.gens):
-            return sp.simplify(expr) == 0
-        return self.reduce_poly(num) == 0
+            return sp.Integer(0) if sp.simplify(expr) == 0 else None
+        if self.basis is None:
+            return num
+        extras = tuple(sorted(num.free_symbols - set(self.gens), key=lambda s: s.name))
+        try:
+            return sp.expand(self._basis_for(extras).reduce(num)[1])
+        except (sp.PolynomialError, sp.GeneratorsNeeded, sp.CoercionFailed):
+            return None
 
 
 # --------------------------------------------------------------------------- sampling

@@ -122,6 +122,8 @@ def derive(path: str | os.PathLike, seed: int = 0, timeout: float | None = DEFAU
             with budget.step("reading the spec"):
                 system = spec.load(path)
             frame = solver.solve_frame(system, np.random.default_rng(seed))
+            with budget.step("the float64 check of the frame's constants", ("cross_section",)):
+                solver.check_constants(frame)
     except budget.OutOfTime as exc:
         raise _step_error(path, system, exc, f"the derivation ran out of its time budget ({timeout:g} s) in", "",
                           "raise it with --timeout SECONDS (timeout= in cartan.derive)") from None

@@ -5,9 +5,19 @@ Python's ``ast`` module and builds the sympy expression node by node from a shor
 operators, functions and names. Anything else is refused with a message saying what is allowed.
 
 Bounded: an expression has at most MAX_LENGTH characters and MAX_DEPTH levels of nesting; sums
-and products of any length are built without recursion; numbers, literal or folded, have at
-most MAX_DIGITS digits; exponents are numbers of at most MAX_EXPONENT in numerator and
-denominator, so ``10**10**10`` is refused before anything is computed.
+and products of any length are built without recursion; exponents are numbers of at most
+MAX_EXPONENT in numerator and denominator, so ``10**10**10`` is refused before anything is
+computed.
+
+Numbers are exact. A decimal literal is read from its text as a rational (``0.1`` is 1/10,
+``1.00000000000000000001`` keeps all its digits), never through a binary float; so is a YAML
+number (:func:`exact_decimal`, the spec loader keeps a float's text). Every number, literal or
+folded, at every node of the expression (function values included: ``exp(1000)``,
+``cosh(1000)``) is within the number limits: a rational has at most MAX_DIGITS digits in
+numerator and denominator (``1e-400`` is 1/10**400: refused, not 0), any other constant is 0
+or of size between 10**-MAX_DIGITS and 10**MAX_DIGITS, and must evaluate to 15 significant
+digits (a constant whose terms cancel beyond that, such as ``cosh(1)**2 - sinh(1)**2 - 1``, is
+refused: write it simplified).
 """
 
 from __future__ import annotations
@@ -48,17 +58,54 @@ class ExpressionError(CartanError, ValueError):
     """The text is not an expression cartan accepts; the message says why."""
 
 
-def _number(value) -> sp.Expr:
+_DECIMAL = re.compile(r"([-+]?)(\d*)(?:\.(\d*))?(?:[eE]([-+]?\d+))?")
+_LIMIT_TEXT = (f"expected numbers of at most {MAX_DIGITS} digits in numerator and denominator (decimals are read "
+               f"exactly, as fractions, never rounded to a binary float)")
+
+
+def exact_decimal(text: str) -> sp.Rational:
+    """The decimal number ``text`` (``12``, ``-0.5``, ``1.25e-3``, ``.5``, ``1_000.5``) as an exact
+    rational, or ExpressionError when it is not one or exceeds MAX_DIGITS digits; the size is
+    bounded from the text before anything is computed (``1e-99999999`` costs nothing)."""
+    m = _DECIMAL.fullmatch(text.replace("_", ""))
+    if not m or not (m.group(2) or m.group(3)):
+        raise ExpressionError(f"{_short(text)} is not a decimal number")
+    sign, whole, frac, exp = m.group(1), m.group(2), m.group(3) or "", m.group(4)
+    digits = (whole + frac).lstrip("0")
+    if not digits:
+        return sp.Integer(0)
+    stripped = digits.rstrip("0")
+    shown = lambda scale: _short(text) + (f" is {stripped[:20]}{'...' if len(stripped) > 20 else ''}*10**{scale}, "
+                                          if scale else " has ")
+    if exp and len(exp.lstrip("+-")) > 12:
+        raise ExpressionError(f"{_short(text)} has an exponent of more than 12 digits; {_LIMIT_TEXT}")
+    scale = int(exp or 0) - len(frac) + len(digits) - len(stripped)
+    # stripped * 10**scale: its numerator has len(stripped) + max(scale, 0) digits, and its
+    # denominator, 10**-scale reduced by the 2s and 5s of ``stripped``, at least -scale - 4 * len(stripped).
+    if len(stripped) + max(scale, 0) > MAX_DIGITS + 1 or -scale - 4 * len(stripped) > MAX_DIGITS + 1:
+        raise ExpressionError(f"{shown(scale)}more than {MAX_DIGITS} digits as a fraction; {_LIMIT_TEXT}")
+    value = Fraction(int(stripped)) * Fraction(10) ** scale
+    out = sp.Rational(-value.numerator if sign == "-" else value.numerator, value.denominator)
+    if _too_big(out):
+        raise ExpressionError(f"{shown(scale)}more than {MAX_DIGITS} digits as a fraction; {_LIMIT_TEXT}")
+    return out
+
+
+def _number(value, text: str | None = None) -> sp.Expr:
+    """A literal number as an exact sympy number. ``text``: its source text (a float is read from
+    it, never from its binary value); a float with a ``text`` attribute (the spec loader's YAML
+    floats) carries its own."""
     if isinstance(value, bool):
         raise ExpressionError(f"{value!r} is not a number")
     if isinstance(value, int):
         return _bounded(sp.Integer(value))
     if isinstance(value, float):
-        if not math.isfinite(value):
-            raise ExpressionError(f"{value!r} is not a finite number")
-        # Read decimals exactly: 0.5 -> 1/2, 0.1 -> 1/10 (through the decimal text).
-        fraction = Fraction(repr(value))
-        return _bounded(sp.Rational(fraction.numerator, fraction.denominator))
+        text = getattr(value, "text", None) or text
+        if not math.isfinite(value) and (text is None or not _DECIMAL.fullmatch(text.replace("_", ""))):
+            raise ExpressionError(f"{_short(text or repr(value))} is not a finite number")
+        if text is None:  # a float from Python code (not from a spec's text): its shortest repr
+            text = repr(value)
+        return exact_decimal(text)
     raise ExpressionError(f"{value!r} is not a number")
 
 
@@ -68,9 +115,32 @@ def _too_big(value: sp.Rational) -> bool:
 
 def _bounded(value: sp.Rational) -> sp.Rational:
     if _too_big(value):
-        raise ExpressionError(f"a number with more than {MAX_DIGITS} digits; expected numbers of at most "
-                              f"{MAX_DIGITS} digits")
+        raise ExpressionError(f"a number with more than {MAX_DIGITS} digits; {_LIMIT_TEXT}")
     return value
+
+
+_LARGEST = sp.Integer(10) ** MAX_DIGITS
+
+
+def constant_problem(value: sp.Expr) -> str | None:
+    """Why the constant ``value`` (``value.is_number``) breaks the number limits, or None: a
+    rational of more than MAX_DIGITS digits; any other constant not 0 and of size outside
+    [10**-MAX_DIGITS, 10**MAX_DIGITS], or not evaluable to 15 significant digits."""
+    if value.is_Rational:
+        return f"a number with more than {MAX_DIGITS} digits" if _too_big(value) else None
+    if value.is_zero:
+        return None
+    try:
+        size = abs(value.evalf(15, strict=True, maxn=4 * MAX_DIGITS))
+    except (sp.core.evalf.PrecisionExhausted, ValueError, TypeError, ArithmeticError):
+        return (f"{_short(sp.sstr(value))}, a constant that cannot be evaluated to 15 significant digits (its "
+                f"terms cancel, or it is too large to evaluate); write it simplified")
+    if not size.is_Float and not size.is_Number:
+        return None  # not a real number: the caller's reality check says so
+    if size > _LARGEST or size < 1 / _LARGEST:
+        return (f"{_short(sp.sstr(value))}, of size {sp.sstr(sp.Float(size, 3))}; expected constants that are 0 "
+                f"or of size between 1e-{MAX_DIGITS} and 1e{MAX_DIGITS}")
+    return None
 
 
 def _tree(text: str, mode_hint: str):
@@ -141,6 +211,7 @@ class _Builder(ast.NodeVisitor):
     def __init__(self, symbols: dict[str, sp.Symbol], text: str):
         self.symbols = symbols
         self.text = text
+        self.source = text.strip()  # what ast.parse was given (_tree): node offsets refer to it
         self.depth = 0
 
     def visit(self, node):
@@ -158,7 +229,12 @@ class _Builder(ast.NodeVisitor):
         if value.is_number and value.is_extended_real is False:
             raise ExpressionError(f"{_short(self.text)} is not real ({sp.sstr(value)})")
         if any(_too_big(r) for r in value.atoms(sp.Rational)):
-            raise ExpressionError(f"{_short(self.text)} folds to a number with more than {MAX_DIGITS} digits")
+            raise ExpressionError(f"{_short(self.text)} folds to a number with more than {MAX_DIGITS} digits; "
+                                  f"{_LIMIT_TEXT}")
+        if value.is_number and not value.is_Rational:  # a folded constant: exp(1000), cosh(1000) - sinh(1000)
+            problem = constant_problem(value)
+            if problem:
+                raise ExpressionError(f"{_short(self.text)} holds the constant {problem}")
         return value
 
     def generic_visit(self, node):
@@ -168,7 +244,9 @@ class _Builder(ast.NodeVisitor):
         )
 
     def visit_Constant(self, node):
-        return _number(node.value)
+        # A float literal is read from its text, exactly; ints are exact already.
+        text = ast.get_source_segment(self.source, node) if isinstance(node.value, float) else None
+        return _number(node.value, text)
 
     def visit_Name(self, node):
         if node.id in self.symbols:

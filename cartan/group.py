@@ -458,7 +458,14 @@ class GroupModel:
         return {**given, **branches[0]} if len(branches) == 1 else None
 
     def _check_composition(self):
-        """phi_{g1}(phi_{g2}(x)) = phi_{g1*g2}(x): symbolically, else numerically with a counterexample."""
+        """phi_{g1}(phi_{g2}(x)) = phi_{g1*g2}(x) for every state component, symbolically.
+
+        Each difference is reduced modulo the constraints (the state's, and the circles and
+        spheres of g1's and g2's coordinates). A nonzero remainder is a proof that the law is
+        wrong, however small the difference is near the identity (a law with a term
+        tx_1**20/10**30 differs by 1e-24 at |tx| = 1 and by 1e10 at tx = 100): it is refused,
+        with the difference and the clearest numerical witness found (:meth:`_witness`). Only
+        a difference the reduction cannot decide is checked numerically."""
         g1 = self.law.left
         g2 = self.law.right
         c1 = dict(zip(self.flat, (s for cs in g1 for s in cs)))
@@ -468,22 +475,78 @@ class GroupModel:
         known = tuple(s for cs in g1 + g2 for s in cs)
         ideal = Ideal(list(self.system.constraints) + unit_constraints(self.params, g1 + g2),
                       tuple(self.system.state) + known)
-        if all(ideal.is_zero(a - b) for a, b in zip(lhs, rhs)):
+        remainders = [ideal.remainder(a - b) for a, b in zip(lhs, rhs)]
+        if all(r == 0 for r in remainders):
             return
-        # Inconclusive or false: look for a counterexample numerically.
+        syms = tuple(self.system.state) + known
+        law = 'as given in group.law' if self.law_source == 'spec' else 'as derived'
+        wrong = [(x, a - b) for x, a, b, r in zip(self.system.state, lhs, rhs, remainders) if r is not None and r != 0]
+        if wrong:
+            x, diff = wrong[0]
+            shown = brief(self._in_params(sp.together(diff), g1, g2))
+            self._refuse(f"the action is not a group action under its composition law ({law}): "
+                         f"phi_g1(phi_g2(x)) - phi_(g1*g2)(x) is {shown} in component {x.name}, which is not 0 "
+                         f"on the constraint set",
+                         self._witness(lhs, rhs, syms, 1e-12))
+        # Undecided (not polynomial): look for a counterexample numerically, near the identity
+        # scale (far out, rounding in a correct non-polynomial law could pass for an error).
         rng = self.rng
         xs = self.state_sampler(rng, 200)
         n = len(xs)
         p1, p2 = self.sample_params(rng, n), self.sample_params(rng, n)
         pts = np.concatenate([xs, self.coords_numeric(p1), self.coords_numeric(p2)], axis=1)
-        syms = tuple(self.system.state) + known
         diff = real_values(evaluate([a - b for a, b in zip(lhs, rhs)], syms, pts))
         err = np.nanmax(np.abs(diff), axis=1)
         worst = int(np.nanargmax(err))
         if err[worst] > 1e-8:
-            self._refuse("the action is not a group action under its composition law "
-                         f"({'as given in group.law' if self.law_source == 'spec' else 'as derived'})",
+            self._refuse(f"the action is not a group action under its composition law ({law})",
                          (xs[worst], p1[worst], p2[worst], lhs, rhs, syms, pts[worst]))
+
+    def _in_params(self, expr, g1, g2):
+        """``expr`` in law coordinates written in the law's parameter names (tx_1, cos(theta_2), ...)."""
+        s1, s2 = law_symbols(self.params)
+        back = {}
+        for p, a, b, la, lb in zip(self.params, s1, s2, g1, g2):
+            if p.kind == "angle":
+                back.update({la[0]: sp.cos(a), la[1]: sp.sin(a), lb[0]: sp.cos(b), lb[1]: sp.sin(b)})
+            else:
+                back.update({la[0]: a, lb[0]: b})
+        return expr.xreplace(back)
+
+    def _witness(self, lhs, rhs, syms, tol):
+        """For a law proved wrong: the random (x, g1, g2) where phi_g1(phi_g2(x)) and
+        phi_(g1*g2)(x) differ most relative to their size, over group elements whose real and
+        positive parameters are drawn at scales 1, 10, 100 and 1000 (a wrong term may be
+        invisible near the identity); None when no relative difference exceeds ``tol`` (or
+        nothing could be evaluated)."""
+        best, best_err = None, tol
+        diffs = [a - b for a, b in zip(lhs, rhs)]
+        rng = self.check_rng
+        for scale in (1.0, 10.0, 100.0, 1000.0):
+            xs = self.state_sampler(rng, 200)
+            n = len(xs)
+            p1, p2 = self._scaled(self.sample_params(rng, n), scale), self._scaled(self.sample_params(rng, n), scale)
+            pts = np.concatenate([xs, self.coords_numeric(p1), self.coords_numeric(p2)], axis=1)
+            diff = real_values(evaluate(diffs, syms, pts))
+            size = 1 + np.abs(real_values(evaluate(list(rhs), syms, pts)))
+            with np.errstate(invalid="ignore"):
+                err = np.nanmax(np.abs(diff) / size, axis=1, initial=0.0)
+            err = np.where(np.isfinite(err), err, 0.0)
+            worst = int(np.argmax(err)) if len(err) else 0
+            if len(err) and err[worst] > best_err:
+                best, best_err = (xs[worst], p1[worst], p2[worst], lhs, rhs, syms, pts[worst]), err[worst]
+        return best
+
+    def _scaled(self, params: np.ndarray, scale: float) -> np.ndarray:
+        """Group elements with their real parameters times ``scale`` and positive ones raised to
+        the power 1 + log10(scale) (angles and quaternions as drawn)."""
+        out = params.copy()
+        for k, p in enumerate(self.params):
+            if p.kind == "real":
+                out[:, k] *= scale
+            elif p.kind == "positive":
+                out[:, k] **= 1 + np.log10(scale)
+        return out
 
     def _refuse(self, what, example):
         c = self.system.collector()
@@ -496,8 +559,8 @@ class GroupModel:
             fmt = lambda v: "(" + ", ".join(f"{t:.4g}" for t in v) + ")"
             msg += (f". Counterexample: x = {fmt(x)}, g1 = {fmt(p1)}, g2 = {fmt(p2)} "
                     f"(parameters {', '.join(names)}): phi_g1(phi_g2(x)) = {fmt(a)} but phi_(g1*g2)(x) = {fmt(b)}")
-            if self.law_source == "spec":
-                msg += ". Fix group.law, or omit it and let cartan derive the law"
+        if self.law_source == "spec" and "law" in what:
+            msg += ". Fix group.law, or omit it and let cartan derive the law"
         c.add(("group", "law") if self.law_source == "spec" else ("action", "state"), msg)
         c.raise_if_any()
 

@@ -487,6 +487,68 @@ def singular_text(conds) -> str:
     return " and ".join(f"{sp.sstr(e)} = 0" for e in conds)
 
 
+# --------------------------------------------------------------------------- float64 constants
+
+FLOAT64_MAX = float(np.finfo(np.float64).max)  # 1.8e308
+FLOAT64_TINY = float(np.finfo(np.float64).tiny)  # 2.2e-308, the smallest normal float64
+# The frame's expressions that generated code computes, by the name people see them under.
+FRAME_EXPRESSIONS = (("gamma", "gamma"), ("gamma_coords", "gamma"), ("gamma_inv", "gamma^-1"),
+                     ("gamma_inv_coords", "gamma^-1"), ("rho", "rho"), ("phi", "the action"),
+                     ("psi", "the action on controls"), ("law", "the group law"), ("inverse", "the inverse"),
+                     ("inverse_coords", "the inverse"), ("canonical_control", "the canonical control"),
+                     ("reconstruct", "reconstruct"), ("reduce_delta", "reduce_delta"), ("domain", "the domain"))
+
+
+def _float64_problem(value) -> str | None:
+    """Why the constant ``value`` cannot be computed in float64, or None."""
+    if value.is_zero:
+        return None
+    if value.is_Rational:  # printed as p/q (Python ints, divided in float): each part and the quotient
+        parts = [abs(value.p), value.q, sp.Abs(value)]
+    else:
+        try:
+            parts = [abs(value.evalf(15, strict=True, maxn=400))]
+        except (sp.core.evalf.PrecisionExhausted, ValueError, TypeError, ArithmeticError):
+            return ", which cannot be evaluated to 15 significant digits"
+    size = "" if value.is_Rational else f" (of size {sp.sstr(sp.Float(parts[-1], 3))})"
+    if any(v > FLOAT64_MAX for v in parts):
+        return f"{size}, larger than float64 holds ({FLOAT64_MAX:.3g}): the generated code would compute inf or NaN"
+    if parts[-1] < FLOAT64_TINY:
+        return (f"{size}, smaller than the smallest normal float64 ({FLOAT64_TINY:.3g}): the generated code would "
+                f"round it to 0 or to fewer digits")
+    return None
+
+
+def check_constants(frame: Frame) -> None:
+    """Refuse a frame with a constant that float64 cannot hold: every number of every expression
+    the generated code computes (each rational, its numerator and denominator, and each other
+    constant subexpression) must be of size at most 1.8e308 and, when not 0, at least 2.2e-308.
+    The spec's own numbers are bounded (cartan.expressions), but solving can combine them into
+    larger ones (x normalized to 10**99 under a scaling a**4 puts 10**396 into rho)."""
+    c = frame.system.collector()
+    seen = set()
+    for attr, what in FRAME_EXPRESSIONS:
+        for expr in getattr(frame, attr):
+            for node in sp.preorder_traversal(sp.sympify(expr)):
+                if not node.is_number or not (node.is_Rational or node.is_Float or node.args) or node in seen:
+                    continue
+                seen.add(node)
+                problem = _float64_problem(node)
+                if problem:
+                    c.add(("cross_section",), f"the derived frame holds the constant {brief_text(node)}{problem} "
+                          f"(in {what}: {brief_text(expr)}); expected a frame computable in float64: rescale the "
+                          f"spec's numbers (units in which they are near 1)")
+                    c.raise_if_any()
+
+
+def brief_text(expr, limit: int = 120) -> str:
+    """``expr`` for a message: numbers of more than 12 digits in scientific notation, cut to ``limit``."""
+    expr = sp.sympify(expr)
+    big = {r: sp.Float(r, 3) for r in expr.atoms(sp.Rational) if max(len(str(abs(r.p))), len(str(r.q))) > 12}
+    text = sp.sstr(expr.xreplace(big) if big else expr)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 def _check_invariance(frame: Frame, group: GroupModel, rng, symbolic: bool = True) -> str:
     """rho(phi_g(x)) = rho(x): symbolically modulo the constraints, else (or if not ``symbolic``:
     rho with square roots of state polynomials, where the normal forms do not apply) numerically."""

@@ -203,12 +203,105 @@ def _read_bytes(path: Path, shown: str) -> bytes:
     return raw
 
 
-class _StrictLoader(yaml.SafeLoader):
-    """PyYAML's safe loader, refusing anchors, aliases and nesting deeper than MAX_YAML_DEPTH
-    while the document is composed (so an alias bomb is never expanded)."""
+# --------------------------------------------------------------------------- YAML 1.2 numbers
+#
+# PyYAML resolves plain scalars by YAML 1.1, whose numbers differ from YAML 1.2's (the current
+# standard, and what most editors and other YAML libraries read): 1.1 reads ``017`` as octal 15,
+# ``1:30`` as base 60 (90), ``yes``/``on``/``off`` as booleans and ``2024-01-01`` as a date. The
+# spec loader resolves plain scalars by the YAML 1.2 core schema instead: null, true/false,
+# decimal, 0o octal and 0x hex integers, decimal floats, everything else text. Two forms that a
+# 1.1 reader takes for numbers are refused, with the file, key and line, since the writer may
+# have meant either reading: integers with a leading zero (1.1: octal; 1.2: decimal) and base-60
+# numbers (1.1: 90; 1.2: the text "1:30"). A float keeps its text, so that expressions read it
+# exactly (``0.1`` is 1/10; cartan.expressions.exact_decimal).
+
+class YamlFloat(float):
+    """A YAML 1.2 float that remembers its text (``1.00000000000000000001``, ``1e-400``)."""
+
+    text: str
+
+    def __new__(cls, text: str):
+        body = text.lower().replace("_", "")
+        value = float("nan") if body.endswith(".nan") else float(body.replace(".inf", "inf"))
+        out = super().__new__(cls, value)
+        out.text = text
+        return out
+
+    def __repr__(self) -> str:
+        return self.text
+
+    __str__ = __repr__
+
+
+class YamlNumberError(ValueError):
+    """A plain scalar that YAML 1.1 and YAML 1.2 read differently; the message says how."""
+
+
+_YAML11_SEXAGESIMAL = "tag:cartan,2026:yaml11-sexagesimal"
+
+
+class _Resolver12(yaml.resolver.BaseResolver):
+    """Implicit tags of plain scalars by the YAML 1.2 core schema (plus the 1.1 base-60 form,
+    tagged to be refused)."""
+
+
+for _tag, _pattern, _first in (
+        ("tag:yaml.org,2002:null", r"^(?:~|null|Null|NULL|)$", ["~", "n", "N", ""]),
+        ("tag:yaml.org,2002:bool", r"^(?:true|True|TRUE|false|False|FALSE)$", list("tTfF")),
+        ("tag:yaml.org,2002:int", r"^(?:[-+]?[0-9]+|0o[0-7]+|0x[0-9a-fA-F]+)$", list("-+0123456789")),
+        ("tag:yaml.org,2002:float", r"^(?:[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?"
+                                    r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$", list("-+0123456789.")),
+        (_YAML11_SEXAGESIMAL, r"^[-+]?[0-9][0-9_]*(?::[0-5]?[0-9])+(?:\.[0-9_]*)?$", list("-+0123456789"))):
+    _Resolver12.add_implicit_resolver(_tag, re.compile(_pattern), _first)
+
+
+class _Constructor12(yaml.constructor.SafeConstructor):
+    """SafeConstructor with YAML 1.2 integers and text-keeping floats."""
+
+    def construct_yaml_int(self, node):
+        text = self.construct_scalar(node)
+        sign, body = (text[0], text[1:]) if text[0] in "+-" else ("", text)
+        if body.startswith(("0o", "0x")):
+            value = int(body[2:], 8 if body[1] == "o" else 16)
+        elif len(body) > 1 and body[0] == "0":
+            decimal = f"{sign}{int(body)}"
+            if set(body) <= set("01234567"):
+                raise YamlNumberError(f"{text} has a leading zero: YAML 1.1 reads it as the octal number "
+                                      f"{sign}{int(body, 8)}, YAML 1.2 as {decimal}; write {decimal}, or "
+                                      f"{sign}0o{body.lstrip('0')} for the octal number")
+            raise YamlNumberError(f"{text} has a leading zero, which YAML 1.1 reads as text and YAML 1.2 as "
+                                  f"{decimal}; write {decimal}")
+        else:
+            value = int(body)
+        return -value if sign == "-" else value
+
+    def construct_yaml_float(self, node):
+        return YamlFloat(self.construct_scalar(node))
+
+    def construct_sexagesimal(self, node):
+        text = self.construct_scalar(node)
+        raise YamlNumberError(f"{text} is a base-60 number in YAML 1.1 and the text {text!r} in YAML 1.2; write "
+                              f"the number in decimal (1:30 is 90), or quote the text")
+
+
+_Constructor12.add_constructor("tag:yaml.org,2002:int", _Constructor12.construct_yaml_int)
+_Constructor12.add_constructor("tag:yaml.org,2002:float", _Constructor12.construct_yaml_float)
+_Constructor12.add_constructor(_YAML11_SEXAGESIMAL, _Constructor12.construct_sexagesimal)
+
+
+class _StrictLoader(yaml.reader.Reader, yaml.scanner.Scanner, yaml.parser.Parser, yaml.composer.Composer,
+                    _Constructor12, _Resolver12):
+    """PyYAML's safe loader with YAML 1.2 plain scalars (see above), refusing anchors, aliases
+    and nesting deeper than MAX_YAML_DEPTH while the document is composed (so an alias bomb is
+    never expanded)."""
 
     def __init__(self, text):
-        super().__init__(text)
+        yaml.reader.Reader.__init__(self, text)
+        yaml.scanner.Scanner.__init__(self)
+        yaml.parser.Parser.__init__(self)
+        yaml.composer.Composer.__init__(self)
+        _Constructor12.__init__(self)
+        _Resolver12.__init__(self)
         self.depth = 0
 
     def compose_node(self, parent, index):
@@ -281,6 +374,9 @@ def _construct(loader, node, path, lines, problem):
 def _scalar(loader, node, path, problem):
     try:
         return loader.construct_object(node, deep=True)
+    except YamlNumberError as exc:  # 017, 1:30: YAML 1.1 and 1.2 read them differently
+        problem(path, str(exc), node.start_mark.line + 1)
+        return None
     except ValueError as exc:  # e.g. an integer of more than 4300 digits
         problem(path, f"cannot read the value ({str(exc).split(';')[0]})", node.start_mark.line + 1)
         return None
