@@ -88,7 +88,7 @@ import torch.autograd.forward_ad as fwAD
 from torch import nn
 from torch.nn import functional as tnf
 
-from . import __version__
+from . import __version__, circle
 from .errors import CartanError
 from .files import write_atomic
 from .loader import load_frame
@@ -247,10 +247,15 @@ class Dynamics(nn.Module):
     (un-normalized training target), ``_to_delta(x, out)`` (network output, un-normalized, to
     the state change) and ``config()`` (the constructor's keyword arguments but the frame).
     ``members`` is 1 for a deterministic model (``net`` an :class:`MLP`).
+
+    ``angles``: the indices of the state's angle components (:mod:`cartan.circle`): an
+    equivariant model's are its frame's, a plain model's are given (``angles=``). Their
+    predictions are wrapped to (-pi, pi] and their deltas taken on the circle.
     """
 
     kind = "model"
     members = 1
+    angles: tuple = ()
 
     def __init__(self, in_dim: int, out_dim: int, n: int, m: int, hidden_layers: int, width: int,
                  activation: str = "silu", generator: torch.Generator | None = None):
@@ -330,9 +335,9 @@ class Dynamics(nn.Module):
         return self._to_delta(x, out)
 
     def predict_next(self, x, u) -> torch.Tensor:
-        """Predicted next state ``x + delta``."""
+        """Predicted next state ``x + delta``, angle components wrapped to (-pi, pi]."""
         x, u = self._cast(x, u)
-        return x + self.forward(x, u)
+        return circle.on_circle(x + self.forward(x, u), self.angles)
 
     def describe(self) -> dict:
         return {"kind": self.kind, "in_dim": self.net.in_dim, "out_dim": self.net.out_dim,
@@ -365,30 +370,42 @@ class Dynamics(nn.Module):
 
 
 class _Plain:
-    """Input ``concat(x, u)``, target ``x' - x``, output read as the delta (mixin)."""
+    """Input ``concat(x, u)``, target ``x' - x`` (angle components on the circle), output read
+    as the delta (mixin)."""
 
     def _features(self, x, u):
         return torch.cat([x, u], dim=-1)
 
     def _target(self, x, x_next):
-        return x_next - x
+        return circle.difference(x_next, x, self.angles)
+
+    def _set_angles(self, angles, n: int) -> None:
+        angles = tuple(sorted({int(i) for i in angles}))
+        if any(not 0 <= i < n for i in angles):
+            raise ValueError(f"angles must be state indices 0..{n - 1}, got {list(angles)}")
+        self.angles = angles
+
+    def _angle_config(self) -> dict:
+        return {"angles": list(self.angles)} if self.angles else {}
 
     def _to_delta(self, x, out):
         return out
 
 
 class PlainDynamics(_Plain, Dynamics):
-    """MLP on ``concat(x, u)`` predicting ``x' - x``; normalization on raw inputs and deltas."""
+    """MLP on ``concat(x, u)`` predicting ``x' - x``; normalization on raw inputs and deltas.
+    ``angles``: indices of angle-valued state components (their deltas on the circle)."""
 
     kind = "baseline"
 
     def __init__(self, n: int, m: int, hidden_layers: int, width: int, activation: str = "silu",
-                 generator: torch.Generator | None = None):
+                 generator: torch.Generator | None = None, angles=()):
         super().__init__(n + m, n, n, m, hidden_layers, width, activation, generator)
+        self._set_angles(angles, n)
 
     def config(self) -> dict:
         return {"n": self.n, "m": self.m, "hidden_layers": self.hidden_layers,
-                "width": self.width, "activation": self.activation}
+                "width": self.width, "activation": self.activation, **self._angle_config()}
 
 
 def _frame_module(frame) -> ModuleType:
@@ -420,6 +437,7 @@ class _OnFrame:
     def _set_frame(self, frame: ModuleType) -> None:
         self.frame = frame
         self.frame_name = frame.__name__
+        self.angles = circle.state_angles(frame)
 
     def _features(self, x, u):
         reduced, control = self.frame.canonicalize(x, u)
@@ -554,8 +572,9 @@ class ProbabilisticEnsemble(_Plain, _Ensemble):
     kind = "ensemble"
 
     def __init__(self, n: int, m: int, hidden_layers: int, width: int, members: int = 3,
-                 activation: str = "relu", generator: torch.Generator | None = None):
+                 activation: str = "relu", generator: torch.Generator | None = None, angles=()):
         super().__init__(n + m, n, n, m, hidden_layers, width, members, activation, generator)
+        self._set_angles(angles, n)
 
     def predict_distribution(self, x, u) -> tuple[torch.Tensor, torch.Tensor]:
         """Mixture moments over members of the predicted delta: mean (..., n) = mean of the
@@ -565,7 +584,8 @@ class ProbabilisticEnsemble(_Plain, _Ensemble):
 
     def config(self) -> dict:
         return {"n": self.n, "m": self.m, "hidden_layers": self.hidden_layers,
-                "width": self.width, "members": self.members, "activation": self.activation}
+                "width": self.width, "members": self.members, "activation": self.activation,
+                **self._angle_config()}
 
 
 def reconstruct_jacobian(frame: ModuleType, x: torch.Tensor, delta_bar: torch.Tensor) -> torch.Tensor:
@@ -718,12 +738,21 @@ def sample_group(frame, batch: int, generator: torch.Generator, scale=1.0,
 
 def transform_batch(frame, g, x, u, x_next) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """A batch of transitions moved by group elements (augmentation): g (B, r), x (B, n),
-    u (B, m), x_next (B, n) -> (phi(g, x), psi(g, u), phi(g, x_next)); tensors in x's dtype."""
+    u (B, m), x_next (B, n) -> (phi(g, x), psi(g, u), phi(g, x) + delta'), tensors in x's
+    dtype, with the moved delta ``delta' = phi(g, x_next) - phi(g, x)`` taken on the circle
+    in the angle components (:mod:`cartan.circle`): phi wraps each moved angle to (-pi, pi], so
+    a transition that the move carries across the seam would otherwise gain a 2 pi jump. The
+    moved next state's angles are then the moved state's plus a turn in (-pi, pi] (not
+    wrapped themselves: ``x_next' - x'`` is the moved delta exactly)."""
     frame = _as_frame(frame)
     x = torch.as_tensor(x)
     dtype = x.dtype if x.dtype.is_floating_point else torch.float64
     g, x, u, x_next = (torch.as_tensor(a, dtype=dtype) for a in (g, x, u, x_next))
-    return frame.phi(g, x), frame.psi(g, u), frame.phi(g, x_next)
+    moved, moved_next = frame.phi(g, x), frame.phi(g, x_next)
+    angles = circle.state_angles(frame)
+    if angles:
+        moved_next = moved + circle.difference(moved_next, moved, angles)
+    return moved, frame.psi(g, u), moved_next
 
 
 @torch.no_grad()
@@ -732,9 +761,12 @@ def equivariance_error(model: Dynamics, frame, x, u, generator: torch.Generator,
     """|F(phi_g x, psi_g u) - phi_g F(x, u)| (max over state dims) for ``n_group`` random g per
     sample, F = ``model.predict_next``, g drawn from ``frame`` (a module, or anything
     :func:`cartan.load_frame` accepts) with ``scale`` (one number, or per parameter as
-    :func:`group_scale` gives). Returns ``{"mean", "max", "relative"}`` over all (g, x),
+    :func:`group_scale` gives). Angle components are compared on the circle (the frame's
+    angles, :mod:`cartan.circle`): a heading predicted as pi - 1e-9 by one side and -pi + 1e-9
+    by the other differs by 2e-9. Returns ``{"mean", "max", "relative"}`` over all (g, x),
     ``relative`` = mean error / mean |phi_g F(x, u)|. Computed in the model's dtype."""
     frame = _as_frame(frame)
+    angles = circle.state_angles(frame)
     x, u = model._cast(x, u)
     fx = model.predict_next(x, u)
     errs, mags = [], []
@@ -743,7 +775,7 @@ def equivariance_error(model: Dynamics, frame, x, u, generator: torch.Generator,
         gx, gu = frame.phi(g, x), frame.psi(g, u)
         lhs = model.predict_next(gx, gu)
         rhs = frame.phi(g, fx)
-        errs.append((lhs - rhs).abs().amax(dim=-1))
+        errs.append(circle.difference(lhs, rhs, angles).abs().amax(dim=-1))
         mags.append(rhs.abs().amax(dim=-1))
     e = torch.cat(errs)
     mag = torch.cat(mags).mean().clamp_min(1e-300)

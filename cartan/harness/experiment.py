@@ -138,20 +138,31 @@ def _frame(ref: str):
     return load_frame(ref, "torch")
 
 
-def _build_model(spec: RunSpec, n: int, m: int):
+def _state_angles(cfg: ExperimentConfig) -> tuple[int, ...]:
+    """The environment's angle-valued state components (:mod:`cartan.circle`), read off the
+    experiment's frames (they all describe the environment's state); none without frames."""
+    from cartan import circle
+
+    for ref in cfg.frames.values():
+        return circle.state_angles(_frame(ref))
+    return ()
+
+
+def _build_model(spec: RunSpec, n: int, m: int, angles=()):
     import torch
 
     from cartan import nn as cnn
 
     gen = torch.Generator().manual_seed(spec.subseed("init"))
     if spec.model == "plain":
-        return cnn.PlainDynamics(n, m, spec.depth, spec.width, spec.activation, generator=gen)
+        return cnn.PlainDynamics(n, m, spec.depth, spec.width, spec.activation, generator=gen,
+                                 angles=angles)
     if spec.model == "equivariant":
         return cnn.EquivariantDynamics(_frame(spec.frame), spec.depth, spec.width,
                                        spec.activation, generator=gen)
     if spec.model == "ensemble":
         return cnn.ProbabilisticEnsemble(n, m, spec.depth, spec.width, members=spec.members,
-                                         activation=spec.activation, generator=gen)
+                                         activation=spec.activation, generator=gen, angles=angles)
     if spec.model == "equivariant_ensemble":
         return cnn.EquivariantEnsemble(_frame(spec.frame), spec.depth, spec.width,
                                        members=spec.members, activation=spec.activation,
@@ -208,7 +219,7 @@ def run_one(task: RunTask) -> dict:
         task.data, cfg.val_fraction, cfg.test_fraction, cfg.split_seed)
     train_idx = _subset(train_all, episode, spec.fraction,
                         seed=zlib.crc32(f"subset|{spec.fraction}|{spec.seed}".encode()))
-    model = _build_model(spec, x.shape[1], u.shape[1])
+    model = _build_model(spec, x.shape[1], u.shape[1], _state_angles(cfg))
     augment = None
     if spec.augment:
         frame = _frame(spec.frame)

@@ -1,7 +1,10 @@
 """Test metrics for learned dynamics models (any :class:`cartan.nn.Dynamics`).
 
 All errors are formed in float64 (the model predicts in its own dtype; the error is taken as
-predicted delta minus true delta, so float32 rounding of x itself does not enter):
+predicted delta minus true delta, so float32 rounding of x itself does not enter). Angle
+components (the model's ``angles``: its frame's angle states, or those a plain model was given)
+follow :mod:`cartan.circle`: errors and deltas are differences on the circle, rollout states
+are wrapped to (-pi, pi]:
 
 * :func:`one_step_error`: the paper's test **observation error**, mean over transitions of the
   sum over state dims of ``(x'_pred - x')^2``;
@@ -29,6 +32,7 @@ import numpy as np
 import torch
 import torch.autograd.forward_ad as fwAD
 
+from cartan import circle
 from cartan.loader import load_frame
 from cartan.nn import equivariance_error, group_scale, sample_group
 
@@ -46,16 +50,22 @@ def _model_dtype(model) -> torch.dtype:
     return model.in_mean.dtype
 
 
+def _angles(model) -> tuple:
+    """The model's angle components (:mod:`cartan.circle`); none for a model without them."""
+    return tuple(getattr(model, "angles", ()))
+
+
 @torch.no_grad()
 def _squared_errors(model, x, u, x_next, batch: int = _BATCH) -> torch.Tensor:
     """(N, n) float64: (predicted delta - true delta)^2 per transition and dim."""
     x, u, x_next = _f64(x), _f64(u), _f64(x_next)
     dtype = _model_dtype(model)
+    angles = _angles(model)
     out = torch.empty_like(x)
     for i in range(0, x.shape[0], batch):
         xb, ub = x[i:i + batch], u[i:i + batch]
         delta = model(xb.to(dtype), ub.to(dtype)).to(torch.float64)
-        out[i:i + batch] = (delta - (x_next[i:i + batch] - xb)) ** 2
+        out[i:i + batch] = circle.difference(delta, x_next[i:i + batch] - xb, angles) ** 2
     return out
 
 
@@ -129,6 +139,7 @@ def rollout_error(model, x, u, x_next, episode=None, horizons=(5, 10, 25),
              else np.zeros(0, dtype=np.int64))  # recorded steps from each row to its run's end
     pos = np.arange(len(flat))  # a start's position in flat; pos + k is its k-th step
     dtype = _model_dtype(model)
+    angles = _angles(model)
     result: dict[int, float] = {}
     for h in horizons:
         valid = pos[ahead >= h]
@@ -143,9 +154,9 @@ def rollout_error(model, x, u, x_next, episode=None, horizons=(5, 10, 25),
             state = torch.as_tensor(x[flat[chunk]], dtype=torch.float64)
             for k in range(h):
                 uk = torch.as_tensor(u[flat[chunk + k]], dtype=torch.float64)
-                state = state + model(state.to(dtype), uk.to(dtype)).to(torch.float64)
+                state = circle.on_circle(state + model(state.to(dtype), uk.to(dtype)).to(torch.float64), angles)
             target = torch.as_tensor(x_next[flat[chunk + h - 1]], dtype=torch.float64)
-            total += float(((state - target) ** 2).sum())
+            total += float((circle.difference(state, target, angles) ** 2).sum())
         result[h] = total / len(valid)
     return result
 
@@ -162,6 +173,7 @@ def gaussian_nll(model, x, u, x_next, jitter: float = 1e-10) -> float:
     if x.shape[0] == 0:
         raise ValueError("gaussian_nll: no transitions")
     dtype = _model_dtype(model)
+    angles = _angles(model)
     n = x.shape[-1]
     total = 0.0
     batch = max(1, _BATCH // max(n, 1))  # the covariance is n x n per row
@@ -173,7 +185,7 @@ def gaussian_nll(model, x, u, x_next, jitter: float = 1e-10) -> float:
         diag = cov.diagonal(dim1=-2, dim2=-1).mean(dim=-1)
         cov = cov + (jitter * diag)[:, None, None] * torch.eye(n, dtype=torch.float64)
         chol = torch.linalg.cholesky(cov)
-        r = (x_next[i:i + batch] - xb) - mean
+        r = circle.difference(x_next[i:i + batch] - xb, mean, angles)
         w = torch.linalg.solve_triangular(chol, r.unsqueeze(-1), upper=False).squeeze(-1)
         logdet = 2 * torch.log(chol.diagonal(dim1=-2, dim2=-1)).sum(dim=-1)
         total += float((0.5 * (w ** 2).sum(dim=-1) + 0.5 * logdet + 0.5 * n * math.log(2 * math.pi)).sum())

@@ -38,6 +38,8 @@ from typing import Callable
 import numpy as np
 import torch
 
+from cartan import circle
+
 __all__ = ["PlannerConfig", "Planner", "PlanTiming", "rollout_returns", "timed_frame",
            "run_episode"]
 
@@ -98,14 +100,17 @@ def rollout_returns(model: Callable, reward: Callable, x0: torch.Tensor, actions
     """Predicted return of each action sequence from state ``x0``.
 
     ``x0`` (n,), ``actions`` (P, H, m) -> (P,): sum over t of ``reward(x_t, u_t, x_{t+1})`` with
-    ``x_{t+1} = x_t + model(x_t, u_t)``; one model call per step for all P sequences."""
+    ``x_{t+1} = x_t + model(x_t, u_t)``, its angle components (the model's ``angles``, see
+    :mod:`cartan.circle`) wrapped to (-pi, pi] before the reward sees them; one model call per
+    step for all P sequences."""
     pop, horizon, _ = actions.shape
+    angles = tuple(getattr(model, "angles", ()))
     x = x0.expand(pop, -1)
     total = torch.zeros(pop, dtype=actions.dtype)
     for t in range(horizon):
         u = actions[:, t]
         start = time.perf_counter()
-        x_next = x + model(x, u)
+        x_next = circle.on_circle(x + model(x, u), angles)
         if timing is not None:
             timing.model += time.perf_counter() - start
         total = total + reward(x, u, x_next)

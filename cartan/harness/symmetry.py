@@ -25,11 +25,12 @@ positions of the last substep, before the final integration, so an observation a
 not exactly the observation of its own qpos; the difference is up to 1e-3).
 
 Angle-valued components (a state declared ``{name: theta, kind: angle}`` in the spec: radians,
-theta and theta + 2 pi the same state) are compared modulo 2 pi: their differences are wrapped
-to (-pi, pi] before the absolute value, so a heading that one copy reports as pi - 1e-9 and the
-other as -pi + 1e-9 (the two sides of the seam) differs by 2e-9, not 2 pi. They are found from
-the frame module itself (:func:`angle_components`: the components its ``phi`` wraps), so a
-generated module works as well as a spec.
+theta and theta + 2 pi the same state) follow cartan's one angle rule (:mod:`cartan.circle`):
+their differences are taken on the circle, wrapped to (-pi, pi] before the absolute value, so
+a heading that one copy reports as pi - 1e-9 and the other as -pi + 1e-9 (the two sides of the
+seam) differs by 2e-9, not 2 pi. They are found from the frame module itself
+(:func:`cartan.circle.state_angles`: the components its ``phi`` wraps), so a generated module
+works as well as a spec.
 
 A pair is skipped when either copy crashes (parking: ``info["crashed"]``). The check fails when
 the largest error or residual of any component exceeds ``tol``.
@@ -41,6 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cartan import circle
 from cartan.errors import CartanError
 
 __all__ = ["SymmetryReport", "angle_components", "check_symmetry", "parameter_scales",
@@ -135,36 +137,11 @@ def parameter_scales(frame, states: np.ndarray, rng: np.random.Generator) -> tup
     return tuple(scales)
 
 
-def _identity(kinds) -> np.ndarray:
-    """The identity element for PARAM_KINDS ``kinds``: 0 for real and angle parameters, 1 for
-    positive ones, (1, 0, 0, 0) for each unit quaternion (four consecutive entries)."""
-    out, run = np.zeros(len(kinds)), 0
-    for j, kind in enumerate(kinds):
-        run = run + 1 if kind == "quaternion" else 0
-        if kind == "positive" or (kind == "quaternion" and run % 4 == 1):
-            out[j] = 1.0
-    return out
-
-
-def angle_components(frame, states: np.ndarray) -> tuple[str, ...]:
+def angle_components(frame, states: np.ndarray | None = None) -> tuple[str, ...]:
     """The names of ``frame``'s angle-valued state components (the spec's ``kind: angle``
-    states), read off the module: ``phi`` returns those wrapped to (-pi, pi] (the contract of a
-    generated module), so at the identity element it moves x + 2 pi or x - 2 pi (one of the two
-    lies outside (-pi, pi]) by a multiple of 2 pi, and leaves every other component exactly as
-    it is. ``states`` (n, len(STATE_NAMES)) are where the action is probed (points of its
-    domain, such as sampled states)."""
-    states = np.atleast_2d(np.asarray(states, dtype=np.float64))
-    e = np.broadcast_to(_identity(frame.PARAM_KINDS), (len(states), len(frame.PARAM_KINDS)))
-    wrapped = np.zeros(states.shape[-1], dtype=bool)
-    for shift in (2 * np.pi, -2 * np.pi):
-        probe = states + shift
-        wrapped |= np.any(np.abs(frame.phi(e, probe) - probe) > np.pi, axis=0)
-    return tuple(n for n, w in zip(frame.STATE_NAMES, wrapped) if w)
-
-
-def _wrap(d: np.ndarray) -> np.ndarray:
-    """d modulo 2 pi, in (-pi, pi] (atan2(sin d, cos d); exact near 0)."""
-    return np.arctan2(np.sin(d), np.cos(d))
+    states): :func:`cartan.circle.state_angles` by name. ``states`` is not needed (kept for
+    callers that pass it)."""
+    return tuple(frame.STATE_NAMES[i] for i in circle.state_angles(frame))
 
 
 def _crashed(adapter) -> bool:
@@ -211,13 +188,11 @@ def check_symmetry(adapter, frame, states: int = 100, rollout_steps: int = 20, h
     rng = np.random.default_rng(seed)
     xs = sample_states(adapter, states, rollout_steps, rng, seed)
     if angles is None:
-        angles = angle_components(frame, xs)
-    is_angle = np.array([n in angles for n in names])
+        angles = angle_components(frame)
+    on_circle = tuple(i for i, n in enumerate(names) if n in angles)
 
     def difference(a, b):
-        d = np.asarray(a, dtype=np.float64) - b
-        d[..., is_angle] = _wrap(d[..., is_angle])
-        return np.abs(d)
+        return np.abs(circle.difference(np.asarray(a, dtype=np.float64), b, on_circle))
 
     scales = tuple(float((scale or {}).get(name, s))
                    for name, s in zip(frame.PARAM_NAMES, parameter_scales(frame, xs, rng)))

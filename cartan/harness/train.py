@@ -51,6 +51,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from cartan import circle
 from cartan.harness.config import TrainConfig
 from cartan.harness.models import DynamicsModel
 
@@ -100,17 +101,19 @@ def observation_error(model: DynamicsModel, x, u, x_next, batch: int = 16384) ->
     """Mean over transitions of the sum over state dims of (predicted x' - true x')^2.
 
     The prediction runs in the model's dtype; the error is formed in float64 as
-    (predicted delta - true delta) so float32 rounding of x itself does not enter.
+    (predicted delta - true delta) so float32 rounding of x itself does not enter; angle
+    components (the model's ``angles``) on the circle (:mod:`cartan.circle`).
     """
     x = torch.as_tensor(np.asarray(x), dtype=torch.float64)
     u = torch.as_tensor(np.asarray(u), dtype=torch.float64)
     x_next = torch.as_tensor(np.asarray(x_next), dtype=torch.float64)
     dtype = model.in_mean.dtype
+    angles = tuple(getattr(model, "angles", ()))
     total = 0.0
     for i in range(0, x.shape[0], batch):
         xb, ub = x[i:i + batch], u[i:i + batch]
         delta = model(xb.to(dtype), ub.to(dtype)).to(torch.float64)
-        err = delta - (x_next[i:i + batch] - xb)
+        err = circle.difference(delta, x_next[i:i + batch] - xb, angles)
         total += float((err ** 2).sum())
     return total / max(x.shape[0], 1)
 
