@@ -286,12 +286,17 @@ def test_plan_bad_input_exits_2(tmp_path, capsys):
     (tmp_path / "models" / "baseline_d1_s0.pt").write_bytes(b"")
     (tmp_path / "summary.json").write_text(json.dumps(
         {"config": {"env": "reacher", "arms": ["baseline"], "frames": {}, "seeds": 1,
-                    "depths": [1], "fractions": [], "efficiency_depths": []}}))
+                    "depths": [1], "fractions": [], "efficiency_depths": []},
+         "runs": [{"model": "models/baseline_d1_s0.pt"}, {"model": "models/baseline_d1_s0_f0.01.pt"}]}))
     assert cli.main(["plan", "parking", "--models", str(tmp_path)]) == 2
     assert "not 'parking'" in capsys.readouterr().err
     assert cli.main(["plan", "reacher", "--models", str(tmp_path), "--arms", "symmetric"]) == 2
     assert "not trained" in capsys.readouterr().err
+    # a model the summary does not list is not planned with, even where its file exists
+    (tmp_path / "models" / "baseline_d1_s0_f0.1.pt").write_bytes(b"")
     assert cli.main(["plan", "reacher", "--models", str(tmp_path), "--fractions", "10%"]) == 2
+    assert "lists no run with the model models/baseline_d1_s0_f0.1.pt" in capsys.readouterr().err
+    assert cli.main(["plan", "reacher", "--models", str(tmp_path), "--fractions", "1%"]) == 2
     assert "lacks 1 model" in capsys.readouterr().err
 
 
@@ -315,3 +320,22 @@ def test_parking_collisions_match_highway_env(car1, car2, crashed):
     predicted = parking_collisions(torch.as_tensor(x)).numpy()
     assert tuple(bool(c) for c in predicted) == crashed
     adapter.close()
+
+
+def test_plan_reads_only_the_models_summary_json_lists(tmp_path, capsys):
+    """A smaller experiment rerun into an old folder leaves the old run's *_s1.pt behind: plan
+    must not pick it up (issue 21, item 5), whatever --seeds asks for."""
+    (tmp_path / "models").mkdir()
+    for name in ("baseline_d1_s0.pt", "baseline_d1_s1.pt"):  # s1: left by an older, bigger run
+        (tmp_path / "models" / name).write_bytes(b"")
+    (tmp_path / "summary.json").write_text(json.dumps(
+        {"config": {"env": "reacher", "arms": ["baseline"], "frames": {}, "seeds": 1,
+                    "depths": [1], "fractions": [], "efficiency_depths": [1]},
+         "runs": [{"model": "models/baseline_d1_s0.pt"}]}))
+    for seeds in ("2", "1,2"):
+        code = cli.main(["plan", "reacher", "--models", str(tmp_path), "--arms", "baseline",
+                         "--fractions", "100%", "--seeds", seeds, "-q", "--out", str(tmp_path / "out")])
+        err = capsys.readouterr().err
+        assert code == 2 and "lists no run with the model models/baseline_d1_s1.pt" in err, err
+        assert err.count("\n") == 1
+    assert not (tmp_path / "out").exists()

@@ -127,15 +127,16 @@ def _subset(train_idx: np.ndarray, episodes: np.ndarray, fraction: float, seed: 
     return train_idx[mask]
 
 
-def _frame(ref: str):
+def _frame(ref: str, named_in=None):
     """The torch frame module of ``ref`` (``cartan.load_frame``); a relative file or spec
-    that is not under the working folder is looked up in this checkout (``generated/...``)."""
+    that is not under the working folder is looked up in this checkout (``generated/...``).
+    ``named_in``: the file that named ``ref`` (``load_frame(..., named_in=)``: data, never code)."""
     from cartan import load_frame
 
     path = Path(ref)
     if not path.is_absolute() and not path.exists() and (REPO_ROOT / path).exists():
         ref = str(REPO_ROOT / path)
-    return load_frame(ref, "torch")
+    return load_frame(ref, "torch", named_in=named_in)
 
 
 def _state_angles(cfg: ExperimentConfig) -> tuple[int, ...]:

@@ -26,6 +26,7 @@ import csv
 import io
 import json
 import math
+import re
 import sys
 import tempfile
 import time
@@ -190,7 +191,16 @@ def _quick_models(args, folder: str) -> None:
                                            f"plan --quick)"))
 
 
+MAX_SUMMARY_BYTES = 256 * 1024 * 1024  # summary.json of the largest committed experiment: 2 MB
+
+
 def _read_models_folder(env: str, folder: str) -> dict:
+    """The experiment configuration of ``folder/summary.json``, checked, with ``arm_frames``
+    ({arm: frame reference or None}) and ``listed`` (the model files its runs list) added.
+
+    summary.json is data: every value used here is checked (one line naming the file, the key and
+    what was expected), frames it names are loaded only as ``load_frame(..., named_in=)`` allows,
+    and only the models its runs list are planned with."""
     path = Path(folder)
     summary = path / "summary.json"
     models = sorted((path / "models").glob("*.pt")) if (path / "models").is_dir() else []
@@ -198,18 +208,102 @@ def _read_models_folder(env: str, folder: str) -> dict:
         raise CartanError(f"cartan: plan: {folder} holds no trained models (summary.json and "
                           f"models/*.pt); run `cartan experiment {env}` first (or pass --models "
                           f"DIR, an experiment's output folder)")
-    try:
-        data = json.loads(summary.read_text())
-        config = data["config"]
-    except (ValueError, KeyError, TypeError) as exc:
-        raise CartanError(f"cartan: plan: {summary} is not an experiment summary ({exc})") from None
+    data = _read_summary(summary)
+    bad = _SummaryChecker(summary)
+    config = bad.mapping(data, "config")
     if config.get("env") != env:
-        raise CartanError(f"cartan: plan: {folder} holds models of {config.get('env')!r}, not "
-                          f"{env!r}")
+        got = config.get("env")
+        raise CartanError(f"cartan: plan: {folder} holds models of "
+                          f"{got if isinstance(got, str) else '?'!r}, not {env!r}")
+    bad.names(config, "arms")
+    bad.integer(config, "seeds")
+    bad.integers(config, "depths")
+    bad.integers(config, "efficiency_depths", optional=True)
+    bad.fractions(config, "fractions", optional=True)
+    frames = bad.mapping(config, "frames", optional=True)
+    for group, ref in frames.items():
+        bad.frame_ref(ref, f"config.frames.{group}")
     # each arm's model kind and the frame it needs to load (``summary.json``'s arm table;
     # older summaries only list the symmetric arms' frames)
-    arm_frames = {arm: entry.get("frame") for arm, entry in data.get("arms", {}).items()}
-    return {**config, "arm_frames": {**config.get("frames", {}), **arm_frames}}
+    arms = bad.mapping(data, "arms", optional=True)
+    arm_frames = {}
+    for arm, entry in arms.items():
+        entry = bad.mapping(arms, arm, where="arms")
+        arm_frames[arm] = bad.frame_ref(entry.get("frame"), f"arms.{arm}.frame")
+    runs = data.get("runs", [])
+    if not isinstance(runs, list) or not all(isinstance(r, dict) and isinstance(r.get("model"), str)
+                                             for r in runs):
+        raise CartanError(f"cartan: plan: {summary}: 'runs' must be a list of runs, each with its "
+                          f"'model' file (models/<run>.pt)")
+    return {**config, "arm_frames": {**frames, **arm_frames}, "summary": str(summary),
+            "listed": {r["model"] for r in runs}}
+
+
+def _read_summary(summary: Path):
+    try:
+        size = summary.stat().st_size
+        if size > MAX_SUMMARY_BYTES:
+            raise CartanError(f"cartan: plan: {summary} is {size} bytes; an experiment summary has at "
+                              f"most {MAX_SUMMARY_BYTES}")
+        return json.loads(summary.read_bytes())
+    except (ValueError, RecursionError) as exc:  # not JSON (UnicodeDecodeError included), or nested without end
+        what = "nested too deeply" if isinstance(exc, RecursionError) else str(exc).splitlines()[0][:200]
+        raise CartanError(f"cartan: plan: {summary} is not an experiment summary (JSON: {what})") from None
+
+
+class _SummaryChecker:
+    """Checks of summary.json's values, each refusing with one line naming the file and key."""
+
+    NAME = re.compile(r"^[A-Za-z0-9_]{1,64}$")
+
+    def __init__(self, summary: Path):
+        self.summary = summary
+
+    def fail(self, key: str, value, expected: str):
+        shown = repr(value) if not isinstance(value, (dict, list)) else type(value).__name__
+        raise CartanError(f"cartan: plan: {self.summary}: {key} is {shown[:80]}; expected {expected}")
+
+    def mapping(self, data, key: str, optional: bool = False, where: str = "") -> dict:
+        name = f"{where}.{key}" if where else key
+        value = data.get(key) if isinstance(data, dict) else None
+        if value is None and optional:
+            return {}
+        if not isinstance(value, dict):
+            self.fail(name, value, "a JSON object (an experiment summary written by `cartan experiment`)")
+        return value
+
+    def names(self, data: dict, key: str) -> None:
+        value = data.get(key)
+        if not isinstance(value, list) or not value or not all(isinstance(v, str) and self.NAME.match(v)
+                                                               for v in value):
+            self.fail(f"config.{key}", value, "a list of arm names (letters, digits, _)")
+
+    def integer(self, data: dict, key: str) -> None:
+        value = data.get(key)
+        if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= 10_000:
+            self.fail(f"config.{key}", value, "a whole number from 1 to 10000")
+
+    def integers(self, data: dict, key: str, optional: bool = False) -> None:
+        value = data.get(key)
+        if value is None and optional:
+            return
+        if not isinstance(value, list) or not all(isinstance(v, int) and not isinstance(v, bool)
+                                                  and 1 <= v <= 1000 for v in value) \
+                or (not value and not optional):
+            self.fail(f"config.{key}", value, "a list of whole numbers from 1 to 1000")
+
+    def fractions(self, data: dict, key: str, optional: bool = False) -> None:
+        value = data.get(key)
+        if value is None and optional:
+            return
+        if not isinstance(value, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                  and 0 < v <= 1 for v in value):
+            self.fail(f"config.{key}", value, "a list of fractions in (0, 1]")
+
+    def frame_ref(self, value, key: str):
+        if value is not None and (not isinstance(value, str) or not value or len(value) > 4096):
+            self.fail(key, value, "a spec (.yaml) or generated module (.py) path, or null")
+        return value
 
 
 def _plan_experiment(args, folder: str) -> PlanExperiment:
@@ -254,8 +348,19 @@ def _plan_experiment(args, folder: str) -> PlanExperiment:
         depth=int(depth), seeds=seeds, episodes=args.episodes or quick.get("episodes", 20),
         max_steps=args.max_steps or quick.get("max_steps", task.max_steps), planner=planner,
         quick=bool(args.quick))
-    missing = [str(_model_path(exp, a, f, s).relative_to(Path(folder))) for a in exp.arms
-               for f in exp.fractions for s in exp.seeds if not _model_path(exp, a, f, s).is_file()]
+    wanted = [(_model_path(exp, a, f, s), _model_path(exp, a, f, s).relative_to(Path(folder)).as_posix())
+              for a in exp.arms for f in exp.fractions for s in exp.seeds]
+    unlisted = [name for _, name in wanted if name not in config["listed"]]
+    if unlisted:  # a model file the summary does not list (left by an older run, or copied in)
+        raise CartanError(f"cartan: plan: {config['summary']} lists no run with the model "
+                          f"{unlisted[0]} ({len(unlisted)} of the {len(wanted)} models these "
+                          f"arms/fractions/seeds/depth need are not listed); plan reads only the "
+                          f"models an experiment's summary.json lists: the experiment trained "
+                          f"fractions {', '.join(f'{f:g}' for f in trained)} at depth(s) "
+                          f"{', '.join(str(d) for d in eff)} and seeds 0..{config['seeds'] - 1}")
+    for arm in exp.arms:  # frames named in summary.json: refused now, before any episode, unless data
+        _arm_frame(config, arm)
+    missing = [name for p, name in wanted if not p.is_file()]
     if missing:
         raise CartanError(f"cartan: plan: {folder} lacks {len(missing)} model(s) for these "
                           f"arms/fractions/seeds/depth, e.g. {missing[0]}; the experiment trained "
@@ -271,10 +376,17 @@ def _model_path(exp: PlanExperiment, arm: str, fraction: float, seed: int) -> Pa
 
 def _load_model(exp: PlanExperiment, config: dict, arm: str, fraction: float, seed: int):
     from cartan import nn as cnn
+
+    return cnn.load(_model_path(exp, arm, fraction, seed), frame=_arm_frame(config, arm))
+
+
+def _arm_frame(config: dict, arm: str):
+    """The frame the arm's models need (None for a plain arm): named in summary.json, so loaded
+    as data (a spec, or a module cartan regenerates byte for byte), never imported as given."""
     from cartan.harness.experiment import _frame
 
     ref = config["arm_frames"].get(arm)
-    return cnn.load(_model_path(exp, arm, fraction, seed), frame=_frame(ref) if ref else None)
+    return _frame(ref, named_in=config["summary"]) if ref else None
 
 
 # --------------------------------------------------------------------------------------------
