@@ -59,10 +59,11 @@ model with ``members > 1`` ``idx`` is ``(members, B)`` (each member its own mini
 ``(B,)``. Optimize ``model.parameters_to_train()`` (= ``model.net.parameters()``; for an
 ensemble it includes the log-variance bounds).
 
-Saving: :meth:`Dynamics.save` stores the weights, the normalization, the configuration and the
+Saving: :meth:`Dynamics.save` stores the weights, the normalization, the configuration, the
 frame's identity (its spec name and the spec's content hash, ``SPEC``/``SPEC_SHA256``; a hash of
-the module's source for a module without them); :func:`load` rebuilds the model and refuses a
-frame of a different spec. ``torch.save(model)`` works too: the frame is pickled as a reference
+the module's source for a module without them) and a sha256 of all of it; :func:`load` checks the
+file as data (configuration against the class, bounded; weights against the configuration and the
+checksum) before building anything, rebuilds the model and refuses a frame of a different spec. ``torch.save(model)`` works too: the frame is pickled as a reference
 (its file, else its module name) and re-loaded, and checked, when unpickled.
 
 Weights: PyTorch's default ``nn.Linear`` initialization (each ensemble member's drawn like one
@@ -73,13 +74,17 @@ paper's d3rlpy models used ReLU); ``relu``, ``silu`` and ``tanh`` are available 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import inspect
 import io
+import json
 import math
 import numbers
 import os
 import pickle
+import re
+import stat
 from pathlib import Path
 from types import ModuleType
 
@@ -109,9 +114,11 @@ __all__ = [
     "transform_batch",
     "equivariance_error",
     "count_parameters",
+    "content_digest",
 ]
 
-FORMAT = "cartan.nn/1"
+FORMAT = "cartan.nn/2"  # written; read: READ_FORMATS
+READ_FORMATS = ("cartan.nn/1", FORMAT)  # /1: files from before the checksum (no sha256)
 _ACTIVATIONS = {"silu": nn.SiLU, "relu": nn.ReLU, "tanh": nn.Tanh}
 _MIN_STD = 1e-6  # a dimension whose spread is below this is left unscaled (e.g. constant goals)
 _MODEL_NAMES = ("STATE_NAMES", "CONTROL_NAMES", "REDUCED_NAMES", "canonicalize", "reconstruct",
@@ -350,12 +357,14 @@ class Dynamics(nn.Module):
         return None
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write weights, normalization, configuration and frame identity to ``path`` (atomically;
-        read it back with :func:`load`)."""
+        """Write weights, normalization, configuration, frame identity and their checksum
+        (``sha256``, :func:`content_digest`) to ``path`` (atomically; read it back with :func:`load`)."""
         saved_as = next(c.__name__ for c in type(self).__mro__ if c.__name__ in _CLASSES)
-        payload = {"format": FORMAT, "cartan": __version__, "class": saved_as,
-                   "config": self.config(), "frame": self._frame_identity(),
-                   "state_dict": {k: v.detach().cpu() for k, v in self.state_dict().items()}}
+        config, frame = self.config(), self._frame_identity()
+        state = {k: v.detach().cpu() for k, v in self.state_dict().items()}
+        payload = {"format": FORMAT, "cartan": __version__, "class": saved_as, "config": config,
+                   "frame": frame, "state_dict": state,
+                   "sha256": content_digest(saved_as, config, frame, state)}
         buffer = io.BytesIO()
         torch.save(payload, buffer)
         return write_atomic(path, buffer.getvalue())
@@ -638,36 +647,195 @@ class EquivariantEnsemble(_OnFrame, _Ensemble):
 _CLASSES = {cls.__name__: cls for cls in (PlainDynamics, EquivariantDynamics,
                                           ProbabilisticEnsemble, EquivariantEnsemble)}
 
+# What a model file may ask for: checked before anything is built. A file's weights must also be
+# exactly the tensors its configuration implies, so a small file cannot ask for a large model.
+MAX_SIZE = 100_000  # state and control components (a spec has at most 1,000 in all)
+MAX_HIDDEN_LAYERS = 64
+MAX_WIDTH = 65_536
+MAX_MEMBERS = 256
+MAX_PARAMETERS = 100_000_000  # 400 MB in float32; the largest shipped model has about 1.6 million
+MAX_FILE_BYTES = 8 * MAX_PARAMETERS + (64 << 20)
+_RANGES = {"n": (1, MAX_SIZE), "m": (0, MAX_SIZE), "hidden_layers": (0, MAX_HIDDEN_LAYERS),
+           "width": (1, MAX_WIDTH), "members": (1, MAX_MEMBERS)}
+_DTYPES = (torch.float32, torch.float64)
+
+
+def _config_keys(cls) -> dict[str, bool]:
+    """{constructor argument: required} of a model class, but the frame and the generator."""
+    params = inspect.signature(cls.__init__).parameters
+    return {k: p.default is inspect.Parameter.empty for k, p in params.items()
+            if k not in ("self", "frame", "generator")}
+
+
+def content_digest(cls_name: str, config: dict, frame: dict | None, state_dict: dict) -> str:
+    """sha256 of a model file's content: its class, configuration, frame identity and every
+    tensor of its state dict (name, dtype, shape and bytes, in name order). Stored by
+    :meth:`Dynamics.save` as ``sha256`` and checked by :func:`load`."""
+    h = hashlib.sha256(json.dumps({"class": cls_name, "config": config, "frame": frame},
+                                  sort_keys=True).encode())
+    for key in sorted(state_dict):
+        t = state_dict[key].detach().cpu().contiguous()
+        h.update(f"\0{key}\0{t.dtype}\0{tuple(t.shape)}\0".encode())
+        h.update(t.numpy().tobytes())
+    return h.hexdigest()
+
+
+def _read_payload(path) -> dict:
+    """The dict in a model file, read without running anything (``weights_only``); one line
+    naming the file for anything else."""
+    where = os.fspath(path)
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        raise CartanError(f"error: model file {where} does not exist") from None
+    except OSError as exc:
+        raise CartanError(f"error: cannot read the model file {where} ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise CartanError(f"error: {where} is not a regular file; expected a cartan model file (.pt)")
+    if info.st_size == 0:
+        raise CartanError(f"error: {where} is empty; expected a cartan model file (.pt)")
+    if info.st_size > MAX_FILE_BYTES:
+        raise CartanError(f"error: {where} is {info.st_size} bytes; a cartan model file has at most "
+                          f"{MAX_FILE_BYTES} (at most {MAX_PARAMETERS} parameters)")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        text = str(exc)
+        found = re.search(r"GLOBAL (\S+)", text)
+        if found or "Weights only load failed" in text:
+            what = f" ({found.group(1)})" if found else ""
+            raise CartanError(f"error: {where} is not a cartan model file: it holds a pickled object "
+                              f"that would run code when loaded{what}, and cartan never loads "
+                              f"such a file") from None
+        raise CartanError(f"error: {where} is not a cartan model file ({_first_line(text)})") from None
+    except Exception as exc:  # a damaged zip, a truncated file, another format: all the same to a user
+        raise CartanError(f"error: {where} is not a readable cartan model file "
+                          f"({type(exc).__name__}: {_first_line(str(exc))})") from None
+
+
+def _first_line(text: str, limit: int = 160) -> str:
+    line = next((t.strip() for t in text.splitlines() if t.strip()), "no detail")
+    line = _printable(line)
+    return line if len(line) <= limit else line[: limit - 3] + "..."
+
+
+def _printable(text: str) -> str:
+    return "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in str(text))
+
+
+def _check_config(where: str, name: str, cls, config) -> dict:
+    """The configuration of a model file, checked against its class's constructor: every key
+    one it takes, every required one present, each of its type and within its bounds."""
+    keys = _config_keys(cls)
+    expected = ", ".join(keys)
+    if not isinstance(config, dict):
+        raise CartanError(f"error: {where}: config is a {type(config).__name__}; expected a mapping "
+                          f"with the keys {expected} of {name}")
+    for key in config:
+        if key not in keys:
+            raise CartanError(f"error: {where}: config key {_printable(repr(key))[:80]} is not an "
+                              f"argument of {name}; expected {expected}")
+    missing = [k for k, required in keys.items() if required and k not in config]
+    if missing:
+        raise CartanError(f"error: {where}: config lacks {', '.join(missing)}; {name} takes {expected}")
+    for key, value in config.items():
+        if key == "activation":
+            if not isinstance(value, str) or value not in _ACTIVATIONS:
+                raise CartanError(f"error: {where}: config key 'activation' is "
+                                  f"{_printable(repr(value))[:80]}; expected one of {', '.join(_ACTIVATIONS)}")
+            continue
+        low, high = _RANGES[key]
+        if not isinstance(value, int) or isinstance(value, bool) or not low <= value <= high:
+            raise CartanError(f"error: {where}: config key {key!r} is {_printable(repr(value))[:80]}; "
+                              f"expected a whole number from {low} to {high}")
+    return config
+
+
+def _check_identity_record(where: str, saved) -> dict:
+    if (not isinstance(saved, dict) or set(saved) != {"spec", "sha256"}
+            or not all(isinstance(v, str) and len(v) <= 4096 for v in saved.values())):
+        raise CartanError(f"error: {where}: frame is not a frame identity; expected "
+                          f"{{'spec': <name>, 'sha256': <hex digest>}}")
+    return saved
+
+
+def _check_state_dict(where: str, state) -> dict:
+    if not isinstance(state, dict) or not state or not all(
+            isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()):
+        raise CartanError(f"error: {where}: state_dict is not a mapping of names to tensors")
+    dtypes = {v.dtype for v in state.values()}
+    if len(dtypes) != 1 or not dtypes <= set(_DTYPES):
+        raise CartanError(f"error: {where}: state_dict holds tensors of dtype "
+                          f"{', '.join(sorted(map(str, dtypes)))}; expected one of float32, float64")
+    for key, v in state.items():
+        if not bool(torch.isfinite(v).all()):
+            raise CartanError(f"error: {where}: state_dict[{key!r}] holds non-finite values")
+    return state
+
 
 def load(path: str | os.PathLike, frame=None) -> Dynamics:
     """A model written by :meth:`Dynamics.save`. An equivariant model needs its ``frame`` (a
-    spec, a generated file, a module name or a module) and refuses one of another spec."""
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except (OSError, RuntimeError, EOFError, pickle.UnpicklingError) as exc:
-        raise CartanError(f"error: cannot read a cartan model from {path}: {exc}") from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise CartanError(f"error: {path} is not a cartan model file (expected format {FORMAT})")
+    spec, a generated file, a module name or a module) and refuses one of another spec.
+
+    A model file is data: it is read without running anything (``torch.load(weights_only=True)``);
+    its configuration is checked against its class (keys, types, bounds: :data:`MAX_WIDTH`,
+    :data:`MAX_HIDDEN_LAYERS`, :data:`MAX_MEMBERS`, :data:`MAX_PARAMETERS`) and its weights against
+    that configuration (every tensor, its shape and dtype) and against the stored checksum
+    (``sha256``, :func:`content_digest`) before the model is built. Anything wrong is a
+    :class:`~cartan.errors.CartanError` of one line naming the file."""
+    where = os.fspath(path)
+    payload = _read_payload(path)
+    if not isinstance(payload, dict) or payload.get("format") not in READ_FORMATS:
+        got = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise CartanError(f"error: {where} is not a cartan model file (format "
+                          f"{_printable(repr(got))[:60]}; expected {FORMAT})")
     name = payload.get("class")
-    cls = _CLASSES.get(name)
+    cls = _CLASSES.get(name) if isinstance(name, str) else None
     if cls is None:
-        raise CartanError(f"error: {path} holds an unknown model class {name!r}; "
+        raise CartanError(f"error: {where} holds an unknown model class {_printable(repr(name))[:80]}; "
                           f"expected one of {', '.join(_CLASSES)}")
-    saved = payload["frame"]
-    if not issubclass(cls, _OnFrame):
+    config = _check_config(where, name, cls, payload.get("config"))
+    on_frame = issubclass(cls, _OnFrame)
+    saved = _check_identity_record(where, payload.get("frame")) if on_frame else payload.get("frame")
+    if not on_frame and saved is not None:
+        raise CartanError(f"error: {where}: a {name} has no frame, but frame is {_printable(repr(saved))[:80]}")
+    state = _check_state_dict(where, payload.get("state_dict"))
+    digest = payload.get("sha256")
+    if digest is not None or payload["format"] != "cartan.nn/1":  # files before checksums: /1
+        if not isinstance(digest, str) or digest != content_digest(name, config, saved, state):
+            raise CartanError(f"error: {where}: the content does not match its checksum (sha256): "
+                              f"the file is damaged or was edited; use an intact copy or retrain")
+    if not on_frame:
         if frame is not None:
-            raise CartanError(f"error: {path} holds a {name} model, which has no frame")
-        model = cls(**payload["config"])
+            raise CartanError(f"error: {where} holds a {name} model, which has no frame; load it "
+                              f"without frame=")
+        build = functools.partial(cls, **config)
     else:
         if frame is None:
-            raise CartanError(f"error: {path} holds an {name} model trained on the "
-                              f"frame of {saved['spec']}; pass frame= (that spec, its generated "
-                              f"module or file)")
+            raise CartanError(f"error: {where} holds an {name} model trained on the frame of "
+                              f"{_printable(saved['spec'])[:200]}; load it with "
+                              f"cartan.nn.load(path, frame=...) and that spec, its generated module "
+                              f"or file")
         module = _frame_module(frame)
         _check_identity(saved, module, frame if isinstance(frame, (str, os.PathLike)) else module.__name__)
-        model = cls(module, **payload["config"])
-    model.to(payload["state_dict"]["in_mean"].dtype)  # the dtype it was saved in
-    model.load_state_dict(payload["state_dict"])
+        build = functools.partial(cls, module, **config)
+    with torch.device("meta"):  # shapes only: nothing is allocated
+        shell = build()
+    expected = {k: tuple(v.shape) for k, v in shell.state_dict().items()}
+    size = sum(math.prod(s) for s in expected.values())
+    if size > MAX_PARAMETERS:
+        raise CartanError(f"error: {where}: config asks for {size} parameters; a cartan model has "
+                          f"at most {MAX_PARAMETERS}")
+    got = {k: tuple(v.shape) for k, v in state.items()}
+    if got != expected:
+        wrong = sorted(set(got) ^ set(expected)) or sorted(k for k in got if got[k] != expected[k])
+        key = wrong[0]
+        raise CartanError(f"error: {where}: state_dict does not match config {config}: "
+                          f"{_printable(repr(key))[:80]} is {got.get(key, 'missing')}, expected "
+                          f"{expected.get(key, 'no such tensor')}")
+    model = build()
+    model.to(next(iter(state.values())).dtype)  # the dtype it was saved in
+    model.load_state_dict(state)
     return model
 
 
