@@ -813,9 +813,8 @@ def load(path: str | os.PathLike, frame=None) -> Dynamics:
     else:
         if frame is None:
             raise CartanError(f"error: {where} holds an {name} model trained on the frame of "
-                              f"{_printable(saved['spec'])[:200]}; load it with "
-                              f"cartan.nn.load(path, frame=...) and that spec, its generated module "
-                              f"or file")
+                              f"{_printable(saved['spec'])[:200]}; pass frame= (that spec, its "
+                              f"generated module or file): cartan.nn.load(path, frame=...)")
         module = _frame_module(frame)
         _check_identity(saved, module, frame if isinstance(frame, (str, os.PathLike)) else module.__name__)
         build = functools.partial(cls, module, **config)

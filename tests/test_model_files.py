@@ -190,7 +190,7 @@ def test_flipped_bytes_are_refused_or_change_nothing(tmp_path, models):
 def test_a_model_needing_a_frame_says_how_to_pass_it(tmp_path, models):
     path = tmp_path / "model.pt"
     models["EquivariantDynamics"].save(path)
-    with pytest.raises(cartan.CartanError, match=r"cartan.nn.load\(path, frame=...\) and that spec") as err:
+    with pytest.raises(cartan.CartanError, match=r"pass frame= \(that spec, .*\): cartan.nn.load\(path, frame=...\)") as err:
         cnn.load(path)
     assert "specs/point_mass.yaml" in str(err.value)
     assert cnn.load(path, frame=ROOT / "specs" / "point_mass.yaml").config() == models["EquivariantDynamics"].config()
