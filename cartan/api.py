@@ -101,6 +101,7 @@ def _tup(exprs):
 
 
 DEFAULT_TIMEOUT = 120.0  # seconds per spec
+MAX_TIMEOUT = 1e6  # seconds: about 11.6 days, within what every platform's interval timer holds
 
 # What sympy raises when a spec asks for more than it can do (not a bug in cartan): reported as
 # a problem with the spec, at the step that failed.
@@ -115,6 +116,11 @@ def derive(path: str | os.PathLike, seed: int = 0, timeout: float | None = DEFAU
     SpecError naming the step that was running. The limit needs the main thread (SIGALRM);
     elsewhere the derivation runs unbounded.
     """
+    if timeout is not None:
+        ok = isinstance(timeout, (int, float)) and not isinstance(timeout, bool) and 0 <= timeout <= MAX_TIMEOUT
+        if not ok:
+            raise CartanError(f"error: timeout must be a number of seconds from 0 to {MAX_TIMEOUT:.0f} "
+                              f"(None for no limit), got {timeout!r}")
     start = time.perf_counter()
     system = None
     try:

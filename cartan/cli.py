@@ -10,6 +10,7 @@ import sys
 import traceback
 
 DEFAULT_TIMEOUT = 120.0  # seconds per spec (cartan.api.DEFAULT_TIMEOUT; not imported: --help stays fast)
+MAX_TIMEOUT = 1e6  # seconds (cartan.api.MAX_TIMEOUT): about 11.6 days, within every platform's timer
 
 HELP = """\
 cartan derives Cartan moving frames from a YAML symmetry spec and generates numpy and torch
@@ -51,9 +52,43 @@ def _seconds(text):
         value = float(text)
     except ValueError:
         value = -1.0
-    if not (value >= 0 and value < float("inf")):
-        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, got {text!r}")
+    if not 0 <= value <= MAX_TIMEOUT:  # NaN fails too
+        raise argparse.ArgumentTypeError(f"expected a number of seconds from 0 to {MAX_TIMEOUT:.0f} "
+                                         f"(0: no limit), got {text!r}")
     return value
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``cartan CMD: error: MESSAGE (see cartan CMD --help)``,
+    exit status 2 (argparse's own prints the whole usage first)."""
+
+    def error(self, message):
+        sys.stderr.write(printable(f"{self.prog}: error: {message} (see {self.prog} --help)") + "\n")
+        sys.exit(2)
+
+
+def printable(text: str, keep: str = "\n") -> str:
+    """``text`` with every character that is not printable (control characters, ESC sequences,
+    carriage returns, bidirectional overrides) escaped as Python writes it (``\\x1b``), except
+    those in ``keep``: what cartan prints cannot clear the screen or fake lines."""
+    if text.isprintable():
+        return text
+    return "".join(ch if ch.isprintable() or ch in keep else repr(ch)[1:-1] for ch in text)
+
+
+class _Escaping:
+    """A text stream that writes :func:`printable` text to ``stream`` (cartan's standard output
+    while a command runs)."""
+
+    def __init__(self, stream):
+        self._stream = stream
+
+    def write(self, text):
+        self._stream.write(printable(text, "\n\t"))
+        return len(text)
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
 
 
 def cmd_derive(args) -> int:
@@ -65,8 +100,8 @@ def cmd_derive(args) -> int:
     backends = codegen.BACKENDS if args.backend == "all" else (args.backend,)
     for spec_file, stem in api.module_stems(args.specs).items():  # two specs, one stem: refused here
         if stem != Path(spec_file).stem:
-            print(f"note: {spec_file}: {Path(spec_file).stem!r} is not a Python module name; "
-                  f"writing {stem}_*.py", file=sys.stderr)
+            print(printable(f"note: {spec_file}: {Path(spec_file).stem!r} is not a Python module name; "
+                            f"writing {stem}_*.py", ""), file=sys.stderr)
     for folder in (args.out, args.report):  # a file, a device, a path through a file: refused before solving
         if folder is not None:
             files.check_folder(folder)
@@ -79,7 +114,7 @@ def cmd_derive(args) -> int:
                 failed.append(exc)
         if failed:
             for exc in failed:
-                print(exc.render(), file=sys.stderr)
+                print(printable(exc.render()), file=sys.stderr)
             print(f"cartan: {len(failed)} of {len(args.specs)} spec(s) invalid; nothing was written", file=sys.stderr)
             return 2
         written = cartan.write(derivations, args.out, backends, staged)
@@ -96,7 +131,7 @@ def cmd_derive(args) -> int:
 def main(argv=None) -> int:
     """Run one command. Exit status: 0 done, 2 a user mistake (a message naming file, key and
     line), 1 an internal error (one line; the traceback only with --debug), 130 interrupted."""
-    parser = argparse.ArgumentParser(prog="cartan", description=HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = _Parser(prog="cartan", description=HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     from cartan import __version__
 
     parser.add_argument("--version", action="version", version=f"cartan {__version__}")
@@ -117,24 +152,28 @@ def main(argv=None) -> int:
         return 2
     from cartan.errors import CartanError
 
+    stdout = sys.stdout
+    sys.stdout = _Escaping(stdout)  # text from specs and results reaches the terminal escaped
     try:
         return args.func(args) if hasattr(args, "func") else cmd_derive(args)
     except CartanError as exc:
-        print(str(exc), file=sys.stderr)
+        print(printable(str(exc)), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("cartan: interrupted", file=sys.stderr)
         return 130
     except OSError as exc:  # the file system refused something: not a bug, say what and where
         where = f": {exc.filename}" if exc.filename else ""
-        print(f"cartan: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        print(printable(f"cartan: error: {exc.strerror or exc}{where}", ""), file=sys.stderr)
         return 2
     except Exception as exc:
         if args.debug:
             traceback.print_exc()
-        print(f"cartan: internal error ({type(exc).__name__}: {_one_line(exc)}), please report it; "
-              f"rerun with --debug for the traceback", file=sys.stderr)
+        print(printable(f"cartan: internal error ({type(exc).__name__}: {_one_line(exc)}), please report "
+                        f"it; rerun with --debug for the traceback", ""), file=sys.stderr)
         return 1
+    finally:
+        sys.stdout = stdout
 
 
 def _one_line(exc) -> str:

@@ -119,6 +119,7 @@ class GroupModel:
         with step("the constraints' normal forms", ("constraints",)):
             self.state_ideal = Ideal(system.constraints, system.state)
             self.state_sampler = Sampler(system.state, system.constraints)
+            self._check_real_states()
         with step("the identity check", ("action", "state")):
             self._check_identity()
         with step("the rotation check", ("group", "params")):
@@ -308,6 +309,19 @@ class GroupModel:
                   f"non-trivial, e.g. at x = ({x}) moving the parameters along ({names}) from the identity "
                   f"leaves x fixed; a moving frame needs the group element that moves a generic state to be "
                   f"unique: remove a parameter or let the group act on more components")
+        c.raise_if_any()
+
+    def _check_real_states(self):
+        """Some real state satisfies the constraints (else there is nothing to move, sample or
+        check). Tried from 64 random starting points, each projected onto the constraint set by
+        Gauss-Newton steps, with a generator of its own (the other checks' points are unchanged)."""
+        if not self.system.constraints or len(self.state_sampler(np.random.default_rng(0), 64)):
+            return
+        c = self.system.collector()
+        shown = "; ".join(f"{brief(e)} = 0" for e in self.system.constraints)
+        c.add(("constraints",), f"no real state satisfies the constraints ({shown}): none of 64 random "
+                               f"states could be moved onto them; expected constraints that real states "
+                               f"satisfy, such as h_y**2 + h_z**2 = 1")
         c.raise_if_any()
 
     def _check_constraints(self):

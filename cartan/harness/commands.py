@@ -10,6 +10,7 @@ exit status 2 from the CLI).
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -130,17 +131,119 @@ def _scale_list(text: str) -> dict:
     return scales
 
 
+MAX_JSON_DEPTH = 16  # nesting of an option's JSON value (gymnasium keyword arguments are flat)
+
+
 def _json_object(text: str) -> dict:
+    """``--env-kwargs``: a JSON object (RFC 8259: no NaN or Infinity), nested at most
+    MAX_JSON_DEPTH levels, its numbers finite."""
     import argparse
     import json
 
+    def constant(name):
+        raise ValueError(f"{name} is not JSON (write a number)")
+
     try:
-        value = json.loads(text)
+        value = json.loads(text, parse_constant=constant)
+    except RecursionError:
+        raise argparse.ArgumentTypeError(f"expected a JSON object; this one is nested too deeply "
+                                         f"(at most {MAX_JSON_DEPTH} levels)") from None
     except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r} ({exc})") from None
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {_shown(text)} "
+                                         f"({str(exc).splitlines()[0][:120]})") from None
     if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError(f"expected a JSON object ({{...}}), got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a JSON object ({{...}}), got {_shown(text)}")
+    stack = [(value, 1)]
+    while stack:
+        item, depth = stack.pop()
+        if depth > MAX_JSON_DEPTH:
+            raise argparse.ArgumentTypeError(f"expected a JSON object; this one is nested too deeply "
+                                             f"(at most {MAX_JSON_DEPTH} levels)")
+        if isinstance(item, float) and not math.isfinite(item):
+            raise argparse.ArgumentTypeError(f"expected a JSON object of finite numbers; {_shown(text)} "
+                                             f"holds a number that is not a finite number (a float64)")
+        children = item.values() if isinstance(item, dict) else item if isinstance(item, list) else ()
+        stack.extend((child, depth + 1) for child in children)
     return value
+
+
+def _shown(text: str, limit: int = 80) -> str:
+    shown = repr(text)
+    return shown if len(shown) <= limit else shown[: limit - 4] + "...'"
+
+
+# gymnasium.make's own keyword arguments, and what each takes
+MAKE_KWARGS = {"max_episode_steps": int, "autoreset": bool, "apply_api_compatibility": bool,
+               "disable_env_checker": bool, "render_mode": (str, type(None))}
+
+
+def check_env_kwargs(env_id: str, kwargs: dict) -> dict:
+    """``kwargs`` for ``gymnasium.make(env_id, **kwargs)``, checked before anything is made: each
+    key one that make() or the environment's constructor takes, each value of the type of the
+    default it replaces (a number for a float, a whole number for an int, true/false for a bool,
+    a string for a string, a list for a tuple or list, an object for a dict); keys whose default
+    is None or that have no default are passed as given. Raises CartanError naming the key."""
+    import inspect
+
+    import gymnasium as gym
+    from gymnasium.envs.registration import load_env_creator
+
+    def fail(key, value, expected):
+        shown = repr(value) if not isinstance(value, (list, dict)) else f"a {type(value).__name__}"
+        raise CartanError(f"cartan: --env-kwargs: {key!r} is {shown[:80]}; expected {expected} "
+                          f"(gymnasium.make({env_id!r}, ...))")
+
+    try:
+        spec = gym.spec(env_id)
+        creator = load_env_creator(spec.entry_point) if isinstance(spec.entry_point, str) else spec.entry_point
+        signature = inspect.signature(creator)
+    except Exception:  # an unknown id is reported when the environment is made; nothing to check against
+        return kwargs
+    params = {k: p for k, p in signature.parameters.items() if k != "self"}
+    open_ended = any(p.kind == p.VAR_KEYWORD for p in params.values())
+    registered = dict(spec.kwargs or {})
+    for key, value in kwargs.items():
+        if key in MAKE_KWARGS:
+            want = MAKE_KWARGS[key]
+            ok = isinstance(value, want) and not (want is int and isinstance(value, bool))
+            if not ok:
+                fail(key, value, {int: "a whole number", bool: "true or false"}.get(want, "a string or null"))
+            continue
+        if key not in params and key not in registered:
+            if open_ended:
+                continue
+            names = ", ".join(sorted(set(params) | set(registered) | set(MAKE_KWARGS)))
+            raise CartanError(f"cartan: --env-kwargs: {key!r} is not a keyword argument of {env_id} "
+                              f"(it takes {names})")
+        default = registered.get(key, params[key].default if key in params else None)
+        if default is None or default is inspect.Parameter.empty:
+            continue
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                fail(key, value, "true or false")
+        elif isinstance(default, int):
+            if not isinstance(value, int) or isinstance(value, bool):
+                fail(key, value, "a whole number")
+        elif isinstance(default, float):
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not _finite(value):
+                fail(key, value, "a number")
+        elif isinstance(default, str):
+            if not isinstance(value, str):
+                fail(key, value, "a string")
+        elif isinstance(default, (tuple, list)):
+            if not isinstance(value, list):
+                fail(key, value, "a list")
+        elif isinstance(default, dict):
+            if not isinstance(value, dict):
+                fail(key, value, "a JSON object")
+    return kwargs
+
+
+def _finite(value) -> bool:
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
 
 
 ENV_HELP = (f"environment: {', '.join(ENV_DEFAULTS)}, or gym:<ID> (any gymnasium environment "
@@ -335,7 +438,8 @@ def add_parsers(subparsers) -> None:
 
 def _env_options(args) -> dict:
     if args.env.startswith(GYM_PREFIX):
-        return {"spec": args.spec, "env_kwargs": args.env_kwargs or {}}
+        kwargs = check_env_kwargs(args.env[len(GYM_PREFIX):], args.env_kwargs or {})
+        return {"spec": args.spec, "env_kwargs": kwargs}
     if args.spec or args.env_kwargs:
         raise CartanError(f"cartan: --spec and --env-kwargs are for gym:<ID> environments; "
                           f"{args.env} has its own state")
@@ -349,6 +453,8 @@ def cmd_check_symmetry(args) -> int:
     from cartan.harness.symmetry import check_symmetry
 
     _check_env(args.env)
+    if args.env.startswith(GYM_PREFIX):
+        check_env_kwargs(args.env[len(GYM_PREFIX):], args.env_kwargs or {})
     frame = load_frame(args.spec, "numpy")
     if args.env.startswith(GYM_PREFIX):
         adapter = make_env(args.env, spec=args.spec, env_kwargs=args.env_kwargs or {})

@@ -400,12 +400,7 @@ def load(path: str | os.PathLike) -> Dataset:
 
     if "meta" not in contents:
         raise fail("no 'meta' array; expected a cartan-transitions file")
-    try:
-        meta = json.loads(str(contents["meta"][()]))
-    except (ValueError, TypeError) as exc:
-        raise fail(f"'meta' is not a JSON string ({exc})") from exc
-    if not isinstance(meta, dict):
-        raise fail("'meta' must hold a JSON object")
+    meta = _read_meta(contents["meta"], fail)
     if meta.get("format") != FORMAT:
         raise fail(f"format is {meta.get('format')!r}, expected {FORMAT!r}")
     if meta.get("version") != VERSION:
@@ -414,6 +409,7 @@ def load(path: str | os.PathLike) -> Dataset:
     missing_meta = [k for k in _META_KEYS if k not in meta]
     if missing_meta:
         raise fail(f"meta lacks {', '.join(missing_meta)}")
+    _check_meta_types(meta, fail)
     missing = [k for k in _ARRAYS if k not in contents]
     if missing:
         raise fail(f"missing arrays {', '.join(missing)}; expected {', '.join(_ARRAYS)}")
@@ -440,15 +436,108 @@ def load(path: str | os.PathLike) -> Dataset:
         if a.shape != (N,) or a.dtype != np.float64:
             raise fail(f"array 'reward' has shape {a.shape} and dtype {a.dtype}, expected "
                        f"{(N,)} float64")
+    columns = {"x": meta["state_names"], "x_next": meta["state_names"], "u": meta["control_names"]}
     for name in ("x", "u", "x_next") + tuple(k for k in _OPTIONAL if k in contents):
-        if not np.all(np.isfinite(contents[name])):
+        a = contents[name]
+        if not np.all(np.isfinite(a)):
             raise fail(f"array {name!r} holds non-finite values")
+        big = np.abs(a) > FLOAT32_MAX  # the models train in float32: such a value would be inf there
+        if big.any():
+            where = np.argwhere(big.reshape(len(a), -1))[0]
+            row, col = int(where[0]), int(where[1])
+            at = f"row {row}" + (f", column {col} ({columns[name][col]})" if name in columns else "")
+            raise fail(f"array {name!r} holds {a.reshape(len(a), -1)[row, col]:.4g} at {at}, beyond "
+                       f"float32's range (|v| <= {FLOAT32_MAX:.4g}), which the models train in")
+    _check_episodes(contents, fail)
     episodes = int(np.unique(contents["episode"]).size)
     if episodes != meta["episodes"]:
         raise fail(f"meta says {meta['episodes']} episodes, the 'episode' array holds {episodes}")
 
     return Dataset(meta=meta, path=str(path), **{k: contents[k] for k in _ARRAYS},
                    **{k: contents[k] for k in _OPTIONAL if k in contents})
+
+
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+MAX_META_DEPTH = 32  # nesting of the meta record's JSON
+MAX_META_BYTES = 16 * 1024 * 1024
+
+
+def _read_meta(array, fail) -> dict:
+    """The meta record: a JSON object (RFC 8259: no NaN or Infinity), nested at most
+    MAX_META_DEPTH levels."""
+    if array.shape != () or array.dtype.kind != "U":
+        raise fail(f"'meta' is a {array.dtype} array of shape {array.shape}; expected a 0-d string "
+                   f"array holding JSON")
+    text = str(array[()])
+    if len(text) > MAX_META_BYTES:
+        raise fail(f"'meta' is {len(text)} characters; at most {MAX_META_BYTES}")
+
+    def constant(name):
+        raise ValueError(f"{name}")
+
+    try:
+        meta = json.loads(text, parse_constant=constant)
+    except RecursionError:
+        raise fail(f"'meta' is nested too deeply (at most {MAX_META_DEPTH} levels)") from None
+    except ValueError as exc:
+        what = str(exc).splitlines()[0][:120]
+        raise fail(f"'meta' is not JSON ({what})") from None
+    if not isinstance(meta, dict):
+        raise fail("'meta' must hold a JSON object")
+    stack = [(meta, 1)]
+    while stack:
+        item, depth = stack.pop()
+        if depth > MAX_META_DEPTH:
+            raise fail(f"'meta' is nested too deeply (at most {MAX_META_DEPTH} levels)")
+        children = item.values() if isinstance(item, dict) else item if isinstance(item, list) else ()
+        stack.extend((child, depth + 1) for child in children)
+    return meta
+
+
+_META_TYPES = {  # key: (check, what is expected)
+    "env": (lambda v: isinstance(v, str), "a string"),
+    "env_id": (lambda v: isinstance(v, str), "a string"),
+    "policy": (lambda v: isinstance(v, str), "a string"),
+    "env_config": (lambda v: isinstance(v, dict), "a JSON object"),
+    "seed": (lambda v: isinstance(v, int) and not isinstance(v, bool), "a whole number"),
+    "transitions": (lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1, "a whole number >= 1"),
+    "episodes": (lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1, "a whole number >= 1"),
+    "state_names": (lambda v: isinstance(v, list) and v and all(isinstance(t, str) for t in v),
+                    "a list of names (strings), one per state component"),
+    "control_names": (lambda v: isinstance(v, list) and all(isinstance(t, str) for t in v),
+                      "a list of names (strings), one per control component"),
+    "policy_config": (lambda v: isinstance(v, dict), "a JSON object"),
+    "versions": (lambda v: isinstance(v, dict), "a JSON object"),
+}
+
+
+def _check_meta_types(meta: dict, fail) -> None:
+    for key, (ok, expected) in _META_TYPES.items():
+        if key in meta and not ok(meta[key]):
+            value = meta[key]
+            shown = repr(value)[:80] if not isinstance(value, (list, dict)) else f"a {type(value).__name__}"
+            raise fail(f"meta {key!r} is {shown}; expected {expected}")
+
+
+def _check_episodes(contents: dict, fail) -> None:
+    """Rows in episode order (ids 0, 1, 2, ... in row order, each episode's rows together) and
+    continuous within each episode (a row starts where the row before it ended)."""
+    ep = contents["episode"]
+    if not len(ep):
+        return
+    steps = np.diff(ep)
+    if ep[0] != 0 or ((steps != 0) & (steps != 1)).any():
+        bad = 0 if ep[0] != 0 else int(np.flatnonzero((steps != 0) & (steps != 1))[0]) + 1
+        after = f"after episode {ep[bad - 1]}" if bad else "first"
+        raise fail(f"rows out of episode order: row {bad} has episode {ep[bad]} {after}; expected "
+                   f"episode ids 0, 1, 2, ... in row order, each episode's rows together")
+    same = steps == 0
+    broken = same & ~np.all(contents["x"][1:] == contents["x_next"][:-1], axis=1)
+    if broken.any():
+        row = int(np.flatnonzero(broken)[0]) + 1
+        raise fail(f"row {row} (episode {ep[row]}) does not start where row {row - 1} ended "
+                   f"(x[{row}] != x_next[{row - 1}]): rows out of order within an episode; expected "
+                   f"each episode's rows in the order they happened")
 
 
 # --------------------------------------------------------------------------------------------

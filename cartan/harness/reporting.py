@@ -45,7 +45,7 @@ def _frame_label(ref) -> str:
     """``generated.parking_torch``, ``/path/to/parking_torch.py`` -> ``parking_torch``;
     ``specs/half_cheetah.yaml`` -> ``half_cheetah``."""
     ref = str(ref)
-    return Path(ref).stem if ref.endswith((".py", ".yaml", ".yml")) else ref.rsplit(".", 1)[-1]
+    return Path(ref).stem if ref.lower().endswith((".py", ".yaml", ".yml")) else ref.rsplit(".", 1)[-1]
 
 
 def _mean_std(values) -> tuple[float, float]:
