@@ -32,14 +32,14 @@ def one_thread():
     torch.set_num_threads(threads)
 
 
-def test_your_own_system_walkthrough(tmp_path, monkeypatch, one_thread):
+def test_your_own_system_walkthrough(tmp_path, monkeypatch, one_thread, capsys):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("CARTAN_CACHE", str(tmp_path / "cache"))
     blocks = _section("Your own system")
     (spec,) = [body for lang, body in blocks if lang == "yaml"]
     (shell,) = [body for lang, body in blocks if lang == ""]
     (code,) = [body for lang, body in blocks if lang == "python"]
-    assert len([line for line in code.splitlines() if line.strip()]) < 15
+    assert len([line for line in code.splitlines() if line.strip()]) <= 16
     name = spec.splitlines()[0].removeprefix("# ").strip()
     (tmp_path / name).write_text(spec)
     for line in shell.splitlines():
@@ -48,6 +48,13 @@ def test_your_own_system_walkthrough(tmp_path, monkeypatch, one_thread):
         assert cli.main(argv[1:]) == 0
     scope: dict = {}
     exec(compile(code, "README.md", "exec"), scope)
+    # it prints the fit's loss and the equivariance check, and the numbers are the model's
+    printed = capsys.readouterr().out.strip().splitlines()[-1]
+    found = re.fullmatch(r"training loss (\S+), equivariance error (\S+)", printed)
+    assert found, printed
+    assert float(found.group(1)) == pytest.approx(float(scope["loss"]), rel=0.06)
+    assert float(found.group(2)) < 1e-4
+    assert float(found.group(1)) < 0.1  # it learned: the normalized loss starts near 1
 
     model, x, u, x_next = (scope[k] for k in ("model", "x", "u", "x_next"))
     assert isinstance(model, cnn.EquivariantDynamics) and (tmp_path / "rover.pt").is_file()
