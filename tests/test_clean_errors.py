@@ -163,6 +163,8 @@ COMMANDS = {
                                          kw, "--quick", "-q", "--out", str(tmp / "out"),
                                          "--data-dir", str(tmp / "out" / "data")],
     "check-symmetry": lambda spec, kw, tmp: ["check-symmetry", "gym:Pendulum-v1", spec, "--env-kwargs", kw],
+    "discover": lambda spec, kw, tmp: ["discover", "gym:Pendulum-v1", "--env-kwargs", kw, "-q",
+                                       "-o", str(tmp / "out" / "pendulum.yaml")],
 }
 
 

@@ -639,7 +639,7 @@ def _discover(args, staged) -> int:
     _check_env(args.env)
     stem = files.module_stem(args.env.removeprefix(GYM_PREFIX).replace("-", "_").lower())
     spec_path = Path(args.out) if args.out else Path("discovered") / f"{stem}.yaml"
-    if spec_path.suffix not in (".yaml", ".yml"):
+    if spec_path.suffix.lower() not in (".yaml", ".yml"):
         raise CartanError(f"cartan: -o {spec_path}: a spec's file name ends in .yaml")
     base = spec_path.with_suffix("")
     md_path, json_path = Path(f"{base}.discover.md"), Path(f"{base}.discover.json")
@@ -647,6 +647,8 @@ def _discover(args, staged) -> int:
         files.check_target(target)
     argv = getattr(args, "argv", None)
     command = "cartan " + shlex.join(argv) if argv else f"cartan discover {args.env}"
+    if args.env.startswith(GYM_PREFIX):
+        check_env_kwargs(args.env[len(GYM_PREFIX):], args.env_kwargs or {})
     adapter = make_adapter(args.env, args.env_kwargs)
     if getattr(adapter, "added_kwargs", None):
         import json
