@@ -739,16 +739,39 @@ def _check_config(where: str, name: str, cls, config) -> dict:
     if missing:
         raise CartanError(f"error: {where}: config lacks {', '.join(missing)}; {name} takes {expected}")
     for key, value in config.items():
-        if key == "activation":
-            if not isinstance(value, str) or value not in _ACTIVATIONS:
-                raise CartanError(f"error: {where}: config key 'activation' is "
-                                  f"{_printable(repr(value))[:80]}; expected one of {', '.join(_ACTIVATIONS)}")
-            continue
-        low, high = _RANGES[key]
-        if not isinstance(value, int) or isinstance(value, bool) or not low <= value <= high:
-            raise CartanError(f"error: {where}: config key {key!r} is {_printable(repr(value))[:80]}; "
-                              f"expected a whole number from {low} to {high}")
+        expected = _CONFIG_RULES[key](value, config)
+        if expected:
+            shown = _printable(repr(value))[:80] if not isinstance(value, (list, dict)) else \
+                f"a {type(value).__name__} ({_printable(repr(value))[:60]})"
+            raise CartanError(f"error: {where}: config key {key!r} is {shown}; expected {expected}")
     return config
+
+
+def _whole(key):
+    low, high = _RANGES[key]
+
+    def rule(value, config):
+        ok = isinstance(value, int) and not isinstance(value, bool) and low <= value <= high
+        return None if ok else f"a whole number from {low} to {high}"
+    return rule
+
+
+def _activation_rule(value, config):
+    return None if isinstance(value, str) and value in _ACTIVATIONS else f"one of {', '.join(_ACTIVATIONS)}"
+
+
+def _angles_rule(value, config):
+    n = config.get("n") if isinstance(config.get("n"), int) else MAX_SIZE
+    ok = (isinstance(value, (list, tuple)) and len(value) <= n
+          and all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i < n for i in value)
+          and len(set(value)) == len(value))
+    return None if ok else f"a list of distinct state indices from 0 to {n - 1}"
+
+
+# one rule per constructor argument a model file's config may hold (tests/test_model_files.py
+# checks that every class's arguments have one)
+_CONFIG_RULES = {**{key: _whole(key) for key in _RANGES}, "activation": _activation_rule,
+                 "angles": _angles_rule}
 
 
 def _check_identity_record(where: str, saved) -> dict:

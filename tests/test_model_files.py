@@ -110,7 +110,13 @@ FRAME_HOSTILE = {
     "frame-record-a-string": (lambda p: p.update(frame="specs/point_mass.yaml"), "frame is not a frame identity"),
     "frame-record-other-keys": (lambda p: p.update(frame={"spec": "x"}), "frame is not a frame identity"),
 }
-PLAIN_HOSTILE = {
+PLAIN_HOSTILE_ANGLES = {
+    "angles-beyond-the-state": (_set("angles", [7]), "'angles' is a list ([7]); expected a list of distinct state indices"),
+    "angles-repeated": (_set("angles", [1, 1]), "expected a list of distinct state indices"),
+    "angles-a-number": (_set("angles", 1), "'angles' is 1"),
+    "angles-of-bools": (_set("angles", [True]), "expected a list of distinct state indices"),
+}
+PLAIN_HOSTILE = {**PLAIN_HOSTILE_ANGLES,
     "n-other-than-the-weights": (_set("n", 5), "state_dict does not match config"),
     "n-zero": (_set("n", 0), "config key 'n' is 0; expected a whole number from 1"),
     "frame-record-on-a-plain-model": (lambda p: p.update(frame={"spec": "x", "sha256": "0"}), "has no frame"),
@@ -138,6 +144,22 @@ def test_a_bad_model_file_is_refused_in_one_line_before_anything_is_built(tmp_pa
     msg = str(err.value)
     assert message in msg and str(path) in msg and "\n" not in msg, msg
     assert time.perf_counter() - start < 60  # refused, not built (a 160 GB model would not be)
+
+
+def test_every_constructor_argument_has_a_config_rule():
+    """A new argument of a model class must come with its check (else load cannot validate it)."""
+    for cls in CLASSES:
+        assert set(cnn._config_keys(getattr(cnn, cls))) <= set(cnn._CONFIG_RULES), cls
+
+
+def test_plain_models_with_angles_round_trip(tmp_path):
+    model = cnn.PlainDynamics(4, 2, 1, 8, angles=(1, 3))
+    model.save(tmp_path / "a.pt")
+    back = cnn.load(tmp_path / "a.pt")
+    assert back.angles == (1, 3) and back.config() == model.config()
+    ens = cnn.ProbabilisticEnsemble(4, 2, 1, 8, members=2, angles=(0,))
+    ens.save(tmp_path / "e.pt")
+    assert cnn.load(tmp_path / "e.pt").angles == (0,)
 
 
 def test_a_small_file_cannot_ask_for_a_large_model(tmp_path, models):
